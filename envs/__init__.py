@@ -1,0 +1,59 @@
+"""Gymnasium environments of planar mobile manipulators.
+
+Importing this package registers every env id (string entry points, so
+registration imports nothing heavy)::
+
+    import gymnasium as gym
+    import mobman.envs  # noqa: F401
+
+    env = gym.make("mobman/Reach3R-v0")
+
+``gym.make("mobman.envs:mobman/Reach3R-v0")`` works without the import.
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+#: Control steps before truncation (30 s at the default dt = 0.05 s).
+MAX_EPISODE_STEPS = 600
+
+#: Registered ids and their keyword arguments.
+ENV_IDS = {
+    "mobman/Reach3R-v0": {"robot": "paper_3r"},
+    "mobman/ReachRPR-v0": {"robot": "rpr"},
+    "mobman/ReachDualArm-v0": {"robot": "dual_arm"},
+    "mobman/Reach3RGoal-v0": {"robot": "paper_3r", "goal_conditioned": True},
+}
+
+
+def _register() -> None:
+    for env_id, kwargs in ENV_IDS.items():
+        if env_id in registry:
+            continue
+        register(
+            id=env_id,
+            entry_point="mobman.envs.mobile_manipulator:MobileManipulatorEnv",
+            max_episode_steps=MAX_EPISODE_STEPS,
+            kwargs=dict(kwargs),
+        )
+
+
+_register()
+
+from mobman.envs.mobile_manipulator import MobileManipulatorEnv  # noqa: E402
+from mobman.envs.presets import dual_arm, get_robot, paper_3r, rpr  # noqa: E402
+from mobman.envs.robot import Joint, Platform, RobotDescription  # noqa: E402
+
+__all__ = [
+    "ENV_IDS",
+    "MAX_EPISODE_STEPS",
+    "Joint",
+    "MobileManipulatorEnv",
+    "Platform",
+    "RobotDescription",
+    "dual_arm",
+    "get_robot",
+    "paper_3r",
+    "rpr",
+]

@@ -1,0 +1,389 @@
+"""Validated, frozen description of a planar mobile manipulator.
+
+A :class:`RobotDescription` is the single source of truth about a robot: the
+unicycle platform, the kinematic tree of the arm, the feasible joint set
+``F = {g(q) <= 0}`` (equation 4 of the paper), the desired operating
+configuration ``q*``, the input bounds of equation (8) and the physical
+parameters a physics backend needs.  Everything is checked at construction, so
+nothing reaches a simulator before it is validated.
+
+Conventions (see the paper's nomenclature):
+
+* ``R = R(theta)`` rotates the inertial frame into the platform frame;
+  ``R e1`` is the heading and ``R e2`` the platform's left.
+* ``p_m`` is the midpoint of the drive-wheel axle, ``p_j`` the first joint,
+  ``p_e`` the operational point (end effector).
+* The first joint is revolute and sits on the axle line:
+  ``p_jm = d R e2`` with ``d = axle_offset`` (Assumption 1, see the derivation
+  in the docs for why the axle line is the line the paper means).
+* Joint ``i`` rotates (revolute) or translates (prismatic) the frame of its
+  link; the link extends ``length`` (plus ``q_i`` for a prismatic joint) along
+  the link frame's x axis.  A joint is mounted at a point of its parent's link
+  frame, by default the end of the parent's link, so chains and trees (the
+  dual-arm torso) share one description.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from mobman.envs.feasible_set import FeasibleSet
+    from mobman.envs.kinematics import Kinematics
+
+JointKind = Literal["revolute", "prismatic"]
+
+#: Largest ||J^dagger(q*)|| accepted for the operating configuration q* [1/m].
+Q_STAR_MAX_JPINV_NORM = 1.0e3
+
+
+def _finite(name: str, value: float) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return value
+
+
+def _positive(name: str, value: float) -> float:
+    value = _finite(name, value)
+    if value <= 0.0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class Joint:
+    """One joint of the arm and the link it moves.
+
+    Parameters
+    ----------
+    kind:
+        ``"revolute"`` (q in [rad]) or ``"prismatic"`` (q in [m]).
+    length:
+        Fixed length of the link after the joint [m]; a prismatic joint adds
+        ``q`` to it.  Must be > 0.
+    lower, upper:
+        Box limits of ``q`` (part of ``F``); ``None`` for an unlimited revolute
+        joint.  Revolute limits lie in [-pi, pi]; prismatic joints must be
+        bounded (Assumption 1).
+    parent:
+        Index of the joint whose link carries this one; ``None`` means the
+        previous joint in the list (a serial chain).  Joint 0 has no parent.
+    mount:
+        Mounting point ``(x, y)`` in the parent's link frame [m]; ``None``
+        means the end of the parent's link.
+    max_velocity:
+        Input bound ``U_qi`` of equation (8) [rad/s] or [m/s].
+    mass:
+        Link mass for physics backends [kg].
+    name:
+        Label used in plots and error messages.
+    """
+
+    kind: JointKind
+    length: float
+    lower: float | None = None
+    upper: float | None = None
+    parent: int | None = None
+    mount: tuple[float, float] | None = None
+    max_velocity: float = 2.0
+    mass: float = 1.0
+    name: str = ""
+
+    @property
+    def is_revolute(self) -> bool:
+        return self.kind == "revolute"
+
+    @property
+    def is_limited(self) -> bool:
+        return self.lower is not None or self.upper is not None
+
+
+@dataclass(frozen=True)
+class Platform:
+    """The differential-drive platform (a unicycle, equation 7).
+
+    Attributes
+    ----------
+    max_speed:
+        ``U_v``, bound on the forward speed [m/s].
+    max_turn_rate:
+        ``U_omega``, bound on the turn rate [rad/s].
+    length, width:
+        Size of the rectangular chassis, centred on the axle midpoint [m].
+    wheel_radius:
+        Radius of the drawn / simulated drive wheels [m].
+    mass:
+        Chassis mass [kg].
+    """
+
+    max_speed: float = 1.0
+    max_turn_rate: float = 2.0
+    length: float = 0.6
+    width: float = 0.4
+    wheel_radius: float = 0.08
+    mass: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in ("max_speed", "max_turn_rate", "length", "width", "wheel_radius", "mass"):
+            _positive(f"Platform.{name}", getattr(self, name))
+
+
+@dataclass(frozen=True)
+class RobotDescription:
+    """A planar mobile manipulator satisfying Assumption 1 of the paper.
+
+    Parameters
+    ----------
+    joints:
+        The arm's joints; joint 0 is the revolute joint on the axle line and is
+        unconstrained.
+    q_star:
+        Desired operating configuration ``q*`` (shape ``(n,)``): inside ``F``
+        and away from singularities.
+    axle_offset:
+        ``d`` in ``p_jm = d R e2`` [m]: signed lateral offset of the first
+        joint from the axle midpoint along the axle line.
+    first_joint_position:
+        Alternative to ``axle_offset``: the first joint's position ``(x, y)``
+        in the platform frame.  Only ``x == 0`` (on the axle line) is valid;
+        the field exists so that a wrong design is refused with a clear error.
+    tips:
+        ``((joint_index, weight), ...)``: the operational point is the weighted
+        mean of the ends of these links.  ``None`` means the end of the last
+        joint's link.  Weights are positive and sum to 1.
+    linear_A, linear_b:
+        Optional linear part of ``F``: ``A q <= b`` (shapes ``(m, n)``,
+        ``(m,)``).  The column of joint 0 must be zero.
+    constraint:
+        Optional general part of ``F``: a callable ``g(q) -> array`` with
+        ``F = {g(q) <= 0}``.  Its distance to ``F^c`` is a first-order estimate.
+    platform:
+        The platform's bounds and physical parameters.
+    name:
+        Preset or user label.
+    """
+
+    joints: tuple[Joint, ...]
+    q_star: tuple[float, ...]
+    axle_offset: float = 0.0
+    first_joint_position: tuple[float, float] | None = None
+    tips: tuple[tuple[int, float], ...] | None = None
+    linear_A: tuple[tuple[float, ...], ...] | None = None
+    linear_b: tuple[float, ...] | None = None
+    constraint: Callable[[np.ndarray], np.ndarray] | None = field(default=None, compare=False)
+    platform: Platform = field(default_factory=Platform)
+    name: str = "custom"
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        joints = tuple(self.joints)
+        if not joints:
+            raise ValueError("joints must hold at least one joint, got an empty sequence")
+        set_(self, "joints", joints)
+        self._validate_joints()
+        self._validate_first_joint()
+        set_(self, "tips", self._validated_tips())
+        self._validate_linear()
+        q_star = tuple(float(v) for v in self.q_star)
+        if len(q_star) != self.n:
+            raise ValueError(f"q_star must have {self.n} entries, got {len(q_star)}")
+        for i, v in enumerate(q_star):
+            _finite(f"q_star[{i}]", v)
+        set_(self, "q_star", q_star)
+        if not isinstance(self.platform, Platform):
+            raise ValueError(f"platform must be a Platform, got {self.platform!r}")
+        self._validate_q_star()
+
+    # ------------------------------------------------------------------ checks
+    def _validate_joints(self) -> None:
+        for i, joint in enumerate(self.joints):
+            label = f"joints[{i}]"
+            if not isinstance(joint, Joint):
+                raise ValueError(f"{label} must be a Joint, got {joint!r}")
+            if joint.kind not in ("revolute", "prismatic"):
+                raise ValueError(f"{label}.kind must be 'revolute' or 'prismatic', got {joint.kind!r}")
+            _positive(f"{label}.length", joint.length)
+            _positive(f"{label}.max_velocity", joint.max_velocity)
+            _positive(f"{label}.mass", joint.mass)
+            if i == 0:
+                if joint.parent is not None:
+                    raise ValueError(f"{label}.parent must be None for the first joint, got {joint.parent!r}")
+            elif joint.parent is not None and not (0 <= joint.parent < i):
+                raise ValueError(f"{label}.parent must index an earlier joint (0..{i - 1}), got {joint.parent!r}")
+            if joint.mount is not None:
+                if i == 0:
+                    raise ValueError(f"{label}.mount must be None for the first joint, got {joint.mount!r}")
+                if len(joint.mount) != 2:
+                    raise ValueError(f"{label}.mount must be a pair (x, y), got {joint.mount!r}")
+                for v in joint.mount:
+                    _finite(f"{label}.mount", v)
+            if joint.is_limited:
+                if joint.lower is None or joint.upper is None:
+                    raise ValueError(f"{label} needs both lower and upper limits, got ({joint.lower!r}, {joint.upper!r})")
+                lower = _finite(f"{label}.lower", joint.lower)
+                upper = _finite(f"{label}.upper", joint.upper)
+                if not lower < upper:
+                    raise ValueError(f"{label} limits must satisfy lower < upper, got ({lower!r}, {upper!r})")
+                if joint.is_revolute and (lower < -math.pi or upper > math.pi):
+                    raise ValueError(f"{label} revolute limits must lie in [-pi, pi], got ({lower!r}, {upper!r})")
+            elif not joint.is_revolute:
+                raise ValueError(f"{label} is prismatic and must be bounded (Assumption 1), got no limits")
+
+    def _validate_first_joint(self) -> None:
+        first = self.joints[0]
+        if not first.is_revolute:
+            raise ValueError(f"joints[0].kind must be 'revolute' (Assumption 1), got {first.kind!r}")
+        if first.is_limited:
+            raise ValueError(
+                f"joints[0] must be unconstrained (Assumption 1), got limits ({first.lower!r}, {first.upper!r})"
+            )
+        _finite("axle_offset", self.axle_offset)
+        if self.first_joint_position is not None:
+            x, y = (float(v) for v in self.first_joint_position)
+            _finite("first_joint_position[1]", y)
+            if _finite("first_joint_position[0]", x) != 0.0:
+                raise ValueError(
+                    "first_joint_position must lie on the wheel axle line (x == 0 in the platform frame), "
+                    f"got x={x!r}"
+                )
+            if self.axle_offset not in (0.0, y):
+                raise ValueError(
+                    f"axle_offset={self.axle_offset!r} contradicts first_joint_position[1]={y!r}"
+                )
+            object.__setattr__(self, "axle_offset", y)
+        object.__setattr__(self, "axle_offset", float(self.axle_offset))
+
+    def _validated_tips(self) -> tuple[tuple[int, float], ...]:
+        if self.tips is None:
+            return ((self.n - 1, 1.0),)
+        tips = tuple((int(i), float(w)) for i, w in self.tips)
+        if not tips:
+            raise ValueError("tips must name at least one link end, got an empty sequence")
+        for i, w in tips:
+            if not 0 <= i < self.n:
+                raise ValueError(f"tips joint index must be in 0..{self.n - 1}, got {i!r}")
+            _positive(f"tips weight of joint {i}", w)
+        total = sum(w for _, w in tips)
+        if abs(total - 1.0) > 1e-9:
+            raise ValueError(f"tips weights must sum to 1, got {total!r}")
+        return tips
+
+    def _validate_linear(self) -> None:
+        if (self.linear_A is None) != (self.linear_b is None):
+            raise ValueError("linear_A and linear_b must be given together")
+        if self.linear_A is None:
+            return
+        A = np.asarray(self.linear_A, dtype=float)
+        b = np.asarray(self.linear_b, dtype=float)
+        if A.ndim != 2 or A.shape[1] != self.n or b.shape != (A.shape[0],):
+            raise ValueError(f"linear_A must have shape (m, {self.n}) and linear_b shape (m,), got {A.shape} and {b.shape}")
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+            raise ValueError("linear_A and linear_b must be finite")
+        if np.any(A[:, 0] != 0.0):
+            raise ValueError("linear_A must not constrain q1 (column 0 must be zero, Assumption 1)")
+        if np.any(np.linalg.norm(A, axis=1) == 0.0):
+            raise ValueError("linear_A has an all-zero row")
+        object.__setattr__(self, "linear_A", tuple(tuple(r) for r in A.tolist()))
+        object.__setattr__(self, "linear_b", tuple(b.tolist()))
+
+    def _validate_q_star(self) -> None:
+        q_star = np.asarray(self.q_star)
+        margin = self.feasible_set.margin(q_star)
+        if not margin > 0.0:
+            raise ValueError(f"q_star={self.q_star} must lie in the interior of F, got d(q*, F^c)={margin:.4g}")
+        norm = self.kinematics.jpinv_norm(q_star)
+        if not norm < Q_STAR_MAX_JPINV_NORM:
+            raise ValueError(f"q_star={self.q_star} is singular: ||J^dagger(q*)||={norm:.4g}")
+
+    # -------------------------------------------------------------- properties
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return len(self.joints)
+
+    @property
+    def action_dim(self) -> int:
+        """``2 + n``: ``[u_v, u_omega, u_q1 .. u_qn]``."""
+        return 2 + self.n
+
+    @cached_property
+    def input_bounds(self) -> np.ndarray:
+        """``[U_v, U_omega, U_q1 .. U_qn]`` of equation (8), shape ``(2 + n,)``."""
+        bounds = [self.platform.max_speed, self.platform.max_turn_rate]
+        bounds += [j.max_velocity for j in self.joints]
+        array = np.array(bounds, dtype=float)
+        array.flags.writeable = False
+        return array
+
+    @cached_property
+    def revolute_mask(self) -> np.ndarray:
+        """Boolean mask of revolute joints, shape ``(n,)``."""
+        mask = np.array([j.is_revolute for j in self.joints])
+        mask.flags.writeable = False
+        return mask
+
+    @cached_property
+    def reach(self) -> float:
+        """Upper bound on ``||f(q)||`` over ``F`` [m] (sum of maximal link extents)."""
+        total = 0.0
+        for joint in self.joints:
+            extent = joint.length + (max(abs(joint.lower), abs(joint.upper)) if not joint.is_revolute else 0.0)
+            mount = 0.0 if joint.mount is None else math.hypot(*joint.mount)
+            total += extent + mount
+        return total
+
+    @cached_property
+    def kinematics(self) -> Kinematics:
+        """The shared kinematic model (forward kinematics, Jacobian, ||J^dagger||)."""
+        from mobman.envs.kinematics import Kinematics
+
+        return Kinematics(self)
+
+    @cached_property
+    def feasible_set(self) -> FeasibleSet:
+        """The feasible set ``F`` and its signed distance ``d(q, F^c)``."""
+        from mobman.envs.feasible_set import FeasibleSet
+
+        return FeasibleSet.from_robot(self)
+
+    def validate_q(self, q: Sequence[float] | np.ndarray, name: str = "q") -> np.ndarray:
+        """Return ``q`` as a float array of shape ``(n,)`` or raise ``ValueError``."""
+        array = np.asarray(q, dtype=float)
+        if array.shape != (self.n,):
+            raise ValueError(f"{name} must have shape ({self.n},), got {array.shape}")
+        if not np.all(np.isfinite(array)):
+            raise ValueError(f"{name} must be finite, got {array.tolist()}")
+        return array
+
+    def wrap(self, q: np.ndarray) -> np.ndarray:
+        """Wrap revolute coordinates of ``q`` to ``(-pi, pi]``; prismatic ones stay."""
+        q = np.array(q, dtype=float)
+        mask = self.revolute_mask
+        q[mask] = wrap_angle(q[mask])
+        return q
+
+
+def wrap_angle(angle):
+    """Wrap an angle (scalar or array) to ``(-pi, pi]`` [rad]."""
+    wrapped = np.mod(np.asarray(angle, dtype=float) + math.pi, 2.0 * math.pi) - math.pi
+    wrapped = np.where(wrapped == -math.pi, math.pi, wrapped)
+    if np.ndim(wrapped) == 0:
+        return float(wrapped)
+    return wrapped
+
+
+def wrap_angle_scalar(angle: float) -> float:
+    """Fast scalar :func:`wrap_angle` for Python floats [rad]."""
+    if -math.pi < angle <= math.pi:
+        return angle
+    wrapped = math.fmod(angle + math.pi, 2.0 * math.pi)
+    if wrapped <= 0.0:
+        wrapped += 2.0 * math.pi
+    return wrapped - math.pi

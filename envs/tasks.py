@@ -1,0 +1,149 @@
+"""Tasks: what the end effector must do, how it is rewarded and when it succeeds.
+
+A task never imports a simulator or an env; the env hands it the quantities
+it needs (end-effector position, first-joint position, the robot's reach).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+REWARD_TYPES = ("dense", "progress", "sparse")
+
+
+def _penalty_terms(info, n_goals: int, rho: float, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indicators ``||J^dagger|| > rho`` and ``d(q, F^c) < epsilon`` from one info dict or a batch of them."""
+    if info is None:
+        zeros = np.zeros(n_goals)
+        return zeros, zeros
+    if isinstance(info, Mapping):
+        infos: Sequence[Mapping] = [info]
+    else:
+        infos = list(np.asarray(info, dtype=object).reshape(-1))
+    jpinv = np.array([float(i.get("jpinv_norm", 0.0)) for i in infos])
+    margin = np.array([float(i.get("joint_margin", math.inf)) for i in infos])
+    return (jpinv > rho).astype(float), (margin < epsilon).astype(float)
+
+
+class ReachTask:
+    """Bring the end effector to a set-point in the plane.
+
+    Parameters
+    ----------
+    reward_type:
+        ``"dense"``: ``-||p_e - p*||`` per step; ``"progress"``: decrease of that
+        distance over the step; ``"sparse"``: ``-1`` until within
+        ``success_tolerance``, then 0.
+    success_tolerance:
+        Distance counted as reached [m].
+    goal_distance:
+        ``(r_min, r_max)`` [m]: the set-point is drawn uniformly (by area) in
+        the annulus of these radii around the initial end effector ...
+    min_goal_clearance:
+        ... and at least ``reach + min_goal_clearance`` from the first joint,
+        so the arm alone cannot reach it and the platform must move [m].
+    singularity_penalty, constraint_penalty:
+        Weights of the penalty terms ``1[||J^dagger|| > rho]`` and
+        ``1[d(q, F^c) < epsilon]``.
+    rho, epsilon:
+        The thresholds of those penalties (and of the env's ``cost``).
+    """
+
+    name = "reach"
+
+    def __init__(
+        self,
+        reward_type: str = "dense",
+        success_tolerance: float = 0.05,
+        goal_distance: tuple[float, float] = (1.0, 4.0),
+        min_goal_clearance: float = 0.1,
+        singularity_penalty: float = 0.0,
+        constraint_penalty: float = 0.0,
+        rho: float = 5.0,
+        epsilon: float = 0.1,
+    ) -> None:
+        if reward_type not in REWARD_TYPES:
+            raise ValueError(f"reward_type must be one of {REWARD_TYPES}, got {reward_type!r}")
+        if not (math.isfinite(success_tolerance) and success_tolerance > 0.0):
+            raise ValueError(f"success_tolerance must be a positive number, got {success_tolerance!r}")
+        r_min, r_max = (float(v) for v in goal_distance)
+        if not (math.isfinite(r_min) and math.isfinite(r_max) and 0.0 <= r_min < r_max):
+            raise ValueError(f"goal_distance must satisfy 0 <= r_min < r_max < inf, got {goal_distance!r}")
+        if not (math.isfinite(min_goal_clearance) and min_goal_clearance >= 0.0):
+            raise ValueError(f"min_goal_clearance must be >= 0, got {min_goal_clearance!r}")
+        for label, value in (("singularity_penalty", singularity_penalty), ("constraint_penalty", constraint_penalty)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{label} must be a finite number >= 0, got {value!r}")
+        if not (math.isfinite(rho) and rho > 0.0):
+            raise ValueError(f"rho must be > 0, got {rho!r}")
+        if not (math.isfinite(epsilon) and epsilon >= 0.0):
+            raise ValueError(f"epsilon must be >= 0, got {epsilon!r}")
+        self.reward_type = reward_type
+        self.success_tolerance = float(success_tolerance)
+        self.goal_distance = (r_min, r_max)
+        self.min_goal_clearance = float(min_goal_clearance)
+        self.singularity_penalty = float(singularity_penalty)
+        self.constraint_penalty = float(constraint_penalty)
+        self.rho = float(rho)
+        self.epsilon = float(epsilon)
+
+    def sample_goal(
+        self, rng: np.random.Generator, ee_pos: np.ndarray, joint_pos: np.ndarray, reach: float, max_tries: int = 1000
+    ) -> np.ndarray:
+        """Draw a set-point, shape ``(2,)`` [m] (see the class docstring for the law)."""
+        r_min, r_max = self.goal_distance
+        for _ in range(max_tries):
+            radius = math.sqrt(rng.uniform(r_min * r_min, r_max * r_max))
+            angle = rng.uniform(-math.pi, math.pi)
+            goal = ee_pos + radius * np.array((math.cos(angle), math.sin(angle)))
+            if np.hypot(*(goal - joint_pos)) >= reach + self.min_goal_clearance:
+                return goal
+        raise ValueError(
+            f"goal_distance={self.goal_distance} leaves no set-point farther than reach + clearance "
+            f"({reach + self.min_goal_clearance:.3g} m) from the first joint"
+        )
+
+    def distance(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
+        """``||achieved - desired||`` along the last axis [m]."""
+        delta = np.asarray(achieved_goal, dtype=float) - np.asarray(desired_goal, dtype=float)
+        return np.sqrt(np.sum(delta * delta, axis=-1))
+
+    def is_success(self, distance: float) -> bool:
+        return distance < self.success_tolerance
+
+    def task_reward(self, distance: float, previous_distance: float) -> float:
+        """The task term of the reward for one step."""
+        if self.reward_type == "dense":
+            return -distance
+        if self.reward_type == "progress":
+            return previous_distance - distance
+        return 0.0 if distance < self.success_tolerance else -1.0
+
+    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
+        """Vectorised reward for HER relabelling (``dense`` and ``sparse`` only).
+
+        Parameters
+        ----------
+        achieved_goal, desired_goal:
+            Shapes ``(2,)`` or ``(batch, 2)``.
+        info:
+            One info dict or an array of them (penalty terms read
+            ``jpinv_norm`` and ``joint_margin``); ``None`` drops the penalties.
+        """
+        if self.reward_type == "progress":
+            raise ValueError("reward_type='progress' depends on the previous step and cannot be relabelled")
+        distance = self.distance(achieved_goal, desired_goal)
+        if self.reward_type == "dense":
+            reward = -distance
+        else:
+            reward = -(distance >= self.success_tolerance).astype(float)
+        singular, close = _penalty_terms(info, int(np.size(distance)), self.rho, self.epsilon)
+        reward = reward - self.singularity_penalty * singular.reshape(np.shape(distance)) - (
+            self.constraint_penalty * close.reshape(np.shape(distance))
+        )
+        if np.ndim(reward) == 0:
+            return float(reward)
+        return reward
