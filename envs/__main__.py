@@ -9,9 +9,8 @@ import argparse
 import sys
 
 import gymnasium as gym
-import numpy as np
-
 import mobman.envs  # noqa: F401  (registers the ids)
+import numpy as np
 
 
 def main(argv: list[str] | None = None) -> int:

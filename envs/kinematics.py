@@ -25,7 +25,6 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-
 from mobman.envs.robot import RobotDescription
 
 

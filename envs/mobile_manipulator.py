@@ -9,7 +9,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-
 from mobman.envs import observation as layout
 from mobman.envs.kinematic_simulator import KinematicSimulator
 from mobman.envs.presets import get_robot
@@ -354,4 +353,3 @@ class MobileManipulatorEnv(gym.Env):
             "reward_singularity": reward_singularity,
             "reward_constraint": reward_constraint,
         }
-

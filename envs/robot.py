@@ -226,7 +226,9 @@ class RobotDescription:
                     _finite(f"{label}.mount", v)
             if joint.is_limited:
                 if joint.lower is None or joint.upper is None:
-                    raise ValueError(f"{label} needs both lower and upper limits, got ({joint.lower!r}, {joint.upper!r})")
+                    raise ValueError(
+                        f"{label} needs both lower and upper limits, got ({joint.lower!r}, {joint.upper!r})"
+                    )
                 lower = _finite(f"{label}.lower", joint.lower)
                 upper = _finite(f"{label}.upper", joint.upper)
                 if not lower < upper:
@@ -250,13 +252,10 @@ class RobotDescription:
             _finite("first_joint_position[1]", y)
             if _finite("first_joint_position[0]", x) != 0.0:
                 raise ValueError(
-                    "first_joint_position must lie on the wheel axle line (x == 0 in the platform frame), "
-                    f"got x={x!r}"
+                    f"first_joint_position must lie on the wheel axle line (x == 0 in the platform frame), got x={x!r}"
                 )
             if self.axle_offset not in (0.0, y):
-                raise ValueError(
-                    f"axle_offset={self.axle_offset!r} contradicts first_joint_position[1]={y!r}"
-                )
+                raise ValueError(f"axle_offset={self.axle_offset!r} contradicts first_joint_position[1]={y!r}")
             object.__setattr__(self, "axle_offset", y)
         object.__setattr__(self, "axle_offset", float(self.axle_offset))
 
@@ -283,7 +282,9 @@ class RobotDescription:
         A = np.asarray(self.linear_A, dtype=float)
         b = np.asarray(self.linear_b, dtype=float)
         if A.ndim != 2 or A.shape[1] != self.n or b.shape != (A.shape[0],):
-            raise ValueError(f"linear_A must have shape (m, {self.n}) and linear_b shape (m,), got {A.shape} and {b.shape}")
+            raise ValueError(
+                f"linear_A must have shape (m, {self.n}) and linear_b shape (m,), got {A.shape} and {b.shape}"
+            )
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
             raise ValueError("linear_A and linear_b must be finite")
         if np.any(A[:, 0] != 0.0):

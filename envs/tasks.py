@@ -141,8 +141,10 @@ class ReachTask:
         else:
             reward = -(distance >= self.success_tolerance).astype(float)
         singular, close = _penalty_terms(info, int(np.size(distance)), self.rho, self.epsilon)
-        reward = reward - self.singularity_penalty * singular.reshape(np.shape(distance)) - (
-            self.constraint_penalty * close.reshape(np.shape(distance))
+        reward = (
+            reward
+            - self.singularity_penalty * singular.reshape(np.shape(distance))
+            - (self.constraint_penalty * close.reshape(np.shape(distance)))
         )
         if np.ndim(reward) == 0:
             return float(reward)

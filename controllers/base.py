@@ -1,0 +1,162 @@
+"""The policy protocol shared by every scripted controller.
+
+Each controller follows Stable-Baselines3's ``PolicyPredictor`` contract::
+
+    action, state = policy.predict(observation, state=None, episode_start=None, deterministic=True)
+
+so :func:`stable_baselines3.common.evaluation.evaluate_policy` runs it
+unchanged.  A controller with discrete modes (the hybrid automaton) keeps them
+in ``state`` exactly as a recurrent policy keeps its hidden state: an array of
+shape ``(n_envs, STATE_SIZE)`` that is reset where ``episode_start`` is true.
+
+Controllers compute physical inputs ``u = [u_v, u_omega, u_q1 .. u_qn]`` and
+return normalised actions ``u / input_bounds``.  When ``u`` exceeds a bound
+the whole vector is scaled down by one factor (never clipped per channel), so
+linear constraints on ``u`` -- such as ``u_e = 0`` in modes m and p -- and
+the direction of the end-effector velocity survive saturation, and the
+scaling stays continuous.
+
+What a controller reads: the observation (platform pose, ``q``, set-point;
+see :mod:`mobman.envs.observation`) plus the robot description (kinematics,
+feasible set, ``q*``, input bounds) and the env's control period ``dt``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from mobman.envs import observation as layout
+from mobman.envs.robot import RobotDescription
+
+
+def scale_to_bounds(u: list[float], bounds: tuple[float, ...]) -> list[float]:
+    """Scale the whole input vector by ``min(1, min_i U_i / |u_i|)`` [same units as ``u``]."""
+    factor = 1.0
+    for value, bound in zip(u, bounds):
+        magnitude = abs(value)
+        if magnitude * factor > bound:
+            factor = bound / magnitude
+    if factor < 1.0:
+        return [value * factor for value in u]
+    return u
+
+
+class ScriptedPolicy:
+    """Base class: batching, episode starts, normalisation and the mode report.
+
+    Parameters
+    ----------
+    robot:
+        The robot description the controller models.
+    dt:
+        Control period of the env [s].
+
+    Subclasses implement :meth:`control` (one env, physical units) and may
+    override :meth:`initial_state` / :meth:`describe_one`.
+    """
+
+    #: Width of one env's row of the ``state`` array.
+    STATE_SIZE = 1
+    name = "scripted"
+
+    def __init__(self, robot: RobotDescription, dt: float) -> None:
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        self.robot = robot
+        self.dt = float(dt)
+        self.n = robot.n
+        self.kinematics = robot.kinematics
+        self.feasible_set = robot.feasible_set
+        self.bounds = tuple(float(b) for b in robot.input_bounds)
+
+    # ------------------------------------------------------------ protocol
+    def predict(
+        self,
+        observation: np.ndarray | Mapping[str, np.ndarray],
+        state: np.ndarray | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Actions for one observation or a batch, SB3-style.
+
+        Parameters
+        ----------
+        observation:
+            Flat observation ``(14 + n,)`` or batch ``(n_envs, 14 + n)``, or a
+            goal-conditioned dict (entries with or without a batch axis).
+        state:
+            ``(n_envs, STATE_SIZE)`` from the previous call, or ``None``.
+        episode_start:
+            ``(n_envs,)`` booleans; rows where true are reset.
+        deterministic:
+            Ignored (the controllers are deterministic).
+
+        Returns
+        -------
+        action : np.ndarray
+            Normalised actions in ``[-1, 1]``, shape ``(2 + n,)`` or ``(n_envs, 2 + n)``.
+        state : np.ndarray
+            The updated discrete state, shape ``(n_envs, STATE_SIZE)``.
+        """
+        observations, single = self._split(observation)
+        count = len(observations)
+        if state is None:
+            state = np.stack([self.initial_state() for _ in range(count)])
+            fresh = np.ones(count, dtype=bool)
+        else:
+            state = np.array(state, dtype=float, copy=True)
+            if state.shape != (count, self.STATE_SIZE):
+                raise ValueError(f"state must have shape ({count}, {self.STATE_SIZE}), got {state.shape}")
+            fresh = np.zeros(count, dtype=bool)
+        if episode_start is not None:
+            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if starts.shape != (count,):
+                raise ValueError(f"episode_start must have {count} entries, got {starts.shape}")
+            fresh |= starts
+        actions = np.empty((count, 2 + self.n), dtype=np.float32)
+        for k, obs in enumerate(observations):
+            decoded = layout.decode(obs, self.n)
+            if fresh[k]:
+                state[k] = self.initial_state()
+            u = self.control(decoded, state[k], bool(fresh[k]))
+            u = scale_to_bounds(u, self.bounds)
+            actions[k] = [value / bound for value, bound in zip(u, self.bounds)]
+        np.clip(actions, -1.0, 1.0, out=actions)
+        return (actions[0] if single else actions), state
+
+    def describe(self, state: np.ndarray | None) -> list[dict[str, Any]]:
+        """Per-env mode report: ``mode`` (str or None), ``task_space`` (bool), ``transition`` ((from, to) or None)."""
+        if state is None:
+            return [self.describe_one(self.initial_state())]
+        state = np.asarray(state, dtype=float).reshape(-1, self.STATE_SIZE)
+        return [self.describe_one(row) for row in state]
+
+    # ------------------------------------------------------------- hooks
+    def initial_state(self) -> np.ndarray:
+        return np.zeros(self.STATE_SIZE)
+
+    def describe_one(self, row: np.ndarray) -> dict[str, Any]:
+        return {"mode": None, "task_space": True, "transition": None}
+
+    def control(self, obs: layout.DecodedObservation, row: np.ndarray, episode_start: bool) -> list[float]:
+        """Physical inputs ``[u_v, u_omega, u_q1 .. u_qn]`` for one env; may update ``row`` in place."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------ helpers
+    def _split(self, observation) -> tuple[list, bool]:
+        if isinstance(observation, Mapping):
+            vector = np.asarray(observation["observation"])
+            if vector.ndim == 1:
+                return [observation], True
+            keys = ("observation", "achieved_goal", "desired_goal")
+            batch = [{key: np.asarray(observation[key])[k] for key in keys} for k in range(vector.shape[0])]
+            return batch, False
+        array = np.asarray(observation, dtype=float)
+        if array.ndim == 1:
+            return [array], True
+        if array.ndim == 2:
+            return list(array), False
+        raise ValueError(f"observation must have 1 or 2 dimensions, got shape {array.shape}")

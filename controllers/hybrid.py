@@ -1,0 +1,312 @@
+"""The hybrid switched controller of Markdahl & Hu (Section IV), as a scripted policy.
+
+Modes and laws
+--------------
+e (end effector)
+    ``u_q^e = J^dagger (u_e - u_v^e R e1 - u_omega^e S p_em)`` (equation 13),
+    so ``p_e' = u_e`` (14) with ``u_e`` a saturated proportional law and
+    ``(u_v^e, u_omega^e)`` zero (``platform_law="none"``, the paper's
+    Section V) or steering the platform so the arm stays near ``q*``
+    (``"track"``).  ``||u_e - ...||`` is capped by a state-dependent bound
+    that slows the arm near ``rho`` and ``eps^e`` (see :mod:`.parameters`).
+m (manipulator)
+    ``q -> q*`` with the end effector still: ``u_v, u_omega`` from equation
+    (18) -- with the sign that makes ``p_e' = 0``:
+    ``u_v = -<p_em, J u_q> / <R e1, p_em>``, ``u_omega = -<R e2, J u_q> / <R e1, p_em>``
+    (the printed (18) lacks the minus sign; a test checks ``p_e' = 0``).
+p (platform)
+    the arm frozen in the inertial frame while the platform turns:
+    ``u_v = d u_omega``, ``u_q = -u_omega e1``, ``q2..qn`` still (19-22).
+t (transition)
+    ``u^t = g(s) u^sigma`` for ``s <= Delta tau^t`` and ``g(s) u^varsigma``
+    after, ``g(s) = |1 - s / Delta tau^t|`` (23): Lipschitz, ``g(0) = 1``,
+    ``g(Delta tau^t) = 0``, ``g(2 Delta tau^t) = 1``.
+
+Switches: only ``e -> t -> m``, ``m -> t -> e``, ``m -> t -> p``,
+``p -> t -> m``, with the guards (12), (16), (17) and (21).  Guards (12) and
+(17) are predictive: they also test the state one step ahead.
+
+The designed variant (default)
+------------------------------
+The paper leaves the path of m to ``q*`` and the sense of rotation of p open,
+and a literal reading can cycle ``m <-> p`` for ever.  The designed variant
+fixes both with one quantity, the bearing ``beta(q)`` of the end effector in
+the platform frame, ``b(q) = R^T p_em = d e2 + f(q)|_{theta=0}`` -- a function
+of ``q`` alone, with ``<R e1, p_em> = ||b|| cos beta``:
+
+* m drives ``q2..qn`` linearly to ``q*`` and uses ``q1`` to move ``beta``
+  monotonically along the short arc to ``beta* = beta(q*)``, at rate
+  ``min(bearing_gain |beta - beta*|, bearing_rate)``;
+* p turns the platform in the sense that moves ``beta`` toward ``beta*``;
+* guards (17) and (21) test the cosine ``|cos beta| = |<R e1, p_em>| / ||p_em||``
+  rather than the length, so p ends whatever ``||f||`` is (fixed lengths
+  leave p stuck when ``||f|| < delta^p``).
+
+Why it returns to e: the short arc from ``beta`` to ``beta*`` crosses
+``cos beta = 0`` at most once.  If it does, m gives way to p at
+``|cos beta| = eps^m'``, p keeps turning the same way until
+``|cos beta| = delta^p`` on the side of ``beta*`` (it cannot stop earlier,
+and it reaches that value before ``beta*`` because ``|cos beta*| > delta^p``
+is a checked parameter condition), and from there the remaining arc lies in
+the open half circle that holds ``beta*``, on which
+``|cos beta| >= min(delta^p, |cos beta*|) > eps^m'``: guard (17) cannot fire
+again.  Meanwhile ``q2..qn`` converge exponentially and ``beta -> beta*``, so
+``q -> q*`` (``q1`` is fixed by ``beta`` and the shape) and (16) ends m in
+finite time.  The linear path of ``q2..qn`` stays in a convex ``F``, and the
+distance to ``F^c`` is concave there, so it never drops below its value at the
+start of m.  Back in e, ``q`` starts within ``delta^m'`` of ``q*``, whose
+neighbourhood is inside the e region: a dwell time follows, and the end
+effector advances by a fixed amount per cycle.
+
+.. warning::
+   The guarantees hold for the kinematic model at the env's ``dt``; the
+   margin conditions use sampled (not proven) worst-case rates of
+   ``||J^dagger||``.  On the physics backend the motors track the commands
+   only approximately.
+
+What the controller reads: the observation (platform pose, ``q``, set-point)
+and the robot description (kinematics, ``F``, ``q*``, input bounds).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from mobman.controllers.base import ScriptedPolicy, scale_to_bounds
+from mobman.controllers.laws import (
+    body_offset,
+    end_effector_velocity,
+    geometry,
+    platform_inputs,
+    resolved_rate,
+    task_residual,
+)
+from mobman.controllers.parameters import HybridParameters, derive_parameters, estimate_rates
+from mobman.envs.robot import RobotDescription, wrap_angle_scalar
+
+MODES = ("e", "m", "p", "t")
+E, M, P, T = range(4)
+#: Allowed (from, to) pairs through t.
+ALLOWED_SWITCHES = frozenset({(E, M), (M, E), (M, P), (P, M)})
+
+# columns of one env's state row
+_MODE, _STEPS, _FROM, _TO, _TIME = range(5)
+
+
+class HybridController(ScriptedPolicy):
+    """The switched controller with modes e, m, p, t.
+
+    Parameters
+    ----------
+    robot:
+        Robot description (kinematics, ``F``, ``q*``, input bounds).
+    dt:
+        Control period of the env [s].
+    params:
+        A :class:`HybridParameters`; ``None`` derives a consistent set with
+        :func:`derive_parameters`.
+    **overrides:
+        Passed to :func:`derive_parameters` when ``params`` is ``None``.
+
+    The state row of one env is ``[mode, steps in mode, from, to, time]``
+    (``from``/``to`` are ``-1`` outside t); see :meth:`describe`.
+    """
+
+    STATE_SIZE = 5
+    name = "hybrid"
+
+    def __init__(
+        self, robot: RobotDescription, dt: float, params: HybridParameters | None = None, **overrides: Any
+    ) -> None:
+        super().__init__(robot, dt)
+        if params is None:
+            params = derive_parameters(robot, dt, **overrides)
+        elif overrides:
+            raise ValueError(f"pass either params or keyword overrides, got both ({sorted(overrides)})")
+        else:
+            params.validate_for(robot, dt)
+        self.params = params
+        self.rates = estimate_rates(robot, params)
+        self.name = "hybrid" if params.variant == "designed" else "hybrid-paper"
+        self.half_steps = params.steps_in_half_transition(dt)
+        self.q_star = tuple(robot.q_star)
+        self.b_star = body_offset(self.kinematics, robot.q_star)
+        self.beta_star = math.atan2(self.b_star[1], self.b_star[0])
+        # only free revolute joints wrap: the short way round a limited joint leaves F
+        self._wraps = tuple(j.is_revolute and not j.is_limited for j in robot.joints)
+
+    # ------------------------------------------------------------ protocol
+    def initial_state(self) -> np.ndarray:
+        return np.array((E, 0.0, -1.0, -1.0, 0.0))
+
+    def describe_one(self, row: np.ndarray) -> dict[str, Any]:
+        mode = int(row[_MODE])
+        if mode == T:
+            source, target = int(row[_FROM]), int(row[_TO])
+            first_half = row[_STEPS] < self.half_steps
+            law = source if first_half else target
+            return {"mode": "t", "task_space": law == E, "transition": (MODES[source], MODES[target])}
+        return {"mode": MODES[mode], "task_space": mode == E, "transition": None}
+
+    def control(self, obs, row: np.ndarray, episode_start: bool) -> list[float]:
+        base_pose, q, goal = obs.base_pose, obs.q, obs.goal
+        geo = geometry(self.kinematics, base_pose, q)
+        if episode_start:
+            row[:] = self.initial_state()
+            row[_MODE] = self._initial_mode(geo, q, goal)
+        else:
+            row[_TIME] += self.dt
+        mode = int(row[_MODE])
+        steps = int(row[_STEPS])
+        if mode == T:
+            source, target = int(row[_FROM]), int(row[_TO])
+            if steps >= 2 * self.half_steps:
+                mode, steps = target, 0
+                row[_MODE], row[_STEPS], row[_FROM], row[_TO] = target, 0, -1, -1
+            else:
+                law = source if steps < self.half_steps else target
+                gain = abs(1.0 - steps / self.half_steps)
+                u = self._law(law, geo, q, goal)
+                row[_STEPS] = steps + 1
+                return [gain * value for value in u]
+        u = self._law(mode, geo, q, goal)
+        target = self._guard(mode, geo, q, goal, u)
+        if target is not None:
+            row[_MODE], row[_STEPS], row[_FROM], row[_TO] = T, 1, mode, target
+            return u  # g(0) = 1: the outgoing law still acts in full at the switch
+        row[_STEPS] = steps + 1
+        return u
+
+    # --------------------------------------------------------------- guards
+    def _initial_mode(self, geo, q, goal) -> int:
+        if self._leave_e(geo, q, self._law(E, geo, q, goal)) is None:
+            return E
+        return P if self._p_region(q, self.params.eps_m_prime) else M
+
+    def _guard(self, mode: int, geo, q, goal, u: list[float]) -> int | None:
+        if mode == E:
+            return self._leave_e(geo, q, u)
+        if mode == M:
+            if self._distance_to_q_star(q) <= self.params.delta_m_prime:  # (16)
+                return E
+            predicted = self._predict(q, u)
+            if self._p_region(q, self.params.eps_m_prime) or self._p_region(predicted, self.params.eps_m_prime):
+                return P  # (17)
+            return None
+        if mode == P and not self._p_region(q, self.params.delta_p, strict=False):  # (21)
+            return M
+        return None
+
+    def _leave_e(self, geo, q, u: list[float]) -> int | None:
+        """Guard (12), tested now and one step ahead under the e-law."""
+        params = self.params
+        if geo.state.jpinv_norm >= params.rho_prime or self.feasible_set.margin(q) <= params.eps_e_prime:
+            return M
+        predicted = self._predict(q, u)
+        if (
+            self.kinematics.jpinv_norm(predicted) >= params.rho_prime
+            or self.feasible_set.margin(predicted) <= params.eps_e_prime
+        ):
+            return M
+        return None
+
+    def _p_region(self, q, threshold: float, strict: bool = False) -> bool:
+        """``|<R e1, p_em>| <= threshold`` (paper) or ``|cos beta| <= threshold`` (designed); ``<`` for (21)."""
+        bx, by = body_offset(self.kinematics, q)
+        value = abs(bx) / math.hypot(bx, by) if self.params.relative_thresholds else abs(bx)
+        return value <= threshold if not strict else value < threshold
+
+    def _distance_to_q_star(self, q) -> float:
+        total = 0.0
+        for value, target, wraps in zip(q, self.q_star, self._wraps):
+            delta = wrap_angle_scalar(float(value) - target) if wraps else float(value) - target
+            total += delta * delta
+        return math.sqrt(total)
+
+    def _predict(self, q, u: list[float]) -> list[float]:
+        u = scale_to_bounds(u, self.bounds)
+        return [float(value) + self.dt * rate for value, rate in zip(q, u[2:])]
+
+    # ----------------------------------------------------------------- laws
+    def _law(self, mode: int, geo, q, goal) -> list[float]:
+        if mode == E:
+            return self._law_e(geo, q, goal)
+        if mode == M:
+            return self._law_m(geo, q)
+        return self._law_p(geo, q)
+
+    def _law_e(self, geo, q, goal) -> list[float]:
+        params = self.params
+        u_e = end_effector_velocity(geo.p_e, goal, params.ee_gain, params.ee_speed)
+        u_v, u_omega = platform_inputs(
+            params.platform_law, geo, goal, self.b_star, params.platform_gain, params.platform_speed
+        )
+        w = task_residual(geo, u_e, u_v, u_omega)
+        norm = math.hypot(*w)
+        st = geo.state
+        cap = params.w_cap(st.jpinv_norm, self.feasible_set.margin(q), self.rates, self.dt)
+        if norm > cap:
+            factor = cap / norm
+            u_v, u_omega, w = factor * u_v, factor * u_omega, (factor * w[0], factor * w[1])
+        u_q = resolved_rate(st.jx, st.jy, st.gram_xx, st.gram_xy, st.gram_yy, w)
+        if u_q is None:  # singular: only reachable from a start outside the e region
+            return [0.0] * (2 + self.n)
+        return scale_to_bounds([u_v, u_omega, *u_q], self.bounds)
+
+    def _law_m(self, geo, q) -> list[float]:
+        params = self.params
+        u_q = [0.0] * self.n
+        for i in range(self.n):
+            delta = float(q[i]) - self.q_star[i]
+            if self._wraps[i]:
+                delta = wrap_angle_scalar(delta)
+            u_q[i] = -params.joint_gain * delta
+        if params.variant == "designed":
+            u_q[0] = self._bearing_rate_q1(q, u_q)
+        st = geo.state
+        vx = sum(a * b for a, b in zip(st.jx, u_q))  # J u_q
+        vy = sum(a * b for a, b in zip(st.jy, u_q))
+        c, s = geo.heading
+        p_x, p_y = geo.p_em
+        along = c * p_x + s * p_y  # <R e1, p_em>, bounded away from 0 in m
+        if along == 0.0:
+            return [0.0] * (2 + self.n)
+        u_v = -(p_x * vx + p_y * vy) / along
+        u_omega = -(-s * vx + c * vy) / along
+        return scale_to_bounds([u_v, u_omega, *u_q], self.bounds)
+
+    def _bearing_rate_q1(self, q, u_q: list[float]) -> float:
+        """``u_q1`` that makes ``beta' = -min(k |beta - beta*|, rate) sgn(beta - beta*)`` given ``u_q2..``."""
+        params = self.params
+        st0 = self.kinematics.evaluate(q, 0.0)  # db/dq = J at theta = 0
+        bx, by = st0.fx, st0.fy + self.robot.axle_offset
+        squared = bx * bx + by * by
+        if squared == 0.0:
+            return 0.0
+        gradient = [(bx * jy - by * jx) / squared for jx, jy in zip(st0.jx, st0.jy)]
+        error = wrap_angle_scalar(math.atan2(by, bx) - self.beta_star)
+        target = -math.copysign(min(params.bearing_gain * abs(error), params.bearing_rate), error)
+        rest = sum(g * u for g, u in zip(gradient[1:], u_q[1:]))
+        if abs(gradient[0]) < 1e-9:
+            return 0.0
+        return (target - rest) / gradient[0]
+
+    def _law_p(self, geo, q) -> list[float]:
+        params = self.params
+        if params.variant == "designed":
+            bx, by = body_offset(self.kinematics, q)
+            st0 = self.kinematics.evaluate(q, 0.0)
+            # dbeta/dq1 = <b, f> / ||b||^2 ; beta' = -dbeta/dq1 * u_omega
+            slope = bx * st0.fx + by * st0.fy
+            error = wrap_angle_scalar(math.atan2(by, bx) - self.beta_star)
+            u_omega = params.platform_turn_rate * math.copysign(1.0, error) * math.copysign(1.0, slope)
+        else:
+            c, s = geo.heading
+            lateral = -s * geo.p_em[0] + c * geo.p_em[1]  # <p_em, R e2>
+            u_omega = params.platform_turn_rate * abs(lateral)
+        u_v = self.robot.axle_offset * u_omega  # sgn(<p_jm, R e2>) ||p_jm|| = d
+        u_q = [0.0] * self.n
+        u_q[0] = -u_omega
+        return scale_to_bounds([u_v, u_omega, *u_q], self.bounds)

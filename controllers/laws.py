@@ -1,0 +1,119 @@
+"""Control laws shared by the hybrid controller and the baselines.
+
+* :func:`end_effector_velocity` -- the bounded, continuous virtual input
+  ``u_e`` of mode e (equation 14): a saturated proportional law.
+* :func:`platform_inputs` -- the optional non-zero platform inputs
+  ``(u_v^e, u_omega^e)`` of mode e, the same for every controller so
+  comparisons are fair.
+* :func:`resolved_rate` -- ``u_q^e`` of equation (13) for any right inverse
+  of ``J`` (pseudo-inverse, damped, weighted).
+* :class:`Geometry` -- the vectors every law needs at one state, computed
+  once from the shared kinematic model.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from mobman.envs.kinematics import KinematicState
+
+PLATFORM_LAWS = ("none", "track")
+
+
+class Geometry(NamedTuple):
+    """Inertial-frame quantities at one state (all from the shared kinematic model).
+
+    Attributes
+    ----------
+    state:
+        ``f``, ``J``, ``J J^T`` at ``(q, theta)``.
+    heading:
+        ``R e1`` as ``(cos theta, sin theta)``.
+    p_em:
+        ``p_e - p_m = d R e2 + f`` [m].
+    p_e:
+        End effector [m].
+    p_m:
+        Axle midpoint [m].
+    """
+
+    state: KinematicState
+    heading: tuple[float, float]
+    p_em: tuple[float, float]
+    p_e: tuple[float, float]
+    p_m: tuple[float, float]
+
+
+def geometry(kinematics, base_pose, q) -> Geometry:
+    """Evaluate the shared model at ``base_pose = (x, y, theta)`` and ``q``."""
+    x, y, theta = float(base_pose[0]), float(base_pose[1]), float(base_pose[2])
+    state = kinematics.evaluate(q, theta)
+    c, s = math.cos(theta), math.sin(theta)
+    d = kinematics.robot.axle_offset
+    p_em = (-d * s + state.fx, d * c + state.fy)
+    return Geometry(state, (c, s), p_em, (x + p_em[0], y + p_em[1]), (x, y))
+
+
+def body_offset(kinematics, q) -> tuple[float, float]:
+    """``b(q) = R^T p_em = d e2 + f(q)|_{theta=0}``: the end effector in the platform frame [m].
+
+    It depends on ``q`` only: ``<R e1, p_em> = b_x``.
+    """
+    state = kinematics.evaluate(q, 0.0)
+    return state.fx, kinematics.robot.axle_offset + state.fy
+
+
+def end_effector_velocity(p_e, goal, gain: float, speed: float) -> tuple[float, float]:
+    """``u_e = gain (p* - p_e)``, scaled to norm at most ``speed`` [m/s] (Lipschitz, bounded)."""
+    ex, ey = goal[0] - p_e[0], goal[1] - p_e[1]
+    norm = math.hypot(ex, ey)
+    factor = gain
+    if gain * norm > speed:
+        factor = speed / norm
+    return factor * ex, factor * ey
+
+
+def platform_inputs(
+    law: str, geo: Geometry, goal, b_star: tuple[float, float], gain: float, speed: float
+) -> tuple[float, float]:
+    """Platform inputs ``(u_v^e, u_omega^e)`` of mode e.
+
+    ``"none"``: zero, the choice of the paper's Section V.  ``"track"``: the
+    platform steers the point ``c = p_m + R b(q*)`` -- where the end effector
+    would be with the arm at ``q*`` -- toward the set-point.  ``c`` moves as
+    ``c' = u_v R e1 + u_omega S R b*``, a map of determinant ``b*_x`` that
+    is invertible because ``q*`` lies outside the platform-mode region; the
+    commanded ``c'`` is ``gain (p* - c)`` capped at ``speed``.
+    """
+    if law == "none":
+        return 0.0, 0.0
+    c, s = geo.heading
+    bx, by = b_star
+    cx = geo.p_m[0] + c * bx - s * by
+    cy = geo.p_m[1] + s * bx + c * by
+    vx, vy = end_effector_velocity((cx, cy), goal, gain, speed)
+    # in the platform frame: c'_b = (u_v - u_omega b*_y, u_omega b*_x)
+    body_x = c * vx + s * vy
+    body_y = -s * vx + c * vy
+    u_omega = body_y / bx
+    return body_x + u_omega * by, u_omega
+
+
+def task_residual(geo: Geometry, u_e, u_v: float, u_omega: float) -> tuple[float, float]:
+    """``u_e - u_v R e1 - u_omega S p_em``: what the arm must produce (right side of equation 13)."""
+    c, s = geo.heading
+    return (u_e[0] - u_v * c + u_omega * geo.p_em[1], u_e[1] - u_v * s - u_omega * geo.p_em[0])
+
+
+def resolved_rate(jx, jy, gram_xx: float, gram_xy: float, gram_yy: float, w) -> list[float] | None:
+    """``J^T G^{-1} w`` for a 2x2 ``G`` (``J J^T`` gives the pseudo-inverse of equation 13).
+
+    Returns ``None`` when ``G`` is singular.
+    """
+    det = gram_xx * gram_yy - gram_xy * gram_xy
+    if not det > 0.0:
+        return None
+    ax = (gram_yy * w[0] - gram_xy * w[1]) / det
+    ay = (-gram_xy * w[0] + gram_xx * w[1]) / det
+    return [jx_i * ax + jy_i * ay for jx_i, jy_i in zip(jx, jy)]
