@@ -28,6 +28,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+
 from mobman.envs import observation as layout
 from mobman.envs.robot import RobotDescription
 

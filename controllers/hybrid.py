@@ -74,6 +74,7 @@ import math
 from typing import Any
 
 import numpy as np
+
 from mobman.controllers.base import ScriptedPolicy, scale_to_bounds
 from mobman.controllers.laws import (
     body_offset,

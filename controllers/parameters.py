@@ -48,6 +48,7 @@ import math
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
+
 from mobman.controllers.laws import PLATFORM_LAWS, body_offset
 from mobman.envs.robot import RobotDescription
 

@@ -9,8 +9,9 @@ import argparse
 import sys
 
 import gymnasium as gym
-import mobman.envs  # noqa: F401  (registers the ids)
 import numpy as np
+
+import mobman.envs  # noqa: F401  (registers the ids)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,6 +23,7 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+
 from mobman.envs.robot import RobotDescription
 
 _GRADIENT_STEP = 1e-6

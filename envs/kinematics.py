@@ -25,6 +25,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+
 from mobman.envs.robot import RobotDescription
 
 

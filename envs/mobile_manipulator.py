@@ -9,6 +9,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+
 from mobman.envs import observation as layout
 from mobman.envs.kinematic_simulator import KinematicSimulator
 from mobman.envs.presets import get_robot
