@@ -1,0 +1,203 @@
+"""Callbacks of a training run: constraint statistics, checkpoints and periodic evaluation."""
+
+from __future__ import annotations
+
+import io
+import math
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+
+from mobman.training import checkpoint, runs
+from mobman.training.lagrangian import find_lagrangian
+
+
+class ConstraintStatsCallback(BaseCallback):
+    """Log per-episode statistics of the mobman ``info`` dicts to TensorBoard (under ``mobman/``).
+
+    Over the last ``window`` finished training episodes: success rate, episode
+    cost (sum of ``info["cost"]``) and cost rate (per step), largest and mean
+    ``||J^dagger||``, smallest joint margin ``d(q, F^c)`` and final distance
+    to the set-point; plus the Lagrangian multiplier when one is used.
+    Infos without these keys (non-mobman envs) are skipped.
+    """
+
+    KEYS = (
+        "success_rate",
+        "ep_cost",
+        "ep_cost_rate",
+        "ep_jpinv_max",
+        "ep_jpinv_mean",
+        "ep_margin_min",
+        "final_distance",
+    )
+
+    def __init__(self, window: int = 100, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.window = window
+        self.history: dict[str, deque] = {key: deque(maxlen=window) for key in self.KEYS}
+
+    def _on_training_start(self) -> None:
+        n = self.training_env.num_envs
+        self._cost = np.zeros(n)
+        self._length = np.zeros(n)
+        self._jpinv_sum = np.zeros(n)
+        self._jpinv_max = np.zeros(n)
+        self._margin_min = np.full(n, math.inf)
+
+    def _on_step(self) -> bool:
+        infos = self.locals.get("infos", ())
+        dones = self.locals.get("dones", np.zeros(len(infos), dtype=bool))
+        for index, info in enumerate(infos):
+            if "jpinv_norm" not in info:
+                continue
+            jpinv = float(info["jpinv_norm"])
+            self._cost[index] += float(info.get("cost", 0.0))
+            self._length[index] += 1
+            self._jpinv_sum[index] += jpinv
+            self._jpinv_max[index] = max(self._jpinv_max[index], jpinv)
+            self._margin_min[index] = min(self._margin_min[index], float(info["joint_margin"]))
+            if dones[index]:
+                self._finish(index, info)
+        if any(self.history[key] for key in self.KEYS):
+            for key in self.KEYS:
+                if self.history[key]:
+                    self.logger.record(f"mobman/{key}", float(np.mean(self.history[key])))
+        lagrangian = find_lagrangian(self.training_env)
+        if lagrangian is not None:
+            self.logger.record("lagrangian/multiplier", lagrangian.multiplier)
+            if not math.isnan(lagrangian.last_episode_cost):
+                self.logger.record("lagrangian/episode_cost_rate", lagrangian.last_episode_cost)
+        return True
+
+    def _finish(self, index: int, info: dict[str, Any]) -> None:
+        length = max(self._length[index], 1.0)
+        self.history["success_rate"].append(float(bool(info.get("is_success", False))))
+        self.history["ep_cost"].append(self._cost[index])
+        self.history["ep_cost_rate"].append(self._cost[index] / length)
+        self.history["ep_jpinv_max"].append(self._jpinv_max[index])
+        self.history["ep_jpinv_mean"].append(self._jpinv_sum[index] / length)
+        self.history["ep_margin_min"].append(self._margin_min[index])
+        self.history["final_distance"].append(float(info.get("distance", math.nan)))
+        self._cost[index] = 0.0
+        self._length[index] = 0.0
+        self._jpinv_sum[index] = 0.0
+        self._jpinv_max[index] = 0.0
+        self._margin_min[index] = math.inf
+
+
+class RunEvalCallback(EvalCallback):
+    """SB3's :class:`EvalCallback` writing its files atomically into a run directory, with resumable state.
+
+    The best model goes to ``best/`` (with the VecNormalize statistics), the
+    history to ``evaluations.npz``; :meth:`state_dict` and
+    :meth:`load_state_dict` carry the history and the best mean reward
+    across a resume.  ``eval_freq`` counts calls, i.e. steps of the vectorised env.
+    """
+
+    def __init__(self, eval_env, run_dir: Path, eval_freq: int, n_eval_episodes: int, verbose: int = 0) -> None:
+        super().__init__(
+            eval_env,
+            n_eval_episodes=n_eval_episodes,
+            eval_freq=eval_freq,
+            log_path=None,
+            best_model_save_path=None,
+            deterministic=True,
+            verbose=verbose,
+        )
+        self.run_dir = Path(run_dir)
+        self.evaluations_successes: list[list[bool]] = []
+
+    def _on_step(self) -> bool:
+        evaluations_before = len(self.evaluations_results)
+        best_before = self.best_mean_reward
+        continue_training = super()._on_step()
+        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+            self.evaluations_successes.append(list(self._is_success_buffer))
+            if len(self.evaluations_results) > evaluations_before:
+                self._write_history()
+            if self.best_mean_reward > best_before:
+                folder = self.run_dir / runs.BEST
+                folder.mkdir(exist_ok=True)
+                checkpoint.save_model_files(folder, self.model)
+        return continue_training
+
+    def _write_history(self) -> None:
+        arrays: dict[str, Any] = {
+            "timesteps": np.array(self.evaluations_timesteps),
+            "results": np.array(self.evaluations_results),
+            "ep_lengths": np.array(self.evaluations_length),
+        }
+        if self.evaluations_successes and all(self.evaluations_successes):
+            arrays["successes"] = np.array(self.evaluations_successes)
+
+        def write(file) -> None:
+            buffer = io.BytesIO()
+            np.savez(buffer, **arrays)
+            file.write(buffer.getvalue())
+
+        runs.atomic_write(self.run_dir / "evaluations.npz", write)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "timesteps": [int(t) for t in self.evaluations_timesteps],
+            "results": [[float(r) for r in row] for row in self.evaluations_results],
+            "ep_lengths": [[int(n) for n in row] for row in self.evaluations_length],
+            "successes": [[bool(s) for s in row] for row in self.evaluations_successes],
+            "best_mean_reward": float(self.best_mean_reward),
+            "calls_at_checkpoint": int(self.n_calls),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.evaluations_timesteps = list(state["timesteps"])
+        self.evaluations_results = [list(row) for row in state["results"]]
+        self.evaluations_length = [list(row) for row in state["ep_lengths"]]
+        self.evaluations_successes = [list(row) for row in state["successes"]]
+        self.best_mean_reward = float(state["best_mean_reward"])
+        self.n_calls = int(state["calls_at_checkpoint"])
+
+
+class CheckpointEveryCallback(BaseCallback):
+    """Write a complete checkpoint (see :func:`mobman.training.checkpoint.save_checkpoint`) every ``save_freq`` steps.
+
+    Checkpoints are taken at the start of a rollout, i.e. right after a
+    training update, so the model, the statistics and the replay buffer agree
+    with ``num_timesteps``.
+
+    Parameters
+    ----------
+    run_dir:
+        The run directory.
+    save_freq:
+        Env steps (summed over envs) between checkpoints.
+    state_providers:
+        Objects with ``state_dict()`` whose state goes into ``state.json``, by name.
+    """
+
+    def __init__(self, run_dir: Path, save_freq: int, state_providers: dict[str, Any], verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.run_dir = Path(run_dir)
+        self.save_freq = int(save_freq)
+        self.state_providers = state_providers
+        self.last_saved = 0
+
+    def _on_training_start(self) -> None:
+        self.last_saved = self.model.num_timesteps
+
+    def _on_rollout_start(self) -> None:
+        if self.save_freq > 0 and self.model.num_timesteps - self.last_saved >= self.save_freq:
+            self.save()
+
+    def _on_step(self) -> bool:
+        return True
+
+    def save(self) -> Path:
+        state = {name: provider.state_dict() for name, provider in self.state_providers.items()}
+        folder = checkpoint.save_checkpoint(self.run_dir, self.model, state)
+        self.last_saved = self.model.num_timesteps
+        if self.verbose:
+            print(f"checkpoint at {self.model.num_timesteps} steps: {folder.name}")
+        return folder

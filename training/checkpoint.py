@@ -1,0 +1,132 @@
+"""Saving and restoring everything a run needs to continue: model, statistics, replay buffer, RNG states."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import random
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+
+from mobman.training import runs
+
+#: Complete checkpoints kept per run (older ones are deleted once a newer one is in place).
+KEEP_CHECKPOINTS = 2
+
+
+def save_model_files(folder: Path, model: BaseAlgorithm) -> None:
+    """``model.zip`` and, where used, ``vecnormalize.pkl`` into ``folder``, each atomically."""
+    runs.atomic_write(folder / runs.MODEL_FILE, model.save)
+    normalizer = model.get_vec_normalize_env()
+    if normalizer is not None:
+        runs.atomic_write_pickle(folder / runs.VECNORMALIZE_FILE, normalizer)
+
+
+def rng_states(venv: VecEnv) -> dict[str, Any]:
+    """The states of Python's, NumPy's and torch's global generators and of every env's ``np_random``."""
+    return {
+        "python": random.getstate(),
+        "numpy": np.random.get_state(),
+        "torch": torch.get_rng_state(),
+        "envs": venv.get_attr("np_random"),
+        "action_space": venv.action_space.np_random,
+    }
+
+
+def restore_rng_states(states: dict[str, Any], venv: VecEnv) -> None:
+    """Inverse of :func:`rng_states` (the env list must have the same length)."""
+    random.setstate(states["python"])
+    np.random.set_state(states["numpy"])
+    torch.set_rng_state(states["torch"])
+    envs = states["envs"]
+    if len(envs) != venv.num_envs:
+        raise ValueError(f"checkpoint holds {len(envs)} env generators, the run has {venv.num_envs} envs")
+    for index, generator in enumerate(envs):
+        venv.set_attr("np_random", generator, indices=[index])
+    venv.action_space.np_random = states["action_space"]
+
+
+def save_checkpoint(run_dir: Path, model: BaseAlgorithm, state: dict[str, Any]) -> Path:
+    """Write a complete checkpoint of ``model`` at its current ``num_timesteps`` and point ``latest.json`` at it.
+
+    The files go into a hidden temporary folder that is renamed to
+    ``checkpoints/step_<n>`` once all are written; only then is
+    ``latest.json`` replaced.  Checkpoints beyond :data:`KEEP_CHECKPOINTS`
+    are removed afterwards.
+
+    Parameters
+    ----------
+    state:
+        JSON-serialisable extra state (callbacks, Lagrangian multiplier).
+    """
+    root = run_dir / runs.CHECKPOINTS
+    root.mkdir(parents=True, exist_ok=True)
+    name = f"step_{model.num_timesteps:012d}"
+    final = root / name
+    if (final / runs.MODEL_FILE).is_file() and runs.latest_checkpoint(run_dir) == final:
+        return final
+    temporary = root / f".{name}.tmp"
+    if temporary.exists():
+        shutil.rmtree(temporary)
+    temporary.mkdir()
+    save_model_files(temporary, model)
+    if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
+        runs.atomic_write(temporary / runs.REPLAY_BUFFER_FILE, lambda file: pickle.dump(model.replay_buffer, file))
+    runs.atomic_write_pickle(temporary / runs.RNG_FILE, rng_states(model.get_env()))
+    runs.atomic_write_json(temporary / runs.STATE_FILE, {"num_timesteps": int(model.num_timesteps), **state})
+    _fsync_directory(temporary)
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(temporary, final)
+    _fsync_directory(root)
+    runs.atomic_write_json(root / runs.LATEST, {"checkpoint": name, "num_timesteps": int(model.num_timesteps)})
+    _prune(root, keep=final)
+    return final
+
+
+def _prune(root: Path, keep: Path) -> None:
+    complete = sorted(p for p in root.iterdir() if p.is_dir() and p.name.startswith("step_"))
+    old = [p for p in complete if p != keep][: max(0, len(complete) - KEEP_CHECKPOINTS)]
+    for folder in old:
+        shutil.rmtree(folder, ignore_errors=True)
+    for leftover in root.glob(".step_*.tmp"):
+        shutil.rmtree(leftover, ignore_errors=True)
+
+
+def _fsync_directory(path: Path) -> None:
+    descriptor = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
+
+
+def load_vec_normalize(folder: Path, venv: VecEnv) -> VecNormalize | None:
+    """The checkpoint's ``VecNormalize`` around ``venv``, or ``None`` if the run used none."""
+    path = folder / runs.VECNORMALIZE_FILE
+    if not path.is_file():
+        return None
+    return VecNormalize.load(str(path), venv)
+
+
+def load_replay_buffer(folder: Path, model: BaseAlgorithm) -> bool:
+    """Put the checkpoint's replay buffer into ``model``; ``False`` if it has none."""
+    path = folder / runs.REPLAY_BUFFER_FILE
+    if not path.is_file() or not isinstance(model, OffPolicyAlgorithm):
+        return False
+    # Truncating marks the episodes in progress at the checkpoint as ended,
+    # since the envs restart from a reset.
+    model.load_replay_buffer(str(path), truncate_last_traj=True)
+    return True
+
+
+def load_rng_states(folder: Path) -> dict[str, Any]:
+    with open(folder / runs.RNG_FILE, "rb") as file:
+        return pickle.load(file)

@@ -1,0 +1,205 @@
+"""``mobman-train``: train a Stable-Baselines3 agent on a mobman env (a thin layer over the experiment manager).
+
+Examples::
+
+    mobman-train --algo ppo --env mobman/Reach3R-v0 --env-kwargs backend=kinematic
+    mobman-train --algo sac --env mobman/Reach3R-v0 --timesteps 300000 --seed 1 --out runs/sac_1
+    mobman-train --algo her --env mobman/Reach3RGoal-v0 --hyperparams learning_starts=1000
+    mobman-train --algo ppo --env mobman/Reach3R-v0 --lagrangian-budget 0.05
+    mobman-train --resume runs/sac_1                      # after an interruption
+    mobman-train --resume runs/sac_1 --timesteps 600000   # train a finished run further
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+from mobman.training.algorithms import ALGORITHMS
+
+#: Options that define a run and therefore cannot change on --resume.
+RUN_DEFINING = (
+    "seed",
+    "n_envs",
+    "env_kwargs",
+    "hyperparams",
+    "conf_file",
+    "eval_freq",
+    "eval_episodes",
+    "save_freq",
+    "lagrangian_budget",
+    "lagrangian_lr",
+    "lagrangian_init",
+    "lagrangian_max",
+    "lagrangian_interval",
+    "vec_env",
+    "out",
+)
+
+
+def positive_int(text: str) -> int:
+    """An integer >= 1 (``200000``, ``200_000`` or ``2e5``)."""
+    value = _integer(text)
+    if value is None or value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    """An integer >= 0."""
+    value = _integer(text)
+    if value is None or value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return value
+
+
+def finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return value
+
+
+def _integer(text: str) -> int | None:
+    text = text.strip().replace("_", "")
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        number = float(text)
+    except ValueError:
+        return None
+    return int(number) if number.is_integer() else None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mobman-train",
+        description="Train a Stable-Baselines3 agent on a mobman env; every run gets a reproducible run directory.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__.split("Examples::", 1)[1],
+    )
+    parser.add_argument("--algo", type=str.lower, choices=sorted(ALGORITHMS), help="algorithm (her = SAC + HER)")
+    parser.add_argument("--env", help="env id, e.g. mobman/Reach3R-v0")
+    parser.add_argument("--env-kwargs", nargs="+", metavar="KEY=VALUE", help="env keyword arguments (YAML values)")
+    parser.add_argument("--timesteps", type=positive_int, help="training steps (default: n_timesteps of the YAML)")
+    parser.add_argument("--seed", type=non_negative_int, help="random seed (default 0)")
+    parser.add_argument("--n-envs", type=positive_int, help="parallel training envs (default: n_envs of the YAML)")
+    parser.add_argument("--out", help="run directory (default runs/<algo>/<env>_seed<seed>)")
+    parser.add_argument("--hyperparams", nargs="+", metavar="KEY=VALUE", help="override YAML hyper-parameters")
+    parser.add_argument("--conf-file", help="hyper-parameter YAML file instead of the packaged one")
+    parser.add_argument("--resume", metavar="RUN_DIR", help="continue this run from its newest checkpoint")
+    parser.add_argument("--eval-freq", type=non_negative_int, help="steps between evaluations, 0 = none (25000)")
+    parser.add_argument("--eval-episodes", type=positive_int, help="episodes per evaluation (10)")
+    parser.add_argument("--save-freq", type=non_negative_int, help="steps between checkpoints, 0 = end only (10000)")
+    lagrangian = parser.add_argument_group("Lagrangian cost penalty (PPO-Lagrangian style, on info['cost'])")
+    lagrangian.add_argument("--lagrangian-budget", type=finite_float, help="target mean per-step cost in [0, 1]")
+    lagrangian.add_argument("--lagrangian-lr", type=finite_float, help="multiplier step size (0.05)")
+    lagrangian.add_argument("--lagrangian-init", type=finite_float, help="initial multiplier (0)")
+    lagrangian.add_argument("--lagrangian-max", type=finite_float, help="largest multiplier (100)")
+    lagrangian.add_argument("--lagrangian-interval", type=positive_int, help="steps between multiplier updates (2048)")
+    parser.add_argument("--vec-env", choices=("subproc", "dummy"), help="vectorisation (subproc)")
+    parser.add_argument(
+        "--torch-threads", type=positive_int, help="torch threads (default: cores not taken by env worker processes)"
+    )
+    parser.add_argument("--log-interval", type=positive_int, help="SB3 console/TensorBoard log interval")
+    parser.add_argument("--no-progress-bar", action="store_true", help="do not draw a progress bar")
+    parser.add_argument("-v", "--verbose", type=non_negative_int, default=1, help="SB3 verbosity (1)")
+    return parser
+
+
+def _settings(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    from mobman.training.experiment import LagrangianSettings, RunSettings
+    from mobman.training.hyperparams import parse_assignments
+
+    if args.algo is None or args.env is None:
+        parser.error("--algo and --env are required (or --resume RUN_DIR)")
+    lagrangian = None
+    if args.lagrangian_budget is not None:
+        lagrangian = LagrangianSettings(budget=args.lagrangian_budget)
+        for option, name in (
+            ("lagrangian_lr", "multiplier_lr"),
+            ("lagrangian_init", "initial_multiplier"),
+            ("lagrangian_max", "max_multiplier"),
+            ("lagrangian_interval", "update_interval"),
+        ):
+            if getattr(args, option) is not None:
+                setattr(lagrangian, name, getattr(args, option))
+    else:
+        given = [
+            o for o in ("lagrangian_lr", "lagrangian_init", "lagrangian_max", "lagrangian_interval") if getattr(args, o)
+        ]
+        if given:
+            parser.error(f"--{given[0].replace('_', '-')} needs --lagrangian-budget")
+    seed = 0 if args.seed is None else args.seed
+    out = args.out or str(Path("runs") / args.algo / f"{args.env.replace('/', '-')}_seed{seed}")
+    settings = RunSettings(
+        algo=args.algo,
+        env_id=args.env,
+        run_dir=Path(out),
+        timesteps=args.timesteps,
+        seed=seed,
+        n_envs=args.n_envs,
+        env_kwargs=parse_assignments(args.env_kwargs, "--env-kwargs"),
+        hyperparams=parse_assignments(args.hyperparams, "--hyperparams"),
+        hyperparams_file=args.conf_file,
+        lagrangian=lagrangian,
+    )
+    for option in ("eval_freq", "eval_episodes", "save_freq", "vec_env"):
+        if getattr(args, option) is not None:
+            setattr(settings, option, getattr(args, option))
+    return settings
+
+
+def main(argv: list[str] | None = None, prog: str = "mobman-train") -> int:
+    """Run the CLI; returns the exit status (0 done, 2 bad input, 130 interrupted)."""
+    parser = build_parser()
+    parser.prog = prog
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(argv)
+    from mobman.training.experiment import Options, open_run, prepare_run
+    from mobman.training.runs import read_run_info
+
+    options = Options(
+        progress_bar=not args.no_progress_bar,
+        verbose=args.verbose,
+        torch_threads=args.torch_threads,
+        log_interval=args.log_interval,
+        command=f"{prog} {shlex.join(argv)}",
+        args={key: vars(args)[key] for key in sorted(vars(args))},
+    )
+    run_dir = args.resume
+    try:
+        if args.resume is not None:
+            given = [o for o in RUN_DEFINING if getattr(args, o) is not None]
+            if given:
+                parser.error(f"--{given[0].replace('_', '-')} cannot be changed on --resume (only --timesteps can)")
+            info = read_run_info(args.resume)
+            for option, key in (("algo", "algo"), ("env", "env_id")):
+                if getattr(args, option) is not None and getattr(args, option) != info[key]:
+                    raise ValueError(f"run {args.resume!r} is {key}={info[key]!r}, not {getattr(args, option)!r}")
+            experiment = open_run(args.resume, args.timesteps, options)
+            experiment.train(resume=True)
+        else:
+            settings = _settings(args, parser)
+            run_dir = str(settings.run_dir)
+            experiment = prepare_run(settings, options)
+            experiment.train(resume=False)
+    except ValueError as error:
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; a checkpoint was saved, continue with --resume {run_dir}", file=sys.stderr)
+        return 130
+    print(f"run directory: {experiment.run_dir} ({experiment.info['num_timesteps']} steps)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,527 @@
+"""The experiment manager: one training run from resolved hyper-parameters to a complete run directory.
+
+:func:`start_run` checks every input, writes the run directory's identity
+files and trains; :func:`resume_run` continues a run from its newest
+checkpoint with the timestep counter, the schedules, the replay buffer, the
+RNG states and the TensorBoard run carried on.  The CLI in
+:mod:`mobman.training.cli` is a thin layer over these two.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import shlex
+import time
+from dataclasses import asdict, dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from stable_baselines3 import HerReplayBuffer
+from stable_baselines3.common.callbacks import CallbackList
+from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+
+from mobman.training import checkpoint, runs
+from mobman.training.algorithms import Algorithm, get_algorithm
+from mobman.training.callbacks import CheckpointEveryCallback, ConstraintStatsCallback, RunEvalCallback
+from mobman.training.environment import EVAL_SEED_OFFSET, check_env_id, check_env_kwargs, make_vec_env
+from mobman.training.hyperparams import (
+    LITERAL_KEYS,
+    NOISE_TYPES,
+    SCHEDULE_KEYS,
+    load_hyperparams,
+    normalize_kwargs,
+    parse_literal,
+    parse_schedule,
+    to_int,
+)
+from mobman.training.lagrangian import LagrangianPenalty, find_lagrangian
+from mobman.training.lagrangian import check_settings as check_lagrangian
+
+#: Packages whose versions every run records.
+RECORDED_PACKAGES = ("mobman", "stable-baselines3", "sb3-contrib", "torch", "gymnasium", "numpy", "pymunk", "pyyaml")
+
+#: HER settings used by ``--algo her`` when the YAML entry names none.
+DEFAULT_HER_KWARGS = {"goal_selection_strategy": "future", "n_sampled_goal": 4}
+
+
+@dataclass
+class LagrangianSettings:
+    """Options of :class:`~mobman.training.lagrangian.LagrangianPenalty` (see there)."""
+
+    budget: float
+    multiplier_lr: float = 0.05
+    initial_multiplier: float = 0.0
+    max_multiplier: float = 100.0
+    update_interval: int = 2048
+
+
+@dataclass
+class RunSettings:
+    """Everything that defines a run besides the hyper-parameter file.
+
+    Attributes
+    ----------
+    algo, env_id:
+        ``--algo`` name and env id.
+    run_dir:
+        The run directory to create (it must not exist or be empty).
+    timesteps:
+        Training steps; ``None`` takes ``n_timesteps`` from the YAML entry.
+    seed:
+        Seeds SB3, the training envs (``seed + i``) and the evaluation env.
+    n_envs:
+        Parallel training envs; ``None`` takes ``n_envs`` from the entry.
+    env_kwargs:
+        Keyword arguments of ``gym.make`` (reward penalties, backend, ...).
+    hyperparams:
+        Overrides of the YAML entry (YAML-level values, e.g. ``lin_3e-4``).
+    hyperparams_file:
+        A YAML file instead of the packaged one.
+    eval_freq, eval_episodes:
+        Periodic evaluation every ``eval_freq`` steps (0: none) over ``eval_episodes`` episodes.
+    save_freq:
+        Steps between checkpoints (0: only at the end).
+    lagrangian:
+        Adapt a cost penalty toward a budget (``None``: off).
+    vec_env:
+        ``"subproc"`` or ``"dummy"``.
+    """
+
+    algo: str
+    env_id: str
+    run_dir: Path
+    timesteps: int | None = None
+    seed: int = 0
+    n_envs: int | None = None
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    hyperparams_file: str | None = None
+    eval_freq: int = 25_000
+    eval_episodes: int = 10
+    save_freq: int = 10_000
+    lagrangian: LagrangianSettings | None = None
+    vec_env: str = "subproc"
+
+
+@dataclass
+class Options:
+    """How a run is executed, which does not change its result."""
+
+    progress_bar: bool = True
+    verbose: int = 1
+    torch_threads: int | None = None
+    log_interval: int | None = None
+    command: str = ""
+    args: dict[str, Any] = field(default_factory=dict)
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
+
+
+def package_versions() -> dict[str, str]:
+    """Python, platform and :data:`RECORDED_PACKAGES` versions (``"not installed"`` where missing)."""
+    versions = {"python": platform.python_version(), "platform": platform.platform()}
+    for name in RECORDED_PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
+def _check_positive_int(value: Any, name: str, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+# ------------------------------------------------------------------ hyper-parameters
+@dataclass
+class Resolved:
+    """Hyper-parameters turned into what SB3 takes."""
+
+    config: dict[str, Any]
+    policy: Any
+    n_envs: int
+    n_timesteps: int
+    normalize: dict[str, Any] | None
+    model_kwargs: dict[str, Any]
+
+
+def resolve_hyperparams(algorithm: Algorithm, config: dict[str, Any], env_id: str) -> Resolved:
+    """Turn a YAML-level entry (already checked for unknown keys) into SB3 arguments.
+
+    Raises
+    ------
+    ValueError
+        On a value that cannot be used (bad schedule, literal, noise type, missing ``n_timesteps``, ...).
+    """
+    spec = check_env_id(env_id)
+    entry = dict(config)
+    if "n_timesteps" not in entry:
+        raise ValueError(f"no timestep count: give --timesteps or n_timesteps in the entry for {env_id!r}")
+    n_timesteps = to_int(entry.pop("n_timesteps"), "n_timesteps")
+    n_envs = to_int(entry.pop("n_envs", 1), "n_envs")
+    goal_conditioned = bool(spec.kwargs.get("goal_conditioned", False))
+    policy = entry.pop("policy", "MultiInputPolicy" if goal_conditioned else "MlpPolicy")
+    normalize = normalize_kwargs(entry.pop("normalize", False), entry.get("gamma"))
+    for key in SCHEDULE_KEYS:
+        if key in entry:
+            entry[key] = parse_schedule(entry[key], key)
+    for key in LITERAL_KEYS:
+        if key in entry and isinstance(entry[key], str):
+            entry[key] = parse_literal(entry[key], key)
+    if "train_freq" in entry and isinstance(entry["train_freq"], list):
+        entry["train_freq"] = tuple(entry["train_freq"])
+    noise_type = entry.pop("noise_type", None)
+    noise_std = entry.pop("noise_std", None)
+    if algorithm.her:
+        entry.setdefault("replay_buffer_class", HerReplayBuffer)
+        entry.setdefault("replay_buffer_kwargs", dict(DEFAULT_HER_KWARGS))
+        if entry["replay_buffer_class"] is not HerReplayBuffer:
+            raise ValueError(f"--algo her trains with HerReplayBuffer, the entry sets {entry['replay_buffer_class']}")
+    if entry.get("replay_buffer_class") is HerReplayBuffer and not goal_conditioned:
+        raise ValueError(f"HER needs a goal-conditioned env (Dict observations), {env_id!r} is not one")
+    if goal_conditioned and policy != "MultiInputPolicy":
+        raise ValueError(f"{env_id!r} has Dict observations: policy must be 'MultiInputPolicy', got {policy!r}")
+    if noise_type is not None:
+        if noise_type not in NOISE_TYPES:
+            raise ValueError(f"noise_type must be one of {NOISE_TYPES}, got {noise_type!r}")
+        if not (isinstance(noise_std, (int, float)) and math.isfinite(noise_std) and noise_std >= 0):
+            raise ValueError(f"noise_std must be a number >= 0 with noise_type, got {noise_std!r}")
+        entry["action_noise"] = (noise_type, float(noise_std))
+    return Resolved(dict(config), policy, n_envs, n_timesteps, normalize, entry)
+
+
+def _action_noise(spec: tuple[str, float], venv: VecEnv):
+    noise_type, std = spec
+    size = int(np.prod(venv.action_space.shape))
+    cls = NormalActionNoise if noise_type == "normal" else OrnsteinUhlenbeckActionNoise
+    return cls(mean=np.zeros(size), sigma=std * np.ones(size))
+
+
+# ------------------------------------------------------------------ the run
+class Experiment:
+    """One run directory and the objects that train it.
+
+    Use :func:`start_run` or :func:`resume_run` rather than the constructor.
+    """
+
+    def __init__(self, run_dir: Path, info: dict[str, Any], config: dict[str, Any], options: Options) -> None:
+        self.run_dir = Path(run_dir)
+        self.info = info
+        self.config = config
+        self.options = options
+        self.algorithm = get_algorithm(info["algo"])
+        self.resolved = resolve_hyperparams(self.algorithm, config, info["env_id"])
+        self.model = None
+
+    # ------------------------------------------------------------ envs
+    def _lagrangian_settings(self) -> LagrangianSettings | None:
+        settings = self.info.get("lagrangian")
+        return LagrangianSettings(**settings) if settings else None
+
+    def _train_env(self, seed: int | None) -> VecEnv:
+        info = self.info
+        venv = make_vec_env(
+            info["env_id"], self.resolved.n_envs, info["env_kwargs"], seed, subprocess=info["vec_env"] == "subproc"
+        )
+        settings = self._lagrangian_settings()
+        if settings is not None:
+            venv = LagrangianPenalty(venv, **asdict(settings))
+        return venv
+
+    def _eval_env(self) -> VecEnv:
+        info = self.info
+        venv = make_vec_env(info["env_id"], 1, info["env_kwargs"], info["seed"] + EVAL_SEED_OFFSET, subprocess=False)
+        if self.resolved.normalize is not None:
+            venv = VecNormalize(venv, **{**self.resolved.normalize, "training": False, "norm_reward": False})
+        return venv
+
+    # ------------------------------------------------------------ model
+    def _new_model(self):
+        info = self.info
+        set_random_seed(info["seed"])
+        venv = self._train_env(info["seed"])
+        if self.resolved.normalize is not None:
+            venv = VecNormalize(venv, **self.resolved.normalize)
+        kwargs = dict(self.resolved.model_kwargs)
+        if "action_noise" in kwargs:
+            kwargs["action_noise"] = _action_noise(kwargs["action_noise"], venv)
+        try:
+            model = self.algorithm.cls(
+                self.resolved.policy,
+                venv,
+                seed=info["seed"],
+                verbose=self.options.verbose,
+                device="cpu",
+                tensorboard_log=str(self.run_dir / runs.TENSORBOARD),
+                **kwargs,
+            )
+        except (TypeError, ValueError, AssertionError, KeyError) as error:
+            venv.close()
+            raise ValueError(f"{self.algorithm.cls.__name__} refuses these hyper-parameters: {error}") from None
+        return model
+
+    def _restored_model(self, folder: Path, state: dict[str, Any]):
+        venv = self._train_env(seed=None)
+        lagrangian = find_lagrangian(venv)
+        if lagrangian is not None and "lagrangian" in state:
+            lagrangian.load_state_dict(state["lagrangian"])
+        normalized = checkpoint.load_vec_normalize(folder, venv)
+        venv = normalized if normalized is not None else venv
+        model = self.algorithm.cls.load(
+            folder / runs.MODEL_FILE,
+            env=venv,
+            device="cpu",
+            tensorboard_log=str(self.run_dir / runs.TENSORBOARD),
+            verbose=self.options.verbose,
+        )
+        checkpoint.load_replay_buffer(folder, model)
+        checkpoint.restore_rng_states(checkpoint.load_rng_states(folder), model.get_env())
+        return model
+
+    # ------------------------------------------------------------ training
+    def default_torch_threads(self) -> int:
+        """The cores left to torch once each subprocess env worker has one (at least 1).
+
+        Oversubscribed cores make small-network updates many times slower.
+        """
+        workers = self.resolved.n_envs if self.info["vec_env"] == "subproc" and self.resolved.n_envs > 1 else 0
+        return max(1, available_cores() - workers)
+
+    def train(self, resume: bool) -> Any:
+        """Train to ``info["n_timesteps"]`` steps, from the newest checkpoint when ``resume``; return the model."""
+        torch.set_num_threads(self.options.torch_threads or self.default_torch_threads())
+        folder = runs.latest_checkpoint(self.run_dir) if resume else None
+        state: dict[str, Any] = {}
+        if folder is not None:
+            state = runs.read_json(folder / runs.STATE_FILE)
+            model = self._restored_model(folder, state)
+        else:
+            model = self._new_model()
+        self.model = model
+        total = int(self.info["n_timesteps"])
+        remaining = total - model.num_timesteps
+        providers: dict[str, Any] = {}
+        lagrangian = find_lagrangian(model.get_env())
+        if lagrangian is not None:
+            providers["lagrangian"] = lagrangian
+        callbacks: list = [ConstraintStatsCallback()]
+        if self.info["eval_freq"] > 0:
+            evaluation = RunEvalCallback(
+                self._eval_env(),
+                self.run_dir,
+                eval_freq=max(1, self.info["eval_freq"] // self.resolved.n_envs),
+                n_eval_episodes=self.info["eval_episodes"],
+                verbose=self.options.verbose,
+            )
+            if "evaluation" in state:
+                evaluation.load_state_dict(state["evaluation"])
+            providers["evaluation"] = evaluation
+            callbacks.append(evaluation)
+        saver = CheckpointEveryCallback(self.run_dir, self.info["save_freq"], providers, verbose=self.options.verbose)
+        callbacks.append(saver)
+        self._update_info(status="running", num_timesteps=int(model.num_timesteps))
+        learn_kwargs: dict[str, Any] = {}
+        if self.options.log_interval is not None:
+            learn_kwargs["log_interval"] = self.options.log_interval
+        started = time.perf_counter()
+        steps_before = model.num_timesteps
+        try:
+            if remaining > 0:
+                model.learn(
+                    total_timesteps=remaining,
+                    callback=CallbackList(callbacks),
+                    tb_log_name=self.algorithm.cls.__name__,
+                    reset_num_timesteps=folder is None,
+                    progress_bar=self.options.progress_bar,
+                    **learn_kwargs,
+                )
+        except KeyboardInterrupt:
+            saver.save()
+            self._update_info(status="interrupted", num_timesteps=int(model.num_timesteps))
+            _close(model, callbacks)
+            raise
+        elapsed = time.perf_counter() - started
+        saver.save()
+        final = self.run_dir / runs.FINAL
+        final.mkdir(exist_ok=True)
+        checkpoint.save_model_files(final, model)
+        self._update_info(
+            status="finished",
+            num_timesteps=int(model.num_timesteps),
+            last_session_steps_per_second=(model.num_timesteps - steps_before) / elapsed if elapsed > 0 else None,
+        )
+        _close(model, callbacks)
+        return model
+
+    def _update_info(self, **changes: Any) -> None:
+        self.info.update(changes)
+        self.info["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        runs.atomic_write_json(self.run_dir / runs.RUN_FILE, self.info)
+
+
+def _close(model, callbacks) -> None:
+    for callback in callbacks:
+        eval_env = getattr(callback, "eval_env", None)
+        if eval_env is not None:
+            eval_env.close()
+    env = model.get_env()
+    if env is not None:
+        env.close()
+
+
+def _check_output_dir(run_dir: Path) -> None:
+    if runs.is_run_dir(run_dir):
+        info = runs.read_run_info(run_dir)
+        raise ValueError(
+            f"{str(run_dir)!r} already holds a run ({info.get('algo')} on {info.get('env_id')}, seed "
+            f"{info.get('seed')}); continue it with --resume {shlex.quote(str(run_dir))} or choose another --out"
+        )
+    if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
+        raise ValueError(f"{str(run_dir)!r} exists and is not an empty directory; choose another --out")
+
+
+def prepare_run(settings: RunSettings, options: Options | None = None) -> Experiment:
+    """Check every input of a new run and write its identity files; nothing is trained yet.
+
+    Raises
+    ------
+    ValueError
+        On an unknown algorithm, env id or hyper-parameter key, a bad value,
+        or an output directory that already holds something.
+    """
+    options = options or Options()
+    algorithm = get_algorithm(settings.algo)
+    check_env_id(settings.env_id)
+    if settings.timesteps is not None:
+        _check_positive_int(settings.timesteps, "timesteps")
+    if settings.n_envs is not None:
+        _check_positive_int(settings.n_envs, "n_envs")
+    _check_positive_int(settings.seed, "seed", minimum=0)
+    _check_positive_int(settings.eval_freq, "eval_freq", minimum=0)
+    _check_positive_int(settings.eval_episodes, "eval_episodes")
+    _check_positive_int(settings.save_freq, "save_freq", minimum=0)
+    if settings.vec_env not in ("subproc", "dummy"):
+        raise ValueError(f"vec_env must be 'subproc' or 'dummy', got {settings.vec_env!r}")
+    run_dir = Path(settings.run_dir)
+    _check_output_dir(run_dir)
+    config = load_hyperparams(algorithm, settings.env_id, settings.hyperparams, settings.hyperparams_file)
+    if settings.timesteps is not None:
+        config["n_timesteps"] = int(settings.timesteps)
+    if settings.n_envs is not None:
+        config["n_envs"] = int(settings.n_envs)
+    config = {key: config[key] for key in sorted(config)}
+    resolved = resolve_hyperparams(algorithm, config, settings.env_id)
+    check_env_kwargs(settings.env_id, settings.env_kwargs)
+    if settings.lagrangian is not None:
+        if resolved.model_kwargs.get("replay_buffer_class") is HerReplayBuffer:
+            raise ValueError("the Lagrangian penalty cannot be combined with HER (HER recomputes rewards)")
+        check_lagrangian(**asdict(settings.lagrangian))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    info = {
+        "format": runs.RUN_FORMAT,
+        "format_version": runs.RUN_FORMAT_VERSION,
+        "algo": algorithm.name,
+        "env_id": settings.env_id,
+        "env_kwargs": dict(settings.env_kwargs),
+        "seed": int(settings.seed),
+        "n_timesteps": resolved.n_timesteps,
+        "n_envs": resolved.n_envs,
+        "vec_env": settings.vec_env,
+        "eval_freq": int(settings.eval_freq),
+        "eval_episodes": int(settings.eval_episodes),
+        "save_freq": int(settings.save_freq),
+        "lagrangian": asdict(settings.lagrangian) if settings.lagrangian is not None else None,
+        "hyperparams_file": Path(settings.hyperparams_file).name if settings.hyperparams_file else None,
+        "status": "created",
+        "num_timesteps": 0,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    runs.atomic_write_text(run_dir / "config.yml", yaml.safe_dump(_yaml_ready(config), sort_keys=True))
+    runs.atomic_write_text(run_dir / "args.yml", yaml.safe_dump(_yaml_ready(options.args), sort_keys=True))
+    runs.atomic_write_text(run_dir / "versions.yml", yaml.safe_dump(package_versions(), sort_keys=False))
+    _append_command(run_dir, options.command)
+    runs.atomic_write_json(run_dir / runs.RUN_FILE, info)
+    return Experiment(run_dir, info, config, options)
+
+
+def _yaml_ready(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _yaml_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_yaml_ready(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _append_command(run_dir: Path, command: str) -> None:
+    if not command:
+        return
+    path = run_dir / "command.txt"
+    previous = path.read_text() if path.exists() else ""
+    runs.atomic_write_text(path, previous + command + "\n")
+
+
+def start_run(settings: RunSettings, options: Options | None = None):
+    """:func:`prepare_run`, then train; returns the trained model."""
+    experiment = prepare_run(settings, options)
+    return experiment.train(resume=False)
+
+
+def open_run(run_dir: str | Path, timesteps: int | None = None, options: Options | None = None) -> Experiment:
+    """The :class:`Experiment` of an existing run, ready to :meth:`~Experiment.train` with ``resume=True``.
+
+    Parameters
+    ----------
+    timesteps:
+        A new total; ``None`` keeps the run's own.  It may not be below the steps already trained.
+
+    Raises
+    ------
+    ValueError
+        If ``run_dir`` is not a run directory, or ``timesteps`` is invalid or already reached.
+    """
+    options = options or Options()
+    run_dir = Path(run_dir)
+    info = runs.read_run_info(run_dir)
+    try:
+        config = yaml.safe_load((run_dir / "config.yml").read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise ValueError(f"run {str(run_dir)!r} has no readable config.yml: {error}") from None
+    folder = runs.latest_checkpoint(run_dir)
+    done = runs.read_json(folder / runs.STATE_FILE)["num_timesteps"] if folder is not None else 0
+    if timesteps is not None:
+        _check_positive_int(timesteps, "timesteps")
+        info["n_timesteps"] = int(timesteps)
+        config["n_timesteps"] = int(timesteps)
+    if info["n_timesteps"] <= done and info.get("status") == "finished":
+        raise ValueError(
+            f"run {str(run_dir)!r} has finished its {info['n_timesteps']} steps; pass a larger --timesteps to extend it"
+        )
+    if timesteps is not None:
+        runs.atomic_write_text(run_dir / "config.yml", yaml.safe_dump(_yaml_ready(config), sort_keys=True))
+    _append_command(run_dir, options.command)
+    return Experiment(run_dir, info, config, options)
+
+
+def resume_run(run_dir: str | Path, timesteps: int | None = None, options: Options | None = None):
+    """Continue a run from its newest checkpoint (from the start if it has none); returns the model."""
+    return open_run(run_dir, timesteps, options).train(resume=True)

@@ -1,0 +1,282 @@
+"""Hyper-parameter files in rl-zoo3's format: reading, checking and turning them into SB3 arguments.
+
+A file ``hyperparams/<algo>.yml`` maps env ids to entries such as::
+
+    mobman/Reach3R-v0:
+      n_timesteps: !!float 2e6
+      policy: MlpPolicy
+      n_envs: 8
+      normalize: true
+      learning_rate: lin_3e-4
+      policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"
+
+The same files work with ``rl_zoo3 train --gym-packages mobman.envs``.  Unlike
+rl-zoo3, the strings in ``policy_kwargs``, ``normalize``, ``replay_buffer_class``
+and ``replay_buffer_kwargs`` are parsed by a small literal evaluator (dicts,
+lists, numbers, strings, ``nn.<Activation>``, ``HerReplayBuffer``), never by
+``eval``, and a key the algorithm does not accept is refused.
+"""
+
+from __future__ import annotations
+
+import ast
+import copy
+from collections.abc import Mapping
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+from stable_baselines3 import HerReplayBuffer
+from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
+from torch import nn
+
+from mobman.training.algorithms import UNSUPPORTED_ZOO_KEYS, Algorithm
+
+#: Keys whose string values rl-zoo3 turns into schedules (``lin_<value>``).
+SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
+
+#: Keys whose string values are Python literals (rl-zoo3 evaluates them).
+LITERAL_KEYS = ("policy_kwargs", "replay_buffer_kwargs", "normalize", "replay_buffer_class")
+
+_CLASSES = {
+    "HerReplayBuffer": HerReplayBuffer,
+    "ReplayBuffer": ReplayBuffer,
+    "DictReplayBuffer": DictReplayBuffer,
+}
+
+NOISE_TYPES = ("normal", "ornstein-uhlenbeck")
+
+
+class LinearDecay:
+    """rl-zoo3's ``lin_<value>`` schedule: ``value * progress_remaining`` (1 at the start, 0 at the end).
+
+    A class rather than a closure, so that saved models can be loaded anywhere.
+    """
+
+    def __init__(self, initial_value: float) -> None:
+        self.initial_value = float(initial_value)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return progress_remaining * self.initial_value
+
+    def __repr__(self) -> str:
+        return f"LinearDecay({self.initial_value!r})"
+
+
+def default_hyperparams_path(algorithm: Algorithm) -> Path:
+    """The YAML file shipped with the package for ``algorithm``."""
+    return Path(str(resources.files("mobman.training") / "hyperparams" / f"{algorithm.hyperparams_file}.yml"))
+
+
+def read_hyperparams_file(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read a whole hyper-parameter file: env id -> entry.
+
+    Raises
+    ------
+    ValueError
+        If the file is missing, is not YAML, or is not a mapping of mappings.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise ValueError(f"cannot read hyper-parameter file {str(path)!r}: {error.strerror}") from None
+    try:
+        content = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ValueError(f"hyper-parameter file {str(path)!r} is not valid YAML: {error}") from None
+    if not isinstance(content, dict) or not all(isinstance(v, dict) for v in content.values()):
+        raise ValueError(f"hyper-parameter file {str(path)!r} must map env ids to mappings of hyper-parameters")
+    return content
+
+
+def check_keys(entry: Mapping[str, Any], algorithm: Algorithm, where: str) -> None:
+    """Refuse keys that ``algorithm`` does not accept.
+
+    Raises
+    ------
+    ValueError
+        Naming the first offending key and where it came from.
+    """
+    allowed = algorithm.allowed_keys()
+    for key in entry:
+        if key in UNSUPPORTED_ZOO_KEYS:
+            raise ValueError(f"{where}: rl-zoo3 key {key!r} is not supported by mobman-train")
+        if key not in allowed:
+            raise ValueError(
+                f"{where}: unknown hyper-parameter {key!r} for {algorithm.name}; "
+                f"allowed keys: {', '.join(sorted(allowed))}"
+            )
+
+
+def load_hyperparams(
+    algorithm: Algorithm,
+    env_id: str,
+    overrides: Mapping[str, Any] | None = None,
+    path: str | Path | None = None,
+) -> dict[str, Any]:
+    """The raw (YAML-level) hyper-parameters of ``algorithm`` on ``env_id``, with ``overrides`` applied.
+
+    Parameters
+    ----------
+    algorithm:
+        From :func:`mobman.training.algorithms.get_algorithm`.
+    env_id:
+        The key looked up in the file.
+    overrides:
+        Values replacing (or adding to) the file's entry, checked like it.
+    path:
+        A hyper-parameter file; the packaged one when ``None``.
+
+    Returns
+    -------
+    dict
+        Sorted by key, values as written in YAML (``lin_3e-4`` stays a string):
+        this is what a run directory stores as ``config.yml``.
+
+    Raises
+    ------
+    ValueError
+        If the file has no entry for ``env_id`` or a key is unknown.
+    """
+    path = Path(path) if path is not None else default_hyperparams_path(algorithm)
+    content = read_hyperparams_file(path)
+    if env_id not in content:
+        raise ValueError(
+            f"no hyper-parameters for {algorithm.name} on {env_id!r} in {path.name}; "
+            f"it has entries for {', '.join(sorted(content)) or 'nothing'}"
+        )
+    entry = copy.deepcopy(content[env_id])
+    check_keys(entry, algorithm, f"{path.name}[{env_id}]")
+    if overrides:
+        check_keys(overrides, algorithm, "--hyperparams")
+        entry.update(copy.deepcopy(dict(overrides)))
+    return {key: entry[key] for key in sorted(entry)}
+
+
+def parse_literal(text: str, key: str) -> Any:
+    """Evaluate the restricted Python literal rl-zoo3 allows in ``policy_kwargs`` and friends.
+
+    Accepted: numbers, strings, ``True``/``False``/``None``, lists, tuples,
+    ``{...}`` and ``dict(...)`` (also nested), ``nn.<Module>`` and the replay
+    buffer classes by name.
+
+    Raises
+    ------
+    ValueError
+        Naming ``key`` and the part of ``text`` that is not allowed.
+    """
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+    except SyntaxError as error:
+        raise ValueError(f"hyper-parameter {key!r}: cannot parse {text!r} ({error.msg})") from None
+    return _evaluate(tree.body, key, text)
+
+
+def _evaluate(node: ast.AST, key: str, text: str) -> Any:
+    if isinstance(node, ast.Constant):
+        return node.value
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+        value = _evaluate(node.operand, key, text)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return -value if isinstance(node.op, ast.USub) else value
+    elif isinstance(node, (ast.List, ast.Tuple)):
+        items = [_evaluate(item, key, text) for item in node.elts]
+        return items if isinstance(node, ast.List) else tuple(items)
+    elif isinstance(node, ast.Dict):
+        if all(k is not None for k in node.keys):
+            return {
+                _evaluate(k, key, text): _evaluate(v, key, text) for k, v in zip(node.keys, node.values, strict=True)
+            }
+    elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict" and not node.args:
+        if all(keyword.arg is not None for keyword in node.keywords):
+            return {keyword.arg: _evaluate(keyword.value, key, text) for keyword in node.keywords}
+    elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "nn":
+        module = getattr(nn, node.attr, None)
+        if isinstance(module, type) and issubclass(module, nn.Module):
+            return module
+    elif isinstance(node, ast.Name) and node.id in _CLASSES:
+        return _CLASSES[node.id]
+    raise ValueError(
+        f"hyper-parameter {key!r}: {ast.get_source_segment(text.strip(), node)!r} is not allowed in {text!r}"
+    )
+
+
+def parse_schedule(value: Any, key: str) -> Any:
+    """``lin_<x>`` -> :class:`LinearDecay`, a number -> a float; anything else is refused."""
+    if isinstance(value, str):
+        kind, _, number = value.partition("_")
+        try:
+            initial = float(number)
+        except ValueError:
+            initial = None
+        if kind != "lin" or initial is None:
+            raise ValueError(f"hyper-parameter {key!r}: {value!r} is neither a number nor 'lin_<number>'")
+        return LinearDecay(initial)
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    raise ValueError(f"hyper-parameter {key!r}: {value!r} is neither a number nor 'lin_<number>'")
+
+
+def normalize_kwargs(value: Any, gamma: float | None) -> dict[str, Any] | None:
+    """VecNormalize keyword arguments from a ``normalize`` entry (``None``: do not normalise).
+
+    As in rl-zoo3 the reward discount follows the algorithm's ``gamma``.
+    """
+    if isinstance(value, str):
+        value = parse_literal(value, "normalize")
+    if value is False or value is None:
+        return None
+    if value is True:
+        kwargs: dict[str, Any] = {}
+    elif isinstance(value, dict):
+        allowed = {"norm_obs", "norm_reward", "clip_obs", "clip_reward", "epsilon", "norm_obs_keys"}
+        unknown = set(value) - allowed
+        if unknown:
+            raise ValueError(f"hyper-parameter 'normalize': unknown VecNormalize keys {sorted(unknown)}")
+        kwargs = dict(value)
+    else:
+        raise ValueError(f"hyper-parameter 'normalize' must be a bool or a dict, got {value!r}")
+    if gamma is not None:
+        kwargs["gamma"] = float(gamma)
+    return kwargs
+
+
+def to_int(value: Any, key: str, minimum: int = 1) -> int:
+    """An integer-valued hyper-parameter (YAML may write ``!!float 1e6``)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
+        raise ValueError(f"hyper-parameter {key!r} must be an integer, got {value!r}")
+    if int(value) < minimum:
+        raise ValueError(f"hyper-parameter {key!r} must be >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def parse_assignments(items: list[str] | None, what: str) -> dict[str, Any]:
+    """``["key=value", ...]`` -> dict, each value read as YAML (``0.1``, ``true``, ``[0.2, 0.4]``, ``lin_3e-4``).
+
+    Raises
+    ------
+    ValueError
+        On an item without ``=`` or with an empty key.
+    """
+    result: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ValueError(f"{what}: expected key=value, got {item!r}")
+        try:
+            value = yaml.safe_load(text) if text.strip() else ""
+        except yaml.YAMLError:
+            value = text
+        if isinstance(value, str):
+            # YAML 1.1 reads 3e-4 and 1e5 as strings.
+            try:
+                number = float(value)
+            except ValueError:
+                pass
+            else:
+                value = int(number) if number.is_integer() and "." not in value and "e-" not in value else number
+        result[key] = value
+    return result
