@@ -8,7 +8,10 @@ registration imports nothing heavy)::
 
     env = gym.make("mobman/Reach3R-v0")
 
-``gym.make("mobman.envs:mobman/Reach3R-v0")`` works without the import.
+``gym.make("mobman.envs:mobman/Reach3R-v0")`` works without the import --
+use that form where worker processes build envs (``gym.make_vec`` with
+``vectorization_mode="async"``, SB3's ``SubprocVecEnv``), since a fresh
+worker has not imported this package.
 """
 
 from __future__ import annotations
@@ -18,22 +21,25 @@ from gymnasium.envs.registration import register, registry
 #: Control steps before truncation (30 s at the default dt = 0.05 s).
 MAX_EPISODE_STEPS = 600
 
-#: Registered ids and their keyword arguments.
+_FLAT = "mobman.envs.mobile_manipulator:MobileManipulatorEnv"
+_GOAL = "mobman.envs.mobile_manipulator:GoalConditionedMobileManipulatorEnv"
+
+#: Registered ids: (entry point, keyword arguments).
 ENV_IDS = {
-    "mobman/Reach3R-v0": {"robot": "paper_3r"},
-    "mobman/ReachRPR-v0": {"robot": "rpr"},
-    "mobman/ReachDualArm-v0": {"robot": "dual_arm"},
-    "mobman/Reach3RGoal-v0": {"robot": "paper_3r", "goal_conditioned": True},
+    "mobman/Reach3R-v0": (_FLAT, {"robot": "paper_3r"}),
+    "mobman/ReachRPR-v0": (_FLAT, {"robot": "rpr"}),
+    "mobman/ReachDualArm-v0": (_FLAT, {"robot": "dual_arm"}),
+    "mobman/Reach3RGoal-v0": (_GOAL, {"robot": "paper_3r"}),
 }
 
 
 def _register() -> None:
-    for env_id, kwargs in ENV_IDS.items():
+    for env_id, (entry_point, kwargs) in ENV_IDS.items():
         if env_id in registry:
             continue
         register(
             id=env_id,
-            entry_point="mobman.envs.mobile_manipulator:MobileManipulatorEnv",
+            entry_point=entry_point,
             max_episode_steps=MAX_EPISODE_STEPS,
             kwargs=dict(kwargs),
         )
@@ -41,12 +47,13 @@ def _register() -> None:
 
 _register()
 
-from mobman.envs.mobile_manipulator import MobileManipulatorEnv  # noqa: E402
+from mobman.envs.mobile_manipulator import GoalConditionedMobileManipulatorEnv, MobileManipulatorEnv  # noqa: E402
 from mobman.envs.presets import dual_arm, get_robot, paper_3r, rpr  # noqa: E402
 from mobman.envs.robot import Joint, Platform, RobotDescription  # noqa: E402
 
 __all__ = [
     "ENV_IDS",
+    "GoalConditionedMobileManipulatorEnv",
     "MAX_EPISODE_STEPS",
     "Joint",
     "MobileManipulatorEnv",

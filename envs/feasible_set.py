@@ -156,8 +156,13 @@ class FeasibleSet:
 
     # ------------------------------------------------------------- sampling
     def contains(self, q) -> bool:
-        """``True`` when ``q`` is in ``F`` (margin >= 0)."""
-        return self.margin(q) >= 0.0
+        """``True`` when ``q`` is in ``F`` (no projection needed)."""
+        if self._box_only:
+            return self._box_margin(q) >= 0.0
+        q = np.asarray(q, dtype=float)
+        if self._polytope_slack(q) < 0.0:
+            return False
+        return self.g is None or bool(np.all(np.asarray(self.g(q), dtype=float) <= 0.0))
 
     def sample(self, rng: np.random.Generator, min_margin: float = 0.0, max_tries: int = 10_000) -> np.ndarray:
         """Draw ``q`` uniformly from ``{q in F : d(q, F^c) >= min_margin}``; shape ``(n,)``.

@@ -40,6 +40,9 @@ class KinematicState(NamedTuple):
         Rows of the Jacobian ``J`` (each a tuple of length ``n``).
     gram_xx, gram_xy, gram_yy:
         Entries of ``J J^T``.
+    gram_det:
+        ``det(J J^T)`` by the Cauchy-Binet sum of squared 2x2 minors, which
+        does not cancel near a singularity as ``xx yy - xy^2`` does.
     """
 
     fx: float
@@ -49,6 +52,7 @@ class KinematicState(NamedTuple):
     gram_xx: float
     gram_xy: float
     gram_yy: float
+    gram_det: float
 
     @property
     def f(self) -> np.ndarray:
@@ -63,40 +67,42 @@ class KinematicState(NamedTuple):
     @property
     def jpinv_norm(self) -> float:
         """``||J^dagger||`` (2-norm) [1/m]; ``inf`` at a singularity."""
-        return jpinv_norm_from_gram(self.gram_xx, self.gram_xy, self.gram_yy)
+        return jpinv_norm_from_gram(self.gram_xx, self.gram_xy, self.gram_yy, self.gram_det)
 
     @property
     def manipulability(self) -> float:
         """Yoshikawa's index ``sqrt(det(J J^T))``."""
-        det = self.gram_xx * self.gram_yy - self.gram_xy * self.gram_xy
-        return math.sqrt(det) if det > 0.0 else 0.0
+        return math.sqrt(self.gram_det)
 
 
-def gram_eigenvalues(gram_xx: float, gram_xy: float, gram_yy: float) -> tuple[float, float]:
+def gram_eigenvalues(
+    gram_xx: float, gram_xy: float, gram_yy: float, gram_det: float | None = None
+) -> tuple[float, float]:
     """Eigenvalues ``(lambda_min, lambda_max)`` of the symmetric PSD matrix ``J J^T``.
 
     ``lambda_min`` is taken as ``det / lambda_max``, which keeps its relative
-    accuracy near a singularity where the direct formula cancels.
+    accuracy near a singularity where the direct formula cancels; pass the
+    Cauchy-Binet ``gram_det`` for full accuracy there.
     """
     half_trace = 0.5 * (gram_xx + gram_yy)
     half_gap = 0.5 * (gram_xx - gram_yy)
     lambda_max = half_trace + math.sqrt(half_gap * half_gap + gram_xy * gram_xy)
     if lambda_max <= 0.0:
         return 0.0, 0.0
-    det = gram_xx * gram_yy - gram_xy * gram_xy
+    det = gram_xx * gram_yy - gram_xy * gram_xy if gram_det is None else gram_det
     return max(det / lambda_max, 0.0), lambda_max
 
 
-def jpinv_norm_from_gram(gram_xx: float, gram_xy: float, gram_yy: float) -> float:
+def jpinv_norm_from_gram(gram_xx: float, gram_xy: float, gram_yy: float, gram_det: float | None = None) -> float:
     """``||J^dagger|| = 1 / sqrt(lambda_min(J J^T))`` for a 2-row ``J`` [1/m]."""
-    lambda_min, _ = gram_eigenvalues(gram_xx, gram_xy, gram_yy)
+    lambda_min, _ = gram_eigenvalues(gram_xx, gram_xy, gram_yy, gram_det)
     return 1.0 / math.sqrt(lambda_min) if lambda_min > 0.0 else math.inf
 
 
 def jpinv_norm_of(J: np.ndarray) -> float:  # noqa: N803
     """``||J^dagger||`` of a ``(2, n)`` matrix, closed form."""
-    jx, jy = J[0], J[1]
-    return jpinv_norm_from_gram(float(jx @ jx), float(jx @ jy), float(jy @ jy))
+    state = _state(0.0, 0.0, [float(v) for v in J[0]], [float(v) for v in J[1]])
+    return state.jpinv_norm
 
 
 def pseudo_inverse(J: np.ndarray) -> np.ndarray:  # noqa: N803
@@ -187,9 +193,11 @@ class Kinematics:
                 if m is None:
                     ox, oy = ends[p]
                 else:
+                    # the mount is fixed to the parent's moving link (slid by q_p if prismatic)
                     c, s = math.cos(base_angle), math.sin(base_angle)
                     px, py = origins[p]
-                    ox, oy = px + c * m[0] - s * m[1], py + s * m[0] + c * m[1]
+                    mx = m[0] + (0.0 if revolute[p] else float(q[p]))
+                    ox, oy = px + c * mx - s * m[1], py + s * mx + c * m[1]
             if revolute[i]:
                 angle = base_angle + qi
                 extent = length[i]
@@ -299,9 +307,14 @@ class Kinematics:
 
 
 def _state(fx: float, fy: float, jx: list[float], jy: list[float]) -> KinematicState:
-    gram_xx = gram_xy = gram_yy = 0.0
-    for ax, ay in zip(jx, jy):
+    gram_xx = gram_xy = gram_yy = det = 0.0
+    n = len(jx)
+    for i in range(n):
+        ax, ay = jx[i], jy[i]
         gram_xx += ax * ax
         gram_xy += ax * ay
         gram_yy += ay * ay
-    return KinematicState(fx, fy, tuple(jx), tuple(jy), gram_xx, gram_xy, gram_yy)
+        for j in range(i + 1, n):
+            minor = ax * jy[j] - jx[j] * ay
+            det += minor * minor
+    return KinematicState(fx, fy, tuple(jx), tuple(jy), gram_xx, gram_xy, gram_yy, det)

@@ -63,7 +63,8 @@ class MobileManipulatorEnv(gym.Env):
     error ``p* - p_e`` in the inertial and platform frames [m],
     ``||J^dagger||`` (clipped to 100) [1/m] and ``d(q, F^c)``.  With
     ``goal_conditioned=True`` a ``Dict`` with ``observation`` (length
-    ``8 + n``), ``achieved_goal = p_e`` and ``desired_goal = p*`` (for HER).
+    ``8 + n``), ``achieved_goal = p_e`` and ``desired_goal = p*`` (for HER;
+    :class:`GoalConditionedMobileManipulatorEnv`, which adds ``compute_reward``).
 
     ## Rewards
     $$ r_t = r^{task}_t - w_\rho \, 1[\|J^\dagger\| > \rho] - w_\varepsilon \, 1[d(q, F^c) < \varepsilon] $$
@@ -142,6 +143,11 @@ class MobileManipulatorEnv(gym.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if not (math.isfinite(init_margin) and init_margin >= 0.0):
             raise ValueError(f"init_margin must be >= 0, got {init_margin!r}")
+        if goal_conditioned and not isinstance(self, GoalConditionedMobileManipulatorEnv):
+            raise ValueError(
+                "goal_conditioned=True needs GoalConditionedMobileManipulatorEnv (ids ending in Goal-v0), "
+                "which adds compute_reward for HER"
+            )
         if goal_conditioned and reward_type == "progress":
             raise ValueError("reward_type='progress' cannot be used with goal_conditioned=True (HER relabels rewards)")
         self.task = ReachTask(
@@ -244,13 +250,14 @@ class MobileManipulatorEnv(gym.Env):
         if error is not None:
             info["physics_error"] = error
             truncated = True
+        observation = self._observation()
+        if self.goal_conditioned:
+            # HER recomputes rewards from the float32 goals: use exactly those here too
+            reward = self.task.compute_reward(observation["achieved_goal"], observation["desired_goal"], info)
+            info["reward_task"] = reward - reward_singularity - reward_constraint
         if self.render_mode == "human":
             self.render()
-        return self._observation(), reward, bool(terminated), truncated, info
-
-    def compute_reward(self, achieved_goal, desired_goal, info):
-        """Vectorised reward of the goal-conditioned variant (HER); see :class:`ReachTask`."""
-        return self.task.compute_reward(achieved_goal, desired_goal, info)
+        return observation, reward, bool(terminated), truncated, info
 
     def render(self):
         if self.render_mode is None:
@@ -354,3 +361,22 @@ class MobileManipulatorEnv(gym.Env):
             "reward_singularity": reward_singularity,
             "reward_constraint": reward_constraint,
         }
+
+
+class GoalConditionedMobileManipulatorEnv(MobileManipulatorEnv):
+    """The goal-conditioned variant (``Dict`` observations, vectorised ``compute_reward``) for HER.
+
+    Same arguments as :class:`MobileManipulatorEnv`, with ``goal_conditioned``
+    fixed to ``True``; ``reward_type`` is ``"dense"`` or ``"sparse"``.
+    """
+
+    def __init__(self, **kwargs) -> None:
+        if not kwargs.pop("goal_conditioned", True):
+            raise ValueError(
+                "GoalConditionedMobileManipulatorEnv is always goal-conditioned, got goal_conditioned=False"
+            )
+        super().__init__(goal_conditioned=True, **kwargs)
+
+    def compute_reward(self, achieved_goal, desired_goal, info):
+        """Vectorised reward for HER relabelling; see :meth:`mobman.envs.tasks.ReachTask.compute_reward`."""
+        return self.task.compute_reward(achieved_goal, desired_goal, info)

@@ -76,8 +76,9 @@ class Joint:
         Index of the joint whose link carries this one; ``None`` means the
         previous joint in the list (a serial chain).  Joint 0 has no parent.
     mount:
-        Mounting point ``(x, y)`` in the parent's link frame [m]; ``None``
-        means the end of the parent's link.
+        Mounting point ``(x, y)`` in the parent's link frame [m] (a
+        prismatic parent's link frame slides with its ``q``); ``None`` means
+        the end of the parent's link.
     max_velocity:
         Input bound ``U_qi`` of equation (8) [rad/s] or [m/s].
     mass:
@@ -184,8 +185,8 @@ class RobotDescription:
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         joints = tuple(self.joints)
-        if not joints:
-            raise ValueError("joints must hold at least one joint, got an empty sequence")
+        if len(joints) < 2:
+            raise ValueError(f"joints must hold at least 2 joints to place a point in the plane, got {len(joints)}")
         set_(self, "joints", joints)
         self._validate_joints()
         self._validate_first_joint()

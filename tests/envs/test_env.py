@@ -1,0 +1,232 @@
+"""Gymnasium and SB3 contracts of every registered env id."""
+
+import copy
+import math
+import pickle
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from stable_baselines3.common.vec_env import SubprocVecEnv
+
+import mobman.envs
+from mobman.envs import MobileManipulatorEnv, presets
+
+IDS = sorted(mobman.envs.ENV_IDS)
+INFO_KEYS = {"q", "base_pose", "ee_pos", "goal", "distance", "jpinv_norm", "joint_margin", "is_success", "cost"}
+
+
+def rollout(env, seed, steps=200):
+    env.action_space.seed(seed)
+    observation, _ = env.reset(seed=seed)
+    trace = [observation]
+    for _ in range(steps):
+        observation, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        trace.append((observation, reward, info["jpinv_norm"], info["joint_margin"]))
+        if terminated or truncated:
+            trace.append(env.reset()[0])
+    return trace
+
+
+def same(a, b):
+    if isinstance(a, dict):
+        return all(same(a[k], b[k]) for k in a)
+    if isinstance(a, tuple):
+        return all(same(x, y) for x, y in zip(a, b, strict=True))
+    return np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_gymnasium_and_sb3_checkers_pass_without_warnings(env_id):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make(env_id, backend="kinematic")
+        gym_check_env(env.unwrapped, skip_render_check=True)
+        sb3_check_env(gym.make(env_id, backend="kinematic").unwrapped, warn=True)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_same_seed_gives_identical_trajectories(env_id):
+    first = rollout(gym.make(env_id, backend="kinematic"), seed=7)
+    second = rollout(gym.make(env_id, backend="kinematic"), seed=7)
+    assert len(first) == len(second)
+    assert all(same(a, b) for a, b in zip(first, second, strict=True))
+    other = rollout(gym.make(env_id, backend="kinematic"), seed=8, steps=5)
+    assert not same(first[0], other[0])
+
+
+def test_pickle_and_deepcopy_continue_identically():
+    env = gym.make("mobman/Reach3R-v0", backend="kinematic")
+    env.reset(seed=3)
+    clones = [pickle.loads(pickle.dumps(env)), copy.deepcopy(env)]
+    action = np.array([0.5, -0.3, 0.2, 0.1, -0.4], dtype=np.float32)
+    expected = env.step(action)[0]
+    for clone in clones:
+        np.testing.assert_array_equal(clone.step(action)[0], expected)
+
+
+def test_vector_envs_run_sync_async_and_subproc():
+    for mode in ("sync", "async"):
+        # worker processes import nothing: the module-qualified id registers the envs there
+        vec = gym.make_vec("mobman.envs:mobman/Reach3R-v0", num_envs=2, vectorization_mode=mode, backend="kinematic")
+        observations, _ = vec.reset(seed=0)
+        assert observations.shape == (2, 17)
+        for _ in range(5):
+            observations, rewards, *_ = vec.step(vec.action_space.sample())
+        assert np.all(np.isfinite(observations))
+        vec.close()
+    subproc = SubprocVecEnv([lambda: gym.make("mobman.envs:mobman/Reach3R-v0", backend="kinematic")] * 2)
+    subproc.seed(0)
+    assert subproc.reset().shape == (2, 17)
+    subproc.step(np.zeros((2, 5), dtype=np.float32))
+    subproc.close()
+
+
+def test_registration_needs_no_prior_import():
+    code = "import gymnasium as gym; env = gym.make('mobman.envs:mobman/Reach3R-v0'); print(env.unwrapped.robot.name)"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == "paper_3r"
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_info_carries_every_metric_on_reset_and_step(env_id):
+    env = gym.make(env_id, backend="kinematic")
+    _, info = env.reset(seed=0)
+    assert INFO_KEYS <= set(info)
+    _, reward, _, _, info = env.step(env.action_space.sample())
+    assert INFO_KEYS <= set(info)
+    robot = env.unwrapped.robot
+    assert info["jpinv_norm"] == pytest.approx(robot.kinematics.jpinv_norm(info["q"]))
+    assert info["joint_margin"] == pytest.approx(robot.feasible_set.margin(info["q"]))
+    np.testing.assert_allclose(info["ee_pos"], robot.kinematics.end_effector(info["base_pose"], info["q"]))
+    assert reward == pytest.approx(info["reward_task"] + info["reward_singularity"] + info["reward_constraint"])
+
+
+@pytest.mark.parametrize("action", [[0.0] * 4, [0.0] * 6, [math.nan, 0, 0, 0, 0], [0, math.inf, 0, 0, 0], [[0.0] * 5]])
+def test_bad_actions_raise_and_leave_the_state_unchanged(action):
+    env = gym.make("mobman/Reach3R-v0", backend="kinematic")
+    env.reset(seed=1)
+    before = env.unwrapped.render_state()
+    with pytest.raises(ValueError, match="action"):
+        env.unwrapped.step(np.array(action, dtype=float))
+    assert env.unwrapped.render_state() == before
+
+
+def test_out_of_range_actions_are_clipped_to_the_bounds():
+    env = MobileManipulatorEnv(backend="kinematic")
+    env.reset(seed=0, options={"base_pose": (0, 0, 0), "q": (0.0, 0.5, 0.5), "goal": (5.0, 5.0)})
+    _, _, _, _, info = env.step(np.array([10.0, 0, 0, 0, 0]))
+    assert info["base_pose"][0] == pytest.approx(env.robot.platform.max_speed * env.dt)
+
+
+def test_reset_options_set_the_initial_condition_and_bad_ones_are_refused():
+    env = MobileManipulatorEnv(backend="kinematic")
+    _, info = env.reset(options={"base_pose": (1.0, 2.0, 0.5), "q": (0.1, 0.2, 0.3), "goal": (-1.0, 0.0)})
+    np.testing.assert_allclose(info["base_pose"], (1.0, 2.0, 0.5))
+    np.testing.assert_allclose(info["q"], (0.1, 0.2, 0.3))
+    np.testing.assert_allclose(info["goal"], (-1.0, 0.0))
+    with pytest.raises(ValueError, match="'q' must have shape"):
+        env.reset(options={"q": (0.1, 0.2)})
+    with pytest.raises(ValueError, match="finite"):
+        env.reset(options={"goal": (math.nan, 0.0)})
+    with pytest.raises(ValueError, match="unknown keys"):
+        env.reset(options={"target": (0.0, 0.0)})
+
+
+def test_sampled_starts_follow_the_documented_distribution():
+    env = MobileManipulatorEnv(backend="kinematic")
+    robot = env.robot
+    for seed in range(200):
+        _, info = env.reset(seed=seed)
+        x, y, _ = info["base_pose"]
+        assert -1.0 <= x <= 1.0 and -1.0 <= y <= 1.0
+        assert info["joint_margin"] >= 0.0
+        assert 1.0 <= info["distance"] <= 4.0
+        joint = np.array(robot.kinematics.joint_position(*info["base_pose"]))
+        assert np.linalg.norm(info["goal"] - joint) >= robot.reach + 0.1
+
+
+def test_observations_are_fresh_arrays_matching_the_documented_layout():
+    env = MobileManipulatorEnv(backend="kinematic")
+    observation, info = env.reset(seed=0)
+    n = env.robot.n
+    np.testing.assert_allclose(observation[4 : 4 + n], info["q"], atol=1e-6)
+    np.testing.assert_allclose(observation[6 + n : 8 + n], info["goal"], atol=1e-6)
+    observation[:] = 1e6
+    again = env.unwrapped._observation()
+    assert np.all(np.abs(again) < 1e5)
+    assert again is not env.unwrapped._observation()
+
+
+def test_cost_and_success_and_termination():
+    env = MobileManipulatorEnv(backend="kinematic", epsilon=0.1)
+    _, info = env.reset(options={"base_pose": (0, 0, 0), "q": (0.0, 2.05, 0.0), "goal": (3.0, 3.0)})
+    assert info["cost"] == 1.0  # 2pi/3 - 2.05 < 0.1
+    q = (0.0, 1.0, 1.0)
+    ee = env.robot.kinematics.end_effector((0, 0, 0), q)
+    env.reset(options={"base_pose": (0, 0, 0), "q": q, "goal": tuple(ee)})
+    _, _, terminated, truncated, info = env.step(np.zeros(5))
+    assert info["is_success"] and terminated and not truncated
+
+
+def test_time_limit_truncates_at_the_spec_length():
+    env = gym.make("mobman/Reach3R-v0", backend="kinematic")
+    env.reset(seed=0)
+    assert env.spec.max_episode_steps == 600
+    for step in range(600):
+        _, _, terminated, truncated, _ = env.step(np.zeros(5, dtype=np.float32))
+        assert not terminated
+    assert truncated
+
+
+def test_goal_conditioned_compute_reward_matches_step_rewards():
+    env = gym.make("mobman/Reach3RGoal-v0", backend="kinematic", singularity_penalty=0.5, constraint_penalty=0.7)
+    assert not hasattr(gym.make("mobman/Reach3R-v0").unwrapped, "compute_reward")
+    observation, _ = env.reset(seed=0)
+    achieved, desired, rewards, infos = [], [], [], []
+    for _ in range(30):
+        observation, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        achieved.append(observation["achieved_goal"])
+        desired.append(observation["desired_goal"])
+        rewards.append(reward)
+        infos.append(info)
+    batch = env.unwrapped.compute_reward(np.array(achieved), np.array(desired), np.array(infos))
+    np.testing.assert_allclose(batch, rewards, atol=1e-5)
+    single = env.unwrapped.compute_reward(achieved[0], desired[0], infos[0])
+    assert single == pytest.approx(rewards[0], abs=1e-5)
+
+
+def test_goal_conditioned_variant_refuses_progress_rewards():
+    with pytest.raises(ValueError, match="progress"):
+        gym.make("mobman/Reach3RGoal-v0", reward_type="progress")
+
+
+def test_user_robot_description_goes_through_gym_make():
+    robot = presets.paper_3r(link_length=0.6)
+    env = gym.make("mobman/Reach3R-v0", robot=robot, backend="kinematic")
+    assert env.unwrapped.robot is robot
+    assert env.unwrapped.backend == "kinematic"
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (dict(dt=0.0), "dt"),
+        (dict(robot="hexapod"), "robot"),
+        (dict(task="dance"), "task"),
+        (dict(backend="mujoco"), "backend"),
+        (dict(reward_type="shaped"), "reward_type"),
+        (dict(render_mode="ascii"), "render_mode"),
+        (dict(success_tolerance=-1.0), "success_tolerance"),
+        (dict(goal_distance=(3.0, 1.0)), "goal_distance"),
+        (dict(goal_conditioned=True), "GoalConditionedMobileManipulatorEnv"),
+    ],
+)
+def test_bad_constructor_arguments_are_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        MobileManipulatorEnv(**kwargs)
