@@ -178,7 +178,7 @@ def test_time_limit_truncates_at_the_spec_length():
     env = gym.make("mobman/Reach3R-v0", backend="kinematic")
     env.reset(seed=0)
     assert env.spec.max_episode_steps == 600
-    for step in range(600):
+    for _ in range(600):
         _, _, terminated, truncated, _ = env.step(np.zeros(5, dtype=np.float32))
         assert not terminated
     assert truncated
