@@ -9,7 +9,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import sync_envs_normalization
 
 from mobman.training import checkpoint, runs
 from mobman.training.lagrangian import find_lagrangian
@@ -89,50 +91,79 @@ class ConstraintStatsCallback(BaseCallback):
         self._margin_min[index] = math.inf
 
 
-class RunEvalCallback(EvalCallback):
-    """SB3's :class:`EvalCallback` writing its files atomically into a run directory, with resumable state.
+class RunEvalCallback(BaseCallback):
+    """Periodic evaluation on a separate env (SB3's ``EvalCallback`` behaviour), written atomically into a run.
 
-    The best model goes to ``best/`` (with the VecNormalize statistics), the
-    history to ``evaluations.npz``; :meth:`state_dict` and
-    :meth:`load_state_dict` carry the history and the best mean reward
-    across a resume.  ``eval_freq`` counts calls, i.e. steps of the vectorised env.
+    Every ``eval_freq`` calls (steps of the vectorised env) the current policy
+    plays ``n_eval_episodes`` deterministic episodes on ``eval_env``, whose
+    ``VecNormalize`` statistics are first synchronised with the training
+    env's.  Logged: ``eval/mean_reward``, ``eval/mean_ep_length``,
+    ``eval/success_rate``; the history goes to ``evaluations.npz`` (the keys
+    SB3 uses, plus ``successes``) and a new best mean reward saves ``best/``.
+    :meth:`state_dict` / :meth:`load_state_dict` carry all of this across a resume.
     """
 
     def __init__(self, eval_env, run_dir: Path, eval_freq: int, n_eval_episodes: int, verbose: int = 0) -> None:
-        super().__init__(
-            eval_env,
-            n_eval_episodes=n_eval_episodes,
-            eval_freq=eval_freq,
-            log_path=None,
-            best_model_save_path=None,
-            deterministic=True,
-            verbose=verbose,
-        )
+        super().__init__(verbose)
+        self.eval_env = eval_env
         self.run_dir = Path(run_dir)
+        self.eval_freq = int(eval_freq)
+        self.n_eval_episodes = int(n_eval_episodes)
+        self.best_mean_reward = -math.inf
+        self.evaluations_timesteps: list[int] = []
+        self.evaluations_results: list[list[float]] = []
+        self.evaluations_length: list[list[int]] = []
         self.evaluations_successes: list[list[bool]] = []
 
     def _on_step(self) -> bool:
-        evaluations_before = len(self.evaluations_results)
-        best_before = self.best_mean_reward
-        continue_training = super()._on_step()
         if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
-            self.evaluations_successes.append(list(self._is_success_buffer))
-            if len(self.evaluations_results) > evaluations_before:
-                self._write_history()
-            if self.best_mean_reward > best_before:
-                folder = self.run_dir / runs.BEST
-                folder.mkdir(exist_ok=True)
-                checkpoint.save_model_files(folder, self.model)
-        return continue_training
+            self.evaluate()
+        return True
+
+    def evaluate(self) -> float:
+        """Run one evaluation now; returns its mean episode reward."""
+        sync_envs_normalization(self.training_env, self.eval_env)
+        successes: list[bool] = []
+
+        def record_success(local_vars: dict[str, Any], _globals: dict[str, Any]) -> None:
+            if local_vars["done"]:
+                successes.append(bool(local_vars["info"].get("is_success", False)))
+
+        rewards, lengths = evaluate_policy(
+            self.model,
+            self.eval_env,
+            n_eval_episodes=self.n_eval_episodes,
+            deterministic=True,
+            return_episode_rewards=True,
+            callback=record_success,
+        )
+        mean_reward = float(np.mean(rewards))
+        self.evaluations_timesteps.append(int(self.num_timesteps))
+        self.evaluations_results.append([float(r) for r in rewards])
+        self.evaluations_length.append([int(n) for n in lengths])
+        self.evaluations_successes.append(successes)
+        self.logger.record("eval/mean_reward", mean_reward)
+        self.logger.record("eval/mean_ep_length", float(np.mean(lengths)))
+        if successes:
+            self.logger.record("eval/success_rate", float(np.mean(successes)))
+        self.logger.dump(self.num_timesteps)
+        if self.verbose:
+            print(f"eval at {self.num_timesteps} steps: mean reward {mean_reward:.2f}")
+        self._write_history()
+        if mean_reward > self.best_mean_reward:
+            self.best_mean_reward = mean_reward
+            folder = self.run_dir / runs.BEST
+            folder.mkdir(exist_ok=True)
+            checkpoint.save_model_files(folder, self.model)
+        return mean_reward
 
     def _write_history(self) -> None:
         arrays: dict[str, Any] = {
             "timesteps": np.array(self.evaluations_timesteps),
             "results": np.array(self.evaluations_results),
             "ep_lengths": np.array(self.evaluations_length),
+            "successes": np.array(self.evaluations_successes, dtype=bool),
         }
-        if self.evaluations_successes and all(self.evaluations_successes):
-            arrays["successes"] = np.array(self.evaluations_successes)
 
         def write(file) -> None:
             buffer = io.BytesIO()
@@ -143,11 +174,11 @@ class RunEvalCallback(EvalCallback):
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "timesteps": [int(t) for t in self.evaluations_timesteps],
-            "results": [[float(r) for r in row] for row in self.evaluations_results],
-            "ep_lengths": [[int(n) for n in row] for row in self.evaluations_length],
-            "successes": [[bool(s) for s in row] for row in self.evaluations_successes],
-            "best_mean_reward": float(self.best_mean_reward),
+            "timesteps": list(self.evaluations_timesteps),
+            "results": self.evaluations_results,
+            "ep_lengths": self.evaluations_length,
+            "successes": self.evaluations_successes,
+            "best_mean_reward": self.best_mean_reward if math.isfinite(self.best_mean_reward) else None,
             "calls_at_checkpoint": int(self.n_calls),
         }
 
@@ -156,7 +187,8 @@ class RunEvalCallback(EvalCallback):
         self.evaluations_results = [list(row) for row in state["results"]]
         self.evaluations_length = [list(row) for row in state["ep_lengths"]]
         self.evaluations_successes = [list(row) for row in state["successes"]]
-        self.best_mean_reward = float(state["best_mean_reward"])
+        best = state["best_mean_reward"]
+        self.best_mean_reward = -math.inf if best is None else float(best)
         self.n_calls = int(state["calls_at_checkpoint"])
 
 

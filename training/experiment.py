@@ -19,6 +19,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 import yaml
@@ -161,21 +162,24 @@ class Resolved:
     model_kwargs: dict[str, Any]
 
 
-def resolve_hyperparams(algorithm: Algorithm, config: dict[str, Any], env_id: str) -> Resolved:
+def resolve_hyperparams(
+    algorithm: Algorithm, config: dict[str, Any], env_id: str, env_kwargs: dict[str, Any] | None = None
+) -> Resolved:
     """Turn a YAML-level entry (already checked for unknown keys) into SB3 arguments.
+
+    One env is built (with ``env_kwargs``) to see whether its observations are a ``Dict``.
 
     Raises
     ------
     ValueError
         On a value that cannot be used (bad schedule, literal, noise type, missing ``n_timesteps``, ...).
     """
-    spec = check_env_id(env_id)
     entry = dict(config)
     if "n_timesteps" not in entry:
         raise ValueError(f"no timestep count: give --timesteps or n_timesteps in the entry for {env_id!r}")
     n_timesteps = to_int(entry.pop("n_timesteps"), "n_timesteps")
     n_envs = to_int(entry.pop("n_envs", 1), "n_envs")
-    goal_conditioned = bool(spec.kwargs.get("goal_conditioned", False))
+    goal_conditioned = is_goal_conditioned(env_id, env_kwargs)
     policy = entry.pop("policy", "MultiInputPolicy" if goal_conditioned else "MlpPolicy")
     normalize = normalize_kwargs(entry.pop("normalize", False), entry.get("gamma"))
     for key in SCHEDULE_KEYS:
@@ -206,6 +210,17 @@ def resolve_hyperparams(algorithm: Algorithm, config: dict[str, Any], env_id: st
     return Resolved(dict(config), policy, n_envs, n_timesteps, normalize, entry)
 
 
+def is_goal_conditioned(env_id: str, env_kwargs: dict[str, Any] | None = None) -> bool:
+    """Whether the env's observations are a ``Dict`` with ``desired_goal`` (the case HER needs)."""
+    check_env_id(env_id)
+    env = gym.make(env_id, **dict(env_kwargs or {}))
+    try:
+        space = env.observation_space
+        return isinstance(space, gym.spaces.Dict) and "desired_goal" in space.spaces
+    finally:
+        env.close()
+
+
 def _action_noise(spec: tuple[str, float], venv: VecEnv):
     noise_type, std = spec
     size = int(np.prod(venv.action_space.shape))
@@ -226,7 +241,7 @@ class Experiment:
         self.config = config
         self.options = options
         self.algorithm = get_algorithm(info["algo"])
-        self.resolved = resolve_hyperparams(self.algorithm, config, info["env_id"])
+        self.resolved = resolve_hyperparams(self.algorithm, config, info["env_id"], info["env_kwargs"])
         self.model = None
 
     # ------------------------------------------------------------ envs
@@ -426,8 +441,8 @@ def prepare_run(settings: RunSettings, options: Options | None = None) -> Experi
     if settings.n_envs is not None:
         config["n_envs"] = int(settings.n_envs)
     config = {key: config[key] for key in sorted(config)}
-    resolved = resolve_hyperparams(algorithm, config, settings.env_id)
     check_env_kwargs(settings.env_id, settings.env_kwargs)
+    resolved = resolve_hyperparams(algorithm, config, settings.env_id, settings.env_kwargs)
     if settings.lagrangian is not None:
         if resolved.model_kwargs.get("replay_buffer_class") is HerReplayBuffer:
             raise ValueError("the Lagrangian penalty cannot be combined with HER (HER recomputes rewards)")

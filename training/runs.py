@@ -246,7 +246,10 @@ def load_policy(run_dir: str | Path, env_id: str, which: str = "last") -> Traine
         raise ValueError(f"run {str(run_dir)!r} was trained for {info.get('env_id')!r}, not for {env_id!r}")
     folder = model_folder(run_dir, which)
     algorithm = get_algorithm(info["algo"])
-    model = algorithm.cls.load(folder / MODEL_FILE, device="cpu")
+    # Prediction needs no replay buffer; HER's cannot even be built without an env.
+    prediction_only = {"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1}
+    custom_objects = prediction_only if algorithm.off_policy else None
+    model = algorithm.cls.load(folder / MODEL_FILE, device="cpu", custom_objects=custom_objects)
     normalizer = None
     if (folder / VECNORMALIZE_FILE).is_file():
         with open(folder / VECNORMALIZE_FILE, "rb") as file:

@@ -1,0 +1,32 @@
+"""Shared helpers of the training tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mobman.training.experiment import Options, RunSettings, prepare_run
+from tests.training.conftest import FAST_ENV_KWARGS, FAST_HYPERPARAMS
+
+
+def fast_settings(algo: str, env_id: str, run_dir: Path, timesteps: int = 300, **changes) -> RunSettings:
+    """A run of a few hundred steps with small networks (no evaluation unless asked)."""
+    settings = RunSettings(
+        algo=algo,
+        env_id=env_id,
+        run_dir=run_dir,
+        timesteps=timesteps,
+        n_envs=1,
+        env_kwargs=dict(FAST_ENV_KWARGS),
+        hyperparams=dict(FAST_HYPERPARAMS[algo]),
+        eval_freq=0,
+        save_freq=0,
+        vec_env="dummy",
+    )
+    for key, value in changes.items():
+        setattr(settings, key, value)
+    return settings
+
+
+def train_fast(settings: RunSettings):
+    experiment = prepare_run(settings, Options(progress_bar=False, verbose=0, torch_threads=1, command="test"))
+    return experiment.train(resume=False)

@@ -1,0 +1,122 @@
+"""The YAML loader: rl-zoo3 format, unknown keys refused, values turned into SB3 arguments."""
+
+from __future__ import annotations
+
+import pytest
+from stable_baselines3 import HerReplayBuffer
+from torch import nn
+
+from mobman.training.algorithms import ALGORITHMS, get_algorithm
+from mobman.training.experiment import resolve_hyperparams
+from mobman.training.hyperparams import (
+    LinearDecay,
+    default_hyperparams_path,
+    load_hyperparams,
+    parse_assignments,
+    parse_literal,
+    parse_schedule,
+    read_hyperparams_file,
+)
+
+
+def write(tmp_path, text):
+    path = tmp_path / "custom.yml"
+    path.write_text(text)
+    return path
+
+
+def test_loader_refuses_an_unknown_key_in_the_file(tmp_path):
+    path = write(tmp_path, "mobman/Reach3R-v0:\n  n_timesteps: 1000\n  learning_rat: 0.001\n")
+    with pytest.raises(ValueError, match="unknown hyper-parameter 'learning_rat' for ppo"):
+        load_hyperparams(get_algorithm("ppo"), "mobman/Reach3R-v0", path=path)
+
+
+def test_loader_refuses_an_unknown_override():
+    with pytest.raises(ValueError, match=r"--hyperparams: unknown hyper-parameter 'buffer_size' for ppo"):
+        load_hyperparams(get_algorithm("ppo"), "mobman/Reach3R-v0", {"buffer_size": 10})
+
+
+def test_loader_refuses_off_policy_noise_for_ppo(tmp_path):
+    path = write(tmp_path, "mobman/Reach3R-v0:\n  noise_type: normal\n")
+    with pytest.raises(ValueError, match="'noise_type'"):
+        load_hyperparams(get_algorithm("ppo"), "mobman/Reach3R-v0", path=path)
+
+
+def test_loader_refuses_zoo_keys_it_does_not_implement(tmp_path):
+    path = write(tmp_path, "mobman/Reach3R-v0:\n  frame_stack: 4\n")
+    with pytest.raises(ValueError, match="rl-zoo3 key 'frame_stack' is not supported"):
+        load_hyperparams(get_algorithm("sac"), "mobman/Reach3R-v0", path=path)
+
+
+def test_loader_names_the_missing_env_entry(tmp_path):
+    path = write(tmp_path, "Pendulum-v1:\n  n_timesteps: 1000\n")
+    with pytest.raises(ValueError, match="no hyper-parameters for td3 on 'mobman/Reach3R-v0'.*Pendulum-v1"):
+        load_hyperparams(get_algorithm("td3"), "mobman/Reach3R-v0", path=path)
+
+
+def test_loader_refuses_a_file_that_is_not_a_mapping(tmp_path):
+    with pytest.raises(ValueError, match="must map env ids"):
+        read_hyperparams_file(write(tmp_path, "- 1\n- 2\n"))
+
+
+def test_overrides_replace_file_values_and_keep_yaml_level_values():
+    config = load_hyperparams(get_algorithm("ppo"), "mobman/Reach3R-v0", {"n_steps": 128})
+    assert config["n_steps"] == 128
+    assert config["learning_rate"] == "lin_3e-4"
+    assert list(config) == sorted(config)
+
+
+@pytest.mark.parametrize("name", sorted(ALGORITHMS))
+def test_every_shipped_entry_resolves(name):
+    algorithm = get_algorithm(name)
+    content = read_hyperparams_file(default_hyperparams_path(algorithm))
+    env_ids = [e for e in content if e.endswith("Goal-v0") == algorithm.her or not algorithm.her]
+    assert env_ids
+    for env_id in env_ids:
+        resolved = resolve_hyperparams(algorithm, load_hyperparams(algorithm, env_id), env_id)
+        assert resolved.n_timesteps > 0 and resolved.n_envs >= 1
+        if env_id.endswith("Goal-v0") and algorithm.off_policy:
+            assert resolved.model_kwargs["replay_buffer_class"] is HerReplayBuffer
+
+
+def test_her_refuses_an_env_without_goals():
+    algorithm = get_algorithm("her")
+    with pytest.raises(ValueError, match="no hyper-parameters|goal-conditioned"):
+        resolve_hyperparams(algorithm, load_hyperparams(get_algorithm("sac"), "mobman/Reach3R-v0"), "mobman/Reach3R-v0")
+
+
+def test_policy_kwargs_literal_with_activation_and_nested_dicts():
+    value = parse_literal("dict(log_std_init=-1.0, activation_fn=nn.Tanh, net_arch=dict(pi=[64, 64]))", "policy_kwargs")
+    assert value == {"log_std_init": -1.0, "activation_fn": nn.Tanh, "net_arch": {"pi": [64, 64]}}
+    assert parse_literal("{'norm_obs': True}", "normalize") == {"norm_obs": True}
+
+
+@pytest.mark.parametrize("text", ["__import__('os').system('true')", "dict(a=open('x'))", "nn.functional", "[1, 2"])
+def test_policy_kwargs_literal_refuses_code(text):
+    with pytest.raises(ValueError, match="policy_kwargs"):
+        parse_literal(text, "policy_kwargs")
+
+
+def test_linear_schedule_decays_to_zero():
+    schedule = parse_schedule("lin_3e-4", "learning_rate")
+    assert isinstance(schedule, LinearDecay)
+    assert schedule(1.0) == pytest.approx(3e-4) and schedule(0.5) == pytest.approx(1.5e-4) and schedule(0.0) == 0.0
+    assert parse_schedule(1, "learning_rate") == 1.0
+    with pytest.raises(ValueError, match="'learning_rate'"):
+        parse_schedule("exp_3e-4", "learning_rate")
+
+
+def test_assignments_read_values_as_yaml_and_numbers():
+    parsed = parse_assignments(
+        ["goal_distance=[1.0, 2.0]", "learning_rate=3e-4", "n_steps=1e3", "terminate_on_violation=true", "x=lin_1e-3"],
+        "--hyperparams",
+    )
+    assert parsed == {
+        "goal_distance": [1.0, 2.0],
+        "learning_rate": 3e-4,
+        "n_steps": 1000,
+        "terminate_on_violation": True,
+        "x": "lin_1e-3",
+    }
+    with pytest.raises(ValueError, match="expected key=value"):
+        parse_assignments(["novalue"], "--env-kwargs")
