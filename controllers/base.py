@@ -102,13 +102,16 @@ class ScriptedPolicy:
         state : np.ndarray
             The updated discrete state, shape ``(n_envs, STATE_SIZE)``.
         """
-        observations, single = self._split(observation)
+        if state is None and episode_start is None and isinstance(observation, np.ndarray) and observation.ndim == 1:
+            observations, single = [observation], True
+        else:
+            observations, single = self._split(observation)
         count = len(observations)
         if state is None:
-            state = np.stack([self.initial_state() for _ in range(count)])
+            state = np.tile(self.initial_state(), (count, 1))
             fresh = np.ones(count, dtype=bool)
         else:
-            state = np.array(state, dtype=float, copy=True)
+            state = np.array(state, dtype=float)
             if state.shape != (count, self.STATE_SIZE):
                 raise ValueError(f"state must have shape ({count}, {self.STATE_SIZE}), got {state.shape}")
             fresh = np.zeros(count, dtype=bool)
@@ -117,15 +120,16 @@ class ScriptedPolicy:
             if starts.shape != (count,):
                 raise ValueError(f"episode_start must have {count} entries, got {starts.shape}")
             fresh |= starts
-        actions = np.empty((count, 2 + self.n), dtype=np.float32)
+        bounds = self.bounds
+        rows = []
         for k, obs in enumerate(observations):
             decoded = layout.decode(obs, self.n)
+            row = state[k]
             if fresh[k]:
-                state[k] = self.initial_state()
-            u = self.control(decoded, state[k], bool(fresh[k]))
-            u = scale_to_bounds(u, self.bounds)
-            actions[k] = [value / bound for value, bound in zip(u, self.bounds)]
-        np.clip(actions, -1.0, 1.0, out=actions)
+                row[:] = self.initial_state()
+            u = scale_to_bounds(self.control(decoded, row, bool(fresh[k])), bounds)
+            rows.append([min(1.0, max(-1.0, value / bound)) for value, bound in zip(u, bounds)])
+        actions = np.array(rows, dtype=np.float32)
         return (actions[0] if single else actions), state
 
     def describe(self, state: np.ndarray | None) -> list[dict[str, Any]]:

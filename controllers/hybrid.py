@@ -203,7 +203,7 @@ class HybridController(ScriptedPolicy):
     def _leave_e(self, geo, q, u: list[float]) -> int | None:
         """Guard (12), tested now and one step ahead under the e-law."""
         params = self.params
-        if geo.state.jpinv_norm >= params.rho_prime or self.feasible_set.margin(q) <= params.eps_e_prime:
+        if geo.state.jpinv_norm >= params.rho_prime or geo.margin <= params.eps_e_prime:
             return M
         predicted = self._predict(q, u)
         if (
@@ -247,7 +247,7 @@ class HybridController(ScriptedPolicy):
         w = task_residual(geo, u_e, u_v, u_omega)
         norm = math.hypot(*w)
         st = geo.state
-        cap = params.w_cap(st.jpinv_norm, self.feasible_set.margin(q), self.rates, self.dt)
+        cap = params.w_cap(st.jpinv_norm, geo.margin, self.rates, self.dt)
         if norm > cap:
             factor = cap / norm
             u_v, u_omega, w = factor * u_v, factor * u_omega, (factor * w[0], factor * w[1])

@@ -36,6 +36,8 @@ class Geometry(NamedTuple):
         End effector [m].
     p_m:
         Axle midpoint [m].
+    margin:
+        ``d(q, F^c)``.
     """
 
     state: KinematicState
@@ -43,16 +45,18 @@ class Geometry(NamedTuple):
     p_em: tuple[float, float]
     p_e: tuple[float, float]
     p_m: tuple[float, float]
+    margin: float
 
 
 def geometry(kinematics, base_pose, q) -> Geometry:
     """Evaluate the shared model at ``base_pose = (x, y, theta)`` and ``q``."""
-    x, y, theta = float(base_pose[0]), float(base_pose[1]), float(base_pose[2])
+    x, y, theta = base_pose
     state = kinematics.evaluate(q, theta)
     c, s = math.cos(theta), math.sin(theta)
-    d = kinematics.robot.axle_offset
+    robot = kinematics.robot
+    d = robot.axle_offset
     p_em = (-d * s + state.fx, d * c + state.fy)
-    return Geometry(state, (c, s), p_em, (x + p_em[0], y + p_em[1]), (x, y))
+    return Geometry(state, (c, s), p_em, (x + p_em[0], y + p_em[1]), (x, y), robot.feasible_set.margin(q))
 
 
 def body_offset(kinematics, q) -> tuple[float, float]:

@@ -220,6 +220,8 @@ class Kinematics:
         theta:
             Platform heading [rad].
         """
+        if isinstance(q, np.ndarray):
+            q = q.tolist()
         if self._serial_single_tip:
             return self._evaluate_chain(q, theta)
         origins, angles, ends = self.frames(q, theta)
@@ -246,35 +248,29 @@ class Kinematics:
 
     def _evaluate_chain(self, q, theta: float) -> KinematicState:
         # serial arm, operational point at the last link's end: J_k = S (f - o_k) or u_k
-        revolute, length = self._revolute, self._length
         angle = theta
         ox = oy = 0.0
         origins_x: list[float] = []
         origins_y: list[float] = []
-        units: list[tuple[float, float]] = []
-        for i in range(self.n):
-            qi = float(q[i])
-            if revolute[i]:
+        cosines: list[float] = []
+        sines: list[float] = []
+        for qi, revolute, length in zip(q, self._revolute, self._length):
+            if revolute:
                 angle += qi
-                extent = length[i]
+                extent = length
             else:
-                extent = length[i] + qi
-            c, s = math.cos(angle), math.sin(angle)
+                extent = length + qi
+            c = math.cos(angle)
+            s = math.sin(angle)
             origins_x.append(ox)
             origins_y.append(oy)
-            units.append((c, s))
+            cosines.append(c)
+            sines.append(s)
             ox += extent * c
             oy += extent * s
-        jx: list[float] = []
-        jy: list[float] = []
-        for k in range(self.n):
-            if revolute[k]:
-                jx.append(origins_y[k] - oy)
-                jy.append(ox - origins_x[k])
-            else:
-                jx.append(units[k][0])
-                jy.append(units[k][1])
-        return _state(ox, oy, jx, jy)
+        jx = [y - oy if r else c for y, c, r in zip(origins_y, cosines, self._revolute)]
+        jy = [ox - x if r else s for x, s, r in zip(origins_x, sines, self._revolute)]
+        return _state(float(ox), float(oy), jx, jy)
 
     # ------------------------------------------------------- array helpers
     def forward(self, q, theta: float = 0.0) -> np.ndarray:
@@ -308,13 +304,11 @@ class Kinematics:
 
 def _state(fx: float, fy: float, jx: list[float], jy: list[float]) -> KinematicState:
     gram_xx = gram_xy = gram_yy = det = 0.0
-    n = len(jx)
-    for i in range(n):
-        ax, ay = jx[i], jy[i]
+    for i, (ax, ay) in enumerate(zip(jx, jy)):
         gram_xx += ax * ax
         gram_xy += ax * ay
         gram_yy += ay * ay
-        for j in range(i + 1, n):
-            minor = ax * jy[j] - jx[j] * ay
+        for bx, by in zip(jx[i + 1 :], jy[i + 1 :]):
+            minor = ax * by - bx * ay
             det += minor * minor
     return KinematicState(fx, fy, tuple(jx), tuple(jy), gram_xx, gram_xy, gram_yy, det)

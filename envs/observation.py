@@ -64,12 +64,12 @@ def bounds(robot, stop_margin: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 class DecodedObservation(NamedTuple):
-    """The state a model-based policy recovers from one observation."""
+    """The state a model-based policy recovers from one observation (tuples of floats)."""
 
-    base_pose: np.ndarray  # (3,) x, y, theta
-    q: np.ndarray  # (n,)
-    ee_pos: np.ndarray  # (2,)
-    goal: np.ndarray  # (2,)
+    base_pose: tuple[float, float, float]  # x, y, theta [m, m, rad]
+    q: tuple[float, ...]  # (n,)
+    ee_pos: tuple[float, float]  # [m]
+    goal: tuple[float, float]  # [m]
 
 
 def decode(observation, n: int) -> DecodedObservation:
@@ -83,17 +83,16 @@ def decode(observation, n: int) -> DecodedObservation:
         Number of joints.
     """
     if isinstance(observation, Mapping):
-        vector = np.asarray(observation["observation"], dtype=float)
-        goal = np.asarray(observation["desired_goal"], dtype=float)
+        vector = np.asarray(observation["observation"], dtype=float).tolist()
+        goal = tuple(np.asarray(observation["desired_goal"], dtype=float).tolist())
         expected = goal_conditioned_size(n)
-        ee_index = 4 + n
     else:
-        vector = np.asarray(observation, dtype=float)
+        vector = np.asarray(observation, dtype=float).tolist()
         expected = flat_size(n)
-        ee_index = 4 + n
-        goal = vector[6 + n : 8 + n]
-    if vector.shape != (expected,):
-        raise ValueError(f"observation must have shape ({expected},) for n={n} joints, got {vector.shape}")
+        goal = (vector[6 + n], vector[7 + n]) if len(vector) == expected else ()
+    if len(vector) != expected or len(goal) != 2 or not isinstance(vector[0], float):
+        raise ValueError(f"observation must have shape ({expected},) for n={n} joints, got {np.shape(observation)}")
     theta = math.atan2(vector[3], vector[2])
-    base_pose = np.array((vector[0], vector[1], theta))
-    return DecodedObservation(base_pose, vector[4 : 4 + n].copy(), vector[ee_index : ee_index + 2].copy(), goal.copy())
+    return DecodedObservation(
+        (vector[0], vector[1], theta), tuple(vector[4 : 4 + n]), (vector[4 + n], vector[5 + n]), goal
+    )
