@@ -30,13 +30,15 @@ def save_model_files(folder: Path, model: BaseAlgorithm) -> None:
 
 
 def rng_states(venv: VecEnv) -> dict[str, Any]:
-    """The states of Python's, NumPy's and torch's global generators and of every env's ``np_random``."""
+    """The states of Python's, NumPy's and torch's global generators and of every env's ``np_random``.
+
+    The model's action space (warm-up sampling) keeps its generator inside ``model.zip``.
+    """
     return {
         "python": random.getstate(),
         "numpy": np.random.get_state(),
         "torch": torch.get_rng_state(),
         "envs": venv.get_attr("np_random"),
-        "action_space": venv.action_space.np_random,
     }
 
 
@@ -50,7 +52,6 @@ def restore_rng_states(states: dict[str, Any], venv: VecEnv) -> None:
         raise ValueError(f"checkpoint holds {len(envs)} env generators, the run has {venv.num_envs} envs")
     for index, generator in enumerate(envs):
         venv.set_attr("np_random", generator, indices=[index])
-    venv.action_space.np_random = states["action_space"]
 
 
 def save_checkpoint(run_dir: Path, model: BaseAlgorithm, state: dict[str, Any]) -> Path:

@@ -1,0 +1,91 @@
+"""Bad command-line input gets a clear message and a non-zero exit status, never a traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from mobman.training.cli import main
+from tests.training.helpers import fast_settings, train_fast
+
+BASE = ["--env", "mobman/Reach3R-v0", "--no-progress-bar", "-v", "0"]
+
+
+def run_main(capsys, argv):
+    try:
+        status = main(argv)
+    except SystemExit as exit_:
+        status = exit_.code
+    return status, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("timesteps", ["0", "-5", "2.5", "many"])
+def test_timesteps_must_be_a_positive_integer(capsys, tmp_path, timesteps):
+    status, err = run_main(capsys, ["--algo", "ppo", *BASE, "--timesteps", timesteps, "--out", str(tmp_path / "r")])
+    assert status == 2
+    assert "--timesteps: must be a positive integer" in err and "Traceback" not in err
+
+
+def test_unknown_algorithm(capsys):
+    status, err = run_main(capsys, ["--algo", "dqn", *BASE])
+    assert status == 2 and "invalid choice: 'dqn'" in err
+
+
+def test_unknown_env_id(capsys, tmp_path):
+    status, err = run_main(capsys, ["--algo", "ppo", "--env", "mobman/Nope-v0", "--out", str(tmp_path / "r")])
+    assert status == 2 and "unknown env id 'mobman/Nope-v0'" in err
+    assert not (tmp_path / "r").exists()
+
+
+def test_unknown_hyperparameter_key(capsys, tmp_path):
+    status, err = run_main(capsys, ["--algo", "sac", *BASE, "--hyperparams", "n_step=5", "--out", str(tmp_path / "r")])
+    assert status == 2 and "unknown hyper-parameter 'n_step' for sac" in err
+
+
+def test_env_kwargs_the_env_refuses(capsys, tmp_path):
+    status, err = run_main(capsys, ["--algo", "ppo", *BASE, "--env-kwargs", "reward_type=huge", "--out", str(tmp_path)])
+    assert status == 2 and "reward_type" in err
+
+
+def test_output_directory_holding_another_run_is_refused(capsys, tmp_path):
+    run_dir = tmp_path / "run"
+    train_fast(fast_settings("ppo", "mobman/Reach3R-v0", run_dir, timesteps=64))
+    status, err = run_main(capsys, ["--algo", "td3", *BASE, "--timesteps", "100", "--out", str(run_dir)])
+    assert status == 2 and "already holds a run (ppo on mobman/Reach3R-v0" in err and "--resume" in err
+
+
+def test_non_empty_directory_that_is_no_run_is_refused(capsys, tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
+    status, err = run_main(capsys, ["--algo", "ppo", *BASE, "--timesteps", "100", "--out", str(tmp_path)])
+    assert status == 2 and "is not an empty directory" in err
+
+
+def test_resume_refuses_to_change_the_run_or_a_finished_run(capsys, tmp_path):
+    run_dir = tmp_path / "run"
+    train_fast(fast_settings("ppo", "mobman/Reach3R-v0", run_dir, timesteps=64))
+    status, err = run_main(capsys, ["--resume", str(run_dir), "--seed", "3"])
+    assert status == 2 and "--seed cannot be changed on --resume" in err
+    status, err = run_main(capsys, ["--resume", str(run_dir), "--algo", "sac"])
+    assert status == 2 and "algo='ppo', not 'sac'" in err
+    status, err = run_main(capsys, ["--resume", str(run_dir), "--no-progress-bar"])
+    assert status == 2 and "has finished its 64 steps" in err
+    status, err = run_main(capsys, ["--resume", str(tmp_path / "missing")])
+    assert status == 2 and "not a mobman-train run directory" in err
+
+
+def test_lagrangian_budget_out_of_range(capsys, tmp_path):
+    status, err = run_main(capsys, ["--algo", "ppo", *BASE, "--lagrangian-budget", "2", "--out", str(tmp_path / "r")])
+    assert status == 2 and "budget must be a number in [0.0, 1.0]" in err
+
+
+def test_module_entry_point_reports_errors_without_traceback(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "mobman.training", "--algo", "ppo", "--env", "Nope-v9", "--out", str(tmp_path / "r")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 2
+    assert "error: unknown env id 'Nope-v9'" in result.stderr and "Traceback" not in result.stderr

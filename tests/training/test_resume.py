@@ -1,0 +1,120 @@
+"""Nothing is lost: a run killed with SIGKILL resumes from its last checkpoint with counters, schedules and logs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from mobman.training import checkpoint, runs
+from mobman.training.experiment import Options, open_run
+from mobman.training.runs import load_policy
+from tests.training.helpers import fast_settings, train_fast
+
+TOTAL = 6144
+COMMAND = [
+    "--algo", "ppo", "--env", "mobman/Reach3R-v0",
+    "--env-kwargs", "backend=kinematic", "max_episode_steps=50",
+    "--timesteps", str(TOTAL), "--n-envs", "2", "--vec-env", "subproc",
+    "--save-freq", "512", "--eval-freq", "0", "--torch-threads", "1", "--no-progress-bar", "-v", "0",
+    "--hyperparams", "n_steps=128", "batch_size=64", "n_epochs=2", "policy_kwargs=dict(net_arch=[32, 32])",
+]  # fmt: skip
+
+
+def _tensorboard_scalars(run_dir, tag):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    folders = sorted((run_dir / runs.TENSORBOARD).iterdir())
+    accumulator = EventAccumulator(str(folders[0]))
+    accumulator.Reload()
+    return [folder.name for folder in folders], accumulator.Scalars(tag)
+
+
+def _wait_for_checkpoint(run_dir, process, min_steps, timeout=180.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert process.poll() is None, "training ended before it could be killed"
+        try:
+            steps = json.loads((run_dir / runs.CHECKPOINTS / runs.LATEST).read_text())["num_timesteps"]
+        except (OSError, ValueError, KeyError):
+            steps = 0
+        if steps >= min_steps:
+            return steps
+        time.sleep(0.05)
+    raise AssertionError(f"no checkpoint of {min_steps} steps within {timeout} s")
+
+
+def test_sigkill_then_resume_continues_counter_schedule_and_tensorboard_run(tmp_path):
+    run_dir = tmp_path / "run"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "mobman.training", *COMMAND, "--out", str(run_dir)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
+    try:
+        _wait_for_checkpoint(run_dir, process, min_steps=1024)
+        os.kill(process.pid, signal.SIGKILL)
+        process.wait(timeout=30)
+    finally:
+        # The env worker processes of the killed run belong to its session.
+        try:
+            os.killpg(process.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    assert process.returncode == -signal.SIGKILL
+    assert json.loads((run_dir / runs.RUN_FILE).read_text())["status"] == "running"
+    killed_at = json.loads((run_dir / runs.CHECKPOINTS / runs.LATEST).read_text())["num_timesteps"]
+    assert 1024 <= killed_at < TOTAL
+    assert runs.latest_checkpoint(run_dir) is not None
+
+    resumed = subprocess.run(
+        [sys.executable, "-m", "mobman.training", "--resume", str(run_dir), "--no-progress-bar", "-v", "0"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    info = json.loads((run_dir / runs.RUN_FILE).read_text())
+    assert info["status"] == "finished" and info["num_timesteps"] == TOTAL
+    commands = (run_dir / "command.txt").read_text().splitlines()
+    assert len(commands) == 2 and commands[1].endswith(f"--resume {run_dir} --no-progress-bar -v 0")
+
+    folders, learning_rate = _tensorboard_scalars(run_dir, "train/learning_rate")
+    assert folders == ["PPO_1"]
+    steps = np.array([event.step for event in learning_rate])
+    values = np.array([event.value for event in learning_rate])
+    assert steps.max() == TOTAL and steps.min() < killed_at
+    after = steps > killed_at
+    assert after.any() and steps[after].min() > killed_at  # the counter did not restart at 0
+    # lin_3e-4 continues: the rate logged at step s is 3e-4 * (1 - (s - rollout) / TOTAL) throughout.
+    order = np.argsort(steps, kind="stable")
+    np.testing.assert_allclose(values[order], 3e-4 * (1.0 - (steps[order] - 256) / TOTAL), rtol=1e-4)
+
+    policy = load_policy(run_dir, "mobman/Reach3R-v0")
+    assert policy.model.num_timesteps == TOTAL
+
+
+def test_off_policy_resume_keeps_replay_buffer_and_rng_states(tmp_path):
+    run_dir = tmp_path / "sac"
+    model = train_fast(fast_settings("sac", "mobman/Reach3R-v0", run_dir, timesteps=400, save_freq=200))
+    assert model.replay_buffer.pos == 400
+    folder = runs.latest_checkpoint(run_dir)
+    saved = checkpoint.load_rng_states(folder)
+
+    experiment = open_run(run_dir, timesteps=600, options=Options(progress_bar=False, verbose=0, torch_threads=1))
+    restored = experiment._restored_model(folder, runs.read_json(folder / runs.STATE_FILE))
+    assert restored.num_timesteps == 400 and restored.replay_buffer.pos == 400
+    np.testing.assert_array_equal(restored.replay_buffer.observations[:400], model.replay_buffer.observations[:400])
+    generator = restored.get_env().get_attr("np_random")[0]
+    assert generator.bit_generator.state == saved["envs"][0].bit_generator.state
+    restored.get_env().close()
+
+    resumed = experiment.train(resume=True)
+    assert resumed.num_timesteps == 600 and resumed.replay_buffer.pos == 600
+    assert json.loads((run_dir / runs.RUN_FILE).read_text())["n_timesteps"] == 600
