@@ -157,6 +157,9 @@ class PymunkSimulator:
     SERVO_REACH = 1.0e3
     #: Turning radius above which a control step is driven as a straight line [m].
     STRAIGHT_RADIUS = 100.0
+    #: Largest speed at which the drive pivot pulls p_m back onto the commanded arc [m/s]; explicit
+    #: sub-steps along the tangent drift outwards by (u_v h)^2 / (2 r) each.
+    DRIVE_CORRECTION_SPEED = 0.05
     #: Gain of the prismatic servos' position loop on the integral of u_q [1/s].
     FOLLOWING_GAIN = 5.0
     #: Fraction of a stop's penetration left uncorrected after one second [-] (Chipmunk's error_bias).
@@ -325,7 +328,7 @@ class PymunkSimulator:
         space.add(control, platform, chassis)
         # the tank pattern: velocity-only constraints whose force bounds are the wheels' grip
         drive = pymunk.PivotJoint(control, platform, (0.0, 0.0), (0.0, 0.0))
-        drive.max_bias = 0.0
+        drive.max_bias = self.DRIVE_CORRECTION_SPEED
         drive.max_force = options.drive_force
         turn = pymunk.GearJoint(control, platform, 0.0, 1.0)
         turn.max_bias = 0.0
@@ -435,8 +438,11 @@ class PymunkSimulator:
                 motor.distance = self.SERVO_REACH if rate > 0.0 else -self.SERVO_REACH
         u_v, u_omega = u[0], u[1]
         control = self._control
+        substep = dt / self.options.substeps
+        # raw holds the platform where the first sub-step's solve sees it; the control body turns
+        # by one sub-step before that solve, so it starts one sub-step back
         x, y, theta = raw[0], raw[1], raw[2]
-        control.angle = 0.0
+        control.angle = -u_omega * substep
         control.angular_velocity = u_omega
         if abs(u_v) < self.STRAIGHT_RADIUS * abs(u_omega):
             # spin about the centre of curvature: velocity u_v R e1 at p_m all along the arc
@@ -447,10 +453,10 @@ class PymunkSimulator:
             self._drive.anchor_a = (offset_x, offset_y)
         else:
             heading = theta + 0.5 * u_omega * dt
-            control.position = (x, y)
-            control.velocity = (u_v * math.cos(heading), u_v * math.sin(heading))
+            vx, vy = u_v * math.cos(heading), u_v * math.sin(heading)
+            control.position = (x - substep * vx, y - substep * vy)
+            control.velocity = (vx, vy)
             self._drive.anchor_a = (0.0, 0.0)
-        substep = dt / self.options.substeps
         space = self._space
         for _ in range(self.options.substeps):
             space.step(substep)
