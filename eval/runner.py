@@ -1,0 +1,503 @@
+"""The episode loop, the worker processes and resumable runs into a results folder.
+
+:func:`run_episode` plays one policy from one initial condition and returns its
+:class:`~mobman.eval.records.EpisodeRecord`.  :func:`evaluate` runs every
+(policy, episode) pair of a suite that a results folder does not hold yet, in
+``workers`` processes (``spawn`` start method: safe with torch), appends one
+line per finished episode to ``episodes.jsonl`` and finally writes
+``summary.json``.
+
+Results folder (every file but the log written atomically, see
+:mod:`mobman.eval.storage`)::
+
+    suite.json       the initial conditions (mobman.eval.suite)
+    run.json         env id, env kwargs, policy recipes, every command run
+                     into the folder with the package versions it ran with
+    episodes.jsonl   one line per (policy, episode): all metrics of
+                     mobman.eval.metrics plus "policy", "episode", "seed"
+    traces/          per-step traces of the traced episodes (for plots)
+    summary.json     aggregates (mobman.eval.summary)
+
+A folder belongs to one env id, one env configuration and one suite seed;
+anything else is refused (:class:`ResultsConflictError`).  Re-running a command
+skips the episodes already in the log, so an interrupted run resumes where it
+stopped; a larger ``episodes`` extends the suite (its first conditions do not
+change).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mobman.eval.metrics import MetricContext, episode_metrics
+from mobman.eval.policies import PolicySpec, build_policy, describer
+from mobman.eval.records import EpisodeRecord, EpisodeRecorder
+from mobman.eval.storage import JsonLines, read_json, write_json
+from mobman.eval.suite import InitialCondition, Suite, canonical_env_kwargs, generate_suite
+
+SUITE_FILE = "suite.json"
+RUN_FILE = "run.json"
+EPISODES_FILE = "episodes.jsonl"
+SUMMARY_FILE = "summary.json"
+TRACES_DIR = "traces"
+
+#: Packages whose versions are stored with every command.
+VERSIONED_PACKAGES = (
+    "mobman",
+    "gymnasium",
+    "numpy",
+    "pymunk",
+    "stable-baselines3",
+    "sb3-contrib",
+    "torch",
+    "matplotlib",
+)
+
+
+class ResultsConflictError(ValueError):
+    """The results folder holds results of another env, configuration or suite."""
+
+
+def package_versions() -> dict[str, str | None]:
+    """Versions of Python, the platform and :data:`VERSIONED_PACKAGES` (``None`` if not installed)."""
+    versions: dict[str, str | None] = {"python": platform.python_version(), "platform": platform.platform()}
+    for name in VERSIONED_PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def make_env(env_id: str, env_kwargs: Mapping[str, Any] | None = None, **extra: Any):
+    """``gym.make(env_id, **env_kwargs, **extra)`` with mobman's ids registered.
+
+    Raises
+    ------
+    ValueError
+        For an unknown env id or keyword arguments the env refuses.
+    """
+    import gymnasium as gym
+
+    import mobman.envs  # noqa: F401  (registers the ids)
+
+    if env_id not in gym.registry:
+        known = ", ".join(sorted(k for k in gym.registry if k.startswith("mobman/")))
+        raise ValueError(f"unknown env id {env_id!r}; registered mobman ids: {known}")
+    kwargs = {**dict(env_kwargs or {}), **extra}
+    try:
+        return gym.make(env_id, **kwargs)
+    except TypeError as error:
+        raise ValueError(f"env {env_id} refuses the keyword arguments {sorted(kwargs)}: {error}") from None
+    except gym.error.Error as error:
+        raise ValueError(f"env {env_id}: {error}") from None
+
+
+def run_episode(
+    env: Any,
+    policy: Any,
+    condition: InitialCondition,
+    trace: bool = False,
+    describe: Callable | None = None,
+) -> EpisodeRecord:
+    """Play ``policy`` in ``env`` from ``condition`` until termination or truncation.
+
+    Parameters
+    ----------
+    env:
+        A ``gym.make`` env (its time limit ends the episode).
+    policy:
+        Anything with SB3's ``predict``; ``describe(state)`` is used for modes.
+    condition:
+        The start, replayed exactly through ``reset(seed=..., options=...)``.
+    trace:
+        Keep platform pose and ``q`` of every state.
+    describe:
+        Override of ``policy.describe`` (``None``: look it up).
+    """
+    describe = describe if describe is not None else describer(policy)
+    recorder = EpisodeRecorder(trace=trace)
+    observation, info = env.reset(seed=condition.seed, options=condition.reset_options())
+    recorder.observe(info)
+    state = None
+    start, running = np.array([True]), np.array([False])
+    episode_start = start
+    clock = time.perf_counter_ns
+    predict, step, observe, act = policy.predict, env.step, recorder.observe, recorder.act
+    while True:
+        began = clock()
+        action, state = predict(observation, state=state, episode_start=episode_start, deterministic=True)
+        elapsed = clock() - began
+        episode_start = running
+        act(action, describe(state)[0] if describe is not None else None, elapsed)
+        observation, _, terminated, truncated, info = step(action)
+        observe(info)
+        if terminated or truncated:
+            return recorder.finish(terminated, truncated)
+
+
+# ---------------------------------------------------------------- workers
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(
+    env_id: str, env_kwargs: dict, specs: list[dict], conditions: list[dict], ignore_interrupt: bool
+) -> None:
+    if ignore_interrupt:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    env = make_env(env_id, env_kwargs)
+    _WORKER.clear()
+    _WORKER.update(
+        env=env,
+        context=MetricContext.from_env(env),
+        specs={s["label"]: PolicySpec.from_json(s) for s in specs},
+        policies={},
+        conditions={c["index"]: InitialCondition(**c) for c in conditions},
+    )
+
+
+def _worker_policy(label: str):
+    policies = _WORKER["policies"]
+    if label not in policies:
+        policies[label] = build_policy(_WORKER["specs"][label], _WORKER["env"])
+        if "torch" in sys.modules:
+            sys.modules["torch"].set_num_threads(1)
+    return policies[label]
+
+
+def _run_chunk(tasks: list[tuple[str, int, bool]]) -> list[tuple[str, int, dict, dict | None]]:
+    env, context = _WORKER["env"], _WORKER["context"]
+    results = []
+    for label, index, traced in tasks:
+        policy = _worker_policy(label)
+        condition = _WORKER["conditions"][index]
+        record = run_episode(env, policy, condition, trace=traced)
+        metrics = episode_metrics(record, context)
+        results.append((label, index, metrics, record.trace() if traced else None))
+    return results
+
+
+def _chunks(tasks: list[tuple[str, int, bool]], workers: int) -> list[list[tuple[str, int, bool]]]:
+    size = max(1, min(64, math.ceil(len(tasks) / (8 * max(1, workers)))))
+    return [tasks[i : i + size] for i in range(0, len(tasks), size)]
+
+
+def default_workers() -> int:
+    """One worker per available core."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
+
+
+def execute(
+    env_id: str,
+    env_kwargs: Mapping[str, Any],
+    specs: Sequence[PolicySpec],
+    conditions: Sequence[InitialCondition],
+    tasks: Sequence[tuple[str, int, bool]],
+    workers: int,
+    progress: bool = True,
+) -> Iterable[tuple[str, int, dict, dict | None]]:
+    """Yield ``(label, episode, metrics, trace)`` for every task, as workers finish them.
+
+    ``workers == 1`` runs in this process (no start-up cost); more use a
+    ``spawn`` pool.
+    """
+    from tqdm.auto import tqdm
+
+    tasks = list(tasks)
+    args = (
+        env_id,
+        dict(env_kwargs),
+        [s.to_json() for s in specs],
+        [c.to_json() for c in conditions],
+        workers > 1,
+    )
+    bar = tqdm(total=len(tasks), unit="ep", disable=not progress or not tasks, desc="episodes", dynamic_ncols=True)
+    try:
+        if workers <= 1 or len(tasks) <= 1:
+            _init_worker(*args[:4], ignore_interrupt=False)
+            try:
+                for chunk in _chunks(tasks, 1):
+                    for result in _run_chunk(chunk):
+                        bar.update(1)
+                        yield result
+            finally:
+                _WORKER["env"].close()
+                _WORKER.clear()
+            return
+        import multiprocessing
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        # an executor, not multiprocessing.Pool: a worker that dies (or fails
+        # to start) breaks the executor instead of being restarted for ever
+        executor = ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_worker,
+            initargs=args,
+        )
+        try:
+            pending = {executor.submit(_run_chunk, chunk) for chunk in _chunks(tasks, workers)}
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    for result in future.result():
+                        bar.update(1)
+                        yield result
+        except BrokenProcessPool as error:
+            message = f"a worker process died ({error}); finished episodes are kept, rerun to resume"
+            raise RuntimeError(message) from None
+        finally:
+            executor.shutdown(wait=True, cancel_futures=True)
+    finally:
+        bar.close()
+
+
+# ----------------------------------------------------------- results folder
+@dataclass
+class RunState:
+    """What a results folder holds, loaded by :func:`open_results`."""
+
+    out_dir: Path
+    env_id: str
+    env_kwargs: dict[str, Any]
+    suite: Suite
+    policies: dict[str, PolicySpec]
+    commands: list[dict[str, Any]]
+
+    def save(self) -> None:
+        self.suite.save(self.out_dir / SUITE_FILE)
+        write_json(
+            self.out_dir / RUN_FILE,
+            {
+                "env_id": self.env_id,
+                "env_kwargs": self.env_kwargs,
+                "suite_seed": self.suite.seed,
+                "suite_episodes": len(self.suite),
+                "policies": {label: spec.to_json() for label, spec in self.policies.items()},
+                "commands": self.commands,
+            },
+        )
+
+
+def load_run(out_dir: str | os.PathLike) -> RunState:
+    """Read ``run.json`` and ``suite.json`` of a results folder (``ValueError`` if missing or malformed)."""
+    out = Path(out_dir)
+    if not (out / RUN_FILE).is_file() or not (out / SUITE_FILE).is_file():
+        raise ValueError(f"{out} holds no evaluation results (no {RUN_FILE} and {SUITE_FILE})")
+    try:
+        data = read_json(out / RUN_FILE)
+        policies = {label: PolicySpec.from_json(spec) for label, spec in data["policies"].items()}
+        return RunState(
+            out, str(data["env_id"]), dict(data["env_kwargs"]), Suite.load(out / SUITE_FILE), policies,
+            list(data.get("commands", [])),
+        )
+    except (KeyError, TypeError, ValueError) as error:
+        raise ValueError(f"{out}/{RUN_FILE} is malformed: {error}") from None
+
+
+def open_results(
+    out_dir: str | os.PathLike,
+    env_id: str,
+    env_kwargs: Mapping[str, Any],
+    episodes: int,
+    seed: int,
+    specs: Sequence[PolicySpec],
+) -> RunState:
+    """Create or reopen a results folder for this env, configuration, suite seed and policies.
+
+    Raises
+    ------
+    ResultsConflictError
+        If the folder holds results of another env id, env configuration,
+        suite or policy recipe under the same label.
+    """
+    out = Path(out_dir)
+    kwargs = canonical_env_kwargs(env_kwargs)
+    if out.exists() and not out.is_dir():
+        raise ResultsConflictError(f"--out {out} exists and is not a directory")
+    has_results = (out / RUN_FILE).exists() or (out / SUITE_FILE).exists() or (out / EPISODES_FILE).exists()
+    if not has_results:
+        suite = generate_suite(env_id, episodes, seed, kwargs)
+        state = RunState(out, env_id, kwargs, suite, {}, [])
+    else:
+        state = load_run(out)
+        stored = state.suite
+        if state.env_id != env_id:
+            raise ResultsConflictError(f"{out} holds results of env {state.env_id}, not {env_id}; choose another --out")
+        if state.env_kwargs != kwargs:
+            raise ResultsConflictError(
+                f"{out} holds results with env kwargs {state.env_kwargs}, not {kwargs}; choose another --out"
+            )
+        if stored.seed != seed:
+            raise ResultsConflictError(
+                f"{out} holds results of a different suite (seed {stored.seed}, not {seed}); choose another --out"
+            )
+        if episodes > len(stored):
+            suite = generate_suite(env_id, episodes, seed, kwargs)
+            if suite.conditions[: len(stored)] != stored.conditions:
+                raise ResultsConflictError(
+                    f"{out} holds results of a different suite: its {len(stored)} stored initial conditions "
+                    "differ from those the env draws now from the same seed (env changed?); choose another --out"
+                )
+            state.suite = suite
+    for spec in specs:
+        known = state.policies.get(spec.label)
+        if known is not None and known != spec:
+            raise ResultsConflictError(
+                f"{out} holds results of another policy labelled {spec.label!r} ({known.kind} {known.source}); "
+                "choose another --out"
+            )
+        state.policies[spec.label] = spec
+    return state
+
+
+def completed(out_dir: str | os.PathLike, suite: Suite) -> dict[tuple[str, int], dict[str, Any]]:
+    """Episode lines of the log that belong to ``suite`` (index and reset seed match), by (policy, episode)."""
+    lines = JsonLines(Path(out_dir) / EPISODES_FILE).read()
+    done: dict[tuple[str, int], dict[str, Any]] = {}
+    for line in lines:
+        index = line.get("episode")
+        if isinstance(index, int) and 0 <= index < len(suite) and suite.conditions[index].seed == line.get("seed"):
+            done[(str(line["policy"]), index)] = line
+    return done
+
+
+def evaluate(
+    env_id: str,
+    policies: Sequence[PolicySpec],
+    episodes: int,
+    out_dir: str | os.PathLike,
+    seed: int = 0,
+    env_kwargs: Mapping[str, Any] | None = None,
+    workers: int | None = None,
+    reference: str | None = None,
+    trace_episodes: Sequence[int] = (0,),
+    progress: bool = True,
+    command: Sequence[str] | None = None,
+) -> dict[str, Any]:
+    """Score ``policies`` on the first ``episodes`` conditions of the suite ``(env_id, seed)``.
+
+    Parameters
+    ----------
+    env_id:
+        Registered env id.
+    policies:
+        Recipes with unique labels.
+    episodes:
+        Number of initial conditions (>= 1).
+    out_dir:
+        Results folder (created; reopened to resume).
+    seed:
+        Suite seed.
+    env_kwargs:
+        Keyword arguments of ``gym.make`` (JSON data), e.g. ``{"backend": "kinematic"}``.
+    workers:
+        Worker processes; ``None``: one per core.
+    reference:
+        Label of the reference policy of paired differences (default: the
+        first of ``policies``).
+    trace_episodes:
+        Episodes whose per-step trace is stored for plots.
+    progress:
+        Show a progress bar.
+    command:
+        The command line to store (default ``sys.argv``).
+
+    Returns
+    -------
+    dict
+        The summary written to ``summary.json``.
+    """
+    from mobman.eval.summary import write_summary
+
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
+        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    workers = default_workers() if workers is None else workers
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    specs = list(policies)
+    if not specs:
+        raise ValueError("policies must name at least one policy")
+    labels = [s.label for s in specs]
+    duplicates = sorted({label for label in labels if labels.count(label) > 1})
+    if duplicates:
+        raise ValueError(f"policy labels must be unique, got {duplicates} more than once")
+    if reference is not None and reference not in labels:
+        raise ValueError(f"reference {reference!r} is not one of the evaluated policies {labels}")
+    env_kwargs = canonical_env_kwargs(env_kwargs)
+
+    # build every policy once here, so bad input fails before any worker starts
+    probe = make_env(env_id, env_kwargs)
+    try:
+        for spec in specs:
+            build_policy(spec, probe)
+    finally:
+        probe.close()
+
+    state = open_results(out_dir, env_id, env_kwargs, int(episodes), int(seed), specs)
+    state.out_dir.mkdir(parents=True, exist_ok=True)
+    state.commands.append(
+        {
+            "argv": list(sys.argv if command is None else command),
+            "episodes": int(episodes),
+            "workers": int(workers),
+            "policies": labels,
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "versions": package_versions(),
+        }
+    )
+    state.save()
+
+    conditions = state.suite.conditions[: int(episodes)]
+    done = completed(state.out_dir, state.suite)
+    traced = {int(i) for i in trace_episodes}
+    traces_dir = state.out_dir / TRACES_DIR
+    tasks = []
+    for spec in specs:
+        for condition in conditions:
+            index = condition.index
+            trace_missing = index in traced and not trace_path(state.out_dir, spec, index).exists()
+            if (spec.label, index) not in done or trace_missing:
+                tasks.append((spec.label, index, index in traced))
+    log = JsonLines(state.out_dir / EPISODES_FILE)
+    log.open_for_append()
+    try:
+        for label, index, metrics, trace in execute(
+            env_id, env_kwargs, specs, conditions, tasks, workers, progress=progress
+        ):
+            if (label, index) not in done:
+                line = {"policy": label, "episode": index, "seed": state.suite.conditions[index].seed, **metrics}
+                log.append(line)
+                done[(label, index)] = line
+            if trace is not None:
+                traces_dir.mkdir(exist_ok=True)
+                spec = state.policies[label]
+                write_json(trace_path(state.out_dir, spec, index), {"policy": label, "episode": index, **trace})
+    finally:
+        log.close()
+    first = reference if reference is not None else labels[0]
+    return write_summary(state.out_dir, reference=first)
+
+
+def trace_path(out_dir: str | os.PathLike, spec: PolicySpec, index: int) -> Path:
+    """Where the trace of ``spec`` on episode ``index`` is stored."""
+    return Path(out_dir) / TRACES_DIR / f"{spec.slug}-{index:05d}.json"

@@ -1,0 +1,178 @@
+"""Crash-safe files of results: atomic replacement and an append-only JSON-lines log.
+
+Every file except ``episodes.jsonl`` is written whole, to a temporary file in
+the same folder that is flushed, ``fsync``-ed and renamed over the target
+(``os.replace`` is atomic on POSIX and Windows), so a reader sees the old file
+or the new one, never a mix.
+
+``episodes.jsonl`` grows by whole lines: one ``write`` per line (ending in
+``\\n``), ``fsync``-ed at least once a second and when the log is closed.  A
+run killed mid-write can leave at most one partial last line;
+:meth:`JsonLines.read` ignores it and :meth:`JsonLines.open_for_append`
+truncates the file back to its last complete line before appending, so a
+resumed run starts from a clean file.  Rewriting the whole log after every
+episode would cost time quadratic in the number of episodes; appending is
+linear and loses at most the episodes of the last second, which the resumed
+run recomputes.
+
+JSON floats: ``nan`` is written as ``null`` and ``+-inf`` as the strings
+``"inf"`` / ``"-inf"`` (strict JSON has neither); :func:`decode_float`
+reverses this.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any, BinaryIO
+
+#: Longest time between two fsyncs of the episode log [s].
+FSYNC_INTERVAL = 1.0
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (temporary file in the same folder, then ``os.replace``)."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            stream.write(data)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, target)
+    except BaseException:
+        try:
+            os.unlink(temporary)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write UTF-8 ``text`` to ``path`` atomically."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def encode_floats(value: Any) -> Any:
+    """Replace ``nan`` by ``None`` and ``+-inf`` by ``"inf"``/``"-inf"`` anywhere in a JSON-ready value."""
+    if isinstance(value, float):
+        if math.isnan(value):
+            return None
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return value
+    if isinstance(value, Mapping):
+        return {str(k): encode_floats(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [encode_floats(v) for v in value]
+    if hasattr(value, "item") and callable(value.item):  # numpy scalar
+        return encode_floats(value.item())
+    return value
+
+
+def decode_float(value: Any) -> float:
+    """Inverse of :func:`encode_floats` for one number: ``None`` -> ``nan``, ``"inf"`` -> ``inf``."""
+    if value is None:
+        return math.nan
+    if isinstance(value, str):
+        if value in ("inf", "-inf"):
+            return float(value)
+        raise ValueError(f"expected a number, null, 'inf' or '-inf', got {value!r}")
+    return float(value)
+
+
+def dumps(value: Any, indent: int | None = 2) -> str:
+    """Strict JSON text of ``value`` (floats encoded by :func:`encode_floats`)."""
+    return json.dumps(encode_floats(value), indent=indent, allow_nan=False, sort_keys=False)
+
+
+def write_json(path: str | os.PathLike, value: Any) -> None:
+    """Write ``value`` as strict JSON, atomically."""
+    atomic_write_text(path, dumps(value) + "\n")
+
+
+def read_json(path: str | os.PathLike) -> Any:
+    """Read a JSON file written by :func:`write_json`."""
+    with open(path, encoding="utf-8") as stream:
+        return json.load(stream)
+
+
+class JsonLines:
+    """An append-only JSON-lines file of records (see the module docstring).
+
+    Parameters
+    ----------
+    path:
+        The ``.jsonl`` file.
+    """
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = Path(path)
+        self._stream: BinaryIO | None = None
+        self._last_sync = 0.0
+
+    def read(self) -> list[dict[str, Any]]:
+        """All complete lines as dicts; a partial (unterminated) last line is ignored."""
+        return list(self._iter_complete())
+
+    def _iter_complete(self) -> Iterator[dict[str, Any]]:
+        if not self.path.exists():
+            return
+        data = self.path.read_bytes()
+        end = data.rfind(b"\n")
+        if end < 0:
+            return
+        for number, line in enumerate(data[: end + 1].splitlines(), start=1):
+            if not line.strip():
+                continue
+            try:
+                yield json.loads(line)
+            except json.JSONDecodeError as error:
+                raise ValueError(f"{self.path}: line {number} is not valid JSON ({error.msg})") from None
+
+    def open_for_append(self) -> None:
+        """Trim a partial last line, then open the file for appending."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.exists():
+            with open(self.path, "r+b") as stream:
+                data = stream.read()
+                keep = data.rfind(b"\n") + 1
+                if keep != len(data):
+                    stream.truncate(keep)
+                    stream.flush()
+                    os.fsync(stream.fileno())
+        self._stream = open(self.path, "ab")
+        self._last_sync = time.monotonic()
+
+    def append(self, record: Mapping[str, Any]) -> None:
+        """Append one record as one line (``fsync`` at most every :data:`FSYNC_INTERVAL` seconds)."""
+        if self._stream is None:
+            raise ValueError(f"{self.path} is not open for appending; call open_for_append() first")
+        line = json.dumps(encode_floats(record), allow_nan=False, separators=(",", ":")) + "\n"
+        self._stream.write(line.encode("utf-8"))
+        self._stream.flush()
+        now = time.monotonic()
+        if now - self._last_sync >= FSYNC_INTERVAL:
+            os.fsync(self._stream.fileno())
+            self._last_sync = now
+
+    def close(self) -> None:
+        """``fsync`` and close."""
+        if self._stream is not None:
+            self._stream.flush()
+            os.fsync(self._stream.fileno())
+            self._stream.close()
+            self._stream = None
+
+    def __enter__(self) -> JsonLines:
+        self.open_for_append()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
