@@ -1,0 +1,29 @@
+"""Stable-Baselines3 agents for the mobman envs, trained into reproducible, resumable run directories.
+
+* ``mobman-train`` / ``python -m mobman.training`` (:mod:`mobman.training.cli`)
+  is a thin layer over the experiment manager
+  (:mod:`mobman.training.experiment`): PPO, SAC, TD3, TQC and SAC + HER
+  (``--algo her`` on ``mobman/Reach3RGoal-v0``).
+* Hyper-parameters live in ``hyperparams/<algo>.yml``, keyed by env id, in
+  rl-zoo3's format (:mod:`mobman.training.hyperparams`); unknown keys are refused.
+* A run directory (:mod:`mobman.training.runs`) stores the resolved config,
+  the CLI arguments, every command, package versions, TensorBoard logs,
+  periodic evaluations and atomic checkpoints (model, VecNormalize
+  statistics, replay buffer, RNG states); ``--resume RUN_DIR`` continues it.
+* Constraint-aware training: the env's penalty weights (``--env-kwargs
+  singularity_penalty=... constraint_penalty=...``), termination on
+  violation (``--env-kwargs terminate_on_violation=true``) and a Lagrangian
+  multiplier adapted toward a cost budget (``--lagrangian-budget 0.05``,
+  :mod:`mobman.training.lagrangian`).
+* ``python -m mobman.training.compare`` trains every algorithm over several
+  seeds and scores them with ``mobman-eval``; ``python -m
+  mobman.training.benchmark`` prints training throughput.
+
+For the evaluation harness: :func:`load_policy` returns a policy whose
+``predict`` takes raw env observations, and :func:`is_run_dir` recognises run
+directories.
+"""
+
+from mobman.training.runs import TrainedPolicy, is_run_dir, load_policy
+
+__all__ = ["TrainedPolicy", "is_run_dir", "load_policy"]

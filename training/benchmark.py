@@ -1,0 +1,105 @@
+"""Training throughput: steps per second of each algorithm on a mobman env beside Pendulum-v1.
+
+Each algorithm trains with its hyper-parameters for the mobman env (from the
+packaged YAML), on that env and then on ``Pendulum-v1`` with the very same
+hyper-parameters, so the difference is the cost of the env.  The rate counts
+the whole ``learn`` call (env steps and gradient updates); warm-up
+(``learning_starts``) is capped so that updates take part in a short run.
+
+Usage::
+
+    python -m mobman.training.benchmark [--timesteps 3000] [--algos ppo sac td3 tqc]
+                                        [--env mobman/Reach3R-v0] [--env-kwargs backend=kinematic]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import yaml
+
+from mobman.training.algorithms import get_algorithm
+from mobman.training.cli import positive_int
+from mobman.training.experiment import Options, RunSettings, available_cores, start_run
+from mobman.training.hyperparams import load_hyperparams, parse_assignments
+from mobman.training.runs import read_run_info
+
+REFERENCE_ENV = "Pendulum-v1"
+
+
+def measure(
+    algo: str,
+    env_id: str,
+    entry: dict,
+    timesteps: int,
+    env_kwargs: dict,
+    workdir: Path,
+    n_envs: int | None,
+    torch_threads: int | None,
+) -> tuple[int, float]:
+    """Train once; returns ``(steps trained, steps per second of learn)``."""
+    conf = workdir / f"{algo}-{env_id.replace('/', '-')}.yml"
+    conf.write_text(yaml.safe_dump({env_id: entry}))
+    run_dir = workdir / conf.stem
+    start_run(
+        RunSettings(
+            algo=algo,
+            env_id=env_id,
+            run_dir=run_dir,
+            timesteps=timesteps,
+            n_envs=n_envs,
+            env_kwargs=env_kwargs,
+            hyperparams_file=str(conf),
+            eval_freq=0,
+            save_freq=0,
+        ),
+        Options(progress_bar=False, verbose=0, torch_threads=torch_threads),
+    )
+    info = read_run_info(run_dir)
+    return int(info["num_timesteps"]), float(info["last_session_steps_per_second"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m mobman.training.benchmark", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--algos", nargs="+", default=["ppo", "sac", "td3", "tqc"])
+    parser.add_argument("--env", default="mobman/Reach3R-v0")
+    parser.add_argument("--env-kwargs", nargs="+", metavar="KEY=VALUE", help="kwargs of the mobman env")
+    parser.add_argument("--timesteps", type=positive_int, default=3000)
+    parser.add_argument("--learning-starts", type=positive_int, default=500, help="cap of learning_starts (500)")
+    parser.add_argument("--n-envs", type=positive_int, help="override n_envs of the YAML")
+    parser.add_argument("--torch-threads", type=positive_int, help="torch threads (default as mobman-train)")
+    args = parser.parse_args(argv)
+    try:
+        env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")
+        algorithms = [get_algorithm(name) for name in args.algos]
+        entries = {a.name: load_hyperparams(a, args.env) for a in algorithms}
+    except ValueError as error:
+        print(f"{parser.prog}: error: {error}", file=sys.stderr)
+        return 2
+    print(f"{args.timesteps} steps per run, {available_cores()} cores, env kwargs {env_kwargs or 'default'}")
+    print(f"{'algo':<6} {'n_envs':>6} {args.env + ' [steps/s]':>32} {REFERENCE_ENV + ' [steps/s]':>24} {'ratio':>6}")
+    with tempfile.TemporaryDirectory() as workdir:
+        for algorithm in algorithms:
+            entry = dict(entries[algorithm.name])
+            if "learning_starts" in entry:
+                entry["learning_starts"] = min(int(entry["learning_starts"]), args.learning_starts)
+            for key in ("replay_buffer_class", "replay_buffer_kwargs"):
+                entry.pop(key, None)
+            rates = []
+            for env_id, kwargs in ((args.env, env_kwargs), (REFERENCE_ENV, {})):
+                workdir_path = Path(workdir)
+                threads = args.torch_threads
+                _, rate = measure(
+                    algorithm.name, env_id, entry, args.timesteps, kwargs, workdir_path, args.n_envs, threads
+                )
+                rates.append(rate)
+            n_envs = args.n_envs or entry.get("n_envs", 1)
+            print(f"{algorithm.name:<6} {n_envs:>6} {rates[0]:>32.0f} {rates[1]:>24.0f} {rates[0] / rates[1]:>6.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,134 @@
+"""Train every algorithm with several seeds, then score all final models and the controllers on one suite.
+
+Each (algorithm, seed) run trains in its own ``mobman-train`` process, one
+after another, into ``OUT/runs/<algo>_seed<seed>``; a finished run is kept,
+an unfinished one is resumed, so the script can be interrupted and started
+again.  Then one ``mobman-eval`` call scores every run directory beside the
+model-based controllers on the same seeded suite, into ``OUT/eval``.
+
+Usage::
+
+    python -m mobman.training.compare [--algos ppo sac td3 tqc] [--seeds 3] [--timesteps N]
+                                      [--env mobman/Reach3R-v0] [--env-kwargs backend=kinematic]
+                                      [--controllers hybrid pinv] [--episodes 100] [--out results/compare]
+
+The full comparison (default budgets: 2M PPO steps, 300k for the others, per
+seed) takes hours on a few cores; ``--timesteps 500 --seeds 1`` checks the
+pipeline end to end in minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from mobman.training.algorithms import get_algorithm
+from mobman.training.cli import positive_int
+from mobman.training.environment import check_env_id
+from mobman.training.hyperparams import parse_assignments
+from mobman.training.runs import atomic_write_json, is_run_dir, read_run_info
+
+PROG = "python -m mobman.training.compare"
+
+
+def eval_command() -> list[str]:
+    """How to call the evaluation harness: the ``mobman-eval`` script, else its module."""
+    script = shutil.which("mobman-eval")
+    return [script] if script else [sys.executable, "-m", "mobman.eval"]
+
+
+def train_command(algo: str, seed: int, run_dir: Path, args: argparse.Namespace) -> list[str]:
+    """The ``mobman-train`` command that creates, resumes or skips one run (``[]``: already finished)."""
+    base = [sys.executable, "-m", "mobman.training", *(["--no-progress-bar"] if args.no_progress_bar else [])]
+    if is_run_dir(run_dir):
+        info = read_run_info(run_dir)
+        target = args.timesteps or info["n_timesteps"]
+        if info.get("status") == "finished" and info["num_timesteps"] >= target:
+            return []
+        extra = ["--timesteps", str(args.timesteps)] if args.timesteps else []
+        return [*base, "--resume", str(run_dir), *extra]
+    command = [*base, "--algo", algo, "--env", args.env, "--seed", str(seed), "--out", str(run_dir)]
+    if args.timesteps:
+        command += ["--timesteps", str(args.timesteps)]
+    if args.env_kwargs:
+        command += ["--env-kwargs", *args.env_kwargs]
+    if args.n_envs:
+        command += ["--n-envs", str(args.n_envs)]
+    if args.eval_freq is not None:
+        command += ["--eval-freq", str(args.eval_freq)]
+    return command
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    parser.add_argument("--algos", nargs="+", default=["ppo", "sac", "td3", "tqc"])
+    parser.add_argument("--seeds", type=positive_int, default=3, help="seeds per algorithm: 0 .. N-1 (3)")
+    parser.add_argument("--timesteps", type=positive_int, help="steps per run (default: n_timesteps of each YAML)")
+    parser.add_argument("--env", default="mobman/Reach3R-v0")
+    parser.add_argument("--env-kwargs", nargs="+", metavar="KEY=VALUE", help="for training and evaluation")
+    parser.add_argument("--n-envs", type=positive_int, help="override n_envs of the YAML")
+    parser.add_argument("--eval-freq", type=int, help="mobman-train --eval-freq")
+    parser.add_argument("--controllers", nargs="*", default=["hybrid", "pinv"], help="controllers scored beside")
+    parser.add_argument("--episodes", type=positive_int, default=100, help="evaluation episodes (100)")
+    parser.add_argument("--eval-seed", type=int, default=0, help="suite seed of mobman-eval (0)")
+    parser.add_argument("--out", default="results/compare")
+    parser.add_argument("--no-progress-bar", action="store_true")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        algorithms = [get_algorithm(name).name for name in args.algos]
+        check_env_id(args.env)
+        parse_assignments(args.env_kwargs, "--env-kwargs")
+    except ValueError as error:
+        print(f"{PROG}: error: {error}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    log: dict = {"command": shlex.join([PROG, *(argv if argv is not None else sys.argv[1:])]), "runs": []}
+    run_dirs: list[Path] = []
+    for algo in algorithms:
+        for seed in range(args.seeds):
+            run_dir = out / "runs" / f"{algo}_seed{seed}"
+            command = train_command(algo, seed, run_dir, args)
+            started = time.perf_counter()
+            if command:
+                print(f"training {algo} seed {seed}: {shlex.join(command[1:])}", flush=True)
+                result = subprocess.run(command)
+                if result.returncode != 0:
+                    print(f"{PROG}: error: training {algo} seed {seed} failed ({result.returncode})", file=sys.stderr)
+                    return result.returncode
+            else:
+                print(f"{algo} seed {seed}: finished run kept ({run_dir})")
+            seconds = time.perf_counter() - started
+            log["runs"].append({"algo": algo, "seed": seed, "run_dir": str(run_dir), "seconds": seconds})
+            run_dirs.append(run_dir)
+    command = [*eval_command(), "--env", args.env]
+    for run_dir in run_dirs:
+        command += ["--policy", str(run_dir)]
+    for name in args.controllers:
+        command += ["--policy", name]
+    if args.env_kwargs:
+        command += ["--env-kwargs", *args.env_kwargs]
+    command += ["--episodes", str(args.episodes), "--seed", str(args.eval_seed), "--out", str(out / "eval")]
+    if args.no_progress_bar:
+        command.append("--no-progress")
+    print(f"evaluating: {shlex.join(command)}", flush=True)
+    log["eval_command"] = command
+    atomic_write_json(out / "compare.json", log)
+    result = subprocess.run(command)
+    if result.returncode != 0:
+        print(f"{PROG}: error: mobman-eval failed (status {result.returncode})", file=sys.stderr)
+    return result.returncode
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
