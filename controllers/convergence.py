@@ -1,0 +1,142 @@
+"""Convergence study of the hybrid controller on the exact kinematic backend.
+
+Runs a controller from many random initial conditions per preset and prints,
+per env id and controller: the share of starts that reach the set-point within
+the time limit (with a 95 % Wilson interval), the constraint violations
+(steps with ``d(q, F^c) < eps^e``; steps under task-space control with
+``||J^dagger|| > rho``), and the time to goal.
+
+Initial conditions are the env's own sampling (platform pose, ``q`` anywhere
+in ``{q in F : d(q, F^c) >= eps^e}`` -- near-singular configurations
+included -- and the set-point in the env's annulus) from seeds
+``seed .. seed + starts - 1``, so every controller sees the same starts.
+
+Usage::
+
+    python -m mobman.controllers.convergence --starts 1000
+    python -m mobman.controllers.convergence --env mobman/Reach3R-v0 --controller hybrid-paper --starts 200
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+import mobman.controllers as controllers
+import mobman.envs  # noqa: F401
+
+DEFAULT_ENVS = ("mobman/Reach3R-v0", "mobman/ReachRPR-v0", "mobman/ReachDualArm-v0")
+
+
+@dataclass
+class StudyResult:
+    """Outcome of one (env id, controller) study."""
+
+    env_id: str
+    controller: str
+    starts: int
+    successes: int
+    margin_violations: int
+    jpinv_violations: int
+    times: list[float]
+    seconds: float
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / self.starts
+
+    def wilson(self, z: float = 1.96) -> tuple[float, float]:
+        """95 % Wilson score interval of the success rate."""
+        n, p = self.starts, self.success_rate
+        centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+        half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+        return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def study(env_id: str, controller: str, starts: int, seed: int = 0, **env_kwargs) -> StudyResult:
+    """Run ``controller`` from ``starts`` seeded initial conditions of ``env_id`` (kinematic backend)."""
+    env_kwargs.setdefault("backend", "kinematic")
+    probe = gym.make(env_id, **env_kwargs)
+    policy = controllers.make(controller, probe)
+    eps_e = getattr(policy, "params", None).eps_e if hasattr(policy, "params") else probe.unwrapped.epsilon
+    rho = policy.params.rho if hasattr(policy, "params") else probe.unwrapped.rho
+    env = gym.make(env_id, init_margin=eps_e, **env_kwargs)
+    dt = env.unwrapped.dt
+    successes = margin_violations = jpinv_violations = 0
+    times: list[float] = []
+    began = time.perf_counter()
+    for episode in range(starts):
+        observation, info = env.reset(seed=seed + episode)
+        state, start = None, np.array([True])
+        steps = 0
+        while True:
+            action, state = policy.predict(observation, state, start)
+            start = np.array([False])
+            task_space = policy.describe(state)[0]["task_space"]
+            observation, _, terminated, truncated, info = env.step(action)
+            steps += 1
+            margin_violations += info["joint_margin"] < eps_e
+            jpinv_violations += task_space and info["jpinv_norm"] > rho
+            if terminated or truncated:
+                break
+        if info["is_success"]:
+            successes += 1
+            times.append(steps * dt)
+    return StudyResult(
+        env_id, controller, starts, successes, margin_violations, jpinv_violations, times, time.perf_counter() - began
+    )
+
+
+def format_result(result: StudyResult) -> str:
+    low, high = result.wilson()
+    times = np.array(result.times) if result.times else np.array([math.nan])
+    return (
+        f"| {result.env_id} | {result.controller} | {result.successes}/{result.starts} "
+        f"({100 * result.success_rate:.1f} %, CI {100 * low:.1f}-{100 * high:.1f}) | "
+        f"{result.margin_violations} | {result.jpinv_violations} | "
+        f"{np.median(times):.1f} / {np.percentile(times, 99):.1f} / {np.max(times):.1f} | {result.seconds:.0f} |"
+    )
+
+
+HEADER = (
+    "| env | controller | reached | steps d < eps^e | task-space steps ||J+|| > rho | "
+    "time to goal median / p99 / max [s] | wall [s] |\n| --- | --- | --- | --- | --- | --- | --- |"
+)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m mobman.controllers.convergence", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument("--env", action="append", help="env id (repeatable); default: the three reach presets")
+    parser.add_argument(
+        "--controller", action="append", help="controller name (repeatable); default: hybrid and hybrid-paper"
+    )
+    parser.add_argument("--starts", type=int, default=1000, help="initial conditions per env id (> 0)")
+    parser.add_argument("--seed", type=int, default=0, help="first seed")
+    args = parser.parse_args(argv)
+    if args.starts <= 0:
+        parser.error(f"--starts must be a positive integer, got {args.starts}")
+    names = args.controller or ["hybrid", "hybrid-paper"]
+    for name in names:
+        if name not in controllers.CONTROLLERS:
+            parser.error(f"unknown controller {name!r}; choose from {sorted(controllers.CONTROLLERS)}")
+    env_ids = args.env or list(DEFAULT_ENVS)
+    for env_id in env_ids:
+        if env_id not in gym.registry:
+            parser.error(f"unknown env id {env_id!r}")
+    print(HEADER)
+    for env_id in env_ids:
+        for name in names:
+            print(format_result(study(env_id, name, args.starts, args.seed)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

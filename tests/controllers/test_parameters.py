@@ -1,0 +1,78 @@
+"""The parameter object refuses every ordering the paper requires, naming the inequality."""
+
+import math
+from dataclasses import replace
+
+import pytest
+
+from mobman.controllers.parameters import HybridParameters, derive_parameters, estimate_rates
+from mobman.envs import presets
+
+ROBOT = presets.paper_3r()
+DT = 0.05
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        (dict(rho=4.0, rho_prime=4.0), "rho' < rho"),
+        (dict(eps_e=0.3, eps_e_prime=0.2), "eps\\^e < eps\\^e'"),
+        (dict(eps_m_prime=0.4, delta_p=0.3), "eps\\^m' < delta\\^p"),
+        (dict(delta_p=1.2, eps_m_prime=0.1), "delta\\^p < 1"),
+        (dict(rho=-1.0), "rho must be > 0"),
+        (dict(ee_gain=math.nan), "ee_gain must be a finite number"),
+        (dict(variant="literal"), "variant"),
+        (dict(platform_law="fly"), "platform_law"),
+    ],
+)
+def test_orderings_are_checked_at_construction(fields, message):
+    with pytest.raises(ValueError, match=message):
+        HybridParameters(**fields)
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        (dict(delta_tau_t=0.07), "whole number"),
+        (dict(rho=5.0, rho_prime=4.99), "rho - rho'"),
+        (dict(eps_e_prime=0.1001, eps_e=0.1), "eps\\^e' - eps\\^e"),
+        (dict(rho_prime=2.0, rho=5.0), "rho'"),
+        (dict(eps_e_prime=0.58), "d\\(q\\*, F\\^c\\)"),
+        (dict(delta_p=0.9, eps_m_prime=0.1), "platform-mode region"),
+        (dict(bearing_rate=3.0), "bearing_rate"),
+        (dict(variant="paper", delta_p=0.9, eps_m_prime=0.1), "platform-mode region"),
+    ],
+)
+def test_conditions_involving_the_robot_and_rates_are_checked(fields, message):
+    params = replace(derive_parameters(ROBOT, DT), **fields)
+    with pytest.raises(ValueError, match=message):
+        params.validate_for(ROBOT, DT)
+
+
+@pytest.mark.parametrize("factory", list(presets.PRESETS.values()))
+@pytest.mark.parametrize("variant", ["designed", "paper"])
+def test_derived_parameters_are_consistent_for_every_preset(factory, variant):
+    robot = factory()
+    params = derive_parameters(robot, DT, variant=variant)
+    params.validate_for(robot, DT)
+    assert params.delta_tau_t == pytest.approx(2 * DT)
+    assert params.eps_e < params.eps_e_prime < robot.feasible_set.margin(robot.q_star)
+
+
+def test_rate_estimate_is_positive_and_cached():
+    params = HybridParameters()
+    first = estimate_rates(ROBOT, params)
+    assert first.jpinv_rate_per_w > 0 and first.samples > 100
+    assert estimate_rates(ROBOT, params) is first
+
+
+def test_state_dependent_cap_shrinks_near_the_thresholds():
+    params = derive_parameters(ROBOT, DT)
+    rates = estimate_rates(ROBOT, params)
+    far = params.w_cap(2.0, 0.5, rates, DT)
+    near_rho = params.w_cap(params.rho_prime, 0.5, rates, DT)
+    near_eps = params.w_cap(2.0, params.eps_e_prime, rates, DT)
+    assert far > near_rho > 0 and far > near_eps > 0
+    exposure = params.exposure_time(DT)
+    assert params.rho_prime + rates.jpinv_rate_per_w * near_rho * exposure <= params.rho + 1e-9
+    assert params.eps_e_prime - params.rho * near_eps * exposure >= params.eps_e - 1e-9
