@@ -1,0 +1,205 @@
+"""``mobman-eval``: score policies on a seeded suite, write reports, reproduce the paper's example.
+
+Usage::
+
+    mobman-eval --policy hybrid --policy pinv [--policy RUN_DIR ...] [--env ID]
+                [--env-kwargs backend=kinematic dt=0.05 ...] [--episodes N] [--seed S]
+                [--workers W] [--out DIR] [--reference NAME] [--no-report] [--no-animation]
+    mobman-eval report DIR [--reference NAME] [--no-animation]
+    mobman-eval reproduce [--out DIR]
+
+``python -m mobman.eval`` is the same program.  Bad input ends with a
+message on stderr and exit status 2; an interrupted run exits with 130 and
+resumes when the same command is run again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from mobman.eval.policies import CONTROLLER_NAMES
+
+PROG = "mobman-eval"
+DEFAULT_ENV = "mobman/Reach3R-v0"
+SUBCOMMANDS = ("run", "report", "reproduce")
+
+
+def parse_env_kwargs(items: Sequence[str]) -> dict[str, Any]:
+    """``["key=value", ...]`` to a dict; values are Python literals where they parse, else strings.
+
+    Raises
+    ------
+    ValueError
+        For an item without ``=`` or with an empty key.
+    """
+    kwargs: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key.isidentifier():
+            raise ValueError(f"--env-kwargs takes key=value pairs with a Python name as key, got {item!r}")
+        try:
+            value = ast.literal_eval(text)
+        except (ValueError, SyntaxError, MemoryError, RecursionError):
+            value = text
+        kwargs[key] = value
+    return kwargs
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    value = _non_negative_int(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError("must be > 0, got 0")
+    return value
+
+
+def _run_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Score policies on the same seeded initial conditions with the same metrics.",
+        epilog="Subcommands: 'mobman-eval report DIR' and 'mobman-eval reproduce' (see --help of each).",
+    )
+    parser.add_argument(
+        "--policy",
+        action="append",
+        required=True,
+        metavar="NAME|RUN_DIR",
+        help=f"policy to score (repeatable): one of {', '.join(CONTROLLER_NAMES)} or a saved SB3 run directory",
+    )
+    parser.add_argument("--env", default=DEFAULT_ENV, metavar="ID", help=f"registered env id (default {DEFAULT_ENV})")
+    parser.add_argument(
+        "--env-kwargs",
+        nargs="+",
+        action="extend",
+        default=[],
+        metavar="KEY=VALUE",
+        help="keyword arguments of gym.make, e.g. backend=kinematic (values parsed as Python literals)",
+    )
+    parser.add_argument("--episodes", type=_positive_int, default=100, metavar="N", help="episodes (default 100)")
+    parser.add_argument("--seed", type=_non_negative_int, default=0, metavar="S", help="suite seed (default 0)")
+    parser.add_argument("--workers", type=_positive_int, default=None, metavar="W", help="processes (default: cores)")
+    parser.add_argument("--out", default=None, metavar="DIR", help="results folder (default results/<env>-seed<S>)")
+    parser.add_argument("--reference", default=None, metavar="NAME", help="reference policy of paired differences")
+    parser.add_argument("--no-report", action="store_true", help="skip report.md / report.html")
+    parser.add_argument("--no-animation", action="store_true", help="skip the animations in the report")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def _report_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=f"{PROG} report", description="Write report.md and report.html of DIR.")
+    parser.add_argument("dir", metavar="DIR", help="results folder of an earlier run")
+    parser.add_argument("--reference", default=None, metavar="NAME", help="reference policy of paired differences")
+    parser.add_argument("--no-animation", action="store_true", help="skip the animations")
+    return parser
+
+
+def _reproduce_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=f"{PROG} reproduce", description="Run the paper's Section V example and write Fig. 7 / Fig. 8 analogues."
+    )
+    parser.add_argument("--out", default="results/paper-example", metavar="DIR", help="output folder")
+    return parser
+
+
+def _fail(message: str) -> int:
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+    return 2
+
+
+def _run(argv: list[str]) -> int:
+    from mobman.eval.policies import parse_policy
+    from mobman.eval.runner import evaluate
+
+    args = _run_parser().parse_args(argv)
+    env_kwargs = parse_env_kwargs(args.env_kwargs)
+    specs = [parse_policy(text) for text in args.policy]
+    labels = [spec.label for spec in specs]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"--policy names the same policy twice: {labels}")
+    if args.reference is not None and args.reference not in labels:
+        raise ValueError(f"--reference {args.reference!r} is not one of the --policy values {labels}")
+    out = args.out or os.path.join("results", f"{args.env.replace('/', '-')}-seed{args.seed}")
+    summary = evaluate(
+        args.env,
+        specs,
+        args.episodes,
+        out,
+        seed=args.seed,
+        env_kwargs=env_kwargs,
+        workers=args.workers,
+        reference=args.reference,
+        progress=not args.no_progress,
+        command=[PROG, *argv],
+    )
+    for label, entry in summary["policies"].items():
+        rate = entry["success_rate"]
+        print(
+            f"{label:>16}: success {rate['value']:.3f} [{rate['ci_low']:.3f}, {rate['ci_high']:.3f}] "
+            f"over {entry['episodes']} episodes"
+        )
+    print(f"results in {out}")
+    if not args.no_report:
+        from mobman.eval.report import write_report
+
+        paths = write_report(out, reference=args.reference, animation=not args.no_animation)
+        print(f"report: {paths['markdown']} and {paths['html']}")
+    return 0
+
+
+def _report(argv: list[str]) -> int:
+    from mobman.eval.report import write_report
+
+    args = _report_parser().parse_args(argv)
+    if not Path(args.dir).is_dir():
+        raise ValueError(f"{args.dir} is not a results folder (no such directory)")
+    paths = write_report(args.dir, reference=args.reference, animation=not args.no_animation)
+    print(f"report: {paths['markdown']} and {paths['html']}")
+    return 0
+
+
+def _reproduce(argv: list[str]) -> int:
+    from mobman.eval.reproduce import reproduce
+
+    args = _reproduce_parser().parse_args(argv)
+    result = reproduce(args.out)
+    for row in result["comparison"]:
+        print(f"{row['quantity']:<48} paper: {row['paper']:<22} measured: {row['measured']}")
+    print(f"figures and tables in {args.out}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``mobman-eval`` and ``python -m mobman.eval``; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = argv[0] if argv and argv[0] in SUBCOMMANDS else "run"
+    rest = argv[1:] if argv and argv[0] in SUBCOMMANDS else argv
+    handlers = {"run": _run, "report": _report, "reproduce": _reproduce}
+    try:
+        return handlers[command](rest)
+    except KeyboardInterrupt:
+        message = "interrupted; finished episodes are saved, run the same command again to resume"
+        print(f"{PROG}: {message}", file=sys.stderr)
+        return 130
+    except (ValueError, RuntimeError, OSError) as error:
+        return _fail(str(error))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
