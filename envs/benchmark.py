@@ -1,0 +1,208 @@
+"""Measure env throughput, rendering rate, backend fidelity and (optionally) a long soak.
+
+Usage::
+
+    python -m mobman.envs.benchmark [--steps N] [--frames N] [--fidelity] [--soak-steps N]
+
+* Throughput: steps/s through ``gym.make`` with its default wrappers for every
+  registered id on both backends, beside MuJoCo ``Reacher-v5`` and
+  ``CartPole-v1`` measured in the same run, with ratios to ``Reacher-v5``.
+* Rendering: ``rgb_array`` frames/s at 400x400.
+* ``--fidelity``: largest end-effector, platform and joint differences
+  between the pymunk and the exact kinematic backend under the same action
+  sequences (independent uniform and smooth 0.2-1 Hz sinusoids, 5 s each),
+  the lateral slip speed, and how the difference grows as the motor force
+  caps shrink.
+* ``--soak-steps N``: N random steps spread over every id and both backends,
+  counting non-finite observations or rewards and physics errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import mobman.envs
+from mobman.envs.pymunk_simulator import PymunkOptions
+
+BACKENDS = ("kinematic", "pymunk")
+REFERENCES = ("Reacher-v5", "CartPole-v1")
+FIDELITY_STEPS = 100
+FIDELITY_SEEDS = 5
+
+
+def steps_per_second(make, steps: int, seed: int) -> float:
+    """Steps/s of ``env.step`` with pre-drawn actions (resets included, their time too)."""
+    env = make()
+    env.action_space.seed(seed)
+    actions = [env.action_space.sample() for _ in range(1024)]
+    env.reset(seed=seed)
+    for action in actions[:100]:  # warm-up
+        _, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            env.reset()
+    start = time.perf_counter()
+    for k in range(steps):
+        _, _, terminated, truncated, _ = env.step(actions[k & 1023])
+        if terminated or truncated:
+            env.reset()
+    elapsed = time.perf_counter() - start
+    env.close()
+    return steps / elapsed
+
+
+def throughput(steps: int, seed: int) -> None:
+    print(f"throughput through gym.make (default wrappers), {steps} steps each")
+    rates: dict[str, float] = {}
+    for env_id in REFERENCES:
+        try:
+            rates[env_id] = steps_per_second(lambda env_id=env_id: gym.make(env_id), steps, seed)
+        except (gym.error.Error, ImportError) as error:
+            print(f"  {env_id:<32} unavailable ({error})")
+    reacher = rates.get("Reacher-v5")
+    for env_id in sorted(mobman.envs.ENV_IDS):
+        for backend in BACKENDS:
+            rates[f"{env_id} [{backend}]"] = steps_per_second(
+                lambda env_id=env_id, backend=backend: gym.make(env_id, backend=backend), steps, seed
+            )
+    for name, rate in rates.items():
+        ratio = f"{rate / reacher:5.2f} x Reacher-v5" if reacher else ""
+        print(f"  {name:<40} {rate:10,.0f} steps/s   {ratio}")
+
+
+def rendering(frames: int, seed: int) -> None:
+    env = gym.make("mobman/ReachDualArm-v0", render_mode="rgb_array")
+    env.reset(seed=seed)
+    image = env.render()
+    start = time.perf_counter()
+    for k in range(frames):
+        if k % 10 == 0:
+            env.step(env.action_space.sample())
+        env.render()
+    elapsed = time.perf_counter() - start
+    env.close()
+    height, width, _ = image.shape
+    print(f"rendering rgb_array {width}x{height}: {frames / elapsed:,.0f} frames/s ({frames} frames, dual-arm robot)")
+
+
+def scripted_actions(n: int, steps: int, seed: int, kind: str) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    if kind == "random":
+        return rng.uniform(-1.0, 1.0, (steps, n))
+    t = np.arange(steps)[:, None] * 0.05
+    return np.sin(2.0 * math.pi * rng.uniform(0.2, 1.0, n) * t + rng.uniform(0.0, 2.0 * math.pi, n))
+
+
+def difference(env_id: str, kind: str, seed: int, steps: int, options=None) -> tuple[float, float, float, float]:
+    """Largest ||p_e||, ||p_m|| and |q| differences [m, m, rad or m] and lateral slip speed [m/s] over a rollout."""
+    exact = gym.make(env_id, backend="kinematic")
+    physics = gym.make(env_id, backend="pymunk", backend_options=options or {})
+    robot = exact.unwrapped.robot
+    start = {"base_pose": (0.3, -0.2, 0.4), "q": robot.q_star, "goal": (50.0, 50.0)}
+    exact.reset(seed=seed, options=start)
+    physics.reset(seed=seed, options=start)
+    ee = base = joints = slip = 0.0
+    mask = robot.revolute_mask
+    for action in scripted_actions(robot.action_dim, steps, seed, kind):
+        *_, info_exact = exact.step(action)
+        *_, info = physics.step(action)
+        ee = max(ee, float(np.linalg.norm(info["ee_pos"] - info_exact["ee_pos"])))
+        base = max(base, float(np.linalg.norm(info["base_pose"][:2] - info_exact["base_pose"][:2])))
+        delta = info["q"] - info_exact["q"]
+        delta[mask] = (delta[mask] + math.pi) % (2.0 * math.pi) - math.pi
+        joints = max(joints, float(np.max(np.abs(delta))))
+        slip = max(slip, physics.unwrapped.simulator.lateral_slip_speed)
+    return ee, base, joints, slip
+
+
+def fidelity() -> None:
+    nominal = PymunkOptions()
+    print(
+        f"fidelity: pymunk vs kinematic, {FIDELITY_STEPS} steps (5 s) x {FIDELITY_SEEDS} seeds, nominal options "
+        f"substeps={nominal.substeps} iterations={nominal.iterations} drive_force={nominal.drive_force:g} N "
+        f"drive_torque={nominal.drive_torque:g} N m joint_torque={nominal.joint_torque:g} N m "
+        f"joint_force={nominal.joint_force:g} N"
+    )
+    print(
+        f"  {'env':<26} {'actions':<8} {'max |dp_e| m':>13} {'max |dp_m| m':>13} {'max |dq|':>9} {'max slip m/s':>13}"
+    )
+    for env_id in ("mobman/Reach3R-v0", "mobman/ReachRPR-v0", "mobman/ReachDualArm-v0"):
+        for kind in ("random", "smooth"):
+            worst = np.max([difference(env_id, kind, s, FIDELITY_STEPS) for s in range(FIDELITY_SEEDS)], axis=0)
+            print(f"  {env_id:<26} {kind:<8} {worst[0]:13.4f} {worst[1]:13.4f} {worst[2]:9.4f} {worst[3]:13.4f}")
+    print("saturation: mobman/Reach3R-v0, smooth actions, max differences over 5 s x 5 seeds")
+    sweeps = [("joint_torque", (500.0, 50.0, 10.0, 2.0, 0.5)), ("drive_force", (5000.0, 500.0, 50.0, 10.0))]
+    for option, values in sweeps:
+        for value in values:
+            runs = [difference("mobman/Reach3R-v0", "smooth", s, FIDELITY_STEPS, {option: value}) for s in range(5)]
+            worst = np.max(runs, axis=0)
+            print(
+                f"  {option}={value:<8g} max |dp_e| {worst[0]:.4f} m  max |dp_m| {worst[1]:.4f} m  "
+                f"max |dq| {worst[2]:.4f}  max slip {worst[3]:.4f} m/s"
+            )
+
+
+def soak(total: int, seed: int) -> None:
+    runs = [(env_id, backend) for env_id in sorted(mobman.envs.ENV_IDS) for backend in BACKENDS]
+    per_run = math.ceil(total / len(runs))
+    rng = np.random.default_rng(seed)
+    non_finite = physics_errors = episodes = steps = 0
+    start = time.perf_counter()
+    for env_id, backend in runs:
+        env = gym.make(env_id, backend=backend)
+        pool = rng.uniform(-1.5, 1.5, (4096, *env.action_space.shape)).astype(np.float32)
+        env.reset(seed=seed)
+        for k in range(per_run):
+            observation, reward, terminated, truncated, info = env.step(pool[k & 4095])
+            values = (
+                np.concatenate([np.ravel(v) for v in observation.values()])
+                if isinstance(observation, dict)
+                else observation
+            )
+            if not (np.all(np.isfinite(values)) and math.isfinite(reward)):
+                non_finite += 1
+            if "physics_error" in info:
+                physics_errors += 1
+            if terminated or truncated:
+                episodes += 1
+                env.reset()
+        steps += per_run
+        env.close()
+    elapsed = time.perf_counter() - start
+    print(
+        f"soak: {steps:,} random steps over {len(runs)} (id, backend) pairs, {episodes:,} episodes, "
+        f"{elapsed:.1f} s: {non_finite} non-finite steps, {physics_errors} physics errors"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m mobman.envs.benchmark", description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=20_000, help="steps per throughput measurement (> 0)")
+    parser.add_argument("--frames", type=int, default=2_000, help="frames for the rendering rate (> 0)")
+    parser.add_argument("--fidelity", action="store_true", help="also measure backend fidelity and saturation")
+    parser.add_argument("--soak-steps", type=int, default=0, help="random steps of the soak (0: no soak)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    for label, value, least in (
+        ("--steps", args.steps, 1),
+        ("--frames", args.frames, 1),
+        ("--soak-steps", args.soak_steps, 0),
+    ):
+        if value < least:
+            parser.error(f"{label} must be >= {least}, got {value}")
+    throughput(args.steps, args.seed)
+    rendering(args.frames, args.seed)
+    if args.fidelity:
+        fidelity()
+    if args.soak_steps:
+        soak(args.soak_steps, args.seed)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
