@@ -89,8 +89,11 @@ class KinematicSimulator:
         x, y, theta = integrate_unicycle(*self._pose, u[0], u[1], dt)
         self._pose = (x, y, wrap_angle_scalar(theta))
         q = self._q
-        for i in range(len(q)):
-            q[i] = self._limit(i, q[i] + u[2 + i] * dt)
+        for i, (stop, revolute) in enumerate(zip(self._stops, self._revolute)):
+            value = q[i] + u[2 + i] * dt
+            if stop is not None:
+                value = stop[0] if value < stop[0] else stop[1] if value > stop[1] else value
+            q[i] = wrap_angle_scalar(value) if revolute else value
 
     @property
     def base_pose(self) -> tuple[float, float, float]:

@@ -29,6 +29,10 @@ import numpy as np
 from mobman.envs.robot import RobotDescription
 
 
+#: Below this ratio det / (xx yy) the Gram determinant is recomputed without cancellation.
+_CANCELLATION = 1e-4
+
+
 class KinematicState(NamedTuple):
     """``f``, ``J`` and the Gram matrix ``J J^T`` at one configuration.
 
@@ -41,8 +45,8 @@ class KinematicState(NamedTuple):
     gram_xx, gram_xy, gram_yy:
         Entries of ``J J^T``.
     gram_det:
-        ``det(J J^T)`` by the Cauchy-Binet sum of squared 2x2 minors, which
-        does not cancel near a singularity as ``xx yy - xy^2`` does.
+        ``det(J J^T)``; near a singularity, where ``xx yy - xy^2`` cancels, it
+        is the Cauchy-Binet sum of squared 2x2 minors instead.
     """
 
     fx: float
@@ -303,12 +307,18 @@ class Kinematics:
 
 
 def _state(fx: float, fy: float, jx: list[float], jy: list[float]) -> KinematicState:
-    gram_xx = gram_xy = gram_yy = det = 0.0
-    for i, (ax, ay) in enumerate(zip(jx, jy)):
+    gram_xx = gram_xy = gram_yy = 0.0
+    for ax, ay in zip(jx, jy):
         gram_xx += ax * ax
         gram_xy += ax * ay
         gram_yy += ay * ay
-        for bx, by in zip(jx[i + 1 :], jy[i + 1 :]):
-            minor = ax * by - bx * ay
-            det += minor * minor
+    det = gram_xx * gram_yy - gram_xy * gram_xy
+    if det < _CANCELLATION * gram_xx * gram_yy:
+        # near a singularity xx yy - xy^2 cancels: use the Cauchy-Binet sum of squared minors
+        det = 0.0
+        n = len(jx)
+        for i in range(n):
+            for j in range(i + 1, n):
+                minor = jx[i] * jy[j] - jx[j] * jy[i]
+                det += minor * minor
     return KinematicState(fx, fy, tuple(jx), tuple(jy), gram_xx, gram_xy, gram_yy, det)

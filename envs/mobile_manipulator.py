@@ -302,11 +302,10 @@ class MobileManipulatorEnv(gym.Env):
         return value
 
     def _scaled_action(self, action) -> list[float]:
-        array = np.asarray(action, dtype=float)
         size = 2 + self._n
-        if array.shape != (size,):
-            raise ValueError(f"action must have shape ({size},), got {array.shape}")
-        values = array.tolist()
+        values = action.tolist() if isinstance(action, np.ndarray) else np.asarray(action, dtype=float).tolist()
+        if not isinstance(values, list) or len(values) != size or isinstance(values[0], list):
+            raise ValueError(f"action must have shape ({size},), got {np.shape(action)}")
         u = []
         for value, bound in zip(values, self._bounds):
             if not math.isfinite(value):
