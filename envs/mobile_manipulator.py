@@ -94,7 +94,10 @@ class MobileManipulatorEnv(gym.Env):
     - ``robot``: a preset name (``"paper_3r"``, ``"rpr"``, ``"dual_arm"``) or a
       :class:`~mobman.envs.robot.RobotDescription`.
     - ``task``: ``"reach"``.
-    - ``backend``: ``"kinematic"`` or ``"pymunk"``; ``backend_options``: its keyword arguments.
+    - ``backend``: ``"pymunk"`` (default: rigid bodies, motors with bounded
+      forces, hard stops) or ``"kinematic"`` (System 1 integrated exactly);
+      ``backend_options``: the backend's keyword arguments
+      (:class:`mobman.envs.pymunk_simulator.PymunkOptions`).
     - ``dt``: control period [s], default 0.05 (same for every backend).
     - ``goal_conditioned``: Dict observations for HER.
     - ``reward_type``, ``success_tolerance``, ``goal_distance``: see :class:`~mobman.envs.tasks.ReachTask`.
@@ -107,7 +110,7 @@ class MobileManipulatorEnv(gym.Env):
     - ``render_mode``: ``"human"`` or ``"rgb_array"``.
 
     ## Version History
-    - v0: initial release.
+    - v0: initial release (pymunk backend by default).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
@@ -116,7 +119,7 @@ class MobileManipulatorEnv(gym.Env):
         self,
         robot: str | RobotDescription = "paper_3r",
         task: str = "reach",
-        backend: str = "kinematic",
+        backend: str = "pymunk",
         backend_options: Mapping[str, Any] | None = None,
         dt: float = 0.05,
         goal_conditioned: bool = False,

@@ -230,3 +230,10 @@ def test_user_robot_description_goes_through_gym_make():
 def test_bad_constructor_arguments_are_refused(kwargs, message):
     with pytest.raises(ValueError, match=message):
         MobileManipulatorEnv(**kwargs)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_every_id_defaults_to_the_pymunk_backend(env_id):
+    env = gym.make(env_id)
+    assert env.unwrapped.backend == "pymunk"
+    assert gym.make(env_id, backend="kinematic").unwrapped.backend == "kinematic"
