@@ -86,13 +86,16 @@ def overhead(env_id: str, env_kwargs: dict, spec: PolicySpec, conditions) -> tup
     bare = harness = 0.0
     steps = 0
     clock = time.perf_counter
-    for condition in conditions:
-        began = clock()
-        steps += bare_episode(env, policy, condition)
-        middle = clock()
-        episode_metrics(run_episode(env, policy, condition), context)
-        harness += clock() - middle
-        bare += middle - began
+    for k, condition in enumerate(conditions):
+        # alternate which goes first, so cache warmth favours neither
+        for first in ((True, False) if k % 2 == 0 else (False, True)):
+            began = clock()
+            if first:
+                steps += bare_episode(env, policy, condition)
+                bare += clock() - began
+            else:
+                episode_metrics(run_episode(env, policy, condition), context)
+                harness += clock() - began
     env.close()
     return bare, harness, steps
 
@@ -121,8 +124,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         evaluate(args.env, [spec], args.episodes, out, seed=args.seed, env_kwargs=env_kwargs,
                  workers=args.workers, progress=False, command=["benchmark"])
         harness_wall = time.perf_counter() - began
-    suite = generate_suite(args.env, args.episodes, args.seed, env_kwargs)
-    bare_wall, steps = bare_pool(args.env, env_kwargs, spec, suite.conditions, args.workers)
+    suite = generate_suite(args.env, max(args.episodes, args.overhead_episodes), args.seed, env_kwargs)
+    bare_wall, steps = bare_pool(args.env, env_kwargs, spec, suite.conditions[: args.episodes], args.workers)
     print(f"full run, {args.episodes} episodes ({steps} steps):")
     print(f"  harness (suite, records, metrics, log, summary)  {harness_wall:8.2f} s")
     print(f"  bare reset/predict/step loop, same pool size      {bare_wall:8.2f} s")

@@ -5,22 +5,24 @@ the ``info`` of ``reset``, ``s_k`` from the ``info`` of step ``k``) and ``T``
 actions ``a_0 .. a_{T-1}``; action ``a_k`` was chosen at ``s_k`` in mode
 ``sigma_k`` and held over ``[t_k, t_{k+1})``.
 
-:class:`EpisodeRecorder` appends Python floats to lists while the episode
-runs (a few hundred nanoseconds a step) and turns them into numpy arrays once,
-in :meth:`EpisodeRecorder.finish`.  Nothing here knows which policy acted: a
+:class:`EpisodeRecorder` keeps references while the episode runs (three
+list appends a step: the env's ``info``, the action, the mode report) and
+turns them into numpy arrays once, in :meth:`EpisodeRecorder.finish`.  The env
+returns a fresh ``info`` dict every step, so keeping it is safe.  Nothing here knows which policy acted: a
 policy without modes reports ``mode = None`` and ``task_space = True``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 #: The hybrid controller's modes, in the order used for plots and tables.
 MODES = ("e", "m", "p", "t")
+_MODE_SET = frozenset(MODES)
 
 
 @dataclass(frozen=True)
@@ -123,9 +125,13 @@ def trace_arrays(trace: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-@dataclass
 class EpisodeRecorder:
     """Collects the per-step record of one episode.
+
+    The loop only keeps references (the ``info`` dict of each state, the
+    action array and the mode report of each step: three list appends); the
+    floats are pulled out in one pass by :meth:`finish`, which is cheaper than
+    converting them step by step.
 
     Parameters
     ----------
@@ -133,41 +139,18 @@ class EpisodeRecorder:
         Also keep the platform pose and ``q`` of every state (for plots).
     """
 
-    trace: bool = False
-    _time: list[float] = field(default_factory=list)
-    _ee_x: list[float] = field(default_factory=list)
-    _ee_y: list[float] = field(default_factory=list)
-    _distance: list[float] = field(default_factory=list)
-    _jpinv: list[float] = field(default_factory=list)
-    _margin: list[float] = field(default_factory=list)
-    _cost: list[float] = field(default_factory=list)
-    _success: list[bool] = field(default_factory=list)
-    _actions: list[list[float]] = field(default_factory=list)
-    _modes: list[str | None] = field(default_factory=list)
-    _task_space: list[bool] = field(default_factory=list)
-    _transitions: list[tuple[str, str] | None] = field(default_factory=list)
-    _compute_ns: list[int] = field(default_factory=list)
-    _base_pose: list[list[float]] = field(default_factory=list)
-    _q: list[list[float]] = field(default_factory=list)
-    _physics_error: str | None = None
+    __slots__ = ("trace", "_infos", "_actions", "_descriptions", "_compute_ns")
+
+    def __init__(self, trace: bool = False) -> None:
+        self.trace = bool(trace)
+        self._infos: list[Mapping[str, Any]] = []
+        self._actions: list[Any] = []
+        self._descriptions: list[Mapping[str, Any] | None] = []
+        self._compute_ns: list[int] = []
 
     def observe(self, info: Mapping[str, Any]) -> None:
-        """Record state ``s_k`` from an ``info`` dict of ``reset`` or ``step``."""
-        ee = info["ee_pos"]
-        self._time.append(info["time"])
-        self._ee_x.append(float(ee[0]))
-        self._ee_y.append(float(ee[1]))
-        self._distance.append(info["distance"])
-        self._jpinv.append(info["jpinv_norm"])
-        self._margin.append(info["joint_margin"])
-        self._cost.append(info["cost"])
-        self._success.append(info["is_success"])
-        if self.trace:
-            self._base_pose.append([float(v) for v in info["base_pose"]])
-            self._q.append([float(v) for v in info["q"]])
-        error = info.get("physics_error")
-        if error is not None:
-            self._physics_error = str(error)
+        """Record state ``s_k`` from an ``info`` dict of ``reset`` or ``step`` (kept by reference, not copied)."""
+        self._infos.append(info)
 
     def act(self, action: Any, description: Mapping[str, Any] | None, compute_ns: int) -> None:
         """Record action ``a_k``, the mode the policy reported for it and the time ``predict`` took [ns].
@@ -176,47 +159,54 @@ class EpisodeRecorder:
         for a policy that reports no mode (then the action counts as
         task-space control).
         """
-        self._actions.append(np.asarray(action, dtype=float).reshape(-1).tolist())
+        self._actions.append(action)
+        self._descriptions.append(description)
         self._compute_ns.append(compute_ns)
-        if description is None:
-            self._modes.append(None)
-            self._task_space.append(True)
-            self._transitions.append(None)
-            return
-        mode = description.get("mode")
-        if mode is not None and mode not in MODES:
-            raise ValueError(f"policy reported mode {mode!r}; expected one of {MODES} or None")
-        self._modes.append(mode)
-        self._task_space.append(bool(description.get("task_space", True)))
-        transition = description.get("transition")
-        self._transitions.append(None if transition is None else (str(transition[0]), str(transition[1])))
 
     def finish(self, terminated: bool, truncated: bool) -> EpisodeRecord:
-        """Freeze the lists into an :class:`EpisodeRecord`."""
-        if len(self._time) != len(self._actions) + 1:
+        """Pull the arrays out of the kept references into an :class:`EpisodeRecord`.
+
+        Raises
+        ------
+        ValueError
+            If the states are not one more than the actions, or a reported
+            mode is not one of :data:`MODES` or ``None``.
+        """
+        infos, descriptions = self._infos, self._descriptions
+        if len(infos) != len(self._actions) + 1:
             raise ValueError(
-                f"an episode needs one more state than actions, got {len(self._time)} states "
+                f"an episode needs one more state than actions, got {len(infos)} states "
                 f"and {len(self._actions)} actions"
             )
-        width = len(self._actions[0]) if self._actions else 0
+        steps = len(self._actions)
+        actions = np.array([np.asarray(a, dtype=float).reshape(-1) for a in self._actions]) if steps else None
+        modes = tuple(None if d is None else d.get("mode") for d in descriptions)
+        unknown = set(modes) - _MODE_SET - {None}
+        if unknown:
+            raise ValueError(f"policy reported modes {sorted(unknown)}; expected one of {MODES} or None")
+        errors = [i.get("physics_error") for i in infos if i.get("physics_error") is not None]
         return EpisodeRecord(
-            time=np.asarray(self._time, dtype=float),
-            ee_pos=np.column_stack((self._ee_x, self._ee_y)),
-            distance=np.asarray(self._distance, dtype=float),
-            jpinv_norm=np.asarray(self._jpinv, dtype=float),
-            joint_margin=np.asarray(self._margin, dtype=float),
-            cost=np.asarray(self._cost, dtype=float),
-            is_success=np.asarray(self._success, dtype=bool),
-            actions=np.asarray(self._actions, dtype=float).reshape(len(self._actions), width),
-            modes=tuple(self._modes),
-            task_space=np.asarray(self._task_space, dtype=bool),
-            transitions=tuple(self._transitions),
-            compute_ns=np.asarray(self._compute_ns, dtype=float),
+            time=np.array([i["time"] for i in infos], dtype=float),
+            ee_pos=np.array([i["ee_pos"] for i in infos], dtype=float).reshape(len(infos), 2),
+            distance=np.array([i["distance"] for i in infos], dtype=float),
+            jpinv_norm=np.array([i["jpinv_norm"] for i in infos], dtype=float),
+            joint_margin=np.array([i["joint_margin"] for i in infos], dtype=float),
+            cost=np.array([i["cost"] for i in infos], dtype=float),
+            is_success=np.array([i["is_success"] for i in infos], dtype=bool),
+            actions=actions if actions is not None else np.zeros((0, 0)),  # (T, 2 + n)
+            modes=modes,
+            task_space=np.array([True if d is None else bool(d.get("task_space", True)) for d in descriptions],
+                                dtype=bool),
+            transitions=tuple(
+                None if d is None or d.get("transition") is None else (str(d["transition"][0]), str(d["transition"][1]))
+                for d in descriptions
+            ),
+            compute_ns=np.array(self._compute_ns, dtype=float),
             terminated=bool(terminated),
             truncated=bool(truncated),
-            physics_error=self._physics_error,
-            base_pose=np.asarray(self._base_pose, dtype=float) if self.trace else None,
-            q=np.asarray(self._q, dtype=float) if self.trace else None,
+            physics_error=str(errors[-1]) if errors else None,
+            base_pose=np.array([i["base_pose"] for i in infos], dtype=float) if self.trace else None,
+            q=np.array([i["q"] for i in infos], dtype=float) if self.trace else None,
         )
 
 

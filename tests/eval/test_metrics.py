@@ -1,0 +1,105 @@
+import math
+
+import numpy as np
+import pytest
+
+from mobman.eval.metrics import MetricContext, episode_metrics, metric_names
+from mobman.eval.records import records_from_sequences
+
+CONTEXT = MetricContext(dt=0.5, rho=5.0, epsilon=0.1, input_bounds=(1.0, 2.0, 2.0), success_tolerance=0.05,
+                        time_limit=10.0)
+
+
+def straight_episode(**extra):
+    # end effector moves 1 m per step along x toward a set-point 3 m away
+    ee = [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (3.0, 0.0)]
+    distance = [3.0, 2.0, 1.0, 0.0]
+    actions = [(0.0, 0.0, 0.5), (0.0, 0.0, 1.0), (0.0, 0.5, 2.0)]
+    return records_from_sequences(distance, ee, actions, CONTEXT.dt, **extra)
+
+
+def test_task_metrics_of_a_straight_approach():
+    m = episode_metrics(straight_episode(), CONTEXT)
+    assert m["success"] == 1.0 and m["time_to_goal"] == 1.5
+    assert m["final_error"] == 0.0 and m["initial_distance"] == 3.0
+    assert m["path_ratio"] == pytest.approx(1.0)
+
+
+def test_detour_raises_path_ratio_and_failure_has_no_time_to_goal():
+    ee = [(0.0, 0.0), (0.0, 1.0), (1.0, 1.0)]
+    record = records_from_sequences([2.0, math.hypot(2, 1), 1.0], ee, [(0, 0, 0), (0, 0, 0)], CONTEXT.dt)
+    m = episode_metrics(record, CONTEXT)
+    assert m["success"] == 0.0 and math.isnan(m["time_to_goal"])
+    assert m["path_ratio"] == pytest.approx(2.0)
+
+
+def test_singularity_and_constraint_shares_count_the_states_after_each_step():
+    record = straight_episode(jpinv_norm=[1.0, 6.0, 7.0, 2.0], joint_margin=[0.5, 0.05, -0.01, 0.3],
+                              cost=[1.0, 1.0, 1.0, 0.0])
+    m = episode_metrics(record, CONTEXT)
+    assert m["max_jpinv"] == 7.0 and m["share_jpinv_above_rho"] == pytest.approx(2 / 3)
+    assert m["min_margin"] == -0.01
+    assert m["share_margin_below_epsilon"] == pytest.approx(2 / 3)
+    assert m["share_margin_negative"] == pytest.approx(1 / 3)
+    assert m["cost"] == 2.0  # the reset state's cost is not a step
+
+
+def test_task_space_maximum_ignores_states_reached_only_in_joint_space_modes():
+    record = straight_episode(jpinv_norm=[1.0, 2.0, 9.0, 3.0], modes=["e", "m", "m"],
+                              task_space=[True, False, False], transitions=[None, None, None])
+    m = episode_metrics(record, CONTEXT)
+    assert m["max_jpinv"] == 9.0 and m["max_jpinv_task_space"] == 2.0
+
+
+def test_control_metrics_use_the_applied_input_and_its_bounds():
+    record = records_from_sequences([3, 2, 1, 0.5], [(0, 0)] * 4, [(0.0, 0.0, 0.5), (0.0, 0.0, 1.5), (0.0, 0.5, -1.0)],
+                                    CONTEXT.dt)
+    m = episode_metrics(record, CONTEXT)
+    assert m["max_u_ratio_q1"] == 1.0 and m["max_u_ratio_omega"] == 0.5 and m["max_u_ratio_v"] == 0.0
+    assert m["saturation_share"] == pytest.approx(1 / 3)
+    # applied q1: 0.5, 1.0 (clipped), -1.0 in units of the bound 2 rad/s; steps of dt = 0.5 s
+    assert m["max_du_dt_q1"] == pytest.approx(2.0 * 2.0 / 0.5)
+    assert m["lipschitz"] == pytest.approx(2.0 / 0.5)
+    assert m["total_variation"] == pytest.approx(0.5 + 2.0 + 0.5)
+
+
+def test_mode_metrics_count_intervals_switches_and_illegal_switches():
+    modes = ["e", "e", "t", "t", "m", "t", "p", "t", "e"]
+    transitions = [None, None, ("e", "m"), ("e", "m"), None, ("m", "p"), None, ("p", "e"), None]
+    n = len(modes)
+    record = records_from_sequences([1.0] * (n + 1), [(0, 0)] * (n + 1), [(0, 0, 0)] * n, CONTEXT.dt,
+                                    modes=modes, transitions=transitions, task_space=[m == "e" for m in modes])
+    m = episode_metrics(record, CONTEXT)
+    assert m["time_in_e"] == 1.5 and m["time_in_t"] == 2.0 and m["time_in_m"] == 0.5
+    assert m["intervals_e"] == 2 and m["intervals_p"] == 1
+    assert m["switches"] == 6
+    assert m["illegal_switches"] == 1  # entering t(p, e): p -> t -> e is not an allowed sequence
+
+
+def test_direct_switch_and_zero_dwell_transition():
+    def illegal(modes, transitions):
+        n = len(modes)
+        record = records_from_sequences([1.0] * (n + 1), [(0, 0)] * (n + 1), [(0, 0, 0)] * n, CONTEXT.dt,
+                                        modes=modes, transitions=transitions)
+        return episode_metrics(record, CONTEXT)["illegal_switches"]
+
+    assert illegal(["e", "m"], [None, None]) == 1
+    assert illegal(["e", "t", "t", "p"], [None, ("e", "m"), ("m", "p"), None]) == 0
+    assert illegal(["e", "t", "t", "p"], [None, ("e", "m"), ("e", "p"), None]) >= 1
+
+
+def test_policy_without_modes_has_undefined_mode_metrics_and_full_task_space():
+    m = episode_metrics(straight_episode(jpinv_norm=[1.0, 2.0, 3.0, 4.0]), CONTEXT)
+    assert math.isnan(m["switches"]) and math.isnan(m["time_in_e"])
+    assert m["max_jpinv_task_space"] == 4.0
+    assert list(m) == list(metric_names(CONTEXT))
+
+
+def test_context_refuses_bad_values():
+    with pytest.raises(ValueError, match="dt"):
+        MetricContext(dt=0.0, rho=5.0, epsilon=0.1, input_bounds=(1, 1, 1), success_tolerance=0.05, time_limit=1)
+    with pytest.raises(ValueError, match="input_bounds"):
+        MetricContext(dt=0.1, rho=5.0, epsilon=0.1, input_bounds=(1, -1, 1), success_tolerance=0.05, time_limit=1)
+    with pytest.raises(ValueError, match="channels"):
+        episode_metrics(records_from_sequences([1, 1], [(0, 0)] * 2, [(0, 0)], 0.5), CONTEXT)
+    assert np.isfinite(episode_metrics(straight_episode(), CONTEXT)["us_per_action"])

@@ -1,0 +1,70 @@
+import json
+
+import numpy as np
+import pytest
+
+from mobman.eval.runner import make_env
+from mobman.eval.storage import JsonLines, read_json, write_json
+from mobman.eval.suite import Suite, generate_suite, reset_seeds
+
+ENV = "mobman/Reach3R-v0"
+
+
+def test_suite_is_a_prefix_of_a_longer_suite_from_the_same_seed():
+    short, long = generate_suite(ENV, 3, seed=7), generate_suite(ENV, 6, seed=7)
+    assert long.conditions[:3] == short.conditions
+    assert generate_suite(ENV, 3, seed=8).conditions != short.conditions
+    assert reset_seeds(7, 3) == reset_seeds(7, 6)[:3]
+
+
+def test_replaying_a_condition_reproduces_the_recorded_start_on_both_backends():
+    suite = generate_suite(ENV, 2, seed=1)
+    for backend in ("kinematic", "pymunk"):
+        env = make_env(ENV, {"backend": backend})
+        for condition in suite.conditions:
+            _, info = env.reset(seed=condition.seed, options=condition.reset_options())
+            np.testing.assert_allclose(info["base_pose"], condition.base_pose, atol=1e-9)
+            np.testing.assert_allclose(info["q"], condition.q, atol=1e-9)
+            np.testing.assert_allclose(info["goal"], condition.goal, atol=1e-12)
+        env.close()
+
+
+def test_suite_round_trips_through_json_and_detects_tampering(tmp_path):
+    suite = generate_suite(ENV, 2, seed=3, env_kwargs={"backend": "kinematic"})
+    assert "backend" not in suite.env_kwargs
+    suite.save(tmp_path / "suite.json")
+    assert Suite.load(tmp_path / "suite.json") == suite
+    data = read_json(tmp_path / "suite.json")
+    data["conditions"][1]["goal"][0] += 1.0
+    write_json(tmp_path / "suite.json", data)
+    with pytest.raises(ValueError, match="fingerprint"):
+        Suite.load(tmp_path / "suite.json")
+
+
+def test_suite_refuses_bad_input():
+    with pytest.raises(ValueError, match="episodes"):
+        reset_seeds(0, -1)
+    with pytest.raises(ValueError, match="cannot be stored"):
+        generate_suite(ENV, 1, seed=0, env_kwargs={"robot": object()})
+
+
+def test_log_ignores_and_trims_a_partial_last_line(tmp_path):
+    path = tmp_path / "episodes.jsonl"
+    with JsonLines(path) as log:
+        log.append({"policy": "a", "episode": 0, "value": float("nan"), "big": float("inf")})
+        log.append({"policy": "a", "episode": 1, "value": 1.5})
+    with open(path, "ab") as stream:
+        stream.write(b'{"policy": "a", "epis')  # a run killed mid-write
+    lines = JsonLines(path).read()
+    assert [line["episode"] for line in lines] == [0, 1]
+    assert lines[0]["value"] is None and lines[0]["big"] == "inf"
+    with JsonLines(path) as log:
+        log.append({"policy": "a", "episode": 2})
+    assert [json.loads(line)["episode"] for line in path.read_text().splitlines()] == [0, 1, 2]
+
+
+def test_atomic_write_leaves_no_temporary_files(tmp_path):
+    write_json(tmp_path / "x.json", {"a": 1})
+    write_json(tmp_path / "x.json", {"a": 2})
+    assert read_json(tmp_path / "x.json") == {"a": 2}
+    assert [p.name for p in tmp_path.iterdir()] == ["x.json"]
