@@ -38,7 +38,7 @@ def measure(
     env_kwargs: dict,
     workdir: Path,
     n_envs: int | None,
-    torch_threads: int | None,
+    torch_threads: int,
 ) -> tuple[int, float]:
     """Train once; returns ``(steps trained, steps per second of learn)``."""
     conf = workdir / f"{algo}-{env_id.replace('/', '-')}.yml"
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timesteps", type=positive_int, default=3000)
     parser.add_argument("--learning-starts", type=positive_int, default=500, help="cap of learning_starts (500)")
     parser.add_argument("--n-envs", type=positive_int, help="override n_envs of the YAML")
-    parser.add_argument("--torch-threads", type=positive_int, help="torch threads (default as mobman-train)")
+    parser.add_argument("--torch-threads", type=int, default=1, help="torch threads, 0 = all cores (1)")
     args = parser.parse_args(argv)
     try:
         env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")

@@ -106,7 +106,10 @@ def build_parser() -> argparse.ArgumentParser:
     lagrangian.add_argument("--lagrangian-interval", type=positive_int, help="steps between multiplier updates (2048)")
     parser.add_argument("--vec-env", choices=("subproc", "dummy"), help="vectorisation (subproc)")
     parser.add_argument(
-        "--torch-threads", type=positive_int, help="torch threads (default: cores not taken by env worker processes)"
+        "--torch-threads",
+        type=non_negative_int,
+        default=1,
+        help="torch threads, 0 = all cores (1: small networks train faster on one thread)",
     )
     parser.add_argument("--log-interval", type=positive_int, help="SB3 console/TensorBoard log interval")
     parser.add_argument("--no-progress-bar", action="store_true", help="do not draw a progress bar")

@@ -36,13 +36,15 @@ def _scalar_tags(run_dir):
     return accumulator, set(accumulator.Tags()["scalars"])
 
 
-def _evaluation_function():
-    """The evaluation harness's function, if ``mobman.eval`` exposes one."""
+def _harness_loader():
+    """The evaluation harness's policy builder, if ``mobman.eval`` provides one."""
     try:
-        module = importlib.import_module("mobman.eval")
+        module = importlib.import_module("mobman.eval.policies")
     except ImportError:
         return None
-    return getattr(module, "evaluate_policy", None)
+    if not (hasattr(module, "build_policy") and hasattr(module, "PolicySpec")):
+        return None
+    return lambda run_dir, env: module.build_policy(module.PolicySpec("trained", "sb3", str(run_dir)), env)
 
 
 @pytest.mark.parametrize(("algo", "env_id"), CASES)
@@ -73,10 +75,12 @@ def test_train_save_load_predict(tmp_path, algo, env_id):
     if policy.obs_normalizer is not None:
         expected, _ = model.predict(model.get_vec_normalize_env().normalize_obs(obs), deterministic=True)
         np.testing.assert_allclose(action, expected, rtol=1e-5, atol=1e-6)
-    evaluate = _evaluation_function()
-    if evaluate is None:
-        mean_reward, _ = evaluate_policy(policy, Monitor(env), n_eval_episodes=2)
-        assert np.isfinite(mean_reward)
+    harness_loader = _harness_loader()
+    if harness_loader is not None:
+        # Score the policy the way the evaluation harness loads it.
+        policy = harness_loader(run_dir, env)
+    mean_reward, _ = evaluate_policy(policy, Monitor(env), n_eval_episodes=2)
+    assert np.isfinite(mean_reward)
     env.close()
 
 
