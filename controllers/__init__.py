@@ -63,6 +63,8 @@ def make(name: str, env, **params: Any) -> ScriptedPolicy:
     if robot is None:
         raise ValueError(f"env {env!r} has no robot description (env.unwrapped.robot)")
     dt = unwrapped.dt
+    task = getattr(unwrapped, "task", None)
+    params.setdefault("path_following", getattr(task, "name", "reach") == "path")
     if name.startswith("hybrid"):
         if name == "hybrid-paper":
             if params.get("variant", "paper") != "paper":

@@ -54,6 +54,9 @@ class ScriptedPolicy:
         The robot description the controller models.
     dt:
         Control period of the env [s].
+    path_following:
+        The env follows a path: :meth:`control` appends the path rate
+        ``s' / path_speed`` in ``[0, 1]`` to the inputs.
 
     Subclasses implement :meth:`control` (one env, physical units) and may
     override :meth:`initial_state` / :meth:`describe_one`.
@@ -63,7 +66,7 @@ class ScriptedPolicy:
     STATE_SIZE = 1
     name = "scripted"
 
-    def __init__(self, robot: RobotDescription, dt: float) -> None:
+    def __init__(self, robot: RobotDescription, dt: float, path_following: bool = False) -> None:
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         self.robot = robot
@@ -71,7 +74,10 @@ class ScriptedPolicy:
         self.n = robot.n
         self.kinematics = robot.kinematics
         self.feasible_set = robot.feasible_set
-        self.bounds = tuple(float(b) for b in robot.input_bounds)
+        self.path_following = bool(path_following)
+        # path following: the path rate in [0, 1] rides along as a last input with bound 1, so
+        # saturation scales it with the rest
+        self.bounds = tuple(float(b) for b in robot.input_bounds) + ((1.0,) if path_following else ())
 
     # ------------------------------------------------------------ protocol
     def predict(

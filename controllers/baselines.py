@@ -32,6 +32,7 @@ from mobman.controllers.laws import (
     platform_inputs,
     resolved_rate,
     task_residual,
+    tracking_velocity,
 )
 from mobman.envs.robot import RobotDescription
 
@@ -63,8 +64,9 @@ class ResolvedRateController(ScriptedPolicy):
         platform_law: str = "track",
         platform_gain: float = 1.0,
         platform_speed: float = 0.8,
+        path_following: bool = False,
     ) -> None:
-        super().__init__(robot, dt)
+        super().__init__(robot, dt, path_following)
         for label, value in (
             ("ee_gain", ee_gain),
             ("ee_speed", ee_speed),
@@ -83,19 +85,30 @@ class ResolvedRateController(ScriptedPolicy):
 
     def control(self, obs, row, episode_start: bool) -> list[float]:
         geo = geometry(self.kinematics, obs.base_pose, obs.q)
-        u_e = end_effector_velocity(geo.p_e, obs.goal, self.ee_gain, self.ee_speed)
+        rate = 1.0
+        if self.path_following:
+            u_e, rate = tracking_velocity(geo.p_e, obs.goal, obs.reference_velocity, self.ee_gain, self.ee_speed)
+        else:
+            u_e = end_effector_velocity(geo.p_e, obs.goal, self.ee_gain, self.ee_speed)
         u_v, u_omega = platform_inputs(
-            self.platform_law, geo, obs.goal, self.b_star, self.platform_gain, self.platform_speed
+            self.platform_law,
+            geo,
+            obs.goal,
+            self.b_star,
+            self.platform_gain,
+            self.platform_speed,
+            obs.reference_velocity,
         )
         w = task_residual(geo, u_e, u_v, u_omega)
         norm = math.hypot(*w)
         if norm > self.w_max:
             factor = self.w_max / norm
-            u_v, u_omega, w = factor * u_v, factor * u_omega, (factor * w[0], factor * w[1])
+            u_v, u_omega, w, rate = factor * u_v, factor * u_omega, (factor * w[0], factor * w[1]), factor * rate
         u_q = self.joint_rates(geo, obs.q, w)
+        extra = [rate] if self.path_following else []
         if u_q is None:
-            return [0.0] * (2 + self.n)
-        return scale_to_bounds([u_v, u_omega, *u_q], self.bounds)
+            return [0.0] * (2 + self.n) + [0.0] * len(extra)
+        return scale_to_bounds([u_v, u_omega, *u_q, *extra], self.bounds)
 
     def joint_rates(self, geo, q, w) -> list[float] | None:
         raise NotImplementedError

@@ -83,6 +83,7 @@ from mobman.controllers.laws import (
     platform_inputs,
     resolved_rate,
     task_residual,
+    tracking_velocity,
 )
 from mobman.controllers.parameters import HybridParameters, derive_parameters, estimate_rates
 from mobman.envs.robot import RobotDescription, wrap_angle_scalar
@@ -119,9 +120,14 @@ class HybridController(ScriptedPolicy):
     name = "hybrid"
 
     def __init__(
-        self, robot: RobotDescription, dt: float, params: HybridParameters | None = None, **overrides: Any
+        self,
+        robot: RobotDescription,
+        dt: float,
+        params: HybridParameters | None = None,
+        path_following: bool = False,
+        **overrides: Any,
     ) -> None:
-        super().__init__(robot, dt)
+        super().__init__(robot, dt, path_following)
         if params is None:
             params = derive_parameters(robot, dt, **overrides)
         elif overrides:
@@ -169,10 +175,12 @@ class HybridController(ScriptedPolicy):
             else:
                 law = source if steps < self.half_steps else target
                 gain = abs(1.0 - steps / self.half_steps)
-                u = self._law(law, geo, q, goal)
+                u = self._law(law, geo, q, goal, obs.reference_velocity)
+                if self.path_following and law == target:
+                    u[-1] = 0.0  # Remark 3: the path parameter moves only in e and the first half of e -> t -> m
                 row[_STEPS] = steps + 1
                 return [gain * value for value in u]
-        u = self._law(mode, geo, q, goal)
+        u = self._law(mode, geo, q, goal, obs.reference_velocity)
         target = self._guard(mode, geo, q, goal, u)
         if target is not None:
             row[_MODE], row[_STEPS], row[_FROM], row[_TO] = T, 1, mode, target
@@ -182,7 +190,7 @@ class HybridController(ScriptedPolicy):
 
     # --------------------------------------------------------------- guards
     def _initial_mode(self, geo, q, goal) -> int:
-        if self._leave_e(geo, q, self._law(E, geo, q, goal)) is None:
+        if self._leave_e(geo, q, self._law(E, geo, q, goal, None)) is None:
             return E
         return P if self._p_region(q, self.params.eps_m_prime) else M
 
@@ -231,18 +239,28 @@ class HybridController(ScriptedPolicy):
         return [float(value) + self.dt * rate for value, rate in zip(q, u[2:])]
 
     # ----------------------------------------------------------------- laws
-    def _law(self, mode: int, geo, q, goal) -> list[float]:
+    def _law(self, mode: int, geo, q, goal, reference_velocity) -> list[float]:
         if mode == E:
-            return self._law_e(geo, q, goal)
-        if mode == M:
-            return self._law_m(geo, q)
-        return self._law_p(geo, q)
+            return self._law_e(geo, q, goal, reference_velocity)
+        u = self._law_m(geo, q) if mode == M else self._law_p(geo, q)
+        return u + [0.0] if self.path_following else u  # the path parameter holds in m and p
 
-    def _law_e(self, geo, q, goal) -> list[float]:
+    def _law_e(self, geo, q, goal, reference_velocity) -> list[float]:
         params = self.params
-        u_e = end_effector_velocity(geo.p_e, goal, params.ee_gain, params.ee_speed)
+        rate = 1.0
+        if self.path_following and reference_velocity is not None:
+            # feedforward of the path velocity; the path slows by the same factor as u_e
+            u_e, rate = tracking_velocity(geo.p_e, goal, reference_velocity, params.ee_gain, params.ee_speed)
+        else:
+            u_e = end_effector_velocity(geo.p_e, goal, params.ee_gain, params.ee_speed)
         u_v, u_omega = platform_inputs(
-            params.platform_law, geo, goal, self.b_star, params.platform_gain, params.platform_speed
+            params.platform_law,
+            geo,
+            goal,
+            self.b_star,
+            params.platform_gain,
+            params.platform_speed,
+            reference_velocity if self.path_following else None,
         )
         w = task_residual(geo, u_e, u_v, u_omega)
         norm = math.hypot(*w)
@@ -250,11 +268,12 @@ class HybridController(ScriptedPolicy):
         cap = params.w_cap(st.jpinv_norm, geo.margin, self.rates, self.dt)
         if norm > cap:
             factor = cap / norm
-            u_v, u_omega, w = factor * u_v, factor * u_omega, (factor * w[0], factor * w[1])
+            u_v, u_omega, w, rate = factor * u_v, factor * u_omega, (factor * w[0], factor * w[1]), factor * rate
+        extra = [rate] if self.path_following else []
         u_q = resolved_rate(st.jx, st.jy, st.gram_xx, st.gram_xy, st.gram_yy, w)
         if u_q is None:  # singular: only reachable from a start outside the e region
-            return [0.0] * (2 + self.n)
-        return scale_to_bounds([u_v, u_omega, *u_q], self.bounds)
+            return [0.0] * (2 + self.n + len(extra))
+        return scale_to_bounds([u_v, u_omega, *u_q, *extra], self.bounds)
 
     def _law_m(self, geo, q) -> list[float]:
         params = self.params

@@ -78,8 +78,21 @@ def end_effector_velocity(p_e, goal, gain: float, speed: float) -> tuple[float, 
     return factor * ex, factor * ey
 
 
+def tracking_velocity(p_e, reference, velocity, gain: float, speed: float) -> tuple[tuple[float, float], float]:
+    """Path following: ``u_e = r' + gain (r - p_e)`` and the factor that caps its norm at ``speed``.
+
+    Returns ``(u_e, factor)``; the caller slows the path parameter by the same
+    ``factor``, so the error obeys ``e' = -factor gain e`` whatever the cap.
+    """
+    ux = velocity[0] + gain * (reference[0] - p_e[0])
+    uy = velocity[1] + gain * (reference[1] - p_e[1])
+    norm = math.hypot(ux, uy)
+    factor = speed / norm if norm > speed else 1.0
+    return (factor * ux, factor * uy), factor
+
+
 def platform_inputs(
-    law: str, geo: Geometry, goal, b_star: tuple[float, float], gain: float, speed: float
+    law: str, geo: Geometry, goal, b_star: tuple[float, float], gain: float, speed: float, feedforward=None
 ) -> tuple[float, float]:
     """Platform inputs ``(u_v^e, u_omega^e)`` of mode e.
 
@@ -88,7 +101,8 @@ def platform_inputs(
     would be with the arm at ``q*`` -- toward the set-point.  ``c`` moves as
     ``c' = u_v R e1 + u_omega S R b*``, a map of determinant ``b*_x`` that
     is invertible because ``q*`` lies outside the platform-mode region; the
-    commanded ``c'`` is ``gain (p* - c)`` capped at ``speed``.
+    commanded ``c'`` is ``gain (p* - c)`` (plus ``feedforward``, the path
+    velocity, when following a path) capped at ``speed``.
     """
     if law == "none":
         return 0.0, 0.0
@@ -96,7 +110,10 @@ def platform_inputs(
     bx, by = b_star
     cx = geo.p_m[0] + c * bx - s * by
     cy = geo.p_m[1] + s * bx + c * by
-    vx, vy = end_effector_velocity((cx, cy), goal, gain, speed)
+    if feedforward is None:
+        vx, vy = end_effector_velocity((cx, cy), goal, gain, speed)
+    else:
+        (vx, vy), _ = tracking_velocity((cx, cy), goal, feedforward, gain, speed)
     # in the platform frame: c'_b = (u_v - u_omega b*_y, u_omega b*_x)
     body_x = c * vx + s * vy
     body_y = -s * vx + c * vy

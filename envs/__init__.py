@@ -30,7 +30,12 @@ ENV_IDS = {
     "mobman/ReachRPR-v0": (_FLAT, {"robot": "rpr"}),
     "mobman/ReachDualArm-v0": (_FLAT, {"robot": "dual_arm"}),
     "mobman/Reach3RGoal-v0": (_GOAL, {"robot": "paper_3r"}),
+    "mobman/PathFollow3R-v0": (_FLAT, {"robot": "paper_3r", "task": "path"}),
+    "mobman/PathFollowDualArm-v0": (_FLAT, {"robot": "dual_arm", "task": "path"}),
 }
+
+#: Control steps before truncation of the path-following ids (60 s at dt = 0.05 s).
+PATH_MAX_EPISODE_STEPS = 1200
 
 
 def _register() -> None:
@@ -40,7 +45,7 @@ def _register() -> None:
         register(
             id=env_id,
             entry_point=entry_point,
-            max_episode_steps=MAX_EPISODE_STEPS,
+            max_episode_steps=PATH_MAX_EPISODE_STEPS if kwargs.get("task") == "path" else MAX_EPISODE_STEPS,
             kwargs=dict(kwargs),
         )
 

@@ -14,7 +14,9 @@ from mobman.envs import observation as layout
 from mobman.envs.kinematic_simulator import KinematicSimulator
 from mobman.envs.presets import get_robot
 from mobman.envs.robot import RobotDescription
-from mobman.envs.tasks import ReachTask
+from mobman.envs.tasks import PathTask, ReachTask
+
+TASKS = ("reach", "path")
 
 BACKENDS = ("kinematic", "pymunk")
 
@@ -50,6 +52,7 @@ class MobileManipulatorEnv(gym.Env):
 
     ## Action Space
     ``Box(-1, 1, (2 + n,), float32)``: ``[u_v, u_omega, u_q1 .. u_qn]``
+    (path following appends the path rate ``a``: ``s' = max(0, a) * path_speed``)
     normalised by the input bounds of equation (8) (``robot.input_bounds``:
     [m/s], [rad/s], [rad/s] or [m/s]).  Values outside ``[-1, 1]`` are
     clipped; NaN, infinite or wrongly shaped actions raise ``ValueError`` and
@@ -82,6 +85,10 @@ class MobileManipulatorEnv(gym.Env):
     first joint, so the platform must move.  ``reset(options=...)`` accepts
     ``base_pose``, ``q`` and ``goal`` to set any of these exactly.
 
+    Every reset's ``info["initial_condition"]`` holds the options that
+    reproduce it exactly (``base_pose``, ``q`` and ``goal``, or
+    ``path_origin`` and ``path_angle`` for path following).
+
     ## Episode End
     Terminated when ``||p_e - p*|| < success_tolerance`` (if
     ``terminate_on_success``) or, with ``terminate_on_violation``, when
@@ -93,7 +100,11 @@ class MobileManipulatorEnv(gym.Env):
     ## Arguments
     - ``robot``: a preset name (``"paper_3r"``, ``"rpr"``, ``"dual_arm"``) or a
       :class:`~mobman.envs.robot.RobotDescription`.
-    - ``task``: ``"reach"``.
+    - ``task``: ``"reach"`` (a set-point) or ``"path"`` (follow ``path``: a shape
+      name, a :class:`~mobman.envs.paths.Path` or way-points, at ``path_speed``
+      [m/s]; starts within ``start_offset`` [m] of the end effector; reward
+      ``Delta s - tracking_weight * error * dt``; success: the end of the path
+      reached within ``success_tolerance``; see :class:`~mobman.envs.tasks.PathTask`).
     - ``backend``: ``"pymunk"`` (default: rigid bodies, motors with bounded
       forces, hard stops) or ``"kinematic"`` (System 1 integrated exactly);
       ``backend_options``: the backend's keyword arguments
@@ -134,12 +145,16 @@ class MobileManipulatorEnv(gym.Env):
         stop_margin: float = 0.1,
         terminate_on_success: bool = True,
         terminate_on_violation: bool = False,
+        path: Any = "figure_eight",
+        path_speed: float = 0.25,
+        start_offset: float = 0.3,
+        tracking_weight: float = 1.0,
         render_mode: str | None = None,
     ) -> None:
         super().__init__()
         self.robot = get_robot(robot)
-        if task != "reach":
-            raise ValueError(f"task must be 'reach', got {task!r}")
+        if task not in TASKS:
+            raise ValueError(f"task must be one of {TASKS}, got {task!r}")
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -153,15 +168,31 @@ class MobileManipulatorEnv(gym.Env):
             )
         if goal_conditioned and reward_type == "progress":
             raise ValueError("reward_type='progress' cannot be used with goal_conditioned=True (HER relabels rewards)")
-        self.task = ReachTask(
-            reward_type=reward_type,
-            success_tolerance=success_tolerance,
-            goal_distance=goal_distance,
-            singularity_penalty=singularity_penalty,
-            constraint_penalty=constraint_penalty,
-            rho=rho,
-            epsilon=epsilon,
-        )
+        if task == "path":
+            if goal_conditioned:
+                raise ValueError("task='path' has no goal-conditioned variant, got goal_conditioned=True")
+            self.task = PathTask(
+                path=path,
+                path_speed=path_speed,
+                success_tolerance=success_tolerance,
+                start_offset=start_offset,
+                tracking_weight=tracking_weight,
+                singularity_penalty=singularity_penalty,
+                constraint_penalty=constraint_penalty,
+                rho=rho,
+                epsilon=epsilon,
+            )
+        else:
+            self.task = ReachTask(
+                reward_type=reward_type,
+                success_tolerance=success_tolerance,
+                goal_distance=goal_distance,
+                singularity_penalty=singularity_penalty,
+                constraint_penalty=constraint_penalty,
+                rho=rho,
+                epsilon=epsilon,
+            )
+        self.path_following = task == "path"
         self.backend = backend
         self.simulator = make_simulator(backend, self.robot, stop_margin, backend_options)
         self.dt = float(dt)
@@ -179,8 +210,9 @@ class MobileManipulatorEnv(gym.Env):
         self._bounds = tuple(float(b) for b in self.robot.input_bounds)
         self._kinematics = self.robot.kinematics
         self._feasible = self.robot.feasible_set
-        self.action_space = spaces.Box(-1.0, 1.0, (2 + n,), dtype=np.float32)
-        low, high = layout.bounds(self.robot, stop_margin)
+        self._action_size = 2 + n + (1 if self.path_following else 0)
+        self.action_space = spaces.Box(-1.0, 1.0, (self._action_size,), dtype=np.float32)
+        low, high = layout.bounds(self.robot, stop_margin, self.path_following)
         flat = spaces.Box(low, high, dtype=np.float32)
         if self.goal_conditioned:
             keep = layout.goal_conditioned_indices(n)
@@ -199,18 +231,22 @@ class MobileManipulatorEnv(gym.Env):
         self._distance = 0.0
         self._measure: tuple = ()
         self._renderer = None
+        self._path = None  # the placed path of this episode
+        self._arc = 0.0  # s [m]
+        self._path_rate = 0.0
+        self._initial_condition: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         options = dict(options or {})
-        unknown = set(options) - {"base_pose", "q", "goal"}
+        allowed = {"base_pose", "q", "path_origin", "path_angle"} if self.path_following else {"base_pose", "q", "goal"}
+        unknown = set(options) - allowed
         if unknown:
-            raise ValueError(f"reset options may hold 'base_pose', 'q' and 'goal', got unknown keys {sorted(unknown)}")
+            raise ValueError(f"reset options may hold {sorted(allowed)}, got unknown keys {sorted(unknown)}")
         rng = self.np_random
         base_pose = self._option_vector(options, "base_pose", 3)
         q = self._option_vector(options, "q", self._n)
-        goal = self._option_vector(options, "goal", 2)
         if base_pose is None:
             base_pose = np.array((rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), rng.uniform(-math.pi, math.pi)))
         if q is None:
@@ -218,30 +254,64 @@ class MobileManipulatorEnv(gym.Env):
         self.simulator.reset(base_pose, q)
         self._time = 0.0
         self._measure = self._read_state()
-        if goal is None:
-            x, y, theta = self._measure[0]
-            joint = np.array(self._kinematics.joint_position(x, y, theta))
-            goal = self.task.sample_goal(rng, np.array(self._measure[2]), joint, self.robot.reach)
-        self._goal = (float(goal[0]), float(goal[1]))
+        ee = np.array(self._measure[2])
+        if self.path_following:
+            origin = self._option_vector(options, "path_origin", 2)
+            angle = options.get("path_angle")
+            if angle is not None and not (isinstance(angle, (int, float)) and math.isfinite(angle)):
+                raise ValueError(f"reset option 'path_angle' must be a finite number, got {angle!r}")
+            if origin is None or angle is None:
+                sampled_origin, sampled_angle = self.task.sample_placement(rng, ee)
+                origin = sampled_origin if origin is None else origin
+                angle = sampled_angle if angle is None else angle
+            self._path = self.task.path.placed(origin, float(angle))
+            self._arc = 0.0
+            self._path_rate = 0.0
+            self._goal = self._path.point(0.0)
+            extra = {"path_origin": [float(v) for v in origin], "path_angle": float(angle)}
+        else:
+            goal = self._option_vector(options, "goal", 2)
+            if goal is None:
+                x, y, theta = self._measure[0]
+                joint = np.array(self._kinematics.joint_position(x, y, theta))
+                goal = self.task.sample_goal(rng, ee, joint, self.robot.reach)
+            self._goal = (float(goal[0]), float(goal[1]))
+            extra = {"goal": list(self._goal)}
+        self._initial_condition = {
+            "base_pose": [float(v) for v in self._measure[0]],
+            "q": [float(v) for v in self._measure[1]],
+            **extra,
+        }
         self._distance = self._goal_distance()
         info = self._info(0.0, 0.0, 0.0, self._distance)
+        info["initial_condition"] = {key: value for key, value in self._initial_condition.items()}
         if self.render_mode == "human":
             self.render()
         return self._observation(), info
 
     def step(self, action):
         u = self._scaled_action(action)
+        rate = u.pop() if self.path_following else 0.0
         self.simulator.step(u, self.dt)
         self._time += self.dt
         error = self.simulator.physics_error
         if error is None:
             self._measure = self._read_state()
+        task = self.task
+        if self.path_following:
+            # s' = max(0, a) * path_speed: a <= 0 holds the reference (Remark 3)
+            self._path_rate = rate if rate > 0.0 else 0.0
+            previous_arc = self._arc
+            self._arc = min(self._path.length, self._arc + self._path_rate * task.path_speed * self.dt)
+            self._goal = self._path.point(self._arc)
         previous = self._distance
         distance = self._goal_distance()
         self._distance = distance
         _, _, _, jpinv, margin = self._measure
-        task = self.task
-        reward_task = task.task_reward(distance, previous)
+        if self.path_following:
+            reward_task = task.task_reward(self._arc - previous_arc, distance, self.dt)
+        else:
+            reward_task = task.task_reward(distance, previous)
         reward_singularity = -task.singularity_penalty if jpinv > task.rho else 0.0
         reward_constraint = -task.constraint_penalty if margin < task.epsilon else 0.0
         reward = reward_task + reward_singularity + reward_constraint
@@ -285,6 +355,7 @@ class MobileManipulatorEnv(gym.Env):
             "rho": self.rho,
             "epsilon": self.epsilon,
             "time": self._time,
+            **({"path": self._path.points} if self.path_following else {}),
         }
 
     def close(self):
@@ -305,12 +376,12 @@ class MobileManipulatorEnv(gym.Env):
         return value
 
     def _scaled_action(self, action) -> list[float]:
-        size = 2 + self._n
+        size = self._action_size
         values = action.tolist() if isinstance(action, np.ndarray) else np.asarray(action, dtype=float).tolist()
         if not isinstance(values, list) or len(values) != size or isinstance(values[0], list):
             raise ValueError(f"action must have shape ({size},), got {np.shape(action)}")
         u = []
-        for value, bound in zip(values, self._bounds):
+        for value, bound in zip(values, self._bounds + (1.0,) if self.path_following else self._bounds):
             if not math.isfinite(value):
                 raise ValueError(f"action must be finite, got {values}")
             u.append((1.0 if value > 1.0 else -1.0 if value < -1.0 else value) * bound)
@@ -336,6 +407,10 @@ class MobileManipulatorEnv(gym.Env):
         jpinv = jpinv if jpinv < layout.JPINV_NORM_CLIP else layout.JPINV_NORM_CLIP
         head = [x, y, c, s, *q, ex, ey]
         tail = [jpinv, margin]
+        if self.path_following:
+            tx, ty = self._path.tangent(self._arc)
+            speed = self.task.path_speed
+            tail = tail + [tx * speed, ty * speed, self._arc / self._path.length]
         if not self.goal_conditioned:
             dx, dy = gx - ex, gy - ey
             return np.array(head + [gx, gy, dx, dy, c * dx + s * dy, -s * dx + c * dy] + tail, dtype=np.float32)
@@ -348,7 +423,10 @@ class MobileManipulatorEnv(gym.Env):
     def _info(self, reward_task: float, reward_singularity: float, reward_constraint: float, distance: float) -> dict:
         base_pose, q, ee, jpinv, margin = self._measure
         cost = 1.0 if (margin < self.epsilon or jpinv > self.rho) else 0.0
-        return {
+        success = distance < self.task.success_tolerance
+        if self.path_following:
+            success = success and self._arc >= self._path.length
+        info = {
             "q": np.array(q),
             "base_pose": np.array(base_pose),
             "ee_pos": np.array(ee),
@@ -356,13 +434,18 @@ class MobileManipulatorEnv(gym.Env):
             "distance": distance,
             "jpinv_norm": jpinv,
             "joint_margin": margin,
-            "is_success": distance < self.task.success_tolerance,
+            "is_success": success,
             "cost": cost,
             "time": self._time,
             "reward_task": reward_task,
             "reward_singularity": reward_singularity,
             "reward_constraint": reward_constraint,
         }
+        if self.path_following:
+            info["tracking_error"] = distance
+            info["path_progress"] = self._arc / self._path.length
+            info["path_rate"] = self._path_rate
+        return info
 
 
 class GoalConditionedMobileManipulatorEnv(MobileManipulatorEnv):

@@ -13,6 +13,13 @@ Flat ``Box`` observation (float32, length ``14 + n``)::
     12+n         ||J^dagger||, clipped to JPINV_NORM_CLIP         1/m
     13+n         d(q, F^c), signed                                rad or m
 
+Path following (``task="path"``) appends, after index ``13+n``::
+
+    14+n, 15+n   nominal reference velocity r'(s) * path_speed    m/s
+    16+n         progress s / L along the path                    -
+
+and the set-point entries hold the reference point ``r(s)``.
+
 The goal-conditioned ``Dict`` observation has ``achieved_goal = p_e``,
 ``desired_goal = p*`` and ``observation`` = the flat vector without the
 set-point entries (indices ``6+n .. 11+n``), length ``8 + n``.
@@ -33,9 +40,13 @@ JPINV_NORM_CLIP = 100.0
 POSITION_BOUND = 1.0e4
 
 
-def flat_size(n: int) -> int:
-    """Length of the flat observation for ``n`` joints."""
-    return 14 + n
+#: Entries the path-following task appends to the flat observation.
+PATH_EXTRA = 3
+
+
+def flat_size(n: int, path: bool = False) -> int:
+    """Length of the flat observation for ``n`` joints (``path``: with the path-following entries)."""
+    return 14 + n + (PATH_EXTRA if path else 0)
 
 
 def goal_conditioned_size(n: int) -> int:
@@ -48,11 +59,13 @@ def goal_conditioned_indices(n: int) -> np.ndarray:
     return np.r_[0 : 6 + n, 12 + n : 14 + n]
 
 
-def bounds(robot, stop_margin: float) -> tuple[np.ndarray, np.ndarray]:
+def bounds(robot, stop_margin: float, path: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Finite ``(low, high)`` of the flat observation for a robot whose stops sit ``stop_margin`` outside ``F``."""
     n = robot.n
-    low = np.full(flat_size(n), -POSITION_BOUND)
-    high = np.full(flat_size(n), POSITION_BOUND)
+    low = np.full(flat_size(n, path), -POSITION_BOUND)
+    high = np.full(flat_size(n, path), POSITION_BOUND)
+    if path:
+        low[16 + n], high[16 + n] = 0.0, 1.0
     low[2:4], high[2:4] = -1.0, 1.0
     for i, joint in enumerate(robot.joints):
         if joint.is_revolute:
@@ -69,7 +82,9 @@ class DecodedObservation(NamedTuple):
     base_pose: tuple[float, float, float]  # x, y, theta [m, m, rad]
     q: tuple[float, ...]  # (n,)
     ee_pos: tuple[float, float]  # [m]
-    goal: tuple[float, float]  # [m]
+    goal: tuple[float, float]  # set-point or reference point r(s) [m]
+    reference_velocity: tuple[float, float] | None = None  # path following: r'(s) * path_speed [m/s]
+    progress: float | None = None  # path following: s / L
 
 
 def decode(observation, n: int) -> DecodedObservation:
@@ -78,7 +93,8 @@ def decode(observation, n: int) -> DecodedObservation:
     Parameters
     ----------
     observation:
-        A flat observation of shape ``(14 + n,)`` or a goal-conditioned dict.
+        A flat observation of shape ``(14 + n,)`` (``(17 + n,)`` when following
+        a path) or a goal-conditioned dict.
     n:
         Number of joints.
     """
@@ -88,11 +104,23 @@ def decode(observation, n: int) -> DecodedObservation:
         expected = goal_conditioned_size(n)
     else:
         vector = np.asarray(observation, dtype=float).tolist()
-        expected = flat_size(n)
+        expected = flat_size(n, path=len(vector) == flat_size(n, path=True))
         goal = (vector[6 + n], vector[7 + n]) if len(vector) == expected else ()
     if len(vector) != expected or len(goal) != 2 or not isinstance(vector[0], float):
-        raise ValueError(f"observation must have shape ({expected},) for n={n} joints, got {np.shape(observation)}")
+        raise ValueError(
+            f"observation must have shape ({flat_size(n)},) or ({flat_size(n, True)},) for n={n} joints, "
+            f"got {np.shape(observation)}"
+        )
     theta = math.atan2(vector[3], vector[2])
+    if expected == flat_size(n, path=True):
+        return DecodedObservation(
+            (vector[0], vector[1], theta),
+            tuple(vector[4 : 4 + n]),
+            (vector[4 + n], vector[5 + n]),
+            goal,
+            (vector[14 + n], vector[15 + n]),
+            vector[16 + n],
+        )
     return DecodedObservation(
         (vector[0], vector[1], theta), tuple(vector[4 : 4 + n]), (vector[4 + n], vector[5 + n]), goal
     )

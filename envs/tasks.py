@@ -149,3 +149,88 @@ class ReachTask:
         if np.ndim(reward) == 0:
             return float(reward)
         return reward
+
+
+class PathTask:
+    """Follow a planar path with the end effector (Remark 3 of the paper).
+
+    The reference point ``r(s)`` moves along the path by arc length ``s``.
+    The policy sets the path rate with its last action channel:
+    ``s' = max(0, a) * path_speed`` -- ``a <= 0`` holds the reference, as the
+    hybrid controller does in modes m and p -- so the timing along the path
+    is part of the policy.
+
+    Parameters
+    ----------
+    path:
+        A shape name (``"line"``, ``"circle"``, ``"figure_eight"``), a
+        :class:`~mobman.envs.paths.Path` or way-points of shape ``(k, 2)``
+        for a Catmull-Rom spline.
+    path_speed:
+        Nominal speed of the reference [m/s].
+    success_tolerance:
+        The path counts as completed when ``s`` reaches its end with the
+        tracking error below this [m].
+    start_offset:
+        The path starts at a point drawn uniformly in the disk of this radius
+        around the initial end effector, rotated uniformly [m].
+    tracking_weight:
+        Weight of the tracking error in the reward [1/s].
+    singularity_penalty, constraint_penalty, rho, epsilon:
+        As for :class:`ReachTask`.
+
+    Reward per step: ``Delta s - tracking_weight * ||p_e - r(s)|| * dt``
+    (metres of path covered, minus the tracking error integrated over the
+    step), minus the penalties.
+    """
+
+    name = "path"
+
+    def __init__(
+        self,
+        path="figure_eight",
+        path_speed: float = 0.25,
+        success_tolerance: float = 0.05,
+        start_offset: float = 0.3,
+        tracking_weight: float = 1.0,
+        singularity_penalty: float = 0.0,
+        constraint_penalty: float = 0.0,
+        rho: float = 5.0,
+        epsilon: float = 0.1,
+    ) -> None:
+        from mobman.envs.paths import make_path
+
+        self.path = make_path(path)
+        for label, value in (("path_speed", path_speed), ("success_tolerance", success_tolerance)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{label} must be a positive number, got {value!r}")
+        for label, value in (
+            ("start_offset", start_offset),
+            ("tracking_weight", tracking_weight),
+            ("singularity_penalty", singularity_penalty),
+            ("constraint_penalty", constraint_penalty),
+            ("epsilon", epsilon),
+        ):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{label} must be a finite number >= 0, got {value!r}")
+        if not (math.isfinite(rho) and rho > 0.0):
+            raise ValueError(f"rho must be > 0, got {rho!r}")
+        self.path_speed = float(path_speed)
+        self.success_tolerance = float(success_tolerance)
+        self.start_offset = float(start_offset)
+        self.tracking_weight = float(tracking_weight)
+        self.singularity_penalty = float(singularity_penalty)
+        self.constraint_penalty = float(constraint_penalty)
+        self.rho = float(rho)
+        self.epsilon = float(epsilon)
+
+    def sample_placement(self, rng: np.random.Generator, ee_pos) -> tuple[np.ndarray, float]:
+        """Origin (shape ``(2,)`` [m]) and angle [rad] of the path for a new episode."""
+        radius = self.start_offset * math.sqrt(rng.uniform())
+        bearing = rng.uniform(-math.pi, math.pi)
+        origin = np.asarray(ee_pos, dtype=float) + radius * np.array((math.cos(bearing), math.sin(bearing)))
+        return origin, float(rng.uniform(-math.pi, math.pi))
+
+    def task_reward(self, advance: float, error: float, dt: float) -> float:
+        """``advance - tracking_weight * error * dt`` [m]."""
+        return advance - self.tracking_weight * error * dt

@@ -47,4 +47,4 @@ def test_random_actions_never_produce_non_finite_values(env_id, backend):
             observation, _ = env.reset()
     env.close()
     assert physics_errors == 0
-    assert episodes >= STEPS_PER_RUN // 600
+    assert episodes >= STEPS_PER_RUN // env.spec.max_episode_steps
