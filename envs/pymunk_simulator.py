@@ -29,9 +29,15 @@ locks the relative rotation, driven along the groove by a pin joint used as a
 linear velocity servo (its bias, clamped to ``|u_q|`` by ``max_bias``, is the
 target relative speed).  Every motor has a finite ``max_force``.  A box-limited
 joint meets a hard stop ``stop_margin`` outside ``F``: a ``RotaryLimitJoint``
-for a revolute joint, a ``SlideJoint`` along the groove for a prismatic one.  Shapes of
-the chassis and the links share one collision group, so the robot never
-collides with itself.
+for a revolute joint, a ``SlideJoint`` along the groove for a prismatic one.
+The bodies carry explicit masses and moments and no collision shapes: nothing
+in the Space collides with the robot and the robot does not collide with
+itself, so shapes would only cost collision detection every sub-step.
+
+Speed.  A control step is Python around ``substeps`` Chipmunk steps, so the
+loop talks to Chipmunk through :class:`_Access`: the C functions behind the
+pymunk properties it sets and reads (the public properties where this pymunk
+does not expose them), bound once per Space, on floats rather than ``Vec2d``.
 
 Everything is validated before the first pymunk object exists: Chipmunk
 aborts the process on a non-positive or non-finite mass instead of raising.
@@ -40,8 +46,9 @@ aborts the process on a non-positive or non-finite mass instead of raising.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
+from typing import Any, NamedTuple
 
 import pymunk
 
@@ -126,6 +133,128 @@ class _LinkGeometry:
     moment: float
 
 
+class _Access(NamedTuple):
+    """The pymunk operations of the step loop, each called as ``function(handle, *values)``.
+
+    Two bindings exist: :data:`_PUBLIC_ACCESS`, the property getters and
+    setters of pymunk's classes called with the pymunk objects themselves,
+    and :data:`_NATIVE_ACCESS`, the Chipmunk C functions those properties
+    wrap, called with the C pointers they hold.  The native binding skips a
+    Python frame (two for setters, which pass through pymunk's typing
+    ``__setattr__``) and a ``Vec2d`` per call; it is used only after
+    :func:`_native_access` has checked it against the public one.  Vector
+    getters return objects with ``.x`` and ``.y``; vector setters take
+    ``(x, y)`` tuples.  ``step`` bypasses ``Space.step``'s Python bookkeeping
+    (mass checks of newly added bodies, deferred additions and removals,
+    post-step callbacks), none of which this simulator uses: every mass and
+    moment is validated before it reaches pymunk and nothing is added,
+    removed or called back during a step.
+    """
+
+    step: Callable[[Any, float], None]
+    get_position: Callable[[Any], Any]
+    get_velocity: Callable[[Any], Any]
+    get_angle: Callable[[Any], float]
+    get_angular_velocity: Callable[[Any], float]
+    set_position: Callable[[Any, tuple[float, float]], None]
+    set_velocity: Callable[[Any, tuple[float, float]], None]
+    set_angle: Callable[[Any, float], None]
+    set_angular_velocity: Callable[[Any, float], None]
+    set_motor_rate: Callable[[Any, float], None]
+    set_max_bias: Callable[[Any, float], None]
+    set_pin_distance: Callable[[Any, float], None]
+    set_pivot_anchor_a: Callable[[Any, tuple[float, float]], None]
+    handle: Callable[[Any], Any]
+
+
+_PUBLIC_ACCESS = _Access(
+    step=pymunk.Space.step,
+    get_position=pymunk.Body.position.fget,
+    get_velocity=pymunk.Body.velocity.fget,
+    get_angle=pymunk.Body.angle.fget,
+    get_angular_velocity=pymunk.Body.angular_velocity.fget,
+    set_position=pymunk.Body.position.fset,
+    set_velocity=pymunk.Body.velocity.fset,
+    set_angle=pymunk.Body.angle.fset,
+    set_angular_velocity=pymunk.Body.angular_velocity.fset,
+    set_motor_rate=pymunk.SimpleMotor.rate.fset,
+    set_max_bias=pymunk.Constraint.max_bias.fset,
+    set_pin_distance=pymunk.PinJoint.distance.fset,
+    set_pivot_anchor_a=pymunk.PivotJoint.anchor_a.fset,
+    handle=lambda item: item,
+)
+
+
+def _native_handle(item: Any) -> Any:
+    """The Chipmunk pointer a pymunk Space, Body or Constraint wraps."""
+    if isinstance(item, pymunk.Space):
+        return item._space
+    if isinstance(item, pymunk.Body):
+        return item._body
+    return item._constraint
+
+
+def _native_access() -> _Access | None:
+    """Chipmunk's C functions behind the properties of :data:`_PUBLIC_ACCESS`, or ``None``.
+
+    ``None`` when this pymunk does not expose them as its 7.x releases do, or
+    when a probe Space read and written through them disagrees with the
+    public properties.
+    """
+    try:
+        from pymunk._chipmunk_cffi import lib
+
+        access = _Access(
+            step=lib.cpSpaceStep,
+            get_position=lib.cpBodyGetPosition,
+            get_velocity=lib.cpBodyGetVelocity,
+            get_angle=lib.cpBodyGetAngle,
+            get_angular_velocity=lib.cpBodyGetAngularVelocity,
+            set_position=lib.cpBodySetPosition,
+            set_velocity=lib.cpBodySetVelocity,
+            set_angle=lib.cpBodySetAngle,
+            set_angular_velocity=lib.cpBodySetAngularVelocity,
+            set_motor_rate=lib.cpSimpleMotorSetRate,
+            set_max_bias=lib.cpConstraintSetMaxBias,
+            set_pin_distance=lib.cpPinJointSetDist,
+            set_pivot_anchor_a=lib.cpPivotJointSetAnchorA,
+            handle=_native_handle,
+        )
+        space = pymunk.Space()
+        body = pymunk.Body(2.0, 3.0)
+        body.center_of_gravity = (0.25, -0.5)
+        anchor = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+        motor = pymunk.SimpleMotor(anchor, body, 0.0)
+        pin = pymunk.PinJoint(anchor, body)
+        pivot = pymunk.PivotJoint(anchor, body, (0.0, 0.0), (0.0, 0.0))
+        space.add(body, anchor, motor, pin, pivot)
+        h = access.handle
+        access.set_position(h(body), (1.5, -2.5))
+        access.set_velocity(h(body), (0.75, 0.125))
+        access.set_angle(h(body), 0.625)
+        access.set_angular_velocity(h(body), -1.25)
+        access.set_motor_rate(h(motor), 0.375)
+        access.set_max_bias(h(pin), 4.5)
+        access.set_pin_distance(h(pin), 2.25)
+        access.set_pivot_anchor_a(h(pivot), (0.5, 0.25))
+        access.step(h(space), 0.01)
+        position, velocity = access.get_position(h(body)), access.get_velocity(h(body))
+        native = (
+            (position.x, position.y, velocity.x, velocity.y),
+            (access.get_angle(h(body)), access.get_angular_velocity(h(body))),
+        )
+        public = (tuple(body.position) + tuple(body.velocity), (body.angle, body.angular_velocity))
+        written = (motor.rate, pin.max_bias, pin.distance, tuple(pivot.anchor_a))
+    except (ImportError, AttributeError, TypeError):
+        return None
+    if native != public or written != (0.375, 4.5, 2.25, (0.5, 0.25)):
+        return None
+    return access
+
+
+_NATIVE_ACCESS = _native_access()
+
+
 class PymunkSimulator:
     """Physics backend: the robot as rigid bodies, motors and stops in a pymunk Space.
 
@@ -149,8 +278,6 @@ class PymunkSimulator:
 
     name = "pymunk"
 
-    #: Radius of the link rod shapes [m].
-    LINK_RADIUS = 0.03
     #: A rate above this multiple of its input bound (equation 8) is a blow-up [-].
     BLOW_UP_FACTOR = 100.0
     #: Target extension of the prismatic servo pin, far beyond any stroke [m].
@@ -190,13 +317,34 @@ class PymunkSimulator:
             "platform moment of inertia",
             platform.mass * (platform.length * platform.length + platform.width * platform.width) / 12.0,
         )
+        self._input_size = 2 + robot.n
         self._rate_limits = tuple(self.BLOW_UP_FACTOR * float(b) for b in robot.input_bounds)
         self._joint_bounds = tuple(float(b) for b in robot.input_bounds[2:])
+        # per joint: index, revolute, stops (infinite where none) and |u_q| bound, for the servo loop
+        self._servos = tuple(
+            (i, self._revolute[i], *(stops if stops is not None else (-math.inf, math.inf)), bound)
+            for i, (stops, bound) in enumerate(zip(self._stops, self._joint_bounds, strict=True))
+        )
+        # per joint, for the read-back: body and carrier slots (0 = platform), and for a prismatic
+        # joint its anchor and axis and the carrier's centre of gravity, in the carrier's frame
+        self._readers = tuple(
+            (
+                plan.index + 1,
+                plan.carrier + 1,
+                plan.revolute,
+                *plan.anchor,
+                *plan.axis,
+                *((0.0, 0.0) if plan.carrier < 0 else self._geometry[plan.carrier].center_of_gravity),
+            )
+            for plan in self._plans
+        )
         self._set_points: list[float] = []
         self._space: pymunk.Space | None = None
         self._control = self._platform = self._drive = None
         self._links: tuple[pymunk.Body, ...] = ()
         self._motors: tuple[pymunk.Constraint, ...] = ()
+        self._access = _NATIVE_ACCESS or _PUBLIC_ACCESS
+        self._handles: tuple = ()
         self._pose = (0.0, 0.0, 0.0)
         self._q: tuple[float, ...] = (0.0,) * robot.n
         self._raw: tuple[float, ...] = (0.0,) * (3 + robot.n)
@@ -313,19 +461,16 @@ class PymunkSimulator:
 
     def _build(self, x: float, y: float, theta: float, q: list[float]) -> None:
         robot, options = self.robot, self.options
-        space = pymunk.Space()
+        space = pymunk.Space(threaded=False)
         space.gravity = (0.0, 0.0)
         space.iterations = options.iterations
-        one_robot = pymunk.ShapeFilter(group=1)
 
         control = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
         control.position = (x, y)
         platform = pymunk.Body(robot.platform.mass, self._platform_moment)
         platform.angle = theta
         platform.position = (x, y)
-        chassis = pymunk.Poly.create_box(platform, (robot.platform.length, robot.platform.width))
-        chassis.filter = one_robot
-        space.add(control, platform, chassis)
+        space.add(control, platform)
         # the tank pattern: velocity-only constraints whose force bounds are the wheels' grip
         drive = pymunk.PivotJoint(control, platform, (0.0, 0.0), (0.0, 0.0))
         drive.max_bias = self.DRIVE_CORRECTION_SPEED
@@ -346,10 +491,6 @@ class PymunkSimulator:
             body.angle = angle
             body.position = (bx, by)
             space.add(body)
-            for a, b in geometry.segments:
-                rod = pymunk.Segment(body, a, b, self.LINK_RADIUS)
-                rod.filter = one_robot
-                space.add(rod)
             links.append(body)
             carrier = platform if plan.carrier < 0 else links[plan.carrier]
             if plan.revolute:
@@ -391,6 +532,14 @@ class PymunkSimulator:
         self._drive = drive
         self._links = tuple(links)
         self._motors = tuple(motors)
+        handle = self._access.handle
+        self._handles = (
+            handle(space),
+            handle(control),
+            handle(drive),
+            tuple(handle(body) for body in (platform, *links)),
+            tuple(handle(motor) for motor in motors),
+        )
 
     # ------------------------------------------------------------- stepping
     def step(self, u: Sequence[float], dt: float) -> None:
@@ -408,58 +557,72 @@ class PymunkSimulator:
         """
         if self._space is None:
             raise ValueError("reset() must be called before step()")
-        if len(u) != 2 + self.robot.n:
-            raise ValueError(f"u must have {2 + self.robot.n} entries, got {len(u)}")
+        if len(u) != self._input_size:
+            raise ValueError(f"u must have {self._input_size} entries, got {len(u)}")
         if not math.isfinite(sum(u)):
             raise ValueError(f"u must be finite, got {list(u)!r}")
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
         if self.physics_error is not None:
             return
+        access = self._access
+        space, control, drive, bodies, motors = self._handles
         raw = self._raw
         set_points = self._set_points
         gain = self.FOLLOWING_GAIN
-        for i, motor in enumerate(self._motors):
+        reach = self.SERVO_REACH
+        set_motor_rate, set_max_bias, set_pin_distance = (
+            access.set_motor_rate,
+            access.set_max_bias,
+            access.set_pin_distance,
+        )
+        for (i, revolute, lower, upper, bound), motor in zip(self._servos, motors):
             # the set-point integrates u_q, trails the joint by at most one step at full speed
             # (anti-windup) and halts at the hard stops, so no motor drives into its stop
             value = raw[3 + i]
-            window = self._joint_bounds[i] * dt
-            start = min(max(set_points[i], value - window), value + window)
-            end = self._clip_to_stop(i, start + u[2 + i] * dt)
+            window = bound * dt
+            start = set_points[i]
+            start = value - window if start < value - window else value + window if start > value + window else start
+            end = start + u[2 + i] * dt
+            end = lower if end < lower else upper if end > upper else end
             set_points[i] = end
             rate = (end - start) / dt
-            if self._revolute[i]:
-                motor.rate = -rate  # Chipmunk's SimpleMotor drives w_b - w_a = -rate
+            if revolute:
+                set_motor_rate(motor, -rate)  # Chipmunk's SimpleMotor drives w_b - w_a = -rate
             else:
                 # a velocity-level constraint in a turning frame drifts outwards (second order in the
                 # sub-step); the position loop takes the drift out
                 rate += gain * (start - value)
-                motor.max_bias = rate if rate > 0.0 else -rate
-                motor.distance = self.SERVO_REACH if rate > 0.0 else -self.SERVO_REACH
+                if rate > 0.0:
+                    set_max_bias(motor, rate)
+                    set_pin_distance(motor, reach)
+                else:
+                    set_max_bias(motor, -rate)
+                    set_pin_distance(motor, -reach)
         u_v, u_omega = u[0], u[1]
-        control = self._control
-        substep = dt / self.options.substeps
+        substeps = self.options.substeps
+        substep = dt / substeps
         # raw holds the platform where the first sub-step's solve sees it; the control body turns
         # by one sub-step before that solve, so it starts one sub-step back
         x, y, theta = raw[0], raw[1], raw[2]
-        control.angle = -u_omega * substep
-        control.angular_velocity = u_omega
+        access.set_angle(control, -u_omega * substep)
+        access.set_angular_velocity(control, u_omega)
         if abs(u_v) < self.STRAIGHT_RADIUS * abs(u_omega):
             # spin about the centre of curvature: velocity u_v R e1 at p_m all along the arc
             radius = u_v / u_omega
             offset_x, offset_y = radius * math.sin(theta), -radius * math.cos(theta)  # p_m - centre
-            control.position = (x - offset_x, y - offset_y)
-            control.velocity = (0.0, 0.0)
-            self._drive.anchor_a = (offset_x, offset_y)
+            access.set_position(control, (x - offset_x, y - offset_y))
+            access.set_velocity(control, (0.0, 0.0))
+            access.set_pivot_anchor_a(drive, (offset_x, offset_y))
         else:
             heading = theta + 0.5 * u_omega * dt
             vx, vy = u_v * math.cos(heading), u_v * math.sin(heading)
-            control.position = (x - substep * vx, y - substep * vy)
-            control.velocity = (vx, vy)
-            self._drive.anchor_a = (0.0, 0.0)
-        space = self._space
-        for _ in range(self.options.substeps):
-            space.step(substep)
+            access.set_position(control, (x - substep * vx, y - substep * vy))
+            access.set_velocity(control, (vx, vy))
+            access.set_pivot_anchor_a(drive, (0.0, 0.0))
+        step = access.step
+        for _ in range(substeps):
+            step(space, substep)
         raw, rates = self._read_raw(substep)
         error = self._check(raw, rates)
         if error is not None:
@@ -491,44 +654,50 @@ class PymunkSimulator:
         rates : tuple of float, length ``3 + n``
             ``(x', y', theta', q_1' .. q_n')`` in the same units per second.
         """
-        platform = self._platform
-        x, y = platform.position
-        vx, vy = platform.velocity
-        theta = platform.angle
-        omega = platform.angular_velocity
-        links = self._links
-        angles = [body.angle for body in links]
-        spins = [body.angular_velocity for body in links]
+        access = self._access
+        get_position, get_velocity = access.get_position, access.get_velocity
+        get_angle, get_angular_velocity = access.get_angle, access.get_angular_velocity
+        bodies = self._handles[3]
+        # slot 0 is the platform, slot i + 1 the link of joint i
+        angles = [get_angle(body) for body in bodies]
+        spins = [get_angular_velocity(body) for body in bodies]
+        position, velocity = get_position(bodies[0]), get_velocity(bodies[0])
+        x, y, vx, vy = position.x, position.y, velocity.x, velocity.y
+        theta, omega = angles[0], spins[0]
         values = [x + substep * vx, y + substep * vy, theta + substep * omega]
         rates = [vx, vy, omega]
-        for plan in self._plans:
-            i = plan.index
-            if plan.revolute:
-                if plan.carrier < 0:
-                    value, rate = angles[i] - theta, spins[i] - omega
-                else:
-                    value, rate = angles[i] - angles[plan.carrier], spins[i] - spins[plan.carrier]
+        for slot, carrier, revolute, anchor_x, anchor_y, axis_x, axis_y, cog_x, cog_y in self._readers:
+            if revolute:
+                value = angles[slot] - angles[carrier]
+                rate = spins[slot] - spins[carrier]
             else:
-                carrier = platform if plan.carrier < 0 else links[plan.carrier]
-                body = links[i]
-                position = body.position
-                local_x, local_y = carrier.world_to_local(position)
-                ax, ay = plan.axis
-                value = (local_x - plan.anchor[0]) * ax + (local_y - plan.anchor[1]) * ay
-                relative_x, relative_y = body.velocity - carrier.velocity_at_world_point(position)
-                c, s = math.cos(carrier.angle), math.sin(carrier.angle)
-                rate = (c * ax - s * ay) * relative_x + (s * ax + c * ay) * relative_y
+                # the rod's origin in the carrier's frame, and its velocity relative to the carrier's
+                # material point there (the carrier's velocity is that of its centre of gravity)
+                position, velocity = get_position(bodies[slot]), get_velocity(bodies[slot])
+                origin, carrier_velocity = get_position(bodies[carrier]), get_velocity(bodies[carrier])
+                c, s = math.cos(angles[carrier]), math.sin(angles[carrier])
+                dx, dy = position.x - origin.x, position.y - origin.y
+                local_x, local_y = c * dx + s * dy, -s * dx + c * dy
+                value = (local_x - anchor_x) * axis_x + (local_y - anchor_y) * axis_y
+                spin = spins[carrier]
+                arm_x, arm_y = dx - (c * cog_x - s * cog_y), dy - (s * cog_x + c * cog_y)
+                relative_x = velocity.x - carrier_velocity.x + spin * arm_y
+                relative_y = velocity.y - carrier_velocity.y - spin * arm_x
+                rate = (c * axis_x - s * axis_y) * relative_x + (s * axis_x + c * axis_y) * relative_y
             values.append(value + substep * rate)
             rates.append(rate)
         return tuple(values), tuple(rates)
 
     def _to_model(self, raw: tuple[float, ...]) -> tuple[tuple[float, float, float], tuple[float, ...]]:
         """``(base_pose, q)`` from :meth:`_read_raw`'s coordinates: stops applied, angles wrapped."""
+        pi = math.pi
         q = []
-        for i in range(self.robot.n):
-            value = self._clip_to_stop(i, raw[3 + i])
-            q.append(wrap_angle_scalar(value) if self._revolute[i] else value)
-        return (raw[0], raw[1], wrap_angle_scalar(raw[2])), tuple(q)
+        for i, revolute, lower, upper, _ in self._servos:
+            value = raw[3 + i]
+            value = lower if value < lower else upper if value > upper else value
+            q.append(value if not revolute or -pi < value <= pi else wrap_angle_scalar(value))
+        theta = raw[2]
+        return (raw[0], raw[1], theta if -pi < theta <= pi else wrap_angle_scalar(theta)), tuple(q)
 
     def _check(self, raw: tuple[float, ...], rates: tuple[float, ...]) -> str | None:
         """What blew up (a non-finite or absurdly fast state), or ``None``."""
@@ -538,15 +707,15 @@ class PymunkSimulator:
         speed = math.hypot(rates[0], rates[1])
         if speed > limits[0]:
             return f"platform speed {speed:.4g} m/s exceeds {limits[0]:.4g} m/s"
-        for k in range(2, len(rates)):
-            rate = abs(rates[k])
-            if rate > limits[k - 1]:
+        for k, (rate, limit) in enumerate(zip(rates[2:], limits[1:]), start=2):
+            if rate > limit or -rate > limit:
+                rate = abs(rate)
                 if k == 2:
-                    return f"platform turn rate {rate:.4g} rad/s exceeds {limits[1]:.4g} rad/s"
+                    return f"platform turn rate {rate:.4g} rad/s exceeds {limit:.4g} rad/s"
                 joint = self.robot.joints[k - 3]
                 unit = "rad/s" if joint.is_revolute else "m/s"
                 label = joint.name or joint.kind
-                return f"joint {k - 3} ({label}) rate {rate:.4g} {unit} exceeds {limits[k - 1]:.4g} {unit}"
+                return f"joint {k - 3} ({label}) rate {rate:.4g} {unit} exceeds {limit:.4g} {unit}"
         return None
 
     @property
@@ -607,7 +776,7 @@ class PymunkSimulator:
         """Drop the Space and its bodies (the next :meth:`reset` builds new ones)."""
         self._space = None
         self._control = self._platform = self._drive = None
-        self._links = self._motors = ()
+        self._links = self._motors = self._handles = ()
 
 
 def _rotate(x: float, y: float, angle: float) -> tuple[float, float]:

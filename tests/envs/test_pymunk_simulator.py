@@ -9,12 +9,13 @@ import textwrap
 
 import gymnasium as gym
 import numpy as np
+import pymunk
 import pytest
 
 import mobman.envs  # noqa: F401  (registers the ids)
 from mobman.envs.kinematic_simulator import KinematicSimulator
 from mobman.envs.presets import PRESETS, get_robot
-from mobman.envs.pymunk_simulator import PymunkSimulator
+from mobman.envs.pymunk_simulator import _NATIVE_ACCESS, _PUBLIC_ACCESS, PymunkSimulator
 
 DT = 0.05
 ROBOTS = sorted(PRESETS)
@@ -86,7 +87,7 @@ def test_bad_description_gives_value_error_not_a_chipmunk_abort(corruption):
     script = textwrap.dedent(
         f"""
         from mobman.envs.presets import paper_3r
-        from mobman.envs.pymunk_simulator import PymunkSimulator
+        from mobman.envs.pymunk_simulator import _NATIVE_ACCESS, _PUBLIC_ACCESS, PymunkSimulator
         robot = paper_3r()
         {CORRUPTIONS[corruption]}
         try:
@@ -171,6 +172,53 @@ def test_same_actions_give_identical_trajectories():
             sim.step(list(a * robot.input_bounds), DT)
         runs.append((sim.base_pose, sim.q))
     assert runs[0] == runs[1]
+
+
+def test_native_access_is_available_on_the_supported_pymunk():
+    # the fast path checks itself against the public properties at import; losing it is a slowdown to notice
+    assert _NATIVE_ACCESS is not None
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_native_and_public_access_give_identical_trajectories(name):
+    robot = get_robot(name)
+    runs = []
+    for access in (_NATIVE_ACCESS, _PUBLIC_ACCESS):
+        sim = PymunkSimulator(robot)
+        sim._access = access
+        sim.reset((0.3, -0.2, 0.4), robot.q_star)
+        trajectory = []
+        for a in scripted_actions(robot.action_dim, 60, 5, "random"):
+            sim.step(list(1.2 * a * robot.input_bounds), DT)
+            trajectory.append((sim.base_pose, sim.q, sim.lateral_slip_speed))
+        runs.append(trajectory)
+    assert runs[0] == runs[1]
+
+
+def test_read_back_agrees_with_pymunk_body_properties():
+    """The float read-back of a prismatic joint equals pymunk's own frame and velocity transforms."""
+    robot = get_robot("rpr")
+    sim = PymunkSimulator(robot)
+    sim.reset((0.3, -0.2, 0.4), robot.q_star)
+    for a in scripted_actions(robot.action_dim, 20, 2, "random"):
+        sim.step(list(a * robot.input_bounds), DT)
+    raw, rates = sim._read_raw(0.0)
+    plan = sim._plans[1]
+    carrier, body = sim._links[plan.carrier], sim._links[1]
+    local = carrier.world_to_local(body.position)
+    relative = body.velocity - carrier.velocity_at_world_point(body.position)
+    axis = pymunk.Vec2d(*plan.axis).rotated(carrier.angle)
+    assert raw[4] == pytest.approx((local - plan.anchor).dot(plan.axis), abs=1e-12)
+    assert rates[4] == pytest.approx(relative.dot(axis), abs=1e-12)
+
+
+def test_space_holds_no_collision_shapes():
+    # nothing collides with the robot, so shapes would only cost collision detection
+    robot = get_robot("dual_arm")
+    sim = PymunkSimulator(robot)
+    sim.reset((0.0, 0.0, 0.0), robot.q_star)
+    assert len(sim._space.shapes) == 0
+    assert len(sim._space.bodies) == 2 + robot.n
 
 
 def test_angles_stay_wrapped_while_turning_for_long():
