@@ -108,24 +108,24 @@ class ScriptedPolicy:
         state : np.ndarray
             The updated discrete state, shape ``(n_envs, STATE_SIZE)``.
         """
-        if state is None and episode_start is None and isinstance(observation, np.ndarray) and observation.ndim == 1:
+        if isinstance(observation, np.ndarray) and observation.ndim == 1:
             observations, single = [observation], True
         else:
             observations, single = self._split(observation)
         count = len(observations)
         if state is None:
             state = np.tile(self.initial_state(), (count, 1))
-            fresh = np.ones(count, dtype=bool)
+            fresh = [True] * count
         else:
             state = np.array(state, dtype=float)
             if state.shape != (count, self.STATE_SIZE):
                 raise ValueError(f"state must have shape ({count}, {self.STATE_SIZE}), got {state.shape}")
-            fresh = np.zeros(count, dtype=bool)
+            fresh = [False] * count
         if episode_start is not None:
-            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
-            if starts.shape != (count,):
-                raise ValueError(f"episode_start must have {count} entries, got {starts.shape}")
-            fresh |= starts
+            starts = np.asarray(episode_start, dtype=bool).reshape(-1).tolist()
+            if len(starts) != count:
+                raise ValueError(f"episode_start must have {count} entries, got {len(starts)}")
+            fresh = [a or b for a, b in zip(fresh, starts)]
         bounds = self.bounds
         rows = []
         for k, obs in enumerate(observations):
@@ -133,7 +133,7 @@ class ScriptedPolicy:
             row = state[k]
             if fresh[k]:
                 row[:] = self.initial_state()
-            u = scale_to_bounds(self.control(decoded, row, bool(fresh[k])), bounds)
+            u = scale_to_bounds(self.control(decoded, row, fresh[k]), bounds)
             rows.append([min(1.0, max(-1.0, value / bound)) for value, bound in zip(u, bounds)])
         actions = np.array(rows, dtype=np.float32)
         return (actions[0] if single else actions), state
@@ -142,8 +142,8 @@ class ScriptedPolicy:
         """Per-env mode report: ``mode`` (str or None), ``task_space`` (bool), ``transition`` ((from, to) or None)."""
         if state is None:
             return [self.describe_one(self.initial_state())]
-        state = np.asarray(state, dtype=float).reshape(-1, self.STATE_SIZE)
-        return [self.describe_one(row) for row in state]
+        rows = np.asarray(state, dtype=float).reshape(-1, self.STATE_SIZE).tolist()
+        return [self.describe_one(row) for row in rows]
 
     # ------------------------------------------------------------- hooks
     def initial_state(self) -> np.ndarray:

@@ -136,6 +136,7 @@ class HybridController(ScriptedPolicy):
             params.validate_for(robot, dt)
         self.params = params
         self.rates = estimate_rates(robot, params)
+        self._cap_coefficients = params.cap_coefficients(self.rates, dt)
         self.name = "hybrid" if params.variant == "designed" else "hybrid-paper"
         self.half_steps = params.steps_in_half_transition(dt)
         self.q_star = tuple(robot.q_star)
@@ -148,12 +149,11 @@ class HybridController(ScriptedPolicy):
     def initial_state(self) -> np.ndarray:
         return np.array((E, 0.0, -1.0, -1.0, 0.0))
 
-    def describe_one(self, row: np.ndarray) -> dict[str, Any]:
+    def describe_one(self, row) -> dict[str, Any]:
         mode = int(row[_MODE])
         if mode == T:
             source, target = int(row[_FROM]), int(row[_TO])
-            first_half = row[_STEPS] < self.half_steps
-            law = source if first_half else target
+            law = source if row[_STEPS] < self.half_steps else target
             return {"mode": "t", "task_space": law == E, "transition": (MODES[source], MODES[target])}
         return {"mode": MODES[mode], "task_space": mode == E, "transition": None}
 
@@ -235,8 +235,9 @@ class HybridController(ScriptedPolicy):
         return math.sqrt(total)
 
     def _predict(self, q, u: list[float]) -> list[float]:
-        u = scale_to_bounds(u, self.bounds)
-        return [float(value) + self.dt * rate for value, rate in zip(q, u[2:])]
+        # u comes from a law that already scaled it to the bounds
+        dt = self.dt
+        return [value + dt * rate for value, rate in zip(q, u[2:])]
 
     # ----------------------------------------------------------------- laws
     def _law(self, mode: int, geo, q, goal, reference_velocity) -> list[float]:
@@ -265,7 +266,7 @@ class HybridController(ScriptedPolicy):
         w = task_residual(geo, u_e, u_v, u_omega)
         norm = math.hypot(*w)
         st = geo.state
-        cap = params.w_cap(st.jpinv_norm, geo.margin, self.rates, self.dt)
+        cap = params.w_cap(st.jpinv_norm, geo.margin, self._cap_coefficients)
         if norm > cap:
             factor = cap / norm
             u_v, u_omega, w, rate = factor * u_v, factor * u_omega, (factor * w[0], factor * w[1]), factor * rate

@@ -162,14 +162,20 @@ class HybridParameters:
         """Full-speed time the outgoing law still acts after a predictive guard fires, ``(K + 1) dt / 2`` [s]."""
         return 0.5 * (self.steps_in_half_transition(dt) + 1) * dt
 
-    def w_cap(self, jpinv_norm: float, margin: float, rates: Rates, dt: float) -> float:
-        """The state-dependent cap on ``||w||`` in e (module docstring) [m/s]."""
+    def cap_coefficients(self, rates: Rates, dt: float) -> tuple[float, float]:
+        """``(1 / (L_J T), 1 / (rho T))`` of the cap on ``||w||`` (module docstring) [1/s]."""
         exposure = self.exposure_time(dt)
-        cap = self.w_max
-        if rates.jpinv_rate_per_w > 0.0:
-            cap = min(cap, (self.rho - jpinv_norm) / (rates.jpinv_rate_per_w * exposure))
-        cap = min(cap, (margin - self.eps_e) / (self.rho * exposure))
-        return max(cap, 0.0)
+        per_jpinv = 1.0 / (rates.jpinv_rate_per_w * exposure) if rates.jpinv_rate_per_w > 0.0 else math.inf
+        return per_jpinv, 1.0 / (self.rho * exposure)
+
+    def w_cap(self, jpinv_norm: float, margin: float, coefficients: tuple[float, float]) -> float:
+        """The state-dependent cap on ``||w||`` in e (module docstring) [m/s].
+
+        ``coefficients`` come from :meth:`cap_coefficients`.
+        """
+        per_jpinv, per_margin = coefficients
+        cap = min(self.w_max, (self.rho - jpinv_norm) * per_jpinv, (margin - self.eps_e) * per_margin)
+        return cap if cap > 0.0 else 0.0
 
     def validate_for(self, robot: RobotDescription, dt: float, rates: Rates | None = None) -> None:
         """Check every condition that involves the robot, ``dt`` and the maximal rates.

@@ -28,7 +28,6 @@ import numpy as np
 
 from mobman.envs.robot import RobotDescription
 
-
 #: Below this ratio det / (xx yy) the Gram determinant is recomputed without cancellation.
 _CANCELLATION = 1e-4
 
@@ -287,7 +286,50 @@ class Kinematics:
 
     def jpinv_norm(self, q) -> float:
         """``||J^dagger(q)||`` [1/m] (independent of the heading)."""
+        if self._serial_single_tip:
+            return self._chain_jpinv_norm(q.tolist() if isinstance(q, np.ndarray) else q)
         return self.evaluate(q).jpinv_norm
+
+    def _chain_jpinv_norm(self, q) -> float:
+        """``||J^dagger||`` of a serial chain in one pass, without building ``J``.
+
+        With ``d_k = f - o_k``, a revolute column is ``S d_k`` and a prismatic
+        one ``u_k``, so ``J J^T = S M S^T + P`` with ``M = sum d_k d_k^T`` and
+        ``P = sum u_k u_k^T``; ``M`` follows from running sums of ``o_k`` and
+        ``o_k o_k^T`` once ``f`` is known at the end of the pass.
+        """
+        angle = ox = oy = 0.0
+        count = sx = sy = sxx = sxy = syy = pxx = pxy = pyy = 0.0
+        for qi, revolute, length in zip(q, self._revolute, self._length):
+            if revolute:
+                angle += qi
+                extent = length
+                count += 1.0
+                sx += ox
+                sy += oy
+                sxx += ox * ox
+                sxy += ox * oy
+                syy += oy * oy
+            else:
+                extent = length + qi
+            c = math.cos(angle)
+            s = math.sin(angle)
+            if not revolute:
+                pxx += c * c
+                pxy += c * s
+                pyy += s * s
+            ox += extent * c
+            oy += extent * s
+        # M = count f f^T - f s^T - s f^T + sum o o^T, with f = (ox, oy)
+        mxx = count * ox * ox - 2.0 * ox * sx + sxx
+        mxy = count * ox * oy - ox * sy - oy * sx + sxy
+        myy = count * oy * oy - 2.0 * oy * sy + syy
+        # S M S^T swaps the diagonal and negates the off-diagonal
+        gram_xx, gram_xy, gram_yy = myy + pxx, -mxy + pxy, mxx + pyy
+        det = gram_xx * gram_yy - gram_xy * gram_xy
+        if det < _CANCELLATION * gram_xx * gram_yy:
+            return self.evaluate(q).jpinv_norm  # near a singularity: the cancellation-free path
+        return jpinv_norm_from_gram(gram_xx, gram_xy, gram_yy, det)
 
     def manipulability(self, q) -> float:
         """``sqrt(det(J J^T))`` at ``q``."""

@@ -69,9 +69,11 @@ def test_rate_estimate_is_positive_and_cached():
 def test_state_dependent_cap_shrinks_near_the_thresholds():
     params = derive_parameters(ROBOT, DT)
     rates = estimate_rates(ROBOT, params)
-    far = params.w_cap(2.0, 0.5, rates, DT)
-    near_rho = params.w_cap(params.rho_prime, 0.5, rates, DT)
-    near_eps = params.w_cap(2.0, params.eps_e_prime, rates, DT)
+    coefficients = params.cap_coefficients(rates, DT)
+    far = params.w_cap(2.0, 0.5, coefficients)
+    near_rho = params.w_cap(params.rho_prime, 0.5, coefficients)
+    near_eps = params.w_cap(2.0, params.eps_e_prime, coefficients)
+    assert params.w_cap(params.rho + 1.0, 0.5, coefficients) == 0.0
     assert far > near_rho > 0 and far > near_eps > 0
     exposure = params.exposure_time(DT)
     assert params.rho_prime + rates.jpinv_rate_per_w * near_rho * exposure <= params.rho + 1e-9

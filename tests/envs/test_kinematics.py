@@ -134,3 +134,11 @@ def test_q1_wrapping_leaves_kinematics_unchanged():
         shifted = q + np.array([2 * math.pi * turns, 0.0, 0.0])
         np.testing.assert_allclose(robot.kinematics.forward(shifted), robot.kinematics.forward(q), atol=1e-9)
         np.testing.assert_allclose(robot.wrap(shifted), q, atol=1e-9)
+
+
+@settings(max_examples=100, deadline=None)
+@given(robot=robots(allow_tree=False), seed=st.integers(0, 2**31 - 1))
+def test_one_pass_chain_norm_matches_the_full_evaluation(robot, seed):
+    rng = np.random.default_rng(seed)
+    for q in configurations(robot, rng, 5):
+        assert robot.kinematics.jpinv_norm(q) == pytest.approx(robot.kinematics.evaluate(q).jpinv_norm, rel=1e-9)
