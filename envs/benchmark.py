@@ -2,11 +2,13 @@
 
 Usage::
 
-    python -m mobman.envs.benchmark [--steps N] [--frames N] [--fidelity] [--soak-steps N]
+    python -m mobman.envs.benchmark [--steps N] [--repeats N] [--frames N] [--fidelity] [--soak-steps N]
 
 * Throughput: steps/s through ``gym.make`` with its default wrappers for every
   registered id on both backends, beside MuJoCo ``Reacher-v5`` and
-  ``CartPole-v1`` measured in the same run, with ratios to ``Reacher-v5``.
+  ``CartPole-v1`` measured in the same run, with ratios to ``Reacher-v5``;
+  every env is measured in ``--repeats`` interleaved rounds and keeps its best
+  round, so a burst of load from other processes does not skew one ratio.
 * Rendering: ``rgb_array`` frames/s at 400x400.
 * ``--fidelity``: largest end-effector, platform and joint differences
   between the pymunk and the exact kinematic backend under the same action
@@ -56,20 +58,25 @@ def steps_per_second(make, steps: int, seed: int) -> float:
     return steps / elapsed
 
 
-def throughput(steps: int, seed: int) -> None:
-    print(f"throughput through gym.make (default wrappers), {steps} steps each")
-    rates: dict[str, float] = {}
+def throughput(steps: int, seed: int, repeats: int) -> None:
+    """Best of ``repeats`` interleaved rounds per env: load from other processes only ever slows a round down."""
+    print(f"throughput through gym.make (default wrappers), {steps} steps each, best of {repeats} interleaved rounds")
+    makers = {}
     for env_id in REFERENCES:
         try:
-            rates[env_id] = steps_per_second(lambda env_id=env_id: gym.make(env_id), steps, seed)
+            gym.make(env_id).close()
         except (gym.error.Error, ImportError) as error:
             print(f"  {env_id:<32} unavailable ({error})")
-    reacher = rates.get("Reacher-v5")
+            continue
+        makers[env_id] = lambda env_id=env_id: gym.make(env_id)
     for env_id in sorted(mobman.envs.ENV_IDS):
         for backend in BACKENDS:
-            rates[f"{env_id} [{backend}]"] = steps_per_second(
-                lambda env_id=env_id, backend=backend: gym.make(env_id, backend=backend), steps, seed
-            )
+            makers[f"{env_id} [{backend}]"] = lambda env_id=env_id, backend=backend: gym.make(env_id, backend=backend)
+    rates: dict[str, float] = {}
+    for _ in range(repeats):
+        for name, make in makers.items():
+            rates[name] = max(rates.get(name, 0.0), steps_per_second(make, steps, seed))
+    reacher = rates.get("Reacher-v5")
     for name, rate in rates.items():
         ratio = f"{rate / reacher:5.2f} x Reacher-v5" if reacher else ""
         print(f"  {name:<40} {rate:10,.0f} steps/s   {ratio}")
@@ -183,6 +190,7 @@ def soak(total: int, seed: int) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m mobman.envs.benchmark", description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000, help="steps per throughput measurement (> 0)")
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved throughput rounds, best kept (> 0)")
     parser.add_argument("--frames", type=int, default=2_000, help="frames for the rendering rate (> 0)")
     parser.add_argument("--fidelity", action="store_true", help="also measure backend fidelity and saturation")
     parser.add_argument("--soak-steps", type=int, default=0, help="random steps of the soak (0: no soak)")
@@ -190,12 +198,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     for label, value, least in (
         ("--steps", args.steps, 1),
+        ("--repeats", args.repeats, 1),
         ("--frames", args.frames, 1),
         ("--soak-steps", args.soak_steps, 0),
     ):
         if value < least:
             parser.error(f"{label} must be >= {least}, got {value}")
-    throughput(args.steps, args.seed)
+    throughput(args.steps, args.seed, args.repeats)
     rendering(args.frames, args.seed)
     if args.fidelity:
         fidelity()
