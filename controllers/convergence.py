@@ -11,9 +11,13 @@ in ``{q in F : d(q, F^c) >= eps^e}`` -- near-singular configurations
 included -- and the set-point in the env's annulus) from seeds
 ``seed .. seed + starts - 1``, so every controller sees the same starts.
 
+On ``--backend pymunk`` the physics tracks the commands only approximately,
+so the margin columns report what the physical plant reaches.
+
 Usage::
 
     python -m mobman.controllers.convergence --starts 1000
+    python -m mobman.controllers.convergence --starts 1000 --backend pymunk --controller hybrid
     python -m mobman.controllers.convergence --env mobman/Reach3R-v0 --controller hybrid-paper --starts 200
 """
 
@@ -46,6 +50,9 @@ class StudyResult:
     jpinv_violations: int
     times: list[float]
     seconds: float
+    min_margin: float = math.inf
+    max_task_space_jpinv: float = 0.0
+    backend: str = "kinematic"
 
     @property
     def success_rate(self) -> float:
@@ -69,6 +76,7 @@ def study(env_id: str, controller: str, starts: int, seed: int = 0, **env_kwargs
     env = gym.make(env_id, init_margin=eps_e, **env_kwargs)
     dt = env.unwrapped.dt
     successes = margin_violations = jpinv_violations = 0
+    min_margin, max_jpinv = math.inf, 0.0
     times: list[float] = []
     began = time.perf_counter()
     for episode in range(starts):
@@ -83,13 +91,26 @@ def study(env_id: str, controller: str, starts: int, seed: int = 0, **env_kwargs
             steps += 1
             margin_violations += info["joint_margin"] < eps_e
             jpinv_violations += task_space and info["jpinv_norm"] > rho
+            min_margin = min(min_margin, info["joint_margin"])
+            if task_space:
+                max_jpinv = max(max_jpinv, info["jpinv_norm"])
             if terminated or truncated:
                 break
         if info["is_success"]:
             successes += 1
             times.append(steps * dt)
     return StudyResult(
-        env_id, controller, starts, successes, margin_violations, jpinv_violations, times, time.perf_counter() - began
+        env_id,
+        controller,
+        starts,
+        successes,
+        margin_violations,
+        jpinv_violations,
+        times,
+        time.perf_counter() - began,
+        min_margin,
+        max_jpinv,
+        env_kwargs["backend"],
     )
 
 
@@ -97,16 +118,18 @@ def format_result(result: StudyResult) -> str:
     low, high = result.wilson()
     times = np.array(result.times) if result.times else np.array([math.nan])
     return (
-        f"| {result.env_id} | {result.controller} | {result.successes}/{result.starts} "
+        f"| {result.env_id} | {result.backend} | {result.controller} | {result.successes}/{result.starts} "
         f"({100 * result.success_rate:.1f} %, CI {100 * low:.1f}-{100 * high:.1f}) | "
-        f"{result.margin_violations} | {result.jpinv_violations} | "
+        f"{result.margin_violations} | {result.min_margin:.3f} | {result.jpinv_violations} | "
+        f"{result.max_task_space_jpinv:.2f} | "
         f"{np.median(times):.1f} / {np.percentile(times, 99):.1f} / {np.max(times):.1f} | {result.seconds:.0f} |"
     )
 
 
 HEADER = (
-    "| env | controller | reached | steps d < eps^e | task-space steps ||J+|| > rho | "
-    "time to goal median / p99 / max [s] | wall [s] |\n| --- | --- | --- | --- | --- | --- | --- |"
+    "| env | backend | controller | reached | steps d < eps^e | min d(q, F^c) | task-space steps ||J+|| > rho | "
+    "max task-space ||J+|| | time to goal median / p99 / max [s] | wall [s] |\n"
+    "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
 )
 
 
@@ -120,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--starts", type=int, default=1000, help="initial conditions per env id (> 0)")
     parser.add_argument("--seed", type=int, default=0, help="first seed")
+    parser.add_argument("--backend", default="kinematic", choices=("kinematic", "pymunk"), help="simulator backend")
     args = parser.parse_args(argv)
     if args.starts <= 0:
         parser.error(f"--starts must be a positive integer, got {args.starts}")
@@ -134,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     print(HEADER)
     for env_id in env_ids:
         for name in names:
-            print(format_result(study(env_id, name, args.starts, args.seed)), flush=True)
+            print(format_result(study(env_id, name, args.starts, args.seed, backend=args.backend)), flush=True)
     return 0
 
 

@@ -35,4 +35,4 @@ def test_cli_refuses_bad_arguments(capsys):
 def test_cli_prints_a_table_row_per_study(capsys):
     assert main(["--env", "mobman/Reach3R-v0", "--controller", "hybrid", "--starts", "3"]) == 0
     out = capsys.readouterr().out
-    assert "| mobman/Reach3R-v0 | hybrid | 3/3" in out
+    assert "| mobman/Reach3R-v0 | kinematic | hybrid | 3/3" in out
