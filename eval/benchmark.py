@@ -59,7 +59,7 @@ def _bare_init(env_id: str, env_kwargs: dict, spec: dict) -> None:
 
 
 def _bare_chunk(conditions: list[dict]) -> int:
-    return sum(bare_episode(_BARE["env"], _BARE["policy"], InitialCondition(**c)) for c in conditions)
+    return sum(bare_episode(_BARE["env"], _BARE["policy"], InitialCondition.from_json(c)) for c in conditions)
 
 
 def bare_pool(env_id: str, env_kwargs: dict, spec: PolicySpec, conditions, workers: int) -> tuple[float, int]:

@@ -43,7 +43,7 @@ def example_condition(robot) -> InitialCondition:
     q_star = tuple(robot.q_star)
     offset = robot.kinematics.end_effector((0.0, 0.0, HEADING), q_star)  # p_e - p_m at heading 0, (2,)
     base_pose = (P_E0[0] - float(offset[0]), P_E0[1] - float(offset[1]), HEADING)
-    return InitialCondition(0, 0, base_pose, q_star, GOAL)
+    return InitialCondition(0, 0, {"base_pose": base_pose, "q": q_star, "goal": GOAL})
 
 
 def _intervals(modes: tuple, mode: str) -> list[tuple[int, int]]:

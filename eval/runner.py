@@ -165,7 +165,7 @@ def _init_worker(
         context=MetricContext.from_env(env),
         specs={s["label"]: PolicySpec.from_json(s) for s in specs},
         policies={},
-        conditions={c["index"]: InitialCondition(**c) for c in conditions},
+        conditions={c["index"]: InitialCondition.from_json(c) for c in conditions},
     )
 
 

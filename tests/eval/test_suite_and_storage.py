@@ -1,11 +1,12 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mobman.eval.runner import make_env
 from mobman.eval.storage import JsonLines, read_json, write_json
-from mobman.eval.suite import Suite, generate_suite, reset_seeds
+from mobman.eval.suite import InitialCondition, Suite, generate_suite, reset_seeds
 
 ENV = "mobman/Reach3R-v0"
 
@@ -35,7 +36,7 @@ def test_suite_round_trips_through_json_and_detects_tampering(tmp_path):
     suite.save(tmp_path / "suite.json")
     assert Suite.load(tmp_path / "suite.json") == suite
     data = read_json(tmp_path / "suite.json")
-    data["conditions"][1]["goal"][0] += 1.0
+    data["conditions"][1]["options"]["goal"][0] += 1.0
     write_json(tmp_path / "suite.json", data)
     with pytest.raises(ValueError, match="fingerprint"):
         Suite.load(tmp_path / "suite.json")
@@ -68,3 +69,46 @@ def test_atomic_write_leaves_no_temporary_files(tmp_path):
     write_json(tmp_path / "x.json", {"a": 2})
     assert read_json(tmp_path / "x.json") == {"a": 2}
     assert [p.name for p in tmp_path.iterdir()] == ["x.json"]
+
+
+PATH_ENV = "mobman/PathFollow3R-v0"
+DATA = Path(__file__).parent / "data"
+
+
+def test_a_path_suite_records_and_replays_the_envs_initial_condition_exactly():
+    suite = generate_suite(PATH_ENV, 2, seed=4)
+    env = make_env(PATH_ENV, {"backend": "kinematic"})
+    for condition in suite.conditions:
+        assert set(condition.reset_options()) == {"base_pose", "q", "path_origin", "path_angle"}
+        assert condition.goal is None
+        _, drawn = env.reset(seed=condition.seed)
+        drawn_path = env.unwrapped.render_state()["path"].copy()
+        # replayed with another seed: the options alone must give the same start and the same placed path
+        _, info = env.reset(seed=condition.seed + 1, options=condition.reset_options())
+        assert info["initial_condition"] == drawn["initial_condition"] == condition.reset_options()
+        np.testing.assert_array_equal(env.unwrapped.render_state()["path"], drawn_path)
+        np.testing.assert_array_equal(info["goal"], drawn["goal"])
+    env.close()
+
+
+def test_a_format_1_suite_is_still_read_with_its_fingerprint_checked(tmp_path):
+    # written by the format-1 code for Reach3R-v0, seed 5, two episodes
+    old = Suite.load(DATA / "suite_format1.json")
+    assert old == generate_suite(ENV, 2, seed=5)
+    old.save(tmp_path / "suite.json")
+    assert read_json(tmp_path / "suite.json")["format"] == 2 and Suite.load(tmp_path / "suite.json") == old
+    data = read_json(DATA / "suite_format1.json")
+    data["conditions"][0]["q"][0] += 0.1
+    with pytest.raises(ValueError, match="fingerprint"):
+        Suite.from_json(data)
+
+
+def test_an_unknown_suite_format_or_malformed_options_are_refused():
+    data = generate_suite(ENV, 1, seed=0).to_json()
+    with pytest.raises(ValueError, match="unknown suite format 99"):
+        Suite.from_json({**data, "format": 99})
+    data["conditions"][0]["options"]["q"][0] = float("nan")
+    with pytest.raises(ValueError, match="'q' must be finite"):
+        Suite.from_json(data)
+    with pytest.raises(ValueError, match="no reset options"):
+        InitialCondition(0, 1, {})
