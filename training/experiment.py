@@ -323,7 +323,12 @@ class Experiment:
             state = runs.read_json(folder / runs.STATE_FILE)
             model = self._restored_model(folder, state)
         else:
-            model = self._new_model()
+            try:
+                model = self._new_model()
+            except ValueError:
+                if not resume:
+                    self._discard_new_run()
+                raise
         self.model = model
         total = int(self.info["n_timesteps"])
         remaining = total - model.num_timesteps
@@ -379,6 +384,15 @@ class Experiment:
         )
         _close(model, callbacks)
         return model
+
+    def _discard_new_run(self) -> None:
+        """Remove the identity files of a run that could not even start, so the same command can be retried."""
+        for name in (runs.RUN_FILE, "config.yml", "args.yml", "versions.yml", "command.txt"):
+            (self.run_dir / name).unlink(missing_ok=True)
+        try:
+            self.run_dir.rmdir()
+        except OSError:
+            pass
 
     def _update_info(self, **changes: Any) -> None:
         self.info.update(changes)

@@ -89,3 +89,11 @@ def test_module_entry_point_reports_errors_without_traceback(tmp_path):
     )
     assert result.returncode == 2
     assert "error: unknown env id 'Nope-v9'" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_hyperparameter_value_the_algorithm_refuses_leaves_no_run_behind(capsys, tmp_path):
+    out = tmp_path / "r"
+    argv = ["--algo", "ppo", *BASE, "--env-kwargs", "backend=kinematic", "--timesteps", "64", "--out", str(out)]
+    status, err = run_main(capsys, [*argv, "--hyperparams", "batch_size=1", "--vec-env", "dummy"])
+    assert status == 2 and "PPO refuses these hyper-parameters" in err
+    assert not out.exists()
