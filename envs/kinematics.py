@@ -286,19 +286,27 @@ class Kinematics:
 
     def jpinv_norm(self, q) -> float:
         """``||J^dagger(q)||`` [1/m] (independent of the heading)."""
-        if self._serial_single_tip:
-            return self._chain_jpinv_norm(q.tolist() if isinstance(q, np.ndarray) else q)
-        return self.evaluate(q).jpinv_norm
+        return self.measure(q)[2]
 
-    def _chain_jpinv_norm(self, q) -> float:
-        """``||J^dagger||`` of a serial chain in one pass, without building ``J``.
+    def measure(self, q, theta: float = 0.0) -> tuple[float, float, float]:
+        """``(f_x, f_y, ||J^dagger||)`` at ``(q, theta)``: what an env reports, without building ``J``."""
+        if isinstance(q, np.ndarray):
+            q = q.tolist()
+        if self._serial_single_tip:
+            return self._chain_measure(q, theta)
+        state = self.evaluate(q, theta)
+        return state.fx, state.fy, state.jpinv_norm
+
+    def _chain_measure(self, q, theta: float) -> tuple[float, float, float]:
+        """``f`` and ``||J^dagger||`` of a serial chain in one pass, without building ``J``.
 
         With ``d_k = f - o_k``, a revolute column is ``S d_k`` and a prismatic
         one ``u_k``, so ``J J^T = S M S^T + P`` with ``M = sum d_k d_k^T`` and
         ``P = sum u_k u_k^T``; ``M`` follows from running sums of ``o_k`` and
         ``o_k o_k^T`` once ``f`` is known at the end of the pass.
         """
-        angle = ox = oy = 0.0
+        angle = theta
+        ox = oy = 0.0
         count = sx = sy = sxx = sxy = syy = pxx = pxy = pyy = 0.0
         for qi, revolute, length in zip(q, self._revolute, self._length):
             if revolute:
@@ -328,8 +336,8 @@ class Kinematics:
         gram_xx, gram_xy, gram_yy = myy + pxx, -mxy + pxy, mxx + pyy
         det = gram_xx * gram_yy - gram_xy * gram_xy
         if det < _CANCELLATION * gram_xx * gram_yy:
-            return self.evaluate(q).jpinv_norm  # near a singularity: the cancellation-free path
-        return jpinv_norm_from_gram(gram_xx, gram_xy, gram_yy, det)
+            return ox, oy, self.evaluate(q, theta).jpinv_norm  # near a singularity: the cancellation-free path
+        return ox, oy, jpinv_norm_from_gram(gram_xx, gram_xy, gram_yy, det)
 
     def manipulability(self, q) -> float:
         """``sqrt(det(J J^T))`` at ``q``."""

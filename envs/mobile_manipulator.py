@@ -391,10 +391,9 @@ class MobileManipulatorEnv(gym.Env):
         """Measure everything reported from the simulator's state, in model coordinates."""
         x, y, theta = self.simulator.base_pose
         q = self.simulator.q
-        state = self._kinematics.evaluate(q, theta)
+        fx, fy, jpinv = self._kinematics.measure(q, theta)
         jx, jy = self._kinematics.joint_position(x, y, theta)
-        ee = (jx + state.fx, jy + state.fy)
-        return (x, y, theta), q, ee, state.jpinv_norm, self._feasible.margin(q)
+        return (x, y, theta), q, (jx + fx, jy + fy), jpinv, self._feasible.margin(q)
 
     def _goal_distance(self) -> float:
         ee = self._measure[2]

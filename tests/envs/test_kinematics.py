@@ -141,4 +141,9 @@ def test_q1_wrapping_leaves_kinematics_unchanged():
 def test_one_pass_chain_norm_matches_the_full_evaluation(robot, seed):
     rng = np.random.default_rng(seed)
     for q in configurations(robot, rng, 5):
-        assert robot.kinematics.jpinv_norm(q) == pytest.approx(robot.kinematics.evaluate(q).jpinv_norm, rel=1e-9)
+        theta = rng.uniform(-3, 3)
+        state = robot.kinematics.evaluate(q, theta)
+        fx, fy, norm = robot.kinematics.measure(q, theta)
+        assert norm == pytest.approx(state.jpinv_norm, rel=1e-9)
+        assert (fx, fy) == pytest.approx((state.fx, state.fy), abs=1e-12)
+        assert robot.kinematics.jpinv_norm(q) == pytest.approx(state.jpinv_norm, rel=1e-9)
