@@ -28,7 +28,44 @@ def _penalty_terms(info, n_goals: int, rho: float, epsilon: float) -> tuple[np.n
     return (jpinv > rho).astype(float), (margin < epsilon).astype(float)
 
 
-class ReachTask:
+def _check(label: str, value, positive: bool) -> float:
+    """``value`` as a float, or ``ValueError`` unless finite and > 0 (``positive``) or >= 0."""
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0.0 if positive else value >= 0.0)):
+        raise ValueError(f"{label} must be a finite number {'> 0' if positive else '>= 0'}, got {value!r}")
+    return float(value)
+
+
+class ConstrainedTask:
+    """What every task shares: the success tolerance and the penalty terms of ``||J^dagger||`` and ``d(q, F^c)``.
+
+    Parameters
+    ----------
+    success_tolerance:
+        Distance counted as reached [m].
+    singularity_penalty, constraint_penalty:
+        Weights of ``1[||J^dagger|| > rho]`` and ``1[d(q, F^c) < epsilon]``.
+    rho, epsilon:
+        The thresholds of those penalties (and of the env's ``cost``).
+    """
+
+    name = "task"
+
+    def __init__(
+        self,
+        success_tolerance: float = 0.05,
+        singularity_penalty: float = 0.0,
+        constraint_penalty: float = 0.0,
+        rho: float = 5.0,
+        epsilon: float = 0.1,
+    ) -> None:
+        self.success_tolerance = _check("success_tolerance", success_tolerance, positive=True)
+        self.singularity_penalty = _check("singularity_penalty", singularity_penalty, positive=False)
+        self.constraint_penalty = _check("constraint_penalty", constraint_penalty, positive=False)
+        self.rho = _check("rho", rho, positive=True)
+        self.epsilon = _check("epsilon", epsilon, positive=False)
+
+
+class ReachTask(ConstrainedTask):
     """Bring the end effector to a set-point in the plane.
 
     Parameters
@@ -67,28 +104,15 @@ class ReachTask:
     ) -> None:
         if reward_type not in REWARD_TYPES:
             raise ValueError(f"reward_type must be one of {REWARD_TYPES}, got {reward_type!r}")
-        if not (math.isfinite(success_tolerance) and success_tolerance > 0.0):
-            raise ValueError(f"success_tolerance must be a positive number, got {success_tolerance!r}")
+        super().__init__(success_tolerance, singularity_penalty, constraint_penalty, rho, epsilon)
         r_min, r_max = (float(v) for v in goal_distance)
         if not (math.isfinite(r_min) and math.isfinite(r_max) and 0.0 <= r_min < r_max):
             raise ValueError(f"goal_distance must satisfy 0 <= r_min < r_max < inf, got {goal_distance!r}")
         if not (math.isfinite(min_goal_clearance) and min_goal_clearance >= 0.0):
             raise ValueError(f"min_goal_clearance must be >= 0, got {min_goal_clearance!r}")
-        for label, value in (("singularity_penalty", singularity_penalty), ("constraint_penalty", constraint_penalty)):
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{label} must be a finite number >= 0, got {value!r}")
-        if not (math.isfinite(rho) and rho > 0.0):
-            raise ValueError(f"rho must be > 0, got {rho!r}")
-        if not (math.isfinite(epsilon) and epsilon >= 0.0):
-            raise ValueError(f"epsilon must be >= 0, got {epsilon!r}")
         self.reward_type = reward_type
-        self.success_tolerance = float(success_tolerance)
         self.goal_distance = (r_min, r_max)
         self.min_goal_clearance = float(min_goal_clearance)
-        self.singularity_penalty = float(singularity_penalty)
-        self.constraint_penalty = float(constraint_penalty)
-        self.rho = float(rho)
-        self.epsilon = float(epsilon)
 
     def sample_goal(
         self, rng: np.random.Generator, ee_pos: np.ndarray, joint_pos: np.ndarray, reach: float, max_tries: int = 1000
@@ -151,7 +175,7 @@ class ReachTask:
         return reward
 
 
-class PathTask:
+class PathTask(ConstrainedTask):
     """Follow a planar path with the end effector (Remark 3 of the paper).
 
     The reference point ``r(s)`` moves along the path by arc length ``s``.
@@ -200,29 +224,11 @@ class PathTask:
     ) -> None:
         from mobman.envs.paths import make_path
 
+        super().__init__(success_tolerance, singularity_penalty, constraint_penalty, rho, epsilon)
         self.path = make_path(path)
-        for label, value in (("path_speed", path_speed), ("success_tolerance", success_tolerance)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{label} must be a positive number, got {value!r}")
-        for label, value in (
-            ("start_offset", start_offset),
-            ("tracking_weight", tracking_weight),
-            ("singularity_penalty", singularity_penalty),
-            ("constraint_penalty", constraint_penalty),
-            ("epsilon", epsilon),
-        ):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{label} must be a finite number >= 0, got {value!r}")
-        if not (math.isfinite(rho) and rho > 0.0):
-            raise ValueError(f"rho must be > 0, got {rho!r}")
-        self.path_speed = float(path_speed)
-        self.success_tolerance = float(success_tolerance)
-        self.start_offset = float(start_offset)
-        self.tracking_weight = float(tracking_weight)
-        self.singularity_penalty = float(singularity_penalty)
-        self.constraint_penalty = float(constraint_penalty)
-        self.rho = float(rho)
-        self.epsilon = float(epsilon)
+        self.path_speed = _check("path_speed", path_speed, positive=True)
+        self.start_offset = _check("start_offset", start_offset, positive=False)
+        self.tracking_weight = _check("tracking_weight", tracking_weight, positive=False)
 
     def sample_placement(self, rng: np.random.Generator, ee_pos) -> tuple[np.ndarray, float]:
         """Origin (shape ``(2,)`` [m]) and angle [rad] of the path for a new episode."""
