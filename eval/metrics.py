@@ -16,6 +16,21 @@ Task
     straight-line distance it gained on the set-point,
     ``||p_e(0) - p*|| - ||p_e(T) - p*||`` (>= 1; 1 is the paper's geodesic,
     a straight line toward ``p*``); ``nan`` if the episode gained nothing.
+    For path following, ``p*`` is the moving reference ``r(s)`` and the
+    distance is the tracking error.
+Path following (only for path-following envs, whose records carry
+``path_progress`` and ``path_rate``; see :class:`MetricContext`)
+    A step *advances* the path parameter when its applied rate is positive
+    and the end of the path was not yet reached before it (at the end the
+    reference stays put whatever the rate); it *holds* it when the applied
+    rate is 0 (the hybrid controller in modes m and p, Remark 3).
+    ``rms_tracking_error`` and ``max_tracking_error`` [m]: root mean square
+    and maximum of ``||p_e - r(s)||`` over the states reached by advancing
+    steps (``nan`` if no step advanced).  ``share_path_held``: share of steps
+    with rate 0.  ``time_to_complete`` [s]: first time the path parameter
+    reaches the end of the path (``nan`` if never; ``success`` and
+    ``time_to_goal`` additionally ask for the end effector within the
+    tolerance there).  ``final_path_progress``: ``s / L`` at ``s_T``.
 Singularity
     ``max_jpinv``: max ``||J^dagger||`` over all states [1/m].
     ``max_jpinv_task_space``: over the states at either end of a step taken
@@ -26,7 +41,8 @@ Constraints
     share with ``d < env.epsilon``; ``share_margin_negative``: with ``d < 0``
     (outside ``F``).  ``cost``: sum of ``info["cost"]`` over the steps.
 Controls (on the applied input ``u = clip(a, -1, 1) * bound``, the signal
-that moves the robot)
+that moves the robot; the path-rate channel of path following is not an
+input of the robot and is left out)
     ``max_u_ratio_<c>``: max ``|u_c| / U_c`` for channel ``c`` in ``v``,
     ``omega``, ``q1`` ..; ``max_u_ratio`` the max over channels.
     ``saturation_share``: share of steps where the policy asked for
@@ -80,6 +96,9 @@ class MetricContext:
         Distance under which the set-point counts as reached [m].
     time_limit:
         Episode time limit [s].
+    path_following:
+        Whether the env is a path-following one (its actions carry the path
+        rate as a last channel; its records carry path series).
     """
 
     dt: float
@@ -88,6 +107,7 @@ class MetricContext:
     input_bounds: tuple[float, ...]
     success_tolerance: float
     time_limit: float
+    path_following: bool = False
 
     def __post_init__(self) -> None:
         for name in ("dt", "rho", "success_tolerance", "time_limit"):
@@ -98,6 +118,7 @@ class MetricContext:
         if len(bounds) < 3 or not all(math.isfinite(b) and b > 0.0 for b in bounds):
             raise ValueError(f"MetricContext.input_bounds must be >= 3 positive numbers, got {self.input_bounds!r}")
         object.__setattr__(self, "input_bounds", bounds)
+        object.__setattr__(self, "path_following", bool(self.path_following))
 
     @property
     def channels(self) -> tuple[str, ...]:
@@ -118,6 +139,7 @@ class MetricContext:
             input_bounds=tuple(float(b) for b in base.robot.input_bounds),
             success_tolerance=float(base.task.success_tolerance),
             time_limit=float(steps) * float(base.dt),
+            path_following=bool(getattr(base, "path_following", False)),
         )
 
 
@@ -129,6 +151,10 @@ def metric_names(context: MetricContext) -> tuple[str, ...]:
         "final_error",
         "initial_distance",
         "path_ratio",
+    ]
+    if context.path_following:
+        names += list(PATH_METRICS)
+    names += [
         "max_jpinv",
         "max_jpinv_task_space",
         "share_jpinv_above_rho",
@@ -148,6 +174,15 @@ def metric_names(context: MetricContext) -> tuple[str, ...]:
     return tuple(names)
 
 
+#: Metrics of path-following episodes, in report order.
+PATH_METRICS = (
+    "rms_tracking_error",
+    "max_tracking_error",
+    "share_path_held",
+    "time_to_complete",
+    "final_path_progress",
+)
+
 #: Metrics that are 0/1 per episode: aggregated as rates with a Wilson interval.
 RATE_METRICS = frozenset({"success", "truncated", "physics_error"})
 
@@ -157,6 +192,10 @@ LOWER_IS_BETTER = frozenset(
         "time_to_goal",
         "final_error",
         "path_ratio",
+        "rms_tracking_error",
+        "max_tracking_error",
+        "share_path_held",
+        "time_to_complete",
         "max_jpinv",
         "max_jpinv_task_space",
         "share_jpinv_above_rho",
@@ -230,6 +269,31 @@ def count_illegal_switches(runs: list[tuple]) -> int:
     return illegal
 
 
+def path_metrics(record: EpisodeRecord) -> dict[str, float]:
+    """The path-following metrics of one episode (definitions in the module docstring).
+
+    Raises
+    ------
+    ValueError
+        If the record carries no path-following series.
+    """
+    if not record.path_following:
+        raise ValueError("the record carries no path_progress / path_rate series")
+    nan = math.nan
+    error = record.distance[1:]  # ||p_e - r(s)|| at s_1 .. s_T, (T,)
+    rate = record.path_rate[1:]  # rate applied over step k - 1 -> k, (T,)
+    progress = record.path_progress
+    advancing = (rate > 0.0) & (progress[:-1] < 1.0)
+    ended = np.flatnonzero(progress >= 1.0)
+    return {
+        "rms_tracking_error": float(np.sqrt(np.mean(error[advancing] ** 2))) if advancing.any() else nan,
+        "max_tracking_error": float(np.max(error[advancing])) if advancing.any() else nan,
+        "share_path_held": float(np.mean(rate == 0.0)) if rate.size else nan,
+        "time_to_complete": float(record.time[ended[0]]) if ended.size else nan,
+        "final_path_progress": float(progress[-1]),
+    }
+
+
 def episode_metrics(record: EpisodeRecord, context: MetricContext) -> dict[str, float]:
     """All metrics of one episode (see the module docstring for definitions and units).
 
@@ -252,9 +316,16 @@ def episode_metrics(record: EpisodeRecord, context: MetricContext) -> dict[str, 
     distance = record.distance
     steps = record.steps
     channels = context.channels
-    if record.actions.size and record.actions.shape[1] != len(channels):
+    if record.path_following != context.path_following:
+        kind = "carries" if record.path_following else "carries no"
         raise ValueError(
-            f"actions have {record.actions.shape[1]} channels but the context has {len(channels)} input bounds"
+            f"the record {kind} path-following series but the context has path_following={context.path_following}"
+        )
+    expected = len(channels) + (1 if context.path_following else 0)
+    if record.actions.size and record.actions.shape[1] != expected:
+        raise ValueError(
+            f"actions have {record.actions.shape[1]} channels but the context expects {expected} "
+            f"({len(channels)} input bounds{' and the path rate' if context.path_following else ''})"
         )
     out: dict[str, float] = {}
 
@@ -268,6 +339,8 @@ def episode_metrics(record: EpisodeRecord, context: MetricContext) -> dict[str, 
     path = float(np.sum(np.hypot(*np.diff(record.ee_pos, axis=0).T))) if steps else 0.0
     progress = float(distance[0] - distance[-1])
     out["path_ratio"] = path / progress if progress > 0.0 else nan
+    if context.path_following:
+        out.update(path_metrics(record))
 
     # singularity
     jpinv = record.jpinv_norm
@@ -289,7 +362,7 @@ def episode_metrics(record: EpisodeRecord, context: MetricContext) -> dict[str, 
     # controls
     bounds = np.asarray(context.input_bounds)
     if steps:
-        requested = record.actions  # (T, 2 + n), normalised
+        requested = record.actions[:, : len(channels)]  # (T, 2 + n), normalised; path rate dropped
         ratio = np.clip(np.abs(requested), 0.0, 1.0)  # |u| / U of the applied input
         max_ratio = ratio.max(axis=0)
         out["max_u_ratio"] = float(max_ratio.max())

@@ -5,11 +5,14 @@ the ``info`` of ``reset``, ``s_k`` from the ``info`` of step ``k``) and ``T``
 actions ``a_0 .. a_{T-1}``; action ``a_k`` was chosen at ``s_k`` in mode
 ``sigma_k`` and held over ``[t_k, t_{k+1})``.
 
-:class:`EpisodeRecorder` keeps references while the episode runs (three
-list appends a step: the env's ``info``, the action, the mode report) and
-turns them into numpy arrays once, in :meth:`EpisodeRecorder.finish`.  The env
-returns a fresh ``info`` dict every step, so keeping it is safe.  Nothing here knows which policy acted: a
-policy without modes reports ``mode = None`` and ``task_space = True``.
+:class:`EpisodeRecorder` pulls the scalars it needs out of each ``info`` into
+one tuple per state as the episode runs, keeps the small arrays
+(``ee_pos``; ``base_pose`` and ``q`` when tracing) by reference instead of
+copying them, and builds the numpy arrays once, in
+:meth:`EpisodeRecorder.finish`.  The ``info`` dicts themselves are not kept.
+Path-following envs (an ``info`` with ``path_rate``) add ``path_progress``
+and ``path_rate`` per state.  Nothing here knows which policy acted: a policy
+without modes reports ``mode = None`` and ``task_space = True``.
 """
 
 from __future__ import annotations
@@ -62,6 +65,18 @@ class EpisodeRecord:
     base_pose, q:
         Only when recorded with ``trace=True``: shapes ``(T + 1, 3)`` and
         ``(T + 1, n)``; else ``None``.
+    path_progress:
+        Path following only: ``s / L`` at each state, shape ``(T + 1,)``
+        (``info["path_progress"]``); ``None`` for other tasks.
+    path_rate:
+        Path following only: the applied path rate in ``[0, 1]`` reported
+        with each state, shape ``(T + 1,)``; entry ``k >= 1`` is the rate of
+        step ``k - 1`` (``0``: the path parameter was held over that step),
+        entry 0 (reset) is 0.  ``distance`` is then the tracking error
+        ``||p_e - r(s)||``.
+    path:
+        Path following with ``trace=True``: the placed path polyline of the
+        episode, shape ``(m, 2)`` [m]; else ``None``.
     """
 
     time: np.ndarray
@@ -81,16 +96,29 @@ class EpisodeRecord:
     physics_error: str | None = None
     base_pose: np.ndarray | None = None
     q: np.ndarray | None = None
+    path_progress: np.ndarray | None = None
+    path_rate: np.ndarray | None = None
+    path: np.ndarray | None = None
 
     @property
     def steps(self) -> int:
         """Number of actions ``T``."""
         return int(self.actions.shape[0])
 
+    @property
+    def path_following(self) -> bool:
+        """Whether the record carries path-following series (``path_progress`` and ``path_rate``)."""
+        return self.path_rate is not None and self.path_progress is not None
+
     def trace(self) -> dict[str, Any]:
         """JSON-ready per-step trace (needs ``trace=True`` at recording) for plots."""
         if self.base_pose is None or self.q is None:
             raise ValueError("this record holds no trace; record it with EpisodeRecorder(trace=True)")
+        path = {}
+        if self.path_following:
+            path = {"path_progress": self.path_progress.tolist(), "path_rate": self.path_rate.tolist()}
+            if self.path is not None:
+                path["path"] = self.path.tolist()
         return {
             "time": self.time.tolist(),
             "base_pose": self.base_pose.tolist(),
@@ -103,6 +131,7 @@ class EpisodeRecord:
             "modes": list(self.modes),
             "task_space": self.task_space.tolist(),
             "transitions": [None if t is None else list(t) for t in self.transitions],
+            **path,
         }
 
 
@@ -128,29 +157,53 @@ def trace_arrays(trace: Mapping[str, Any]) -> dict[str, Any]:
 class EpisodeRecorder:
     """Collects the per-step record of one episode.
 
-    The loop only keeps references (the ``info`` dict of each state, the
-    action array and the mode report of each step: three list appends); the
-    floats are pulled out in one pass by :meth:`finish`, which is cheaper than
-    converting them step by step.
+    Per state, :meth:`observe` stores one tuple of the scalars the metrics
+    need and a reference to ``info["ee_pos"]`` (the env returns fresh arrays
+    every step, so no copy is needed); per action, :meth:`act` stores the
+    action, the mode report and the ``predict`` time.  :meth:`finish` turns
+    the lists into arrays in one pass each.
 
     Parameters
     ----------
     trace:
         Also keep the platform pose and ``q`` of every state (for plots).
+    path:
+        The placed path polyline of the episode, shape ``(m, 2)`` [m], stored
+        in the record when tracing a path-following episode.
     """
 
-    __slots__ = ("trace", "_infos", "_actions", "_descriptions", "_compute_ns")
+    __slots__ = ("trace", "path", "_rows", "_path_rows", "_ee", "_poses", "_qs", "_last", "_actions",
+                 "_descriptions", "_compute_ns")
 
-    def __init__(self, trace: bool = False) -> None:
+    def __init__(self, trace: bool = False, path: Any = None) -> None:
         self.trace = bool(trace)
-        self._infos: list[Mapping[str, Any]] = []
+        self.path = path
+        self._rows: list[tuple] = []
+        self._path_rows: list[tuple[float, float]] | None = None
+        self._ee: list[Any] = []
+        self._poses: list[Any] = []
+        self._qs: list[Any] = []
+        self._last: Mapping[str, Any] | None = None
         self._actions: list[Any] = []
         self._descriptions: list[Mapping[str, Any] | None] = []
         self._compute_ns: list[int] = []
 
     def observe(self, info: Mapping[str, Any]) -> None:
-        """Record state ``s_k`` from an ``info`` dict of ``reset`` or ``step`` (kept by reference, not copied)."""
-        self._infos.append(info)
+        """Record state ``s_k`` from an ``info`` dict of ``reset`` or ``step``."""
+        self._rows.append(
+            (info["time"], info["distance"], info["jpinv_norm"], info["joint_margin"], info["cost"],
+             info["is_success"])
+        )
+        self._ee.append(info["ee_pos"])
+        path_rows = self._path_rows
+        if path_rows is None and self._last is None and "path_rate" in info:
+            path_rows = self._path_rows = []
+        if path_rows is not None:
+            path_rows.append((info["path_progress"], info["path_rate"]))
+        if self.trace:
+            self._poses.append(info["base_pose"])
+            self._qs.append(info["q"])
+        self._last = info
 
     def act(self, action: Any, description: Mapping[str, Any] | None, compute_ns: int) -> None:
         """Record action ``a_k``, the mode the policy reported for it and the time ``predict`` took [ns].
@@ -164,36 +217,43 @@ class EpisodeRecorder:
         self._compute_ns.append(compute_ns)
 
     def finish(self, terminated: bool, truncated: bool) -> EpisodeRecord:
-        """Pull the arrays out of the kept references into an :class:`EpisodeRecord`.
+        """Build the :class:`EpisodeRecord` from the recorded lists.
+
+        A physics error is read from the last state's ``info`` (the env
+        truncates the episode at the step that reports it).
 
         Raises
         ------
         ValueError
-            If the states are not one more than the actions, or a reported
-            mode is not one of :data:`MODES` or ``None``.
+            If the states are not one more than the actions, a path-following
+            state lacks its path fields, or a reported mode is not one of
+            :data:`MODES` or ``None``.
         """
-        infos, descriptions = self._infos, self._descriptions
-        if len(infos) != len(self._actions) + 1:
+        rows, descriptions = self._rows, self._descriptions
+        states, steps = len(rows), len(self._actions)
+        if states != steps + 1:
             raise ValueError(
-                f"an episode needs one more state than actions, got {len(infos)} states "
-                f"and {len(self._actions)} actions"
+                f"an episode needs one more state than actions, got {states} states and {steps} actions"
             )
-        steps = len(self._actions)
-        actions = np.array([np.asarray(a, dtype=float).reshape(-1) for a in self._actions]) if steps else None
+        if self._path_rows is not None and len(self._path_rows) != states:
+            raise ValueError("path following: every state's info needs path_progress and path_rate")
+        columns = np.array(rows, dtype=float).reshape(states, 6)  # (T + 1, 6)
+        actions = np.asarray(self._actions, dtype=float).reshape(steps, -1) if steps else np.zeros((0, 0))
         modes = tuple(None if d is None else d.get("mode") for d in descriptions)
         unknown = set(modes) - _MODE_SET - {None}
         if unknown:
             raise ValueError(f"policy reported modes {sorted(unknown)}; expected one of {MODES} or None")
-        errors = [i.get("physics_error") for i in infos if i.get("physics_error") is not None]
+        error = self._last.get("physics_error") if self._last is not None else None
+        path_columns = np.array(self._path_rows, dtype=float) if self._path_rows is not None else None
         return EpisodeRecord(
-            time=np.array([i["time"] for i in infos], dtype=float),
-            ee_pos=np.array([i["ee_pos"] for i in infos], dtype=float).reshape(len(infos), 2),
-            distance=np.array([i["distance"] for i in infos], dtype=float),
-            jpinv_norm=np.array([i["jpinv_norm"] for i in infos], dtype=float),
-            joint_margin=np.array([i["joint_margin"] for i in infos], dtype=float),
-            cost=np.array([i["cost"] for i in infos], dtype=float),
-            is_success=np.array([i["is_success"] for i in infos], dtype=bool),
-            actions=actions if actions is not None else np.zeros((0, 0)),  # (T, 2 + n)
+            time=columns[:, 0],
+            ee_pos=np.array(self._ee, dtype=float).reshape(states, 2),
+            distance=columns[:, 1],
+            jpinv_norm=columns[:, 2],
+            joint_margin=columns[:, 3],
+            cost=columns[:, 4],
+            is_success=columns[:, 5] > 0.5,
+            actions=actions,  # (T, 2 + n), or (T, 3 + n) with the path rate
             modes=modes,
             task_space=np.array([True if d is None else bool(d.get("task_space", True)) for d in descriptions],
                                 dtype=bool),
@@ -204,9 +264,13 @@ class EpisodeRecorder:
             compute_ns=np.array(self._compute_ns, dtype=float),
             terminated=bool(terminated),
             truncated=bool(truncated),
-            physics_error=str(errors[-1]) if errors else None,
-            base_pose=np.array([i["base_pose"] for i in infos], dtype=float) if self.trace else None,
-            q=np.array([i["q"] for i in infos], dtype=float) if self.trace else None,
+            physics_error=None if error is None else str(error),
+            base_pose=np.array(self._poses, dtype=float) if self.trace else None,
+            q=np.array(self._qs, dtype=float).reshape(states, -1) if self.trace else None,
+            path_progress=None if path_columns is None else path_columns[:, 0],
+            path_rate=None if path_columns is None else path_columns[:, 1],
+            path=None if path_columns is None or self.path is None or not self.trace
+            else np.array(self.path, dtype=float).reshape(-1, 2),
         )
 
 
@@ -223,12 +287,21 @@ def records_from_sequences(
     task_space: Sequence[bool] | None = None,
     transitions: Sequence[tuple[str, str] | None] | None = None,
     compute_ns: Sequence[float] | None = None,
+    path_progress: Sequence[float] | None = None,
+    path_rate: Sequence[float] | None = None,
+    is_success: Sequence[bool] | None = None,
 ) -> EpisodeRecord:
     """Build an :class:`EpisodeRecord` directly from sequences (for analysis of logged data).
 
     Missing per-state series default to zeros / ``inf`` margin; missing modes
-    to a policy without modes.
+    to a policy without modes.  ``is_success`` defaults to
+    ``distance < success_tolerance`` (for path following, pass the env's
+    flag: the end of the path reached within the tolerance).  Pass
+    ``path_progress`` and ``path_rate`` (both, one entry per state) for a
+    path-following episode.
     """
+    if (path_progress is None) != (path_rate is None):
+        raise ValueError("pass both path_progress and path_rate, or neither")
     states = len(distance)
     steps = len(actions)
     if states != steps + 1:
@@ -241,10 +314,19 @@ def records_from_sequences(
         jpinv_norm=np.zeros(states) if jpinv_norm is None else np.asarray(jpinv_norm, dtype=float),
         joint_margin=np.full(states, np.inf) if joint_margin is None else np.asarray(joint_margin, dtype=float),
         cost=np.zeros(states) if cost is None else np.asarray(cost, dtype=float),
-        is_success=distance_array < success_tolerance,
+        is_success=distance_array < success_tolerance if is_success is None else np.asarray(is_success, dtype=bool),
         actions=np.asarray(actions, dtype=float).reshape(steps, -1) if steps else np.zeros((0, 0)),
         modes=tuple(modes) if modes is not None else (None,) * steps,
         task_space=np.ones(steps, dtype=bool) if task_space is None else np.asarray(task_space, dtype=bool),
         transitions=tuple(transitions) if transitions is not None else (None,) * steps,
         compute_ns=np.zeros(steps) if compute_ns is None else np.asarray(compute_ns, dtype=float),
+        path_progress=None if path_progress is None else _series("path_progress", path_progress, states),
+        path_rate=None if path_rate is None else _series("path_rate", path_rate, states),
     )
+
+
+def _series(name: str, values: Sequence[float], states: int) -> np.ndarray:
+    array = np.asarray(values, dtype=float)
+    if array.shape != (states,):
+        raise ValueError(f"{name} needs one entry per state ({states}), got shape {array.shape}")
+    return array

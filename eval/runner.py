@@ -123,13 +123,19 @@ def run_episode(
     condition:
         The start, replayed exactly through ``reset(seed=..., options=...)``.
     trace:
-        Keep platform pose and ``q`` of every state.
+        Keep platform pose and ``q`` of every state (and, for path
+        following, the placed path of the episode).
     describe:
         Override of ``policy.describe`` (``None``: look it up).
     """
     describe = describe if describe is not None else describer(policy)
-    recorder = EpisodeRecorder(trace=trace)
     observation, info = env.reset(seed=condition.seed, options=condition.reset_options())
+    path = None
+    if trace:
+        # the placed path of a path-following episode, for the plots
+        render_state = getattr(env.unwrapped, "render_state", None)
+        path = render_state().get("path") if callable(render_state) else None
+    recorder = EpisodeRecorder(trace=trace, path=path)
     recorder.observe(info)
     state = None
     start, running = np.array([True]), np.array([False])

@@ -103,3 +103,55 @@ def test_context_refuses_bad_values():
     with pytest.raises(ValueError, match="channels"):
         episode_metrics(records_from_sequences([1, 1], [(0, 0)] * 2, [(0, 0)], 0.5), CONTEXT)
     assert np.isfinite(episode_metrics(straight_episode(), CONTEXT)["us_per_action"])
+
+
+PATH_CONTEXT = MetricContext(dt=0.5, rho=5.0, epsilon=0.1, input_bounds=(1.0, 2.0, 2.0), success_tolerance=0.05,
+                             time_limit=10.0, path_following=True)
+
+
+def path_episode(path_rate, path_progress, distance, rate_action=1.0):
+    steps = len(distance) - 1
+    return records_from_sequences(
+        distance, [(0.0, 0.0)] * (steps + 1), [(0.0, 0.0, 0.5, rate_action)] * steps, PATH_CONTEXT.dt,
+        path_progress=path_progress, path_rate=path_rate,
+        is_success=[p >= 1.0 and d < PATH_CONTEXT.success_tolerance for p, d in zip(path_progress, distance)],
+    )
+
+
+def test_path_metrics_of_a_record_with_held_and_advancing_steps():
+    # steps 1 and 4 advance; 2 and 3 hold; step 5 has rate 1 but the path had already ended
+    record = path_episode(path_rate=[0.0, 1.0, 0.0, 0.0, 1.0, 1.0], path_progress=[0.0, 0.4, 0.4, 0.4, 1.0, 1.0],
+                          distance=[0.2, 0.1, 0.3, 0.4, 0.2, 0.01])
+    m = episode_metrics(record, PATH_CONTEXT)
+    assert m["rms_tracking_error"] == pytest.approx(math.sqrt((0.1**2 + 0.2**2) / 2))
+    assert m["max_tracking_error"] == pytest.approx(0.2)  # 0.3 and 0.4 were reached while held
+    assert m["share_path_held"] == pytest.approx(2 / 5)
+    assert m["time_to_complete"] == 2.0  # the end of the path at s_4; within tolerance only at s_5
+    assert m["success"] == 1.0 and m["time_to_goal"] == 2.5
+    assert m["final_path_progress"] == 1.0
+    assert list(m) == list(metric_names(PATH_CONTEXT))
+
+
+def test_an_unfinished_path_that_never_advances_has_undefined_tracking_and_completion():
+    record = path_episode(path_rate=[0.0] * 4, path_progress=[0.0] * 4, distance=[0.3, 0.2, 0.1, 0.05])
+    m = episode_metrics(record, PATH_CONTEXT)
+    assert math.isnan(m["rms_tracking_error"]) and math.isnan(m["max_tracking_error"])
+    assert m["share_path_held"] == 1.0 and math.isnan(m["time_to_complete"])
+    assert m["success"] == 0.0 and m["final_path_progress"] == 0.0
+
+
+def test_the_path_rate_channel_is_not_a_robot_input_in_the_control_metrics():
+    record = path_episode(path_rate=[0.0, 1.0, 1.0], path_progress=[0.0, 0.1, 0.2], distance=[0.1] * 3,
+                          rate_action=1.5)
+    m = episode_metrics(record, PATH_CONTEXT)
+    assert m["saturation_share"] == 0.0 and m["max_u_ratio"] == 0.5
+    assert [c for c in PATH_CONTEXT.channels] == ["v", "omega", "q1"]
+
+
+def test_path_and_reach_records_are_refused_by_the_other_context():
+    path = path_episode(path_rate=[0.0, 1.0], path_progress=[0.0, 0.1], distance=[0.1, 0.1])
+    with pytest.raises(ValueError, match="carries path-following series"):
+        episode_metrics(path, CONTEXT)
+    with pytest.raises(ValueError, match="carries no path-following series"):
+        episode_metrics(straight_episode(), PATH_CONTEXT)
+    assert "rms_tracking_error" not in metric_names(CONTEXT)
