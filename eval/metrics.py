@@ -17,7 +17,8 @@ Task
     ``||p_e(0) - p*|| - ||p_e(T) - p*||`` (>= 1; 1 is the paper's geodesic,
     a straight line toward ``p*``); ``nan`` if the episode gained nothing.
     For path following, ``p*`` is the moving reference ``r(s)`` and the
-    distance is the tracking error.
+    distance is the tracking error; ``path_ratio`` is then ``nan`` (the
+    straight line to a moving reference is no yardstick).
 Path following (only for path-following envs, whose records carry
 ``path_progress`` and ``path_rate``; see :class:`MetricContext`)
     A step *advances* the path parameter when its applied rate is positive
@@ -338,7 +339,7 @@ def episode_metrics(record: EpisodeRecord, context: MetricContext) -> dict[str, 
     out["initial_distance"] = float(distance[0])
     path = float(np.sum(np.hypot(*np.diff(record.ee_pos, axis=0).T))) if steps else 0.0
     progress = float(distance[0] - distance[-1])
-    out["path_ratio"] = path / progress if progress > 0.0 else nan
+    out["path_ratio"] = path / progress if progress > 0.0 and not context.path_following else nan
     if context.path_following:
         out.update(path_metrics(record))
 

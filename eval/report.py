@@ -4,12 +4,16 @@ Contents, in order:
 
 1. the run: env, env kwargs, suite, policies, commands and package versions;
 2. the comparison table (mean and 95% interval of the headline metrics, the
-   success rate with its Wilson interval) and the paired differences against
-   the reference policy;
+   success rate with its Wilson interval), for path-following envs a table of
+   the path metrics, and the paired differences against the reference policy;
 3. the trajectory in the plane at several instants for one episode per
    policy, like the paper's Fig. 7 (robot in black at the final instant, grey
    at earlier ones, end-effector path, set-point);
 4. ``sigma(t)`` and ``||J^dagger||(t)`` of the same episode, like Fig. 8;
+4a. for path-following envs: the path with the end-effector and platform
+   traces, the steps where the path parameter was held drawn as thick orange
+   segments of the end-effector trace, and the tracking error and path
+   progress against time with the held intervals shaded;
 5. the distribution of every metric per policy;
 6. success against the initial distance (binned, Wilson intervals);
 7. a short GIF of one episode per policy from the env's ``rgb_array`` frames
@@ -35,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from mobman.eval.metrics import PATH_METRICS
 from mobman.eval.records import trace_arrays
 from mobman.eval.storage import atomic_write_bytes, atomic_write_text, read_json
 from mobman.eval.summary import episode_table, write_summary
@@ -58,6 +63,8 @@ HEADLINE = (
     "illegal_switches",
     "us_per_action",
 )
+#: Colour of the steps where the path parameter was held.
+HELD_COLOR = "#ff7f0e"
 #: Vertical position of each mode in the sigma(t) plot.
 MODE_LEVEL = {"p": 0, "m": 1, "t": 2, "e": 3}
 #: Frames of one animation at most (the episode is subsampled to fit).
@@ -247,6 +254,9 @@ def plot_trajectory(ax, robot, trace: Mapping[str, Any], title: str, count: int 
         draw_robot(ax, robot, pose[k], q[k], color=shade)
         ax.annotate(f"t={trace['time'][k]:.1f}", (pose[k][0], pose[k][1]), fontsize=7, color=shade,
                     xytext=(4, -10), textcoords="offset points")
+    path = trace.get("path")
+    if path is not None:
+        ax.plot(path[:, 0], path[:, 1], color="0.6", lw=3.0, alpha=0.5, solid_capstyle="round", label="path")
     ax.plot(ee[:, 0], ee[:, 1], color="#1f77b4", lw=1.0, label="end effector")
     ax.plot(pose[:, 0], pose[:, 1], color="#2ca02c", lw=0.8, ls="--", label="platform")
     goal = trace.get("goal")
@@ -286,6 +296,80 @@ def plot_modes_jpinv(ax, trace: Mapping[str, Any], rho: float, rho_prime: float 
     right.legend(fontsize=7, loc="upper right")
 
 
+def held_steps(path_rate: np.ndarray) -> np.ndarray:
+    """Indices ``k >= 1`` of the states reached by a step that held the path parameter (rate 0)."""
+    rate = np.asarray(path_rate, dtype=float)
+    return np.flatnonzero(rate[1:] == 0.0) + 1
+
+
+def intervals(indices: np.ndarray) -> list[tuple[int, int]]:
+    """Runs of consecutive integers as ``(first, last)`` pairs, e.g. ``[3, 4, 5, 9] -> [(3, 5), (9, 9)]``."""
+    runs: list[tuple[int, int]] = []
+    for k in (int(i) for i in indices):
+        if runs and k == runs[-1][1] + 1:
+            runs[-1] = (runs[-1][0], k)
+        else:
+            runs.append((k, k))
+    return runs
+
+
+def plot_path_tracking(ax, robot, trace: Mapping[str, Any], title: str) -> None:
+    """The path, the end-effector and platform traces, and the steps where the path parameter was held.
+
+    Held steps (path rate 0) are thick orange segments of the end-effector
+    and platform traces, with a dot on the end-effector trace where each held
+    interval begins; the robot is drawn at the last state.
+    """
+    from matplotlib.collections import LineCollection
+
+    path, ee, pose = trace["path"], trace["ee_pos"], trace["base_pose"]
+    ax.plot(path[:, 0], path[:, 1], color="0.55", lw=4.0, alpha=0.35, solid_capstyle="round", label="path r(s)")
+    ax.plot([path[0, 0]], [path[0, 1]], ">", color="0.35", ms=7, label="path start")
+    ax.plot([path[-1, 0]], [path[-1, 1]], "s", color="0.35", ms=6, mfc="none", mew=1.5, label="path end")
+    ax.plot(pose[:, 0], pose[:, 1], color="#2ca02c", lw=0.9, ls="--", label="platform")
+    ax.plot(ee[:, 0], ee[:, 1], color="#1f77b4", lw=1.0, label="end effector")
+    held = held_steps(trace["path_rate"])
+    if held.size:
+        # while the reference is held the platform repositions (modes m and p): mark both traces
+        for points, width, label in ((ee, 3.2, "path held (rate 0)"), (pose[:, :2], 2.6, None)):
+            segments = np.stack((points[held - 1], points[held]), axis=1)  # (k, 2, 2)
+            ax.add_collection(LineCollection(segments, colors=HELD_COLOR, linewidths=width, capstyle="round",
+                                             label=label, zorder=3))
+        starts = np.array([first for first, _ in intervals(held)]) - 1
+        ax.plot(ee[starts, 0], ee[starts, 1], "o", color=HELD_COLOR, ms=5, mec="black", mew=0.6, zorder=4,
+                label="hold begins")
+    draw_robot(ax, robot, pose[-1], trace["q"][-1], color="black", alpha=0.8)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+
+
+def plot_tracking_against_time(ax, trace: Mapping[str, Any], tolerance: float, title: str) -> None:
+    """Tracking error (left axis) and path progress (right axis) against time, held intervals shaded."""
+    time = trace["time"]
+    right = ax.twinx()
+    for first, last in intervals(held_steps(trace["path_rate"])):
+        # state k was reached by the step over [t_{k-1}, t_k)
+        ax.axvspan(time[first - 1], time[last], color=HELD_COLOR, alpha=0.25, lw=0)
+    ax.plot(time, trace["distance"], color="#1f77b4", lw=1.1, label="tracking error")
+    ax.axhline(tolerance, color="#d62728", lw=0.8, ls="--", label=f"tolerance = {tolerance:g} m")
+    right.plot(time, trace["path_progress"], color="black", lw=1.0, ls=":", label="progress s / L")
+    right.set_ylim(-0.02, 1.05)
+    right.set_ylabel("s / L")
+    ax.set_ylim(bottom=0.0)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("||p_e - r(s)|| [m]")
+    ax.set_title(title, fontsize=9)
+    handles = ax.get_legend_handles_labels()[0] + right.get_legend_handles_labels()[0]
+    from matplotlib.patches import Patch
+
+    handles.append(Patch(color=HELD_COLOR, alpha=0.25, label="path held"))
+    ax.legend(handles=handles, fontsize=7, loc="center right")
+
+
 def plot_distributions(path: Path, table: Mapping[str, Mapping[str, np.ndarray]], names: Sequence[str]) -> Path | None:
     """One panel per metric: a box per policy with the episodes as jittered points."""
     labels = list(table)
@@ -320,7 +404,9 @@ def plot_distributions(path: Path, table: Mapping[str, Mapping[str, np.ndarray]]
     return _save(figure, path)
 
 
-def plot_success_vs_distance(path: Path, table: Mapping[str, Mapping[str, np.ndarray]], bins: int = 6) -> Path | None:
+def plot_success_vs_distance(
+    path: Path, table: Mapping[str, Mapping[str, np.ndarray]], bins: int = 6, xlabel: str | None = None
+) -> Path | None:
     """Success rate against the initial end-effector distance, binned, with Wilson intervals."""
     from mobman.eval.stats import wilson_interval
 
@@ -348,7 +434,7 @@ def plot_success_vs_distance(path: Path, table: Mapping[str, Mapping[str, np.nda
                 xs.append(centres[b] + (k - (len(table) - 1) / 2) * width)
         ax.errorbar(xs, rates, yerr=[lows, highs], fmt="o-", ms=4, capsize=3, color=COLORS[k % len(COLORS)],
                     label=label)
-    ax.set_xlabel("initial distance ||p_e(0) - p*|| [m]")
+    ax.set_xlabel(xlabel or "initial distance ||p_e(0) - p*|| [m]")
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.05, 1.05)
     ax.grid(True, alpha=0.3)
@@ -472,23 +558,40 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
         f"Reference of the paired differences: `{summary['reference']}`."
     )
 
+    path_names = [name for name in PATH_METRICS if name in summary["metrics"]]
+    # path_ratio is undefined for path following (nan), so it leaves the headline there
+    headline = [name for name in HEADLINE if not (path_names and name == "path_ratio")]
     doc.heading("Comparison")
-    header = ["policy", "episodes", "success rate"] + list(HEADLINE)
+    header = ["policy", "episodes", "success rate"] + headline
     rows = []
     for label, entry in summary["policies"].items():
         rate = entry["success_rate"]
         row = [label, str(entry["episodes"]), fmt_interval(rate, "value")]
-        row += [fmt_interval(entry["aggregates"].get(name)) for name in HEADLINE]
+        row += [fmt_interval(entry["aggregates"].get(name)) for name in headline]
         rows.append(row)
     doc.table(header, rows)
     doc.paragraph("Each cell: mean over episodes [95% interval]; `-` where the metric is undefined (no modes, "
                   "no success). Definitions and units: `mobman.eval.metrics`.")
 
+    if path_names:
+        doc.heading("Path following")
+        rows = []
+        for label, entry in summary["policies"].items():
+            row = [label, fmt_interval(entry["success_rate"], "value")]
+            row += [fmt_interval(entry["aggregates"].get(name)) for name in path_names]
+            row.append(str(entry["aggregates"].get("time_to_complete", {}).get("n", "-")))
+            rows.append(row)
+        doc.table(["policy", "success rate"] + path_names + ["episodes completed"], rows)
+        doc.paragraph("Tracking error `||p_e - r(s)||` [m] over the steps that advance the path parameter; "
+                      "`share_path_held`: share of steps with path rate 0; `time_to_complete` [s]: when the path "
+                      "parameter reaches the end (mean over the episodes that got there); success also asks for "
+                      "the end effector within the tolerance at the end.")
+
     paired = [(label, entry["paired_vs_reference"]) for label, entry in summary["policies"].items()
               if "paired_vs_reference" in entry]
     if paired:
         doc.heading(f"Paired differences against {summary['reference']}")
-        names = ["success"] + list(HEADLINE)
+        names = ["success"] + path_names + headline
         rows = []
         for label, differences in paired:
             row = [label]
@@ -505,6 +608,7 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
 
         env = make_env(state.env_id, state.env_kwargs)
         robot, rho = env.unwrapped.robot, float(env.unwrapped.rho)
+        tolerance = float(env.unwrapped.task.success_tolerance)
         env.close()
         count = len(traces)
         figure = _figure(5.0 * min(count, 3), 4.6 * math.ceil(count / 3))
@@ -514,8 +618,9 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
         figure.tight_layout()
         figures.append(_save(figure, figures_dir / "trajectories.png"))
         doc.heading("Trajectories (Fig. 7 analogue)")
+        target = "path to follow (grey)" if path_names else "set-point (red x)"
         doc.image(figures[-1], "The robot at four instants (black: last, grey: earlier), end-effector path (blue), "
-                               "platform path (green dashed), set-point (red x).")
+                               f"platform path (green dashed), {target}.")
 
         figure = _figure(6.0 * min(count, 2), 3.4 * math.ceil(count / 2))
         for k, (label, trace) in enumerate(traces.items()):
@@ -527,17 +632,44 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
         doc.heading("Mode and ||J†|| against time (Fig. 8 analogue)")
         doc.image(figures[-1], "sigma(t) (black steps, left axis; hybrid policies) and ||J†||(t) (blue, right axis).")
 
+        path_traces = {label: trace for label, trace in traces.items() if "path" in trace and "path_rate" in trace}
+        if path_traces:
+            count = len(path_traces)
+            rows_, cols_ = math.ceil(count / 3), min(count, 3)
+            figure = _figure(5.2 * cols_, 4.8 * rows_)
+            for k, (label, trace) in enumerate(path_traces.items()):
+                ax = figure.add_subplot(rows_, cols_, k + 1)
+                held = float(np.mean(np.asarray(trace["path_rate"])[1:] == 0.0)) if len(trace["path_rate"]) > 1 else 0.0
+                plot_path_tracking(ax, robot, trace, f"{label}, episode {trace['episode']} (held {held:.0%} of steps)")
+            figure.tight_layout()
+            figures.append(_save(figure, figures_dir / "path_tracking.png"))
+            doc.heading("Path following: traces and held intervals")
+            doc.image(figures[-1], "Path r(s) (grey), end-effector trace (blue), platform trace (green dashed), "
+                                   "steps where the path parameter was held (thick orange on both traces, a dot "
+                                   "where each held interval begins), robot at the last state (black).")
+
+            figure = _figure(6.0 * min(count, 2), 3.4 * math.ceil(count / 2))
+            for k, (label, trace) in enumerate(path_traces.items()):
+                ax = figure.add_subplot(math.ceil(count / 2), min(count, 2), k + 1)
+                plot_tracking_against_time(ax, trace, tolerance, f"{label}, episode {trace['episode']}")
+            figure.tight_layout()
+            figures.append(_save(figure, figures_dir / "path_tracking_time.png"))
+            doc.image(figures[-1], "Tracking error (blue, left axis) and path progress s / L (black dotted, right "
+                                   "axis) against time; shaded: intervals where the path parameter was held.")
+
     names = [n for n in summary["metrics"]]
     path = plot_distributions(figures_dir / "distributions.png", table, names)
     if path is not None:
         figures.append(path)
         doc.heading("Distributions of every metric")
         doc.image(path, "Box: quartiles and median over episodes; dots: episodes.")
-    path = plot_success_vs_distance(figures_dir / "success_vs_distance.png", table)
+    xlabel = "initial tracking error ||p_e(0) - r(0)|| [m]" if path_names else None
+    path = plot_success_vs_distance(figures_dir / "success_vs_distance.png", table, xlabel=xlabel)
     if path is not None:
         figures.append(path)
         doc.heading("Success against initial distance")
-        doc.image(path, "Success rate per bin of initial end-effector distance, with Wilson 95% intervals.")
+        what = "tracking error" if path_names else "end-effector distance"
+        doc.image(path, f"Success rate per bin of initial {what}, with Wilson 95% intervals.")
 
     if animation:
         doc.heading("Animations")

@@ -35,6 +35,16 @@ Layout of ``summary.json``::
   ``metric(policy) - metric(reference)`` over the episodes both ran (same
   initial condition), both values finite, with a paired bootstrap interval.
 
+Path-following envs (``mobman/PathFollow*``) add five metrics to
+``metrics`` and to every policy's ``aggregates`` (and paired differences):
+``rms_tracking_error`` and ``max_tracking_error`` [m] (``||p_e - r(s)||``
+over the steps that advance the path parameter), ``share_path_held`` (share
+of steps with path rate 0), ``time_to_complete`` [s] (first time the path
+parameter reaches the end; ``n_missing`` counts the episodes that never got
+there) and ``final_path_progress`` (``s / L`` at the last state).  Their
+``success`` is the env's: the end of the path reached with the tracking error
+below the tolerance.
+
 Metric names and units: :mod:`mobman.eval.metrics`.  Interval methods:
 :mod:`mobman.eval.stats`.  ``null`` stands for ``nan`` and ``"inf"`` for an
 infinite value (:mod:`mobman.eval.storage`).
