@@ -99,3 +99,23 @@ def test_reproduce_writes_the_paper_example_beside_the_reported_numbers(capsys, 
     assert trace["q"][0] == pytest.approx([0.8, 1.5, 0.5], abs=1e-9)
     for name in ("fig7.png", "fig8.png", "reproduce.md"):
         assert (tmp_path / name).is_file()
+
+
+def test_a_path_following_run_writes_path_metrics_figures_and_animations(capsys, tmp_path):
+    status, out, err = run_cli(capsys, "--env", "mobman/PathFollow3R-v0", "--policy", "hybrid", "--policy", "pinv",
+                               "--episodes", "2", "--workers", "1", "--env-kwargs", "backend=kinematic",
+                               "max_episode_steps=80", "--out", str(tmp_path), "--no-progress")
+    assert status == 0, err
+    lines = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    assert len(lines) == 4 and all("rms_tracking_error" in line and "share_path_held" in line for line in lines)
+    # 80 steps of 0.05 s are not enough to cover the path: never completed, recorded as missing
+    assert all(line["time_to_complete"] is None and 0.0 < line["final_path_progress"] < 1.0 for line in lines)
+    summary = read_json(tmp_path / "summary.json")
+    assert summary["policies"]["hybrid"]["aggregates"]["time_to_complete"]["n_missing"] == 2
+    markdown = (tmp_path / "report.md").read_text()
+    assert "## Path following" in markdown and "| policy | success rate | rms_tracking_error |" in markdown
+    assert "figures/path_tracking.png" in markdown and "figures/path_tracking_time.png" in markdown
+    for name in ("path_tracking.png", "path_tracking_time.png", "animation_hybrid.gif", "animation_pinv.gif"):
+        assert (tmp_path / "figures" / name).stat().st_size > 0, name
+    page = (tmp_path / "report.html").read_text()
+    assert page.count('src="data:image/gif;base64,') == 2 and "Path following" in page

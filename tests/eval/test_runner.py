@@ -1,5 +1,6 @@
 import math
 
+import numpy as np
 import pytest
 
 from mobman.eval.policies import PolicyError, PolicySpec, parse_policy
@@ -83,3 +84,53 @@ def test_bad_library_input_raises_value_errors_naming_the_value(tmp_path):
         evaluate(ENV, [parse_policy(str(tmp_path))], 1, tmp_path / "out", env_kwargs=KINEMATIC, workers=1,
                  progress=False)
     assert not (tmp_path / "out").exists()
+
+
+PATH_ENV = "mobman/PathFollow3R-v0"
+
+
+def test_a_recorded_path_episode_holds_exactly_what_the_env_reported():
+    from mobman.eval.policies import build_policy
+    from mobman.eval.runner import make_env, run_episode
+    from mobman.eval.suite import generate_suite
+
+    condition = generate_suite(PATH_ENV, 1, seed=0).conditions[0]
+    env = make_env(PATH_ENV, {**KINEMATIC, "max_episode_steps": 120})
+    policy = build_policy(HYBRID, env)
+    record = run_episode(env, policy, condition, trace=True)
+    # the same episode by hand, keeping every info
+    observation, info = env.reset(seed=condition.seed, options=condition.reset_options())
+    path = env.unwrapped.render_state()["path"].copy()
+    infos, state, start = [info], None, True
+    while True:
+        action, state = policy.predict(observation, state=state, episode_start=np.array([start]))
+        start = False
+        observation, _, terminated, truncated, info = env.step(action)
+        infos.append(info)
+        if terminated or truncated:
+            break
+    env.close()
+    assert record.steps == len(infos) - 1 == 120 and record.path_following
+    for name, series in (("distance", record.distance), ("path_rate", record.path_rate),
+                         ("path_progress", record.path_progress), ("time", record.time)):
+        np.testing.assert_array_equal(series, [i[name] for i in infos], err_msg=name)
+    np.testing.assert_array_equal(record.ee_pos, [i["ee_pos"] for i in infos])
+    np.testing.assert_array_equal(record.q, [i["q"] for i in infos])
+    np.testing.assert_array_equal(record.path, path)
+    assert record.actions.shape == (120, 2 + 3 + 1)  # v, omega, q1..q3 and the path rate
+
+
+def test_a_path_suite_scores_every_policy_with_the_path_metrics(tmp_path):
+    env_kwargs = {**KINEMATIC, "max_episode_steps": 100}
+    summary = evaluate(PATH_ENV, [HYBRID, PINV], 2, tmp_path, seed=0, env_kwargs=env_kwargs, workers=1,
+                       progress=False)
+    path_keys = ["rms_tracking_error", "max_tracking_error", "share_path_held", "time_to_complete",
+                 "final_path_progress"]
+    assert all(key in summary["metrics"] for key in path_keys)
+    assert all(key in summary["policies"]["pinv"]["paired_vs_reference"] for key in path_keys)
+    trace = read_json(tmp_path / "traces" / "hybrid-00000.json")
+    line = next(line for line in lines(tmp_path) if line["policy"] == "hybrid" and line["episode"] == 0)
+    rates = np.array(trace["path_rate"][1:])
+    assert line["share_path_held"] == pytest.approx(float(np.mean(rates == 0.0)))
+    assert line["final_path_progress"] == trace["path_progress"][-1]
+    assert len(trace["path"]) > 2 and len(trace["path"][0]) == 2
