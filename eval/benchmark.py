@@ -13,7 +13,9 @@ Two measurements, each against a peer measured in the same run:
    episode (:func:`~mobman.eval.runner.run_episode` plus
    :func:`~mobman.eval.metrics.episode_metrics`) against the bare loop, the
    two interleaved episode by episode over ``--overhead-episodes`` starts so
-   that load changes on the machine hit both alike.
+   that load changes on the machine hit both alike.  With ``--repeats R``
+   each start is played ``R`` times by both and the fastest of each is kept,
+   which drops the time lost to other processes on a shared machine.
 
 The kinematic backend is used unless ``--env-kwargs`` says otherwise.
 """
@@ -78,8 +80,14 @@ def bare_pool(env_id: str, env_kwargs: dict, spec: PolicySpec, conditions, worke
     return time.perf_counter() - began, steps
 
 
-def overhead(env_id: str, env_kwargs: dict, spec: PolicySpec, conditions) -> tuple[float, float, int]:
-    """Seconds spent in bare and in harness episodes, interleaved, and the steps of one pass."""
+def overhead(
+    env_id: str, env_kwargs: dict, spec: PolicySpec, conditions, repeats: int = 1
+) -> tuple[float, float, int]:
+    """Seconds spent in bare and in harness episodes, interleaved, and the steps of one pass.
+
+    Each start is played ``repeats`` times by both loops; the fastest play of
+    each counts.
+    """
     env = make_env(env_id, env_kwargs)
     policy = build_policy(spec, env)
     context = MetricContext.from_env(env)
@@ -87,15 +95,20 @@ def overhead(env_id: str, env_kwargs: dict, spec: PolicySpec, conditions) -> tup
     steps = 0
     clock = time.perf_counter
     for k, condition in enumerate(conditions):
-        # alternate which goes first, so cache warmth favours neither
-        for first in ((True, False) if k % 2 == 0 else (False, True)):
-            began = clock()
-            if first:
-                steps += bare_episode(env, policy, condition)
-                bare += clock() - began
-            else:
-                episode_metrics(run_episode(env, policy, condition), context)
-                harness += clock() - began
+        bare_times, harness_times = [], []
+        for _ in range(repeats):
+            # alternate which goes first, so cache warmth favours neither
+            for first in ((True, False) if k % 2 == 0 else (False, True)):
+                began = clock()
+                if first:
+                    episode_steps = bare_episode(env, policy, condition)
+                    bare_times.append(clock() - began)
+                else:
+                    episode_metrics(run_episode(env, policy, condition), context)
+                    harness_times.append(clock() - began)
+        steps += episode_steps
+        bare += min(bare_times)
+        harness += min(harness_times)
     env.close()
     return bare, harness, steps
 
@@ -107,17 +120,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--policy", default="hybrid")
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--overhead-episodes", type=int, default=100)
+    parser.add_argument("--repeats", type=int, default=3, help="plays of each start when measuring the overhead")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    if args.episodes < 1 or args.overhead_episodes < 1 or args.workers < 1:
-        parser.error("--episodes, --overhead-episodes and --workers must be positive")
+    if args.episodes < 1 or args.overhead_episodes < 1 or args.workers < 1 or args.repeats < 1:
+        parser.error("--episodes, --overhead-episodes, --repeats and --workers must be positive")
     try:
         env_kwargs = parse_env_kwargs(args.env_kwargs)
         spec = parse_policy(args.policy)
     except ValueError as error:
         parser.error(str(error))
 
+    try:
+        make_env(args.env, env_kwargs).close()
+    except ValueError as error:
+        parser.error(str(error))
     print(f"{args.env} {env_kwargs}, policy {spec.label}, {args.workers} workers")
     with tempfile.TemporaryDirectory() as out:
         began = time.perf_counter()
@@ -132,11 +150,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"  ratio harness / bare                              {harness_wall / bare_wall:8.3f}")
 
     conditions = suite.conditions[: args.overhead_episodes]
-    bare, harness, steps = overhead(args.env, env_kwargs, spec, conditions)
-    print(f"per-episode overhead, one process, {len(conditions)} episodes interleaved ({steps} steps each pass):")
+    bare, harness, steps = overhead(args.env, env_kwargs, spec, conditions, args.repeats)
+    print(f"per-episode overhead, one process, {len(conditions)} episodes interleaved ({steps} steps each pass, "
+          f"fastest of {args.repeats}):")
     print(f"  bare loop        {bare:7.3f} s  ({1e6 * bare / steps:6.1f} us/step)")
     print(f"  harness episode  {harness:7.3f} s  ({1e6 * harness / steps:6.1f} us/step)")
-    print(f"  overhead         {100.0 * (harness / bare - 1.0):6.1f} %")
+    print(f"  overhead         {100.0 * (harness / bare - 1.0):6.1f} %  ({1e6 * (harness - bare) / steps:.1f} us/step)")
     return 0
 
 
