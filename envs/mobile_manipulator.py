@@ -111,7 +111,11 @@ class MobileManipulatorEnv(gym.Env):
       (:class:`mobman.envs.pymunk_simulator.PymunkOptions`).
     - ``dt``: control period [s], default 0.05 (same for every backend).
     - ``goal_conditioned``: Dict observations for HER.
-    - ``reward_type``, ``success_tolerance``, ``goal_distance``: see :class:`~mobman.envs.tasks.ReachTask`.
+    - ``reward_type``, ``success_tolerance``, ``goal_distance``: see :class:`~mobman.envs.tasks.ReachTask`;
+      ``goal_clearance``: how far beyond the arm's reach (from the first joint) a
+      sampled set-point lies [m] (``None`` allows set-points the arm alone can
+      reach, for near-target curricula; a ``goal_distance`` annulus that leaves
+      no point beyond ``reach + goal_clearance`` raises ``ValueError`` at reset).
     - ``rho``, ``epsilon``: thresholds of ``cost`` and penalties
       (``||J^dagger|| > rho`` or ``d(q, F^c) < epsilon`` costs 1).
     - ``singularity_penalty``, ``constraint_penalty``: penalty weights.
@@ -137,6 +141,7 @@ class MobileManipulatorEnv(gym.Env):
         reward_type: str = "dense",
         success_tolerance: float = 0.05,
         goal_distance: tuple[float, float] = (1.0, 4.0),
+        goal_clearance: float | None = 0.1,
         rho: float = 5.0,
         epsilon: float = 0.1,
         singularity_penalty: float = 0.0,
@@ -187,6 +192,7 @@ class MobileManipulatorEnv(gym.Env):
                 reward_type=reward_type,
                 success_tolerance=success_tolerance,
                 goal_distance=goal_distance,
+                min_goal_clearance=goal_clearance,
                 singularity_penalty=singularity_penalty,
                 constraint_penalty=constraint_penalty,
                 rho=rho,

@@ -80,7 +80,8 @@ class ReachTask(ConstrainedTask):
         ``(r_min, r_max)`` [m]: the set-point is drawn uniformly (by area) in
         the annulus of these radii around the initial end effector ...
     min_goal_clearance:
-        ... and at least ``reach + min_goal_clearance`` from the first joint,
+        ... and at least ``reach + min_goal_clearance`` from the first joint
+        (``None``: no such condition, the arm alone may reach it),
         so the arm alone cannot reach it and the platform must move [m].
     singularity_penalty, constraint_penalty:
         Weights of the penalty terms ``1[||J^dagger|| > rho]`` and
@@ -96,7 +97,7 @@ class ReachTask(ConstrainedTask):
         reward_type: str = "dense",
         success_tolerance: float = 0.05,
         goal_distance: tuple[float, float] = (1.0, 4.0),
-        min_goal_clearance: float = 0.1,
+        min_goal_clearance: float | None = 0.1,
         singularity_penalty: float = 0.0,
         constraint_penalty: float = 0.0,
         rho: float = 5.0,
@@ -108,11 +109,11 @@ class ReachTask(ConstrainedTask):
         r_min, r_max = (float(v) for v in goal_distance)
         if not (math.isfinite(r_min) and math.isfinite(r_max) and 0.0 <= r_min < r_max):
             raise ValueError(f"goal_distance must satisfy 0 <= r_min < r_max < inf, got {goal_distance!r}")
-        if not (math.isfinite(min_goal_clearance) and min_goal_clearance >= 0.0):
-            raise ValueError(f"min_goal_clearance must be >= 0, got {min_goal_clearance!r}")
+        if min_goal_clearance is not None:
+            min_goal_clearance = _check("min_goal_clearance", min_goal_clearance, positive=False)
         self.reward_type = reward_type
         self.goal_distance = (r_min, r_max)
-        self.min_goal_clearance = float(min_goal_clearance)
+        self.min_goal_clearance = min_goal_clearance
 
     def sample_goal(
         self, rng: np.random.Generator, ee_pos: np.ndarray, joint_pos: np.ndarray, reach: float, max_tries: int = 1000
@@ -123,7 +124,7 @@ class ReachTask(ConstrainedTask):
             radius = math.sqrt(rng.uniform(r_min * r_min, r_max * r_max))
             angle = rng.uniform(-math.pi, math.pi)
             goal = ee_pos + radius * np.array((math.cos(angle), math.sin(angle)))
-            if np.hypot(*(goal - joint_pos)) >= reach + self.min_goal_clearance:
+            if self.min_goal_clearance is None or np.hypot(*(goal - joint_pos)) >= reach + self.min_goal_clearance:
                 return goal
         raise ValueError(
             f"goal_distance={self.goal_distance} leaves no set-point farther than reach + clearance "

@@ -237,3 +237,14 @@ def test_every_id_defaults_to_the_pymunk_backend(env_id):
     env = gym.make(env_id)
     assert env.unwrapped.backend == "pymunk"
     assert gym.make(env_id, backend="kinematic").unwrapped.backend == "kinematic"
+
+
+def test_goal_clearance_none_allows_near_set_points():
+    env = MobileManipulatorEnv(backend="kinematic", goal_distance=(0.2, 0.4), goal_clearance=None)
+    for seed in range(50):
+        _, info = env.reset(seed=seed)
+        assert 0.2 <= info["distance"] <= 0.4
+    strict = MobileManipulatorEnv(backend="kinematic", goal_distance=(0.2, 0.4))
+    with pytest.raises(ValueError, match="goal_distance"):
+        for seed in range(50):
+            strict.reset(seed=seed)
