@@ -62,7 +62,7 @@ def test_sigkill_then_resume_continues_counter_schedule_and_tensorboard_run(tmp_
         os.kill(process.pid, signal.SIGKILL)
         process.wait(timeout=30)
     finally:
-        # The env worker processes of the killed run belong to its session.
+        # The env worker processes of the killed run are in its process group.
         try:
             os.killpg(process.pid, signal.SIGKILL)
         except ProcessLookupError:
