@@ -120,3 +120,13 @@ def test_assignments_read_values_as_yaml_and_numbers():
     }
     with pytest.raises(ValueError, match="expected key=value"):
         parse_assignments(["novalue"], "--env-kwargs")
+
+
+@pytest.mark.parametrize("name", sorted(set(ALGORITHMS) - {"her"}))
+def test_every_registered_id_has_an_entry(name):
+    import mobman.envs
+
+    algorithm = get_algorithm(name)
+    content = read_hyperparams_file(default_hyperparams_path(algorithm))
+    missing = sorted(set(mobman.envs.ENV_IDS) - set(content))
+    assert not missing, f"{algorithm.hyperparams_file}.yml has no entry for {missing}"

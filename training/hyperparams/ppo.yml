@@ -30,3 +30,12 @@ mobman/ReachDualArm-v0:
 mobman/Reach3RGoal-v0:
   <<: *reach
   policy: MultiInputPolicy
+
+# Path following (Remark 3): one more action channel, the path rate; episodes of 1200 steps.
+mobman/PathFollow3R-v0:
+  <<: *reach
+  n_timesteps: !!float 3e6
+
+mobman/PathFollowDualArm-v0:
+  <<: *reach
+  n_timesteps: !!float 3e6

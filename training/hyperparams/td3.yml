@@ -28,3 +28,12 @@ mobman/Reach3RGoal-v0:
   policy: MultiInputPolicy
   replay_buffer_class: HerReplayBuffer
   replay_buffer_kwargs: "dict(goal_selection_strategy='future', n_sampled_goal=4)"
+
+# Path following (Remark 3): one more action channel, the path rate; episodes of 1200 steps.
+mobman/PathFollow3R-v0:
+  <<: *reach
+  n_timesteps: !!float 5e5
+
+mobman/PathFollowDualArm-v0:
+  <<: *reach
+  n_timesteps: !!float 5e5
