@@ -127,8 +127,8 @@ def format_result(result: StudyResult) -> str:
 
 
 HEADER = (
-    "| env | backend | controller | reached | steps d < eps^e | min d(q, F^c) | task-space steps ||J+|| > rho | "
-    "max task-space ||J+|| | time to goal median / p99 / max [s] | wall [s] |\n"
+    "| env | backend | controller | reached | steps d < eps^e | min d(q, F^c) | task-space steps ‖J†‖ > rho | "
+    "max task-space ‖J†‖ | time to goal median / p99 / max [s] | wall [s] |\n"
     "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
 )
 
