@@ -73,16 +73,16 @@ def bare_pool(env_id: str, env_kwargs: dict, spec: PolicySpec, conditions, worke
     chunks = [[c.to_json() for c in conditions[i : i + size]] for i in range(0, len(conditions), size)]
     began = time.perf_counter()
     with ProcessPoolExecutor(
-        workers, mp_context=multiprocessing.get_context("spawn"), initializer=_bare_init,
+        workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_bare_init,
         initargs=(env_id, env_kwargs, spec.to_json()),
     ) as executor:
         steps = sum(executor.map(_bare_chunk, chunks))
     return time.perf_counter() - began, steps
 
 
-def overhead(
-    env_id: str, env_kwargs: dict, spec: PolicySpec, conditions, repeats: int = 1
-) -> tuple[float, float, int]:
+def overhead(env_id: str, env_kwargs: dict, spec: PolicySpec, conditions, repeats: int = 1) -> tuple[float, float, int]:
     """Seconds spent in bare and in harness episodes, interleaved, and the steps of one pass.
 
     Each start is played ``repeats`` times by both loops; the fastest play of
@@ -98,7 +98,7 @@ def overhead(
         bare_times, harness_times = [], []
         for _ in range(repeats):
             # alternate which goes first, so cache warmth favours neither
-            for first in ((True, False) if k % 2 == 0 else (False, True)):
+            for first in (True, False) if k % 2 == 0 else (False, True):
                 began = clock()
                 if first:
                     episode_steps = bare_episode(env, policy, condition)
@@ -139,8 +139,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{args.env} {env_kwargs}, policy {spec.label}, {args.workers} workers")
     with tempfile.TemporaryDirectory() as out:
         began = time.perf_counter()
-        evaluate(args.env, [spec], args.episodes, out, seed=args.seed, env_kwargs=env_kwargs,
-                 workers=args.workers, progress=False, command=["benchmark"])
+        evaluate(
+            args.env,
+            [spec],
+            args.episodes,
+            out,
+            seed=args.seed,
+            env_kwargs=env_kwargs,
+            workers=args.workers,
+            progress=False,
+            command=["benchmark"],
+        )
         harness_wall = time.perf_counter() - began
     suite = generate_suite(args.env, max(args.episodes, args.overhead_episodes), args.seed, env_kwargs)
     bare_wall, steps = bare_pool(args.env, env_kwargs, spec, suite.conditions[: args.episodes], args.workers)
@@ -151,8 +160,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     conditions = suite.conditions[: args.overhead_episodes]
     bare, harness, steps = overhead(args.env, env_kwargs, spec, conditions, args.repeats)
-    print(f"per-episode overhead, one process, {len(conditions)} episodes interleaved ({steps} steps each pass, "
-          f"fastest of {args.repeats}):")
+    print(
+        f"per-episode overhead, one process, {len(conditions)} episodes interleaved ({steps} steps each pass, "
+        f"fastest of {args.repeats}):"
+    )
     print(f"  bare loop        {bare:7.3f} s  ({1e6 * bare / steps:6.1f} us/step)")
     print(f"  harness episode  {harness:7.3f} s  ({1e6 * harness / steps:6.1f} us/step)")
     print(f"  overhead         {100.0 * (harness / bare - 1.0):6.1f} %  ({1e6 * (harness - bare) / steps:.1f} us/step)")

@@ -172,8 +172,19 @@ class EpisodeRecorder:
         in the record when tracing a path-following episode.
     """
 
-    __slots__ = ("trace", "path", "_rows", "_path_rows", "_ee", "_poses", "_qs", "_last", "_actions",
-                 "_descriptions", "_compute_ns")
+    __slots__ = (
+        "trace",
+        "path",
+        "_rows",
+        "_path_rows",
+        "_ee",
+        "_poses",
+        "_qs",
+        "_last",
+        "_actions",
+        "_descriptions",
+        "_compute_ns",
+    )
 
     def __init__(self, trace: bool = False, path: Any = None) -> None:
         self.trace = bool(trace)
@@ -191,8 +202,7 @@ class EpisodeRecorder:
     def observe(self, info: Mapping[str, Any]) -> None:
         """Record state ``s_k`` from an ``info`` dict of ``reset`` or ``step``."""
         self._rows.append(
-            (info["time"], info["distance"], info["jpinv_norm"], info["joint_margin"], info["cost"],
-             info["is_success"])
+            (info["time"], info["distance"], info["jpinv_norm"], info["joint_margin"], info["cost"], info["is_success"])
         )
         self._ee.append(info["ee_pos"])
         path_rows = self._path_rows
@@ -232,9 +242,7 @@ class EpisodeRecorder:
         rows, descriptions = self._rows, self._descriptions
         states, steps = len(rows), len(self._actions)
         if states != steps + 1:
-            raise ValueError(
-                f"an episode needs one more state than actions, got {states} states and {steps} actions"
-            )
+            raise ValueError(f"an episode needs one more state than actions, got {states} states and {steps} actions")
         if self._path_rows is not None and len(self._path_rows) != states:
             raise ValueError("path following: every state's info needs path_progress and path_rate")
         columns = np.array(rows, dtype=float).reshape(states, 6)  # (T + 1, 6)
@@ -255,8 +263,9 @@ class EpisodeRecorder:
             is_success=columns[:, 5] > 0.5,
             actions=actions,  # (T, 2 + n), or (T, 3 + n) with the path rate
             modes=modes,
-            task_space=np.array([True if d is None else bool(d.get("task_space", True)) for d in descriptions],
-                                dtype=bool),
+            task_space=np.array(
+                [True if d is None else bool(d.get("task_space", True)) for d in descriptions], dtype=bool
+            ),
             transitions=tuple(
                 None if d is None or d.get("transition") is None else (str(d["transition"][0]), str(d["transition"][1]))
                 for d in descriptions
@@ -269,7 +278,8 @@ class EpisodeRecorder:
             q=np.array(self._qs, dtype=float).reshape(states, -1) if self.trace else None,
             path_progress=None if path_columns is None else path_columns[:, 0],
             path_rate=None if path_columns is None else path_columns[:, 1],
-            path=None if path_columns is None or self.path is None or not self.trace
+            path=None
+            if path_columns is None or self.path is None or not self.trace
             else np.array(self.path, dtype=float).reshape(-1, 2),
         )
 

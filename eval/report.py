@@ -252,8 +252,14 @@ def plot_trajectory(ax, robot, trace: Mapping[str, Any], title: str, count: int 
         last = rank == len(picks) - 1
         shade = "black" if last else str(0.45 + 0.4 * (1 - rank / max(1, len(picks) - 1)))
         draw_robot(ax, robot, pose[k], q[k], color=shade)
-        ax.annotate(f"t={trace['time'][k]:.1f}", (pose[k][0], pose[k][1]), fontsize=7, color=shade,
-                    xytext=(4, -10), textcoords="offset points")
+        ax.annotate(
+            f"t={trace['time'][k]:.1f}",
+            (pose[k][0], pose[k][1]),
+            fontsize=7,
+            color=shade,
+            xytext=(4, -10),
+            textcoords="offset points",
+        )
     path = trace.get("path")
     if path is not None:
         ax.plot(path[:, 0], path[:, 1], color="0.6", lw=3.0, alpha=0.5, solid_capstyle="round", label="path")
@@ -333,11 +339,21 @@ def plot_path_tracking(ax, robot, trace: Mapping[str, Any], title: str) -> None:
         # while the reference is held the platform repositions (modes m and p): mark both traces
         for points, width, label in ((ee, 3.2, "path held (rate 0)"), (pose[:, :2], 2.6, None)):
             segments = np.stack((points[held - 1], points[held]), axis=1)  # (k, 2, 2)
-            ax.add_collection(LineCollection(segments, colors=HELD_COLOR, linewidths=width, capstyle="round",
-                                             label=label, zorder=3))
+            ax.add_collection(
+                LineCollection(segments, colors=HELD_COLOR, linewidths=width, capstyle="round", label=label, zorder=3)
+            )
         starts = np.array([first for first, _ in intervals(held)]) - 1
-        ax.plot(ee[starts, 0], ee[starts, 1], "o", color=HELD_COLOR, ms=5, mec="black", mew=0.6, zorder=4,
-                label="hold begins")
+        ax.plot(
+            ee[starts, 0],
+            ee[starts, 1],
+            "o",
+            color=HELD_COLOR,
+            ms=5,
+            mec="black",
+            mew=0.6,
+            zorder=4,
+            label="hold begins",
+        )
     draw_robot(ax, robot, pose[-1], trace["q"][-1], color="black", alpha=0.8)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title(title, fontsize=9)
@@ -432,8 +448,9 @@ def plot_success_vs_distance(
                 lows.append(s / n - low)
                 highs.append(high - s / n)
                 xs.append(centres[b] + (k - (len(table) - 1) / 2) * width)
-        ax.errorbar(xs, rates, yerr=[lows, highs], fmt="o-", ms=4, capsize=3, color=COLORS[k % len(COLORS)],
-                    label=label)
+        ax.errorbar(
+            xs, rates, yerr=[lows, highs], fmt="o-", ms=4, capsize=3, color=COLORS[k % len(COLORS)], label=label
+        )
     ax.set_xlabel(xlabel or "initial distance ||p_e(0) - p*|| [m]")
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.05, 1.05)
@@ -570,8 +587,10 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
         row += [fmt_interval(entry["aggregates"].get(name)) for name in headline]
         rows.append(row)
     doc.table(header, rows)
-    doc.paragraph("Each cell: mean over episodes [95% interval]; `-` where the metric is undefined (no modes, "
-                  "no success). Definitions and units: `mobman.eval.metrics`.")
+    doc.paragraph(
+        "Each cell: mean over episodes [95% interval]; `-` where the metric is undefined (no modes, "
+        "no success). Definitions and units: `mobman.eval.metrics`."
+    )
 
     if path_names:
         doc.heading("Path following")
@@ -582,13 +601,18 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
             row.append(str(entry["aggregates"].get("time_to_complete", {}).get("n", "-")))
             rows.append(row)
         doc.table(["policy", "success rate"] + path_names + ["episodes completed"], rows)
-        doc.paragraph("Tracking error `||p_e - r(s)||` [m] over the steps that advance the path parameter; "
-                      "`share_path_held`: share of steps with path rate 0; `time_to_complete` [s]: when the path "
-                      "parameter reaches the end (mean over the episodes that got there); success also asks for "
-                      "the end effector within the tolerance at the end.")
+        doc.paragraph(
+            "Tracking error `||p_e - r(s)||` [m] over the steps that advance the path parameter; "
+            "`share_path_held`: share of steps with path rate 0; `time_to_complete` [s]: when the path "
+            "parameter reaches the end (mean over the episodes that got there); success also asks for "
+            "the end effector within the tolerance at the end."
+        )
 
-    paired = [(label, entry["paired_vs_reference"]) for label, entry in summary["policies"].items()
-              if "paired_vs_reference" in entry]
+    paired = [
+        (label, entry["paired_vs_reference"])
+        for label, entry in summary["policies"].items()
+        if "paired_vs_reference" in entry
+    ]
     if paired:
         doc.heading(f"Paired differences against {summary['reference']}")
         names = ["success"] + path_names + headline
@@ -619,8 +643,11 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
         figures.append(_save(figure, figures_dir / "trajectories.png"))
         doc.heading("Trajectories (Fig. 7 analogue)")
         target = "path to follow (grey)" if path_names else "set-point (red x)"
-        doc.image(figures[-1], "The robot at four instants (black: last, grey: earlier), end-effector path (blue), "
-                               f"platform path (green dashed), {target}.")
+        doc.image(
+            figures[-1],
+            "The robot at four instants (black: last, grey: earlier), end-effector path (blue), "
+            f"platform path (green dashed), {target}.",
+        )
 
         figure = _figure(6.0 * min(count, 2), 3.4 * math.ceil(count / 2))
         for k, (label, trace) in enumerate(traces.items()):
@@ -644,9 +671,12 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
             figure.tight_layout()
             figures.append(_save(figure, figures_dir / "path_tracking.png"))
             doc.heading("Path following: traces and held intervals")
-            doc.image(figures[-1], "Path r(s) (grey), end-effector trace (blue), platform trace (green dashed), "
-                                   "steps where the path parameter was held (thick orange on both traces, a dot "
-                                   "where each held interval begins), robot at the last state (black).")
+            doc.image(
+                figures[-1],
+                "Path r(s) (grey), end-effector trace (blue), platform trace (green dashed), "
+                "steps where the path parameter was held (thick orange on both traces, a dot "
+                "where each held interval begins), robot at the last state (black).",
+            )
 
             figure = _figure(6.0 * min(count, 2), 3.4 * math.ceil(count / 2))
             for k, (label, trace) in enumerate(path_traces.items()):
@@ -654,8 +684,11 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
                 plot_tracking_against_time(ax, trace, tolerance, f"{label}, episode {trace['episode']}")
             figure.tight_layout()
             figures.append(_save(figure, figures_dir / "path_tracking_time.png"))
-            doc.image(figures[-1], "Tracking error (blue, left axis) and path progress s / L (black dotted, right "
-                                   "axis) against time; shaded: intervals where the path parameter was held.")
+            doc.image(
+                figures[-1],
+                "Tracking error (blue, left axis) and path progress s / L (black dotted, right "
+                "axis) against time; shaded: intervals where the path parameter was held.",
+            )
 
     names = [n for n in summary["metrics"]]
     path = plot_distributions(figures_dir / "distributions.png", table, names)
@@ -678,7 +711,10 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
                 continue
             try:
                 gif = record_animation(
-                    figures_dir / f"animation_{spec.slug}.gif", state.env_id, state.env_kwargs, spec,
+                    figures_dir / f"animation_{spec.slug}.gif",
+                    state.env_id,
+                    state.env_kwargs,
+                    spec,
                     state.suite.conditions[0],
                 )
             except ValueError as error:
@@ -694,8 +730,11 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
         row = [name]
         for label in table:
             entry = summary["policies"][label]
-            row.append(fmt_interval(entry["rates"][name], "value") if name in entry["rates"]
-                       else fmt_interval(entry["aggregates"].get(name)))
+            row.append(
+                fmt_interval(entry["rates"][name], "value")
+                if name in entry["rates"]
+                else fmt_interval(entry["aggregates"].get(name))
+            )
         rows.append(row)
     doc.table(header, rows)
 
@@ -709,4 +748,3 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
     atomic_write_text(markdown, doc.markdown(out))
     atomic_write_text(page, doc.html(title))
     return {"markdown": markdown, "html": page, "figures": figures}
-

@@ -161,8 +161,9 @@ def reproduce(out_dir: str | os.PathLike) -> dict[str, Any]:
     measured = measure(record, robot.feasible_set.margin(np.asarray(robot.q_star)))
     rows = comparison(measured)
     trace = record.trace()
-    arrays = {key: np.asarray(value) if key not in ("modes", "transitions") else tuple(value)
-              for key, value in trace.items()}
+    arrays = {
+        key: np.asarray(value) if key not in ("modes", "transitions") else tuple(value) for key, value in trace.items()
+    }
     arrays["jpinv_norm"] = record.jpinv_norm
     arrays["goal"] = GOAL
 

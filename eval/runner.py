@@ -311,7 +311,11 @@ def load_run(out_dir: str | os.PathLike) -> RunState:
         data = read_json(out / RUN_FILE)
         policies = {label: PolicySpec.from_json(spec) for label, spec in data["policies"].items()}
         return RunState(
-            out, str(data["env_id"]), dict(data["env_kwargs"]), Suite.load(out / SUITE_FILE), policies,
+            out,
+            str(data["env_id"]),
+            dict(data["env_kwargs"]),
+            Suite.load(out / SUITE_FILE),
+            policies,
             list(data.get("commands", [])),
         )
     except (KeyError, TypeError, ValueError) as error:

@@ -18,7 +18,11 @@ def run_cli(capsys, *argv):
 def test_env_kwargs_are_parsed_as_literals_where_possible():
     items = ["backend=kinematic", "dt=0.1", "goal_distance=(1.0, 2.0)", "terminate_on_success=False"]
     assert parse_env_kwargs(items) == {
-        "backend": "kinematic", "dt": 0.1, "goal_distance": (1.0, 2.0), "terminate_on_success": False}
+        "backend": "kinematic",
+        "dt": 0.1,
+        "goal_distance": (1.0, 2.0),
+        "terminate_on_success": False,
+    }
     with pytest.raises(ValueError, match="key=value"):
         parse_env_kwargs(["backend"])
 
@@ -49,23 +53,51 @@ def test_negative_episode_count_is_refused_by_the_parser(capsys, tmp_path):
 
 def test_a_run_directory_without_a_model_is_refused(capsys, tmp_path):
     (tmp_path / "run").mkdir()
-    status, _, err = run_cli(capsys, "--policy", str(tmp_path / "run"), "--out", str(tmp_path / "o"),
-                             "--env-kwargs", "backend=kinematic")
+    status, _, err = run_cli(
+        capsys, "--policy", str(tmp_path / "run"), "--out", str(tmp_path / "o"), "--env-kwargs", "backend=kinematic"
+    )
     assert status == 2 and "no saved model" in err
 
 
 def test_a_folder_of_another_suite_is_refused_from_the_command_line(capsys, tmp_path):
-    common = ["--policy", "pinv", "--episodes", "2", "--workers", "1", "--env-kwargs", "backend=kinematic",
-              "--out", str(tmp_path), "--no-report", "--no-progress"]
+    common = [
+        "--policy",
+        "pinv",
+        "--episodes",
+        "2",
+        "--workers",
+        "1",
+        "--env-kwargs",
+        "backend=kinematic",
+        "--out",
+        str(tmp_path),
+        "--no-report",
+        "--no-progress",
+    ]
     assert run_cli(capsys, *common)[0] == 0
     status, _, err = run_cli(capsys, *common, "--seed", "9")
     assert status == 2 and "different suite" in err
 
 
 def test_run_writes_results_and_a_self_contained_report(capsys, tmp_path):
-    status, out, _ = run_cli(capsys, "--policy", "hybrid", "--policy", "dls", "--episodes", "3", "--workers", "1",
-                             "--env-kwargs", "backend=kinematic", "--out", str(tmp_path), "--no-progress",
-                             "--reference", "dls")
+    status, out, _ = run_cli(
+        capsys,
+        "--policy",
+        "hybrid",
+        "--policy",
+        "dls",
+        "--episodes",
+        "3",
+        "--workers",
+        "1",
+        "--env-kwargs",
+        "backend=kinematic",
+        "--out",
+        str(tmp_path),
+        "--no-progress",
+        "--reference",
+        "dls",
+    )
     assert status == 0 and "success" in out
     for name in ("episodes.jsonl", "summary.json", "suite.json", "run.json", "report.md", "report.html"):
         assert (tmp_path / name).is_file(), name
@@ -74,7 +106,7 @@ def test_run_writes_results_and_a_self_contained_report(capsys, tmp_path):
     assert read_json(tmp_path / "run.json")["commands"][0]["argv"][0] == "mobman-eval"
     page = (tmp_path / "report.html").read_text()
     images = page.count('src="data:image/png;base64,')
-    assert images >= 4 and "src=\"figures" not in page
+    assert images >= 4 and 'src="figures' not in page
     gif = page.split('src="data:image/gif;base64,')[1].split('"')[0]
     assert base64.b64decode(gif)[:6] in (b"GIF89a", b"GIF87a")
     markdown = (tmp_path / "report.md").read_text()
@@ -102,9 +134,25 @@ def test_reproduce_writes_the_paper_example_beside_the_reported_numbers(capsys, 
 
 
 def test_a_path_following_run_writes_path_metrics_figures_and_animations(capsys, tmp_path):
-    status, out, err = run_cli(capsys, "--env", "mobman/PathFollow3R-v0", "--policy", "hybrid", "--policy", "pinv",
-                               "--episodes", "2", "--workers", "1", "--env-kwargs", "backend=kinematic",
-                               "max_episode_steps=80", "--out", str(tmp_path), "--no-progress")
+    status, out, err = run_cli(
+        capsys,
+        "--env",
+        "mobman/PathFollow3R-v0",
+        "--policy",
+        "hybrid",
+        "--policy",
+        "pinv",
+        "--episodes",
+        "2",
+        "--workers",
+        "1",
+        "--env-kwargs",
+        "backend=kinematic",
+        "max_episode_steps=80",
+        "--out",
+        str(tmp_path),
+        "--no-progress",
+    )
     assert status == 0, err
     lines = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     assert len(lines) == 4 and all("rms_tracking_error" in line and "share_path_held" in line for line in lines)

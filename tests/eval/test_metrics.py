@@ -6,8 +6,9 @@ import pytest
 from mobman.eval.metrics import MetricContext, episode_metrics, metric_names
 from mobman.eval.records import records_from_sequences
 
-CONTEXT = MetricContext(dt=0.5, rho=5.0, epsilon=0.1, input_bounds=(1.0, 2.0, 2.0), success_tolerance=0.05,
-                        time_limit=10.0)
+CONTEXT = MetricContext(
+    dt=0.5, rho=5.0, epsilon=0.1, input_bounds=(1.0, 2.0, 2.0), success_tolerance=0.05, time_limit=10.0
+)
 
 
 def straight_episode(**extra):
@@ -34,8 +35,9 @@ def test_detour_raises_path_ratio_and_failure_has_no_time_to_goal():
 
 
 def test_singularity_and_constraint_shares_count_the_states_after_each_step():
-    record = straight_episode(jpinv_norm=[1.0, 6.0, 7.0, 2.0], joint_margin=[0.5, 0.05, -0.01, 0.3],
-                              cost=[1.0, 1.0, 1.0, 0.0])
+    record = straight_episode(
+        jpinv_norm=[1.0, 6.0, 7.0, 2.0], joint_margin=[0.5, 0.05, -0.01, 0.3], cost=[1.0, 1.0, 1.0, 0.0]
+    )
     m = episode_metrics(record, CONTEXT)
     assert m["max_jpinv"] == 7.0 and m["share_jpinv_above_rho"] == pytest.approx(2 / 3)
     assert m["min_margin"] == -0.01
@@ -45,15 +47,20 @@ def test_singularity_and_constraint_shares_count_the_states_after_each_step():
 
 
 def test_task_space_maximum_ignores_states_reached_only_in_joint_space_modes():
-    record = straight_episode(jpinv_norm=[1.0, 2.0, 9.0, 3.0], modes=["e", "m", "m"],
-                              task_space=[True, False, False], transitions=[None, None, None])
+    record = straight_episode(
+        jpinv_norm=[1.0, 2.0, 9.0, 3.0],
+        modes=["e", "m", "m"],
+        task_space=[True, False, False],
+        transitions=[None, None, None],
+    )
     m = episode_metrics(record, CONTEXT)
     assert m["max_jpinv"] == 9.0 and m["max_jpinv_task_space"] == 2.0
 
 
 def test_control_metrics_use_the_applied_input_and_its_bounds():
-    record = records_from_sequences([3, 2, 1, 0.5], [(0, 0)] * 4, [(0.0, 0.0, 0.5), (0.0, 0.0, 1.5), (0.0, 0.5, -1.0)],
-                                    CONTEXT.dt)
+    record = records_from_sequences(
+        [3, 2, 1, 0.5], [(0, 0)] * 4, [(0.0, 0.0, 0.5), (0.0, 0.0, 1.5), (0.0, 0.5, -1.0)], CONTEXT.dt
+    )
     m = episode_metrics(record, CONTEXT)
     assert m["max_u_ratio_q1"] == 1.0 and m["max_u_ratio_omega"] == 0.5 and m["max_u_ratio_v"] == 0.0
     assert m["saturation_share"] == pytest.approx(1 / 3)
@@ -67,8 +74,15 @@ def test_mode_metrics_count_intervals_switches_and_illegal_switches():
     modes = ["e", "e", "t", "t", "m", "t", "p", "t", "e"]
     transitions = [None, None, ("e", "m"), ("e", "m"), None, ("m", "p"), None, ("p", "e"), None]
     n = len(modes)
-    record = records_from_sequences([1.0] * (n + 1), [(0, 0)] * (n + 1), [(0, 0, 0)] * n, CONTEXT.dt,
-                                    modes=modes, transitions=transitions, task_space=[m == "e" for m in modes])
+    record = records_from_sequences(
+        [1.0] * (n + 1),
+        [(0, 0)] * (n + 1),
+        [(0, 0, 0)] * n,
+        CONTEXT.dt,
+        modes=modes,
+        transitions=transitions,
+        task_space=[m == "e" for m in modes],
+    )
     m = episode_metrics(record, CONTEXT)
     assert m["time_in_e"] == 1.5 and m["time_in_t"] == 2.0 and m["time_in_m"] == 0.5
     assert m["intervals_e"] == 2 and m["intervals_p"] == 1
@@ -79,8 +93,9 @@ def test_mode_metrics_count_intervals_switches_and_illegal_switches():
 def test_direct_switch_and_zero_dwell_transition():
     def illegal(modes, transitions):
         n = len(modes)
-        record = records_from_sequences([1.0] * (n + 1), [(0, 0)] * (n + 1), [(0, 0, 0)] * n, CONTEXT.dt,
-                                        modes=modes, transitions=transitions)
+        record = records_from_sequences(
+            [1.0] * (n + 1), [(0, 0)] * (n + 1), [(0, 0, 0)] * n, CONTEXT.dt, modes=modes, transitions=transitions
+        )
         return episode_metrics(record, CONTEXT)["illegal_switches"]
 
     assert illegal(["e", "m"], [None, None]) == 1
@@ -105,23 +120,37 @@ def test_context_refuses_bad_values():
     assert np.isfinite(episode_metrics(straight_episode(), CONTEXT)["us_per_action"])
 
 
-PATH_CONTEXT = MetricContext(dt=0.5, rho=5.0, epsilon=0.1, input_bounds=(1.0, 2.0, 2.0), success_tolerance=0.05,
-                             time_limit=10.0, path_following=True)
+PATH_CONTEXT = MetricContext(
+    dt=0.5,
+    rho=5.0,
+    epsilon=0.1,
+    input_bounds=(1.0, 2.0, 2.0),
+    success_tolerance=0.05,
+    time_limit=10.0,
+    path_following=True,
+)
 
 
 def path_episode(path_rate, path_progress, distance, rate_action=1.0):
     steps = len(distance) - 1
     return records_from_sequences(
-        distance, [(0.0, 0.0)] * (steps + 1), [(0.0, 0.0, 0.5, rate_action)] * steps, PATH_CONTEXT.dt,
-        path_progress=path_progress, path_rate=path_rate,
+        distance,
+        [(0.0, 0.0)] * (steps + 1),
+        [(0.0, 0.0, 0.5, rate_action)] * steps,
+        PATH_CONTEXT.dt,
+        path_progress=path_progress,
+        path_rate=path_rate,
         is_success=[p >= 1.0 and d < PATH_CONTEXT.success_tolerance for p, d in zip(path_progress, distance)],
     )
 
 
 def test_path_metrics_of_a_record_with_held_and_advancing_steps():
     # steps 1 and 4 advance; 2 and 3 hold; step 5 has rate 1 but the path had already ended
-    record = path_episode(path_rate=[0.0, 1.0, 0.0, 0.0, 1.0, 1.0], path_progress=[0.0, 0.4, 0.4, 0.4, 1.0, 1.0],
-                          distance=[0.2, 0.1, 0.3, 0.4, 0.2, 0.01])
+    record = path_episode(
+        path_rate=[0.0, 1.0, 0.0, 0.0, 1.0, 1.0],
+        path_progress=[0.0, 0.4, 0.4, 0.4, 1.0, 1.0],
+        distance=[0.2, 0.1, 0.3, 0.4, 0.2, 0.01],
+    )
     m = episode_metrics(record, PATH_CONTEXT)
     assert m["rms_tracking_error"] == pytest.approx(math.sqrt((0.1**2 + 0.2**2) / 2))
     assert m["max_tracking_error"] == pytest.approx(0.2)  # 0.3 and 0.4 were reached while held
@@ -141,8 +170,7 @@ def test_an_unfinished_path_that_never_advances_has_undefined_tracking_and_compl
 
 
 def test_the_path_rate_channel_is_not_a_robot_input_in_the_control_metrics():
-    record = path_episode(path_rate=[0.0, 1.0, 1.0], path_progress=[0.0, 0.1, 0.2], distance=[0.1] * 3,
-                          rate_action=1.5)
+    record = path_episode(path_rate=[0.0, 1.0, 1.0], path_progress=[0.0, 0.1, 0.2], distance=[0.1] * 3, rate_action=1.5)
     m = episode_metrics(record, PATH_CONTEXT)
     assert m["saturation_share"] == 0.0 and m["max_u_ratio"] == 0.5
     assert [c for c in PATH_CONTEXT.channels] == ["v", "omega", "q1"]

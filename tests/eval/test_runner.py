@@ -18,8 +18,9 @@ def lines(out):
 
 
 def test_every_policy_runs_the_same_starts_and_gets_every_metric(tmp_path):
-    summary = evaluate(ENV, [HYBRID, PINV, TEST_LAW], 4, tmp_path, seed=2, env_kwargs=KINEMATIC, workers=1,
-                       progress=False)
+    summary = evaluate(
+        ENV, [HYBRID, PINV, TEST_LAW], 4, tmp_path, seed=2, env_kwargs=KINEMATIC, workers=1, progress=False
+    )
     recorded = lines(tmp_path)
     assert len(recorded) == 12
     seeds = {p: [line["seed"] for line in recorded if line["policy"] == p] for p in ("hybrid", "pinv", "test-pinv")}
@@ -28,8 +29,11 @@ def test_every_policy_runs_the_same_starts_and_gets_every_metric(tmp_path):
     assert hybrid["success_rate"]["n"] == 4
     assert set(summary["metrics"]) <= set(hybrid["aggregates"])
     assert "paired_vs_reference" in summary["policies"]["pinv"] and "paired_vs_reference" not in hybrid
-    assert all(math.isnan(line["switches"] if line["switches"] is not None else math.nan)
-               for line in recorded if line["policy"] == "pinv")
+    assert all(
+        math.isnan(line["switches"] if line["switches"] is not None else math.nan)
+        for line in recorded
+        if line["policy"] == "pinv"
+    )
     assert all(line["switches"] is not None for line in recorded if line["policy"] == "hybrid")
     assert (tmp_path / "traces" / "hybrid-00000.json").exists()
     run = read_json(tmp_path / "run.json")
@@ -65,8 +69,9 @@ def test_a_folder_of_another_suite_or_configuration_is_refused(tmp_path):
     with pytest.raises(ResultsConflictError, match="different suite"):
         evaluate(ENV, [PINV], 2, tmp_path, seed=1, env_kwargs=KINEMATIC, workers=1, progress=False)
     with pytest.raises(ResultsConflictError, match="env kwargs"):
-        evaluate(ENV, [PINV], 2, tmp_path, seed=0, env_kwargs={"backend": "kinematic", "rho": 4.0}, workers=1,
-                 progress=False)
+        evaluate(
+            ENV, [PINV], 2, tmp_path, seed=0, env_kwargs={"backend": "kinematic", "rho": 4.0}, workers=1, progress=False
+        )
     with pytest.raises(ResultsConflictError, match="env"):
         evaluate("mobman/ReachRPR-v0", [PINV], 2, tmp_path, seed=0, env_kwargs=KINEMATIC, workers=1, progress=False)
 
@@ -81,8 +86,9 @@ def test_bad_library_input_raises_value_errors_naming_the_value(tmp_path):
     with pytest.raises(PolicyError, match="unknown policy 'nope'"):
         parse_policy("nope")
     with pytest.raises(PolicyError, match="holds no saved model"):
-        evaluate(ENV, [parse_policy(str(tmp_path))], 1, tmp_path / "out", env_kwargs=KINEMATIC, workers=1,
-                 progress=False)
+        evaluate(
+            ENV, [parse_policy(str(tmp_path))], 1, tmp_path / "out", env_kwargs=KINEMATIC, workers=1, progress=False
+        )
     assert not (tmp_path / "out").exists()
 
 
@@ -111,8 +117,12 @@ def test_a_recorded_path_episode_holds_exactly_what_the_env_reported():
             break
     env.close()
     assert record.steps == len(infos) - 1 == 120 and record.path_following
-    for name, series in (("distance", record.distance), ("path_rate", record.path_rate),
-                         ("path_progress", record.path_progress), ("time", record.time)):
+    for name, series in (
+        ("distance", record.distance),
+        ("path_rate", record.path_rate),
+        ("path_progress", record.path_progress),
+        ("time", record.time),
+    ):
         np.testing.assert_array_equal(series, [i[name] for i in infos], err_msg=name)
     np.testing.assert_array_equal(record.ee_pos, [i["ee_pos"] for i in infos])
     np.testing.assert_array_equal(record.q, [i["q"] for i in infos])
@@ -122,10 +132,14 @@ def test_a_recorded_path_episode_holds_exactly_what_the_env_reported():
 
 def test_a_path_suite_scores_every_policy_with_the_path_metrics(tmp_path):
     env_kwargs = {**KINEMATIC, "max_episode_steps": 100}
-    summary = evaluate(PATH_ENV, [HYBRID, PINV], 2, tmp_path, seed=0, env_kwargs=env_kwargs, workers=1,
-                       progress=False)
-    path_keys = ["rms_tracking_error", "max_tracking_error", "share_path_held", "time_to_complete",
-                 "final_path_progress"]
+    summary = evaluate(PATH_ENV, [HYBRID, PINV], 2, tmp_path, seed=0, env_kwargs=env_kwargs, workers=1, progress=False)
+    path_keys = [
+        "rms_tracking_error",
+        "max_tracking_error",
+        "share_path_held",
+        "time_to_complete",
+        "final_path_progress",
+    ]
     assert all(key in summary["metrics"] for key in path_keys)
     assert all(key in summary["policies"]["pinv"]["paired_vs_reference"] for key in path_keys)
     trace = read_json(tmp_path / "traces" / "hybrid-00000.json")

@@ -30,9 +30,25 @@ def run_dir(tmp_path_factory):
 
 
 def test_a_saved_run_is_scored_beside_a_controller_on_the_same_starts(capsys, tmp_path, run_dir):
-    status = main(["--policy", "pinv", "--policy", str(run_dir), "--episodes", "2", "--workers", "1",
-                   "--env-kwargs", "backend=kinematic", "max_episode_steps=50", "--out", str(tmp_path),
-                   "--no-report", "--no-progress"])
+    status = main(
+        [
+            "--policy",
+            "pinv",
+            "--policy",
+            str(run_dir),
+            "--episodes",
+            "2",
+            "--workers",
+            "1",
+            "--env-kwargs",
+            "backend=kinematic",
+            "max_episode_steps=50",
+            "--out",
+            str(tmp_path),
+            "--no-report",
+            "--no-progress",
+        ]
+    )
     assert status == 0, capsys.readouterr().err
     lines = JsonLines(tmp_path / "episodes.jsonl").read()
     agent = [line for line in lines if line["policy"].startswith("sb3:")]
@@ -41,7 +57,20 @@ def test_a_saved_run_is_scored_beside_a_controller_on_the_same_starts(capsys, tm
 
 
 def test_a_run_trained_for_another_env_is_refused(capsys, tmp_path, run_dir):
-    status = main(["--policy", str(run_dir), "--env", "mobman/ReachRPR-v0", "--episodes", "1",
-                   "--env-kwargs", "backend=kinematic", "--out", str(tmp_path), "--no-progress"])
+    status = main(
+        [
+            "--policy",
+            str(run_dir),
+            "--env",
+            "mobman/ReachRPR-v0",
+            "--episodes",
+            "1",
+            "--env-kwargs",
+            "backend=kinematic",
+            "--out",
+            str(tmp_path),
+            "--no-progress",
+        ]
+    )
     err = capsys.readouterr().err
     assert status == 2 and "trained for 'mobman/Reach3R-v0'" in err and "Traceback" not in err
