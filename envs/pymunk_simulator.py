@@ -532,14 +532,30 @@ class PymunkSimulator:
         self._drive = drive
         self._links = tuple(links)
         self._motors = tuple(motors)
+        self._handles = self._bind_handles()
+
+    def _bind_handles(self) -> tuple:
+        """Chipmunk handles of the Space, the drive and every body and motor, for :attr:`_access`."""
         handle = self._access.handle
-        self._handles = (
-            handle(space),
-            handle(control),
-            handle(drive),
-            tuple(handle(body) for body in (platform, *links)),
-            tuple(handle(motor) for motor in motors),
+        return (
+            handle(self._space),
+            handle(self._control),
+            handle(self._drive),
+            tuple(handle(body) for body in (self._platform, *self._links)),
+            tuple(handle(motor) for motor in self._motors),
         )
+
+    def __getstate__(self) -> dict:
+        # C accessors and raw handles do not pickle; the bodies and the Space do (pymunk copies them)
+        state = self.__dict__.copy()
+        state.pop("_access", None)
+        state.pop("_handles", None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._access = _NATIVE_ACCESS or _PUBLIC_ACCESS
+        self._handles = self._bind_handles() if self._space is not None else ()
 
     # ------------------------------------------------------------- stepping
     def step(self, u: Sequence[float], dt: float) -> None:

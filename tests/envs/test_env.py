@@ -60,14 +60,15 @@ def test_same_seed_gives_identical_trajectories(env_id):
     assert not same(first[0], other[0])
 
 
-def test_pickle_and_deepcopy_continue_identically():
-    env = gym.make("mobman/Reach3R-v0", backend="kinematic")
+@pytest.mark.parametrize("env_id", IDS)
+def test_pickle_and_deepcopy_continue_identically(env_id):
+    env = gym.make(env_id, backend="kinematic")
     env.reset(seed=3)
     clones = [pickle.loads(pickle.dumps(env)), copy.deepcopy(env)]
-    action = np.array([0.5, -0.3, 0.2, 0.1, -0.4], dtype=np.float32)
+    action = np.linspace(-0.5, 0.5, env.action_space.shape[0]).astype(np.float32)
     expected = env.step(action)[0]
     for clone in clones:
-        np.testing.assert_array_equal(clone.step(action)[0], expected)
+        assert same(clone.step(action)[0], expected)
 
 
 def test_vector_envs_run_sync_async_and_subproc():
@@ -248,3 +249,18 @@ def test_goal_clearance_none_allows_near_set_points():
     with pytest.raises(ValueError, match="goal_distance"):
         for seed in range(50):
             strict.reset(seed=seed)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_pymunk_envs_pickle_and_continue_closely(env_id):
+    """Chipmunk's warm-started solver impulses are not part of pymunk's copy, so a clone is close, not exact."""
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    action = np.full(env.action_space.shape, 0.3, dtype=np.float32)
+    for _ in range(5):
+        env.step(action)
+    clones = [pickle.loads(pickle.dumps(env)), copy.deepcopy(env)]
+    expected = env.step(action)[0]
+    flat = (lambda o: np.concatenate([o[k] for k in sorted(o)])) if isinstance(expected, dict) else (lambda o: o)
+    for clone in clones:
+        np.testing.assert_allclose(flat(clone.step(action)[0]), flat(expected), atol=0.02)
