@@ -24,16 +24,7 @@ from __future__ import annotations
 import math
 
 from mobman.controllers.base import ScriptedPolicy, scale_to_bounds
-from mobman.controllers.laws import (
-    PLATFORM_LAWS,
-    body_offset,
-    end_effector_velocity,
-    geometry,
-    platform_inputs,
-    resolved_rate,
-    task_residual,
-    tracking_velocity,
-)
+from mobman.controllers.laws import PLATFORM_LAWS, body_offset, geometry, resolved_rate, task_space_command
 from mobman.envs.robot import RobotDescription
 
 
@@ -85,29 +76,22 @@ class ResolvedRateController(ScriptedPolicy):
 
     def control(self, obs, row, episode_start: bool) -> list[float]:
         geo = geometry(self.kinematics, obs.base_pose, obs.q)
-        rate = 1.0
-        if self.path_following:
-            u_e, rate = tracking_velocity(geo.p_e, obs.goal, obs.reference_velocity, self.ee_gain, self.ee_speed)
-        else:
-            u_e = end_effector_velocity(geo.p_e, obs.goal, self.ee_gain, self.ee_speed)
-        u_v, u_omega = platform_inputs(
-            self.platform_law,
+        u_v, u_omega, w, rate = task_space_command(
             geo,
             obs.goal,
+            obs.reference_velocity if self.path_following else None,
             self.b_star,
+            self.ee_gain,
+            self.ee_speed,
+            self.platform_law,
             self.platform_gain,
             self.platform_speed,
-            obs.reference_velocity,
+            self.w_max,
         )
-        w = task_residual(geo, u_e, u_v, u_omega)
-        norm = math.hypot(*w)
-        if norm > self.w_max:
-            factor = self.w_max / norm
-            u_v, u_omega, w, rate = factor * u_v, factor * u_omega, (factor * w[0], factor * w[1]), factor * rate
         u_q = self.joint_rates(geo, obs.q, w)
         extra = [rate] if self.path_following else []
         if u_q is None:
-            return [0.0] * (2 + self.n) + [0.0] * len(extra)
+            return [0.0] * (2 + self.n + len(extra))
         return scale_to_bounds([u_v, u_omega, *u_q, *extra], self.bounds)
 
     def joint_rates(self, geo, q, w) -> list[float] | None:

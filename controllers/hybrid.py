@@ -76,15 +76,7 @@ from typing import Any
 import numpy as np
 
 from mobman.controllers.base import ScriptedPolicy, scale_to_bounds
-from mobman.controllers.laws import (
-    body_offset,
-    end_effector_velocity,
-    geometry,
-    platform_inputs,
-    resolved_rate,
-    task_residual,
-    tracking_velocity,
-)
+from mobman.controllers.laws import body_offset, geometry, resolved_rate, task_space_command
 from mobman.controllers.parameters import HybridParameters, derive_parameters, estimate_rates
 from mobman.envs.robot import RobotDescription, wrap_angle_scalar
 
@@ -248,28 +240,19 @@ class HybridController(ScriptedPolicy):
 
     def _law_e(self, geo, q, goal, reference_velocity) -> list[float]:
         params = self.params
-        rate = 1.0
-        if self.path_following and reference_velocity is not None:
-            # feedforward of the path velocity; the path slows by the same factor as u_e
-            u_e, rate = tracking_velocity(geo.p_e, goal, reference_velocity, params.ee_gain, params.ee_speed)
-        else:
-            u_e = end_effector_velocity(geo.p_e, goal, params.ee_gain, params.ee_speed)
-        u_v, u_omega = platform_inputs(
-            params.platform_law,
+        st = geo.state
+        u_v, u_omega, w, rate = task_space_command(
             geo,
             goal,
+            reference_velocity if self.path_following else None,
             self.b_star,
+            params.ee_gain,
+            params.ee_speed,
+            params.platform_law,
             params.platform_gain,
             params.platform_speed,
-            reference_velocity if self.path_following else None,
+            params.w_cap(st.jpinv_norm, geo.margin, self._cap_coefficients),
         )
-        w = task_residual(geo, u_e, u_v, u_omega)
-        norm = math.hypot(*w)
-        st = geo.state
-        cap = params.w_cap(st.jpinv_norm, geo.margin, self._cap_coefficients)
-        if norm > cap:
-            factor = cap / norm
-            u_v, u_omega, w, rate = factor * u_v, factor * u_omega, (factor * w[0], factor * w[1]), factor * rate
         extra = [rate] if self.path_following else []
         u_q = resolved_rate(st.jx, st.jy, st.gram_xx, st.gram_xy, st.gram_yy, w)
         if u_q is None:  # singular: only reachable from a start outside the e region

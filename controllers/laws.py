@@ -5,6 +5,9 @@
 * :func:`platform_inputs` -- the optional non-zero platform inputs
   ``(u_v^e, u_omega^e)`` of mode e, the same for every controller so
   comparisons are fair.
+* :func:`task_space_command` -- everything of mode e but the right inverse:
+  ``u_e``, the platform inputs, the residual ``w`` the arm must produce and
+  the path rate, capped together.
 * :func:`resolved_rate` -- ``u_q^e`` of equation (13) for any right inverse
   of ``J`` (pseudo-inverse, damped, weighted).
 * :class:`Geometry` -- the vectors every law needs at one state, computed
@@ -138,3 +141,43 @@ def resolved_rate(jx, jy, gram_xx: float, gram_xy: float, gram_yy: float, w) -> 
     ax = (gram_yy * w[0] - gram_xy * w[1]) / det
     ay = (-gram_xy * w[0] + gram_xx * w[1]) / det
     return [jx_i * ax + jy_i * ay for jx_i, jy_i in zip(jx, jy)]
+
+
+def task_space_command(
+    geo: Geometry,
+    goal,
+    reference_velocity,
+    b_star: tuple[float, float],
+    ee_gain: float,
+    ee_speed: float,
+    platform_law: str,
+    platform_gain: float,
+    platform_speed: float,
+    cap: float,
+) -> tuple[float, float, tuple[float, float], float]:
+    """The mode-e command shared by the hybrid controller and the baselines.
+
+    ``u_e`` drives the end effector to ``goal`` (with the path velocity
+    ``reference_velocity`` fed forward when it is not ``None``), the platform
+    inputs follow ``platform_law``, and ``w = u_e - u_v R e1 - u_omega S p_em``
+    is what the arm must produce.  When ``||w|| > cap`` the platform inputs,
+    ``w`` and the path rate shrink by one factor, so the end effector keeps
+    its direction and the path slows with it.
+
+    Returns
+    -------
+    (u_v, u_omega, w, rate) : the platform inputs [m/s, rad/s], the residual
+        [m/s] and the path rate in ``[0, 1]``.
+    """
+    rate = 1.0
+    if reference_velocity is not None:
+        u_e, rate = tracking_velocity(geo.p_e, goal, reference_velocity, ee_gain, ee_speed)
+    else:
+        u_e = end_effector_velocity(geo.p_e, goal, ee_gain, ee_speed)
+    u_v, u_omega = platform_inputs(platform_law, geo, goal, b_star, platform_gain, platform_speed, reference_velocity)
+    w = task_residual(geo, u_e, u_v, u_omega)
+    norm = math.hypot(*w)
+    if norm > cap:
+        factor = cap / norm
+        u_v, u_omega, w, rate = factor * u_v, factor * u_omega, (factor * w[0], factor * w[1]), factor * rate
+    return u_v, u_omega, w, rate
