@@ -20,11 +20,14 @@ def paper_3r(link_length: float = 0.5) -> RobotDescription:
 
     From the paper: three revolute joints, ``-2pi/3 <= q2, q3 <= 2pi/3``, ``q1``
     free, ``q* = (0.8, 1.5, 0.5)``.  Not given by the paper: the link lengths.
-    We take 0.5 m each: with these, ``||J^dagger(q*)|| = 2.37 < rho' = 4`` and
-    the pseudo-inverse law of mode e, started at ``q*`` with the set-point
-    2.83 m away, first reaches ``||J^dagger|| = 4`` at about t = 1.3 s, close to
-    the paper's 1.2 s (0.6 m links give about 1.6 s).  The first joint sits at
-    the axle midpoint (``d = 0``), the case drawn in the paper's Figs. 5 and 6.
+    We take 0.5 m each: with these ``||J^dagger(q*)|| = 2.37 < rho' = 4``, and in
+    the Section V example (set-point 2.83 m away) the hybrid controller's mode e
+    first reaches ``rho'`` at t = 2.05 s, the nearer of the lengths we measured
+    to the paper's 1.2 s (0.6 m links: 2.65 s).  The paper's time also depends
+    on the gain of its e-law, which it does not give: an unsaturated
+    pseudo-inverse law of unit gain gets there at 0.61 s (0.84 s for 0.6 m).
+    The first joint sits at the axle midpoint (``d = 0``), the case drawn in
+    the paper's Figs. 5 and 6.
     """
     limit = dict(lower=-TWO_THIRDS_PI, upper=TWO_THIRDS_PI)
     return RobotDescription(
