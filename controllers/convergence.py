@@ -4,7 +4,9 @@ Runs a controller from many random initial conditions per preset and prints,
 per env id and controller: the share of starts that reach the set-point within
 the time limit (with a 95 % Wilson interval), the constraint violations
 (steps with ``d(q, F^c) < eps^e``; steps under task-space control with
-``||J^dagger|| > rho``), and the time to goal.
+``||J^dagger|| > rho``), the failures by kind (the last 10 s alternate
+between m and p without returning to e; the last 10 s are all p; other), and
+the time to goal.
 
 Initial conditions are the env's own sampling (platform pose, ``q`` anywhere
 in ``{q in F : d(q, F^c) >= eps^e}`` -- near-singular configurations
@@ -53,6 +55,8 @@ class StudyResult:
     min_margin: float = math.inf
     max_task_space_jpinv: float = 0.0
     backend: str = "kinematic"
+    cycling_failures: int = 0  # failures whose last 10 s alternate m and p without e
+    stuck_in_p_failures: int = 0  # failures whose last 10 s are all p
 
     @property
     def success_rate(self) -> float:
@@ -75,7 +79,8 @@ def study(env_id: str, controller: str, starts: int, seed: int = 0, **env_kwargs
     rho = policy.params.rho if hasattr(policy, "params") else probe.unwrapped.rho
     env = gym.make(env_id, init_margin=eps_e, **env_kwargs)
     dt = env.unwrapped.dt
-    successes = margin_violations = jpinv_violations = 0
+    successes = margin_violations = jpinv_violations = cycling = stuck = 0
+    window = max(1, round(10.0 / env.unwrapped.dt))
     min_margin, max_jpinv = math.inf, 0.0
     times: list[float] = []
     began = time.perf_counter()
@@ -83,10 +88,15 @@ def study(env_id: str, controller: str, starts: int, seed: int = 0, **env_kwargs
         observation, info = env.reset(seed=seed + episode)
         state, start = None, np.array([True])
         steps = 0
+        recent: list[str | None] = []
         while True:
             action, state = policy.predict(observation, state, start)
             start = np.array([False])
-            task_space = policy.describe(state)[0]["task_space"]
+            description = policy.describe(state)[0]
+            task_space = description["task_space"]
+            recent.append(description["mode"])
+            if len(recent) > window:
+                del recent[0]
             observation, _, terminated, truncated, info = env.step(action)
             steps += 1
             margin_violations += info["joint_margin"] < eps_e
@@ -99,6 +109,10 @@ def study(env_id: str, controller: str, starts: int, seed: int = 0, **env_kwargs
         if info["is_success"]:
             successes += 1
             times.append(steps * dt)
+        elif {"m", "p"} <= set(recent) and "e" not in recent:
+            cycling += 1
+        elif set(recent) == {"p"}:
+            stuck += 1
     return StudyResult(
         env_id,
         controller,
@@ -111,6 +125,8 @@ def study(env_id: str, controller: str, starts: int, seed: int = 0, **env_kwargs
         min_margin,
         max_jpinv,
         env_kwargs["backend"],
+        cycling,
+        stuck,
     )
 
 
@@ -121,15 +137,17 @@ def format_result(result: StudyResult) -> str:
         f"| {result.env_id} | {result.backend} | {result.controller} | {result.successes}/{result.starts} "
         f"({100 * result.success_rate:.1f} %, CI {100 * low:.1f}-{100 * high:.1f}) | "
         f"{result.margin_violations} | {result.min_margin:.3f} | {result.jpinv_violations} | "
-        f"{result.max_task_space_jpinv:.2f} | "
+        f"{result.max_task_space_jpinv:.2f} | {result.cycling_failures} / {result.stuck_in_p_failures} / "
+        f"{result.starts - result.successes - result.cycling_failures - result.stuck_in_p_failures} | "
         f"{np.median(times):.1f} / {np.percentile(times, 99):.1f} / {np.max(times):.1f} | {result.seconds:.0f} |"
     )
 
 
 HEADER = (
     "| env | backend | controller | reached | steps d < eps^e | min d(q, F^c) | task-space steps ‖J†‖ > rho | "
-    "max task-space ‖J†‖ | time to goal median / p99 / max [s] | wall [s] |\n"
-    "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+    "max task-space ‖J†‖ | failures: m-p cycling / stuck in p / other | "
+    "time to goal median / p99 / max [s] | wall [s] |\n"
+    "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
 )
 
 

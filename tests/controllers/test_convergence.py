@@ -36,3 +36,10 @@ def test_cli_prints_a_table_row_per_study(capsys):
     assert main(["--env", "mobman/Reach3R-v0", "--controller", "hybrid", "--starts", "3"]) == 0
     out = capsys.readouterr().out
     assert "| mobman/Reach3R-v0 | kinematic | hybrid | 3/3" in out
+
+
+def test_paper_variant_failures_are_classified_as_m_p_cycling_or_stuck_in_p():
+    result = study("mobman/Reach3R-v0", "hybrid-paper", 40, seed=20_000)
+    failures = result.starts - result.successes
+    assert failures > 0 and result.cycling_failures + result.stuck_in_p_failures == failures
+    assert result.cycling_failures > result.stuck_in_p_failures > 0
