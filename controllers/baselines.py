@@ -21,11 +21,9 @@ parameters, so a comparison isolates what the switching buys.
 
 from __future__ import annotations
 
-import math
-
 from mobman.controllers.base import ScriptedPolicy, scale_to_bounds
 from mobman.controllers.laws import PLATFORM_LAWS, body_offset, geometry, resolved_rate, task_space_command
-from mobman.envs.robot import RobotDescription
+from mobman.envs.robot import RobotDescription, check_number
 
 
 class ResolvedRateController(ScriptedPolicy):
@@ -58,20 +56,14 @@ class ResolvedRateController(ScriptedPolicy):
         path_following: bool = False,
     ) -> None:
         super().__init__(robot, dt, path_following)
-        for label, value in (
-            ("ee_gain", ee_gain),
-            ("ee_speed", ee_speed),
-            ("w_max", w_max),
-            ("platform_gain", platform_gain),
-            ("platform_speed", platform_speed),
-        ):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{label} must be a positive number, got {value!r}")
+        self.ee_gain = check_number("ee_gain", ee_gain)
+        self.ee_speed = check_number("ee_speed", ee_speed)
+        self.w_max = check_number("w_max", w_max)
+        self.platform_gain = check_number("platform_gain", platform_gain)
+        self.platform_speed = check_number("platform_speed", platform_speed)
         if platform_law not in PLATFORM_LAWS:
             raise ValueError(f"platform_law must be one of {PLATFORM_LAWS}, got {platform_law!r}")
-        self.ee_gain, self.ee_speed, self.w_max = float(ee_gain), float(ee_speed), float(w_max)
         self.platform_law = platform_law
-        self.platform_gain, self.platform_speed = float(platform_gain), float(platform_speed)
         self.b_star = body_offset(self.kinematics, robot.q_star)
 
     def control(self, obs, row, episode_start: bool) -> list[float]:
@@ -133,11 +125,9 @@ class DampedLeastSquaresController(ResolvedRateController):
         **kwargs,
     ) -> None:
         super().__init__(robot, dt, **kwargs)
-        for label, value in (("damping", damping), ("manipulability_threshold", manipulability_threshold)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{label} must be a positive number, got {value!r}")
-        self.damping, self.adaptive = float(damping), bool(adaptive)
-        self.manipulability_threshold = float(manipulability_threshold)
+        self.damping = check_number("damping", damping)
+        self.manipulability_threshold = check_number("manipulability_threshold", manipulability_threshold)
+        self.adaptive = bool(adaptive)
 
     def damping_squared(self, manipulability: float) -> float:
         """``lambda^2`` at manipulability ``w`` [m^2]."""

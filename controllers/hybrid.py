@@ -196,7 +196,7 @@ class HybridController(ScriptedPolicy):
             if self._p_region(q, self.params.eps_m_prime) or self._p_region(predicted, self.params.eps_m_prime):
                 return P  # (17)
             return None
-        if mode == P and not self._p_region(q, self.params.delta_p, strict=False):  # (21)
+        if mode == P and not self._p_region(q, self.params.delta_p):  # (21)
             return M
         return None
 
@@ -213,11 +213,11 @@ class HybridController(ScriptedPolicy):
             return M
         return None
 
-    def _p_region(self, q, threshold: float, strict: bool = False) -> bool:
-        """``|<R e1, p_em>| <= threshold`` (paper) or ``|cos beta| <= threshold`` (designed); ``<`` for (21)."""
+    def _p_region(self, q, threshold: float) -> bool:
+        """``|<R e1, p_em>| <= threshold`` (paper) or ``|cos beta| <= threshold`` (designed)."""
         bx, by = body_offset(self.kinematics, q)
         value = abs(bx) / math.hypot(bx, by) if self.params.relative_thresholds else abs(bx)
-        return value <= threshold if not strict else value < threshold
+        return value <= threshold
 
     def _distance_to_q_star(self, q) -> float:
         total = 0.0
@@ -300,8 +300,8 @@ class HybridController(ScriptedPolicy):
     def _law_p(self, geo, q) -> list[float]:
         params = self.params
         if params.variant == "designed":
-            bx, by = body_offset(self.kinematics, q)
-            st0 = self.kinematics.evaluate(q, 0.0)
+            st0 = self.kinematics.evaluate(q, 0.0)  # f and b = d e2 + f in the platform frame
+            bx, by = st0.fx, st0.fy + self.robot.axle_offset
             # dbeta/dq1 = <b, f> / ||b||^2 ; beta' = -dbeta/dq1 * u_omega
             slope = bx * st0.fx + by * st0.fy
             error = wrap_angle_scalar(math.atan2(by, bx) - self.beta_star)

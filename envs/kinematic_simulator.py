@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from mobman.envs.robot import RobotDescription, wrap_angle_scalar
+from mobman.envs.robot import RobotDescription, check_number, wrap_angle_scalar
 
 _SERIES_THRESHOLD = 1e-6
 
@@ -59,10 +59,8 @@ class KinematicSimulator:
     name = "kinematic"
 
     def __init__(self, robot: RobotDescription, stop_margin: float = 0.1) -> None:
-        if not (math.isfinite(stop_margin) and stop_margin >= 0.0):
-            raise ValueError(f"stop_margin must be a finite number >= 0, got {stop_margin!r}")
         self.robot = robot
-        self.stop_margin = float(stop_margin)
+        self.stop_margin = check_number("stop_margin", stop_margin, positive=False)
         self._revolute = tuple(j.is_revolute for j in robot.joints)
         self._stops = tuple(
             (j.lower - stop_margin, j.upper + stop_margin) if j.is_limited else None for j in robot.joints
@@ -89,11 +87,8 @@ class KinematicSimulator:
         x, y, theta = integrate_unicycle(*self._pose, u[0], u[1], dt)
         self._pose = (x, y, wrap_angle_scalar(theta))
         q = self._q
-        for i, (stop, revolute) in enumerate(zip(self._stops, self._revolute)):
-            value = q[i] + u[2 + i] * dt
-            if stop is not None:
-                value = stop[0] if value < stop[0] else stop[1] if value > stop[1] else value
-            q[i] = wrap_angle_scalar(value) if revolute else value
+        for i in range(len(q)):
+            q[i] = self._limit(i, q[i] + u[2 + i] * dt)
 
     @property
     def base_pose(self) -> tuple[float, float, float]:

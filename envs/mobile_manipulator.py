@@ -173,30 +173,22 @@ class MobileManipulatorEnv(gym.Env):
             )
         if goal_conditioned and reward_type == "progress":
             raise ValueError("reward_type='progress' cannot be used with goal_conditioned=True (HER relabels rewards)")
+        if task == "path" and goal_conditioned:
+            raise ValueError("task='path' has no goal-conditioned variant, got goal_conditioned=True")
+        shared = dict(
+            success_tolerance=success_tolerance,
+            singularity_penalty=singularity_penalty,
+            constraint_penalty=constraint_penalty,
+            rho=rho,
+            epsilon=epsilon,
+        )
         if task == "path":
-            if goal_conditioned:
-                raise ValueError("task='path' has no goal-conditioned variant, got goal_conditioned=True")
             self.task = PathTask(
-                path=path,
-                path_speed=path_speed,
-                success_tolerance=success_tolerance,
-                start_offset=start_offset,
-                tracking_weight=tracking_weight,
-                singularity_penalty=singularity_penalty,
-                constraint_penalty=constraint_penalty,
-                rho=rho,
-                epsilon=epsilon,
+                path=path, path_speed=path_speed, start_offset=start_offset, tracking_weight=tracking_weight, **shared
             )
         else:
             self.task = ReachTask(
-                reward_type=reward_type,
-                success_tolerance=success_tolerance,
-                goal_distance=goal_distance,
-                min_goal_clearance=goal_clearance,
-                singularity_penalty=singularity_penalty,
-                constraint_penalty=constraint_penalty,
-                rho=rho,
-                epsilon=epsilon,
+                reward_type=reward_type, goal_distance=goal_distance, min_goal_clearance=goal_clearance, **shared
             )
         self.path_following = task == "path"
         self.backend = backend

@@ -16,6 +16,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from mobman.envs.robot import check_number
+
 SHAPES = ("line", "circle", "figure_eight")
 
 #: Polyline samples per path (tangent error ~ curvature x length / SAMPLES).
@@ -88,13 +90,13 @@ def _resample(points: np.ndarray, name: str, closed: bool) -> Path:
 
 def line(length: float = 3.0) -> Path:
     """A straight segment of ``length`` [m] along ``+x``."""
-    _check_positive("length", length)
+    check_number("length", length)
     return Path(np.array(((0.0, 0.0), (length, 0.0))), "line")
 
 
 def circle(radius: float = 1.0) -> Path:
     """A full circle of ``radius`` [m] starting at the origin heading ``+x`` (counter-clockwise)."""
-    _check_positive("radius", radius)
+    check_number("radius", radius)
     phase = np.linspace(0.0, 2.0 * math.pi, SAMPLES)
     points = np.stack((radius * np.sin(phase), radius * (1.0 - np.cos(phase))), axis=1)
     return Path(points, "circle", closed=True)
@@ -102,7 +104,7 @@ def circle(radius: float = 1.0) -> Path:
 
 def figure_eight(size: float = 1.2) -> Path:
     """A lemniscate of Gerono of half-width ``size`` [m], starting at its crossing heading ``+x``-ish."""
-    _check_positive("size", size)
+    check_number("size", size)
     phase = np.linspace(0.0, 2.0 * math.pi, SAMPLES)
     points = np.stack((size * np.sin(phase), 0.5 * size * np.sin(2.0 * phase)), axis=1)
     # rotate so the start heads along +x
@@ -148,8 +150,3 @@ def make_path(path) -> Path:
             raise ValueError(f"path must be one of {SHAPES}, a Path or way-points, got {path!r}")
         return factories[path]()
     return spline(path)
-
-
-def _check_positive(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
-        raise ValueError(f"{name} must be a positive number of metres, got {value!r}")

@@ -50,6 +50,13 @@ def _finite(name: str, value: float) -> float:
     return value
 
 
+def check_number(label: str, value, positive: bool = True) -> float:
+    """``value`` as a float; ``ValueError`` naming ``label`` unless finite and > 0 (``positive``) or >= 0."""
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0.0 if positive else value >= 0.0)):
+        raise ValueError(f"{label} must be a finite number {'> 0' if positive else '>= 0'}, got {value!r}")
+    return float(value)
+
+
 def _positive(name: str, value: float) -> float:
     value = _finite(name, value)
     if value <= 0.0:

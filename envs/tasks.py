@@ -11,6 +11,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from mobman.envs.robot import check_number
+
 REWARD_TYPES = ("dense", "progress", "sparse")
 
 
@@ -26,13 +28,6 @@ def _penalty_terms(info, n_goals: int, rho: float, epsilon: float) -> tuple[np.n
     jpinv = np.array([float(i.get("jpinv_norm", 0.0)) for i in infos])
     margin = np.array([float(i.get("joint_margin", math.inf)) for i in infos])
     return (jpinv > rho).astype(float), (margin < epsilon).astype(float)
-
-
-def _check(label: str, value, positive: bool) -> float:
-    """``value`` as a float, or ``ValueError`` unless finite and > 0 (``positive``) or >= 0."""
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0.0 if positive else value >= 0.0)):
-        raise ValueError(f"{label} must be a finite number {'> 0' if positive else '>= 0'}, got {value!r}")
-    return float(value)
 
 
 class ConstrainedTask:
@@ -58,11 +53,11 @@ class ConstrainedTask:
         rho: float = 5.0,
         epsilon: float = 0.1,
     ) -> None:
-        self.success_tolerance = _check("success_tolerance", success_tolerance, positive=True)
-        self.singularity_penalty = _check("singularity_penalty", singularity_penalty, positive=False)
-        self.constraint_penalty = _check("constraint_penalty", constraint_penalty, positive=False)
-        self.rho = _check("rho", rho, positive=True)
-        self.epsilon = _check("epsilon", epsilon, positive=False)
+        self.success_tolerance = check_number("success_tolerance", success_tolerance, positive=True)
+        self.singularity_penalty = check_number("singularity_penalty", singularity_penalty, positive=False)
+        self.constraint_penalty = check_number("constraint_penalty", constraint_penalty, positive=False)
+        self.rho = check_number("rho", rho, positive=True)
+        self.epsilon = check_number("epsilon", epsilon, positive=False)
 
 
 class ReachTask(ConstrainedTask):
@@ -110,7 +105,7 @@ class ReachTask(ConstrainedTask):
         if not (math.isfinite(r_min) and math.isfinite(r_max) and 0.0 <= r_min < r_max):
             raise ValueError(f"goal_distance must satisfy 0 <= r_min < r_max < inf, got {goal_distance!r}")
         if min_goal_clearance is not None:
-            min_goal_clearance = _check("min_goal_clearance", min_goal_clearance, positive=False)
+            min_goal_clearance = check_number("min_goal_clearance", min_goal_clearance, positive=False)
         self.reward_type = reward_type
         self.goal_distance = (r_min, r_max)
         self.min_goal_clearance = min_goal_clearance
@@ -227,9 +222,9 @@ class PathTask(ConstrainedTask):
 
         super().__init__(success_tolerance, singularity_penalty, constraint_penalty, rho, epsilon)
         self.path = make_path(path)
-        self.path_speed = _check("path_speed", path_speed, positive=True)
-        self.start_offset = _check("start_offset", start_offset, positive=False)
-        self.tracking_weight = _check("tracking_weight", tracking_weight, positive=False)
+        self.path_speed = check_number("path_speed", path_speed, positive=True)
+        self.start_offset = check_number("start_offset", start_offset, positive=False)
+        self.tracking_weight = check_number("tracking_weight", tracking_weight, positive=False)
 
     def sample_placement(self, rng: np.random.Generator, ee_pos) -> tuple[np.ndarray, float]:
         """Origin (shape ``(2,)`` [m]) and angle [rad] of the path for a new episode."""
