@@ -2,7 +2,8 @@
 
 Usage::
 
-    python -m mobman.envs.benchmark [--steps N] [--repeats N] [--frames N] [--fidelity] [--soak-steps N]
+    python -m mobman.envs.benchmark [--steps N] [--repeats N] [--frames N] [--breakdown] [--fidelity]
+                                    [--soak-steps N]
 
 * Throughput: steps/s through ``gym.make`` with its default wrappers for every
   registered id on both backends, beside MuJoCo ``Reacher-v5`` and
@@ -17,6 +18,11 @@ Usage::
   caps shrink.
 * ``--soak-steps N``: N random steps spread over every id and both backends,
   counting non-finite observations or rewards and physics errors.
+* ``--breakdown``: where one control step of ``mobman/Reach3R-v0`` on the
+  pymunk backend spends its time (Chipmunk's sub-steps, the simulator's
+  Python, the env's Python, the ``gym.make`` wrappers), beside the whole step
+  of the kinematic backend and of ``Reacher-v5``, all in one run, and the
+  per-step budget that twice Reacher-v5's rate leaves.
 """
 
 from __future__ import annotations
@@ -80,6 +86,94 @@ def throughput(steps: int, seed: int, repeats: int) -> None:
     for name, rate in rates.items():
         ratio = f"{rate / reacher:5.2f} x Reacher-v5" if reacher else ""
         print(f"  {name:<40} {rate:10,.0f} steps/s   {ratio}")
+
+
+def microseconds(call, calls: int, repeats: int) -> float:
+    """Fastest of ``repeats`` rounds of ``calls`` calls, in microseconds per call."""
+    best = math.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(calls):
+            call()
+        best = min(best, (time.perf_counter() - start) / calls)
+    return best * 1e6
+
+
+def episode_loop(env, actions, step):
+    """A call that applies ``step`` to the next pre-drawn action and resets ``env`` after its time limit.
+
+    ``step`` may return Gymnasium's 5-tuple; its ``terminated``/``truncated``
+    end the episode early.
+    """
+    limit = env.spec.max_episode_steps if env.spec is not None else 600
+    state = {"k": 0}
+
+    def call():
+        k = state["k"] + 1
+        result = step(actions[k & 1023])
+        if k == limit or (result is not None and (result[2] or result[3])):
+            env.reset()
+            k = 0
+        state["k"] = k
+
+    return call
+
+
+def breakdown(steps: int, seed: int, repeats: int) -> None:
+    """Time each layer of a pymunk control step and the peers' whole steps, interleaved in one run."""
+    env_id = "mobman/Reach3R-v0"
+    wrapped = gym.make(env_id)
+    kinematic = gym.make(env_id, backend="kinematic")
+    reacher = gym.make("Reacher-v5")
+    env = wrapped.unwrapped
+    simulator = env.simulator
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-1.0, 1.0, (1024, *wrapped.action_space.shape)).astype(np.float32)
+    inputs = [env._scaled_action(action) for action in actions]  # what the env hands the simulator
+    for item in (wrapped, kinematic, reacher):
+        item.reset(seed=seed)
+    dt = env.dt
+    substeps = simulator.options.substeps
+    substep = dt / substeps
+
+    def chipmunk(_):
+        # only the solver: the sub-steps the simulator's step runs, without servos or read-back
+        space = simulator._handles[0]  # rebound by every reset
+        solve = simulator._access.step
+        for _ in range(substeps):
+            solve(space, substep)
+
+    reacher_actions = [reacher.action_space.sample() for _ in range(1024)]
+    calls = {
+        "Reacher-v5, gym.make step": episode_loop(reacher, reacher_actions, reacher.step),
+        f"{env_id} [kinematic], gym.make step": episode_loop(kinematic, actions, kinematic.step),
+        f"{env_id} [pymunk], gym.make step": episode_loop(wrapped, actions, wrapped.step),
+        "  env.unwrapped.step": episode_loop(wrapped, actions, env.step),
+        "  simulator.step": episode_loop(wrapped, inputs, lambda u: simulator.step(u, dt)),
+        f"  Chipmunk alone ({substeps} sub-steps x {simulator.options.iterations} iterations)": episode_loop(
+            wrapped, actions, chipmunk
+        ),
+    }
+    times = {name: math.inf for name in calls}
+    for _ in range(repeats):
+        for name, call in calls.items():
+            times[name] = min(times[name], microseconds(call, steps, 1))
+    for item in (wrapped, kinematic, reacher):
+        item.close()
+    names = list(calls)
+    whole, unwrapped, simulated, solver = (times[name] for name in names[2:])
+    print(f"breakdown of one control step, {steps} steps per round, best of {repeats} interleaved rounds [us/step]")
+    for name in names[:3]:
+        print(f"  {name:<56} {times[name]:7.2f}")
+    print(f"    Chipmunk sub-steps                                     {solver:7.2f}")
+    print(f"    simulator Python (servos, drive, read-back, checks)    {simulated - solver:7.2f}")
+    print(f"    env Python (action, kinematics, reward, obs, info)     {unwrapped - simulated:7.2f}")
+    print(f"    gym.make wrappers (TimeLimit, OrderEnforcing, checker) {whole - unwrapped:7.2f}")
+    budget = times[names[0]] / 2.0
+    print(
+        f"  2x Reacher-v5 leaves {budget:.2f} us per step: Chipmunk takes {solver / budget:.0%} of it and "
+        f"the kinematic backend's whole step {times[names[1]] / budget:.0%}"
+    )
 
 
 def rendering(frames: int, seed: int) -> None:
@@ -194,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=2_000, help="frames for the rendering rate (> 0)")
     parser.add_argument("--fidelity", action="store_true", help="also measure backend fidelity and saturation")
     parser.add_argument("--soak-steps", type=int, default=0, help="random steps of the soak (0: no soak)")
+    parser.add_argument("--breakdown", action="store_true", help="also time each layer of a pymunk step")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     for label, value, least in (
@@ -206,6 +301,8 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"{label} must be >= {least}, got {value}")
     throughput(args.steps, args.seed, args.repeats)
     rendering(args.frames, args.seed)
+    if args.breakdown:
+        breakdown(args.steps, args.seed, args.repeats)
     if args.fidelity:
         fidelity()
     if args.soak_steps:

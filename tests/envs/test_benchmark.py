@@ -1,0 +1,38 @@
+"""The env benchmark script: argument checks and the per-layer breakdown of a pymunk step."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from mobman.envs import benchmark
+
+
+def test_rejects_a_non_positive_step_count(capsys):
+    with pytest.raises(SystemExit) as raised:
+        benchmark.main(["--steps", "0"])
+    assert raised.value.code == 2
+    assert "--steps must be >= 1, got 0" in capsys.readouterr().err
+
+
+def test_breakdown_layers_add_up_to_the_whole_step(capsys):
+    benchmark.main(["--steps", "200", "--repeats", "1", "--frames", "5", "--breakdown"])
+    out = capsys.readouterr().out
+    figure = {
+        label: float(re.search(rf"{re.escape(label)}\s+([0-9.]+)\s*$", out, re.MULTILINE).group(1))
+        for label in (
+            "Reacher-v5, gym.make step",
+            "mobman/Reach3R-v0 [pymunk], gym.make step",
+            "Chipmunk sub-steps",
+            "simulator Python (servos, drive, read-back, checks)",
+            "env Python (action, kinematics, reward, obs, info)",
+            "gym.make wrappers (TimeLimit, OrderEnforcing, checker)",
+        )
+    }
+    layers = [value for label, value in figure.items() if "gym.make step" not in label]
+    assert figure["Chipmunk sub-steps"] > 0.0
+    assert sum(layers) == pytest.approx(figure["mobman/Reach3R-v0 [pymunk], gym.make step"], abs=0.05)
+    budget = float(re.search(r"2x Reacher-v5 leaves ([0-9.]+) us per step", out).group(1))
+    assert budget == pytest.approx(figure["Reacher-v5, gym.make step"] / 2.0, abs=0.01)
+    assert "mobman/Reach3R-v0 [pymunk]" in out.split("breakdown")[0]  # the throughput table came first
