@@ -14,8 +14,9 @@ Usage::
 * ``--fidelity``: largest end-effector, platform and joint differences
   between the pymunk and the exact kinematic backend under the same action
   sequences (independent uniform and smooth 0.2-1 Hz sinusoids, 5 s each),
-  the lateral slip speed, and how the difference grows as the motor force
-  caps shrink.
+  the lateral slip speed, how the difference grows as the motor force
+  caps shrink, and how it grows as the solver budget (sub-steps x
+  iterations) shrinks, beside what each budget costs.
 * ``--soak-steps N``: N random steps spread over every id and both backends,
   counting non-finite observations or rewards and physics errors.
 * ``--breakdown``: where one control step of ``mobman/Reach3R-v0`` on the
@@ -28,6 +29,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import sys
 import time
@@ -42,6 +44,8 @@ BACKENDS = ("kinematic", "pymunk")
 REFERENCES = ("Reacher-v5", "CartPole-v1")
 FIDELITY_STEPS = 100
 FIDELITY_SEEDS = 5
+#: (substeps, iterations) of the solver-budget sweep; the first is the default.
+SOLVER_BUDGETS = ((4, 20), (4, 10), (2, 20), (2, 10), (1, 20))
 
 
 def steps_per_second(make, steps: int, seed: int) -> float:
@@ -99,6 +103,14 @@ def microseconds(call, calls: int, repeats: int) -> float:
     return best * 1e6
 
 
+def chipmunk_step(simulator, dt: float) -> None:
+    """Only the solver: the Chipmunk sub-steps of one control step, without servos or read-back."""
+    space, solve = simulator._handles[0], simulator._access.step  # rebound by every reset
+    substeps = simulator.options.substeps
+    for _ in range(substeps):
+        solve(space, dt / substeps)
+
+
 def episode_loop(env, actions, step):
     """A call that applies ``step`` to the next pre-drawn action and resets ``env`` after its time limit.
 
@@ -134,14 +146,6 @@ def breakdown(steps: int, seed: int, repeats: int) -> None:
         item.reset(seed=seed)
     dt = env.dt
     substeps = simulator.options.substeps
-    substep = dt / substeps
-
-    def chipmunk(_):
-        # only the solver: the sub-steps the simulator's step runs, without servos or read-back
-        space = simulator._handles[0]  # rebound by every reset
-        solve = simulator._access.step
-        for _ in range(substeps):
-            solve(space, substep)
 
     reacher_actions = [reacher.action_space.sample() for _ in range(1024)]
     calls = {
@@ -151,7 +155,7 @@ def breakdown(steps: int, seed: int, repeats: int) -> None:
         "  env.unwrapped.step": episode_loop(wrapped, actions, env.step),
         "  simulator.step": episode_loop(wrapped, inputs, lambda u: simulator.step(u, dt)),
         f"  Chipmunk alone ({substeps} sub-steps x {simulator.options.iterations} iterations)": episode_loop(
-            wrapped, actions, chipmunk
+            wrapped, actions, lambda _: chipmunk_step(simulator, dt)
         ),
     }
     times = {name: math.inf for name in calls}
@@ -248,6 +252,26 @@ def fidelity() -> None:
             )
 
 
+def solver_budget(seed: int) -> None:
+    """End-effector difference to the exact model and Chipmunk's cost per control step, per solver budget."""
+    print("solver budget: mobman/Reach3R-v0, max |dp_e| over 5 s x 5 seeds, Chipmunk us per control step")
+    for substeps, iterations in SOLVER_BUDGETS:
+        options = {"substeps": substeps, "iterations": iterations}
+        worst = {
+            kind: max(difference("mobman/Reach3R-v0", kind, s, FIDELITY_STEPS, options)[0] for s in range(5))
+            for kind in ("random", "smooth")
+        }
+        env = gym.make("mobman/Reach3R-v0", backend_options=options)
+        env.reset(seed=seed)
+        simulator, dt = env.unwrapped.simulator, env.unwrapped.dt
+        cost = microseconds(functools.partial(chipmunk_step, simulator, dt), 5000, 3)
+        env.close()
+        print(
+            f"  substeps={substeps} iterations={iterations:<3} Chipmunk {cost:5.2f} us   "
+            f"max |dp_e| random {worst['random']:.4f} m  smooth {worst['smooth']:.4f} m"
+        )
+
+
 def soak(total: int, seed: int) -> None:
     runs = [(env_id, backend) for env_id in sorted(mobman.envs.ENV_IDS) for backend in BACKENDS]
     per_run = math.ceil(total / len(runs))
@@ -305,6 +329,7 @@ def main(argv: list[str] | None = None) -> int:
         breakdown(args.steps, args.seed, args.repeats)
     if args.fidelity:
         fidelity()
+        solver_budget(args.seed)
     if args.soak_steps:
         soak(args.soak_steps, args.seed)
     return 0
