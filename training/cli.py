@@ -104,7 +104,11 @@ def build_parser() -> argparse.ArgumentParser:
     lagrangian.add_argument("--lagrangian-init", type=finite_float, help="initial multiplier (0)")
     lagrangian.add_argument("--lagrangian-max", type=finite_float, help="largest multiplier (100)")
     lagrangian.add_argument("--lagrangian-interval", type=positive_int, help="steps between multiplier updates (2048)")
-    parser.add_argument("--vec-env", choices=("subproc", "dummy"), help="vectorisation (subproc)")
+    parser.add_argument(
+        "--vec-env",
+        choices=("subproc", "dummy"),
+        help="vectorisation: dummy (default; one process, faster for these envs on few cores) or subproc",
+    )
     parser.add_argument(
         "--torch-threads",
         type=non_negative_int,

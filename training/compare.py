@@ -10,7 +10,8 @@ Usage::
 
     python -m mobman.training.compare [--algos ppo sac td3 tqc] [--seeds 3] [--timesteps N]
                                       [--env mobman/Reach3R-v0] [--env-kwargs backend=kinematic]
-                                      [--controllers hybrid pinv] [--episodes 100] [--out results/compare]
+                                      [--vec-env dummy] [--controllers hybrid pinv] [--episodes 100]
+                                      [--out results/compare]
 
 The full comparison (default budgets: 2M PPO steps, 300k for the others, per
 seed) takes hours on a few cores; ``--timesteps 500 --seeds 1`` checks the
@@ -61,6 +62,8 @@ def train_command(algo: str, seed: int, run_dir: Path, args: argparse.Namespace)
         command += ["--n-envs", str(args.n_envs)]
     if args.eval_freq is not None:
         command += ["--eval-freq", str(args.eval_freq)]
+    if args.vec_env:
+        command += ["--vec-env", args.vec_env]
     return command
 
 
@@ -73,6 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--env-kwargs", nargs="+", metavar="KEY=VALUE", help="for training and evaluation")
     parser.add_argument("--n-envs", type=positive_int, help="override n_envs of the YAML")
     parser.add_argument("--eval-freq", type=int, help="mobman-train --eval-freq")
+    parser.add_argument("--vec-env", choices=("subproc", "dummy"), help="mobman-train --vec-env")
     parser.add_argument("--controllers", nargs="*", default=["hybrid", "pinv"], help="controllers scored beside")
     parser.add_argument("--episodes", type=positive_int, default=100, help="evaluation episodes (100)")
     parser.add_argument("--eval-seed", type=int, default=0, help="suite seed of mobman-eval (0)")

@@ -93,7 +93,12 @@ class RunSettings:
     lagrangian:
         Adapt a cost penalty toward a budget (``None``: off).
     vec_env:
-        ``"subproc"`` or ``"dummy"``.
+        ``"dummy"`` (every env in this process, SB3's and rl-zoo3's default)
+        or ``"subproc"`` (one process per env, for envs that cost more than
+        the inter-process round trip or machines with many cores).  On 2
+        cores PPO with 8 envs measured 3,628 steps/s with ``"dummy"`` against
+        2,201 with ``"subproc"`` on the kinematic backend, 3,469 against
+        2,000 on the pymunk one; the algorithm is the same either way.
     """
 
     algo: str
@@ -109,7 +114,7 @@ class RunSettings:
     eval_episodes: int = 10
     save_freq: int = 10_000
     lagrangian: LagrangianSettings | None = None
-    vec_env: str = "subproc"
+    vec_env: str = "dummy"
 
 
 @dataclass

@@ -24,6 +24,14 @@ def test_train_command_creates_resumes_or_keeps_a_run(tmp_path):
     assert compare.train_command("ppo", 0, run_dir, args)[-4:] == ["--resume", str(run_dir), "--timesteps", "64"]
 
 
+def test_vec_env_is_passed_to_new_runs_only_when_given(tmp_path):
+    parser = compare.build_parser()
+    plain = compare.train_command("ppo", 1, tmp_path / "ppo_seed1", parser.parse_args([]))
+    assert "--vec-env" not in plain and plain[plain.index("--seed") + 1] == "1"
+    chosen = compare.train_command("ppo", 1, tmp_path / "ppo_seed1", parser.parse_args(["--vec-env", "subproc"]))
+    assert chosen[chosen.index("--vec-env") + 1] == "subproc"
+
+
 def test_unknown_algorithm_is_refused(capsys, tmp_path):
     assert compare.main(["--algos", "ppo", "a3c", "--out", str(tmp_path)]) == 2
     assert "unknown algorithm 'a3c'" in capsys.readouterr().err
