@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import io
 import math
 from collections import deque
@@ -11,7 +12,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import sync_envs_normalization
+from stable_baselines3.common.vec_env import unwrap_vec_normalize
 
 from mobman.training import checkpoint, runs
 from mobman.training.lagrangian import find_lagrangian
@@ -91,6 +92,22 @@ class ConstraintStatsCallback(BaseCallback):
         self._margin_min[index] = math.inf
 
 
+def sync_normalization(training_env, eval_env) -> None:
+    """Copy the training env's ``VecNormalize`` statistics into the eval env's ``VecNormalize``.
+
+    SB3's ``sync_envs_normalization`` walks both wrapper chains in lockstep and
+    refuses chains of different shape; here the training env may carry the
+    Lagrangian penalty under its ``VecNormalize`` while the eval env scores
+    the unpenalised reward, so the two ``VecNormalize`` layers are found
+    independently.  Nothing happens when either env is not normalised.
+    """
+    source, target = unwrap_vec_normalize(training_env), unwrap_vec_normalize(eval_env)
+    if source is None or target is None:
+        return
+    target.obs_rms = copy.deepcopy(source.obs_rms)
+    target.ret_rms = copy.deepcopy(source.ret_rms)
+
+
 class RunEvalCallback(BaseCallback):
     """Periodic evaluation on a separate env (SB3's ``EvalCallback`` behaviour), written atomically into a run.
 
@@ -122,7 +139,7 @@ class RunEvalCallback(BaseCallback):
 
     def evaluate(self) -> float:
         """Run one evaluation now; returns its mean episode reward."""
-        sync_envs_normalization(self.training_env, self.eval_env)
+        sync_normalization(self.training_env, self.eval_env)
         successes: list[bool] = []
 
         def record_success(local_vars: dict[str, Any], _globals: dict[str, Any]) -> None:

@@ -15,7 +15,7 @@ from stable_baselines3.common.monitor import Monitor
 import mobman.envs  # noqa: F401
 from mobman.training import runs
 from mobman.training.runs import is_run_dir, load_policy
-from tests.training.conftest import FAST_ENV_KWARGS
+from tests.training.conftest import FAST_ENV_KWARGS, FAST_HYPERPARAMS
 from tests.training.helpers import fast_settings, train_fast
 
 CASES = [
@@ -115,8 +115,12 @@ def test_lagrangian_run_logs_the_multiplier(tmp_path):
         timesteps=256,
         env_kwargs={**FAST_ENV_KWARGS, "epsilon": 10.0},
         lagrangian=LagrangianSettings(budget=0.05, multiplier_lr=0.5, update_interval=64),
+        hyperparams={**FAST_HYPERPARAMS["ppo"], "normalize": True},
+        eval_freq=128,  # the eval env has no penalty wrapper under its VecNormalize
+        eval_episodes=1,
     )
     train_fast(settings)
     accumulator, tags = _scalar_tags(run_dir)
     assert "lagrangian/multiplier" in tags
     assert accumulator.Scalars("lagrangian/multiplier")[-1].value > 0.5
+    assert [event.step for event in accumulator.Scalars("eval/mean_reward")] == [128, 256]
