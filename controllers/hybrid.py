@@ -300,8 +300,8 @@ class HybridController(ScriptedPolicy):
     def _law_p(self, geo, q) -> list[float]:
         params = self.params
         if params.variant == "designed":
-            st0 = self.kinematics.evaluate(q, 0.0)  # f and b = d e2 + f in the platform frame
-            bx, by = st0.fx, st0.fy + self.robot.axle_offset
+            st0 = self.kinematics.evaluate(q, 0.0)  # f in the platform frame, for b and the slope
+            bx, by = body_offset(self.kinematics, q, st0)
             # dbeta/dq1 = <b, f> / ||b||^2 ; beta' = -dbeta/dq1 * u_omega
             slope = bx * st0.fx + by * st0.fy
             error = wrap_angle_scalar(math.atan2(by, bx) - self.beta_star)

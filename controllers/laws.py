@@ -62,12 +62,14 @@ def geometry(kinematics, base_pose, q) -> Geometry:
     return Geometry(state, (c, s), p_em, (x + p_em[0], y + p_em[1]), (x, y), robot.feasible_set.margin(q))
 
 
-def body_offset(kinematics, q) -> tuple[float, float]:
+def body_offset(kinematics, q, state=None) -> tuple[float, float]:
     """``b(q) = R^T p_em = d e2 + f(q)|_{theta=0}``: the end effector in the platform frame [m].
 
-    It depends on ``q`` only: ``<R e1, p_em> = b_x``.
+    It depends on ``q`` only: ``<R e1, p_em> = b_x``.  ``state`` is
+    ``kinematics.evaluate(q, 0.0)`` when the caller has it already.
     """
-    state = kinematics.evaluate(q, 0.0)
+    if state is None:
+        state = kinematics.evaluate(q, 0.0)
     return state.fx, kinematics.robot.axle_offset + state.fy
 
 
