@@ -23,14 +23,13 @@ feasible set, ``q*``, input bounds) and the env's control period ``dt``.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from mobman.envs import observation as layout
-from mobman.envs.robot import RobotDescription
+from mobman.envs.robot import RobotDescription, check_number
 
 
 def scale_to_bounds(u: list[float], bounds: tuple[float, ...]) -> list[float]:
@@ -67,10 +66,8 @@ class ScriptedPolicy:
     name = "scripted"
 
     def __init__(self, robot: RobotDescription, dt: float, path_following: bool = False) -> None:
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
-            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        self.dt = check_number("dt", dt)
         self.robot = robot
-        self.dt = float(dt)
         self.n = robot.n
         self.kinematics = robot.kinematics
         self.feasible_set = robot.feasible_set

@@ -50,7 +50,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from mobman.controllers.laws import PLATFORM_LAWS, body_offset
-from mobman.envs.robot import RobotDescription
+from mobman.envs.robot import RobotDescription, check_finite, check_number
 
 VARIANTS = ("designed", "paper")
 
@@ -121,17 +121,14 @@ class HybridParameters:
         for item in fields(self):
             value = getattr(self, item.name)
             if item.type == "float" or isinstance(value, float):
-                if not (isinstance(value, (int, float)) and math.isfinite(value)):
-                    raise ValueError(f"{item.name} must be a finite number, got {value!r}")
-                object.__setattr__(self, item.name, float(value))
+                object.__setattr__(self, item.name, check_finite(item.name, value))
         positive = (
             "rho", "rho_prime", "eps_e", "eps_e_prime", "delta_m_prime", "eps_m_prime", "delta_p",
             "delta_tau_t", "ee_gain", "ee_speed", "w_max", "min_guard_speed", "joint_gain", "bearing_gain",
             "bearing_rate", "platform_turn_rate", "platform_gain", "platform_speed",
         )  # fmt: skip
         for name in positive:
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+            check_number(name, getattr(self, name))
         if self.variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         if self.platform_law not in PLATFORM_LAWS:

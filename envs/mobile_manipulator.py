@@ -13,7 +13,7 @@ from gymnasium import spaces
 from mobman.envs import observation as layout
 from mobman.envs.kinematic_simulator import KinematicSimulator
 from mobman.envs.presets import get_robot
-from mobman.envs.robot import RobotDescription
+from mobman.envs.robot import RobotDescription, check_finite, check_number
 from mobman.envs.tasks import PathTask, ReachTask
 
 TASKS = ("reach", "path")
@@ -160,12 +160,10 @@ class MobileManipulatorEnv(gym.Env):
         self.robot = get_robot(robot)
         if task not in TASKS:
             raise ValueError(f"task must be one of {TASKS}, got {task!r}")
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
-            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        dt = check_number("dt", dt)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        if not (math.isfinite(init_margin) and init_margin >= 0.0):
-            raise ValueError(f"init_margin must be >= 0, got {init_margin!r}")
+        init_margin = check_number("init_margin", init_margin, positive=False)
         if goal_conditioned and not isinstance(self, GoalConditionedMobileManipulatorEnv):
             raise ValueError(
                 "goal_conditioned=True needs GoalConditionedMobileManipulatorEnv (ids ending in Goal-v0), "
@@ -256,8 +254,8 @@ class MobileManipulatorEnv(gym.Env):
         if self.path_following:
             origin = self._option_vector(options, "path_origin", 2)
             angle = options.get("path_angle")
-            if angle is not None and not (isinstance(angle, (int, float)) and math.isfinite(angle)):
-                raise ValueError(f"reset option 'path_angle' must be a finite number, got {angle!r}")
+            if angle is not None:
+                angle = check_finite("reset option 'path_angle'", angle)
             if origin is None or angle is None:
                 sampled_origin, sampled_angle = self.task.sample_placement(rng, ee)
                 origin = sampled_origin if origin is None else origin

@@ -52,7 +52,7 @@ from typing import Any, NamedTuple
 
 import pymunk
 
-from mobman.envs.robot import RobotDescription, wrap_angle_scalar
+from mobman.envs.robot import RobotDescription, check_finite, check_number, wrap_angle_scalar
 
 
 @dataclass(frozen=True)
@@ -89,12 +89,7 @@ class PymunkOptions:
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         for name in ("drive_force", "drive_torque", "joint_torque", "joint_force"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"{name} must be a number, got {value!r}")
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be positive and finite, got {value!r}")
-            object.__setattr__(self, name, float(value))
+            object.__setattr__(self, name, check_number(name, getattr(self, name)))
 
     @classmethod
     def from_kwargs(cls, options: dict) -> PymunkOptions:
@@ -295,14 +290,10 @@ class PymunkSimulator:
     def __init__(self, robot: RobotDescription, stop_margin: float = 0.1, **options) -> None:
         if not isinstance(robot, RobotDescription):
             raise ValueError(f"robot must be a RobotDescription, got {robot!r}")
-        if isinstance(stop_margin, bool) or not isinstance(stop_margin, (int, float)):
-            raise ValueError(f"stop_margin must be a number, got {stop_margin!r}")
-        if not (math.isfinite(stop_margin) and stop_margin >= 0.0):
-            raise ValueError(f"stop_margin must be a finite number >= 0, got {stop_margin!r}")
         self.options = PymunkOptions.from_kwargs(options)
         _validate_physical(robot)
         self.robot = robot
-        self.stop_margin = float(stop_margin)
+        self.stop_margin = check_number("stop_margin", stop_margin, positive=False)
         self._revolute = tuple(j.is_revolute for j in robot.joints)
         self._stops = tuple(
             (j.lower - self.stop_margin, j.upper + self.stop_margin) if j.is_limited else None for j in robot.joints
@@ -313,7 +304,7 @@ class PymunkSimulator:
         self._plans = self._plan_joints()
         self._geometry = tuple(self._link_geometry(i) for i in range(robot.n))
         platform = robot.platform
-        self._platform_moment = _positive(
+        self._platform_moment = check_number(
             "platform moment of inertia",
             platform.mass * (platform.length * platform.length + platform.width * platform.width) / 12.0,
         )
@@ -422,9 +413,9 @@ class PymunkSimulator:
         label = f"joints[{i}]"
         return _LinkGeometry(
             tuple(segments),
-            _positive(f"{label}.mass", mass),
-            (_finite(f"{label} centre of gravity", cog_x), _finite(f"{label} centre of gravity", cog_y)),
-            _positive(f"{label} moment of inertia", moment),
+            check_number(f"{label}.mass", mass),
+            (check_finite(f"{label} centre of gravity", cog_x), check_finite(f"{label} centre of gravity", cog_y)),
+            check_number(f"{label} moment of inertia", moment),
         )
 
     # ------------------------------------------------------------- building
@@ -800,21 +791,6 @@ def _rotate(x: float, y: float, angle: float) -> tuple[float, float]:
     return (c * x - s * y, s * x + c * y)
 
 
-def _finite(label: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{label} must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise ValueError(f"{label} must be finite, got {value!r}")
-    return float(value)
-
-
-def _positive(label: str, value) -> float:
-    value = _finite(label, value)
-    if not value > 0.0:
-        raise ValueError(f"{label} must be > 0, got {value!r}")
-    return value
-
-
 def _validate_physical(robot: RobotDescription) -> None:
     """Re-check what Chipmunk needs: a description can be altered after its own validation.
 
@@ -823,20 +799,20 @@ def _validate_physical(robot: RobotDescription) -> None:
     """
     platform = robot.platform
     for name in ("mass", "length", "width"):
-        _positive(f"Platform.{name}", getattr(platform, name))
+        check_number(f"Platform.{name}", getattr(platform, name))
     for name in ("max_speed", "max_turn_rate"):
-        _positive(f"Platform.{name}", getattr(platform, name))
-    _finite("axle_offset", robot.axle_offset)
+        check_number(f"Platform.{name}", getattr(platform, name))
+    check_finite("axle_offset", robot.axle_offset)
     for i, joint in enumerate(robot.joints):
         for name in ("mass", "length", "max_velocity"):
-            _positive(f"joints[{i}].{name}", getattr(joint, name))
+            check_number(f"joints[{i}].{name}", getattr(joint, name))
         if joint.is_limited:
-            lower = _finite(f"joints[{i}].lower", joint.lower)
-            upper = _finite(f"joints[{i}].upper", joint.upper)
+            lower = check_finite(f"joints[{i}].lower", joint.lower)
+            upper = check_finite(f"joints[{i}].upper", joint.upper)
             if not lower < upper:
                 raise ValueError(f"joints[{i}] limits must satisfy lower < upper, got ({lower!r}, {upper!r})")
         elif not joint.is_revolute:
             raise ValueError(f"joints[{i}] is prismatic and must be bounded, got no limits")
         if joint.mount is not None:
             for value in joint.mount:
-                _finite(f"joints[{i}].mount", value)
+                check_finite(f"joints[{i}].mount", value)

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from mobman.envs.robot import RobotDescription
+from mobman.envs.robot import RobotDescription, check_number
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 import pygame  # noqa: E402
@@ -103,8 +103,7 @@ class Renderer:
             raise ValueError(f"robot must be a RobotDescription, got {robot!r}")
         if mode not in RENDER_MODES:
             raise ValueError(f"mode must be one of {RENDER_MODES}, got {mode!r}")
-        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (math.isfinite(fps) and fps > 0):
-            raise ValueError(f"fps must be a positive number, got {fps!r}")
+        check_number("fps", fps)
         for label, value in (("width", width), ("height", height)):
             if isinstance(value, bool) or not isinstance(value, int) or value < self.MIN_SIZE:
                 raise ValueError(f"{label} must be an integer >= {self.MIN_SIZE}, got {value!r}")

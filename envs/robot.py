@@ -26,6 +26,7 @@ Conventions (see the paper's nomenclature):
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -43,25 +44,23 @@ JointKind = Literal["revolute", "prismatic"]
 Q_STAR_MAX_JPINV_NORM = 1.0e3
 
 
-def _finite(name: str, value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return value
+def check_finite(label: str, value) -> float:
+    """``value`` as a float; ``ValueError`` naming ``label`` unless it is a finite real number.
 
-
-def check_number(label: str, value, positive: bool = True) -> float:
-    """``value`` as a float; ``ValueError`` naming ``label`` unless finite and > 0 (``positive``) or >= 0."""
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0.0 if positive else value >= 0.0)):
-        raise ValueError(f"{label} must be a finite number {'> 0' if positive else '>= 0'}, got {value!r}")
+    Python and numpy numbers are accepted (``numbers.Real``); ``bool``, strings
+    and ``None`` are not, so a misplaced flag or text never passes as ``1.0``.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+        raise ValueError(f"{label} must be a finite number, got {value!r}")
     return float(value)
 
 
-def _positive(name: str, value: float) -> float:
-    value = _finite(name, value)
-    if value <= 0.0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
-    return value
+def check_number(label: str, value, positive: bool = True) -> float:
+    """:func:`check_finite`, and also > 0 (``positive``) or >= 0; the error names ``label`` and the value."""
+    number = check_finite(label, value)
+    if not (number > 0.0 if positive else number >= 0.0):
+        raise ValueError(f"{label} must be {'> 0' if positive else '>= 0'}, got {value!r}")
+    return number
 
 
 @dataclass(frozen=True)
@@ -140,7 +139,7 @@ class Platform:
 
     def __post_init__(self) -> None:
         for name in ("max_speed", "max_turn_rate", "length", "width", "wheel_radius", "mass"):
-            _positive(f"Platform.{name}", getattr(self, name))
+            check_number(f"Platform.{name}", getattr(self, name))
 
 
 @dataclass(frozen=True)
@@ -199,11 +198,9 @@ class RobotDescription:
         self._validate_first_joint()
         set_(self, "tips", self._validated_tips())
         self._validate_linear()
-        q_star = tuple(float(v) for v in self.q_star)
-        if len(q_star) != self.n:
-            raise ValueError(f"q_star must have {self.n} entries, got {len(q_star)}")
-        for i, v in enumerate(q_star):
-            _finite(f"q_star[{i}]", v)
+        if len(self.q_star) != self.n:
+            raise ValueError(f"q_star must have {self.n} entries, got {len(self.q_star)}")
+        q_star = tuple(check_finite(f"q_star[{i}]", v) for i, v in enumerate(self.q_star))
         set_(self, "q_star", q_star)
         if not isinstance(self.platform, Platform):
             raise ValueError(f"platform must be a Platform, got {self.platform!r}")
@@ -217,9 +214,9 @@ class RobotDescription:
                 raise ValueError(f"{label} must be a Joint, got {joint!r}")
             if joint.kind not in ("revolute", "prismatic"):
                 raise ValueError(f"{label}.kind must be 'revolute' or 'prismatic', got {joint.kind!r}")
-            _positive(f"{label}.length", joint.length)
-            _positive(f"{label}.max_velocity", joint.max_velocity)
-            _positive(f"{label}.mass", joint.mass)
+            check_number(f"{label}.length", joint.length)
+            check_number(f"{label}.max_velocity", joint.max_velocity)
+            check_number(f"{label}.mass", joint.mass)
             if i == 0:
                 if joint.parent is not None:
                     raise ValueError(f"{label}.parent must be None for the first joint, got {joint.parent!r}")
@@ -231,14 +228,14 @@ class RobotDescription:
                 if len(joint.mount) != 2:
                     raise ValueError(f"{label}.mount must be a pair (x, y), got {joint.mount!r}")
                 for v in joint.mount:
-                    _finite(f"{label}.mount", v)
+                    check_finite(f"{label}.mount", v)
             if joint.is_limited:
                 if joint.lower is None or joint.upper is None:
                     raise ValueError(
                         f"{label} needs both lower and upper limits, got ({joint.lower!r}, {joint.upper!r})"
                     )
-                lower = _finite(f"{label}.lower", joint.lower)
-                upper = _finite(f"{label}.upper", joint.upper)
+                lower = check_finite(f"{label}.lower", joint.lower)
+                upper = check_finite(f"{label}.upper", joint.upper)
                 if not lower < upper:
                     raise ValueError(f"{label} limits must satisfy lower < upper, got ({lower!r}, {upper!r})")
                 if joint.is_revolute and (lower < -math.pi or upper > math.pi):
@@ -254,11 +251,14 @@ class RobotDescription:
             raise ValueError(
                 f"joints[0] must be unconstrained (Assumption 1), got limits ({first.lower!r}, {first.upper!r})"
             )
-        _finite("axle_offset", self.axle_offset)
+        check_finite("axle_offset", self.axle_offset)
         if self.first_joint_position is not None:
-            x, y = (float(v) for v in self.first_joint_position)
-            _finite("first_joint_position[1]", y)
-            if _finite("first_joint_position[0]", x) != 0.0:
+            if len(self.first_joint_position) != 2:
+                raise ValueError(f"first_joint_position must be a pair (x, y), got {self.first_joint_position!r}")
+            raw_x, raw_y = self.first_joint_position
+            x = check_finite("first_joint_position[0]", raw_x)
+            y = check_finite("first_joint_position[1]", raw_y)
+            if x != 0.0:
                 raise ValueError(
                     f"first_joint_position must lie on the wheel axle line (x == 0 in the platform frame), got x={x!r}"
                 )
@@ -276,7 +276,7 @@ class RobotDescription:
         for i, w in tips:
             if not 0 <= i < self.n:
                 raise ValueError(f"tips joint index must be in 0..{self.n - 1}, got {i!r}")
-            _positive(f"tips weight of joint {i}", w)
+            check_number(f"tips weight of joint {i}", w)
         total = sum(w for _, w in tips)
         if abs(total - 1.0) > 1e-9:
             raise ValueError(f"tips weights must sum to 1, got {total!r}")

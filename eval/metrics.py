@@ -73,6 +73,7 @@ from typing import Any
 
 import numpy as np
 
+from mobman.envs.robot import check_number
 from mobman.eval.records import MODES, EpisodeRecord
 
 #: The switching sequences the paper allows: a ``t`` between these pairs.
@@ -112,9 +113,7 @@ class MetricContext:
 
     def __post_init__(self) -> None:
         for name in ("dt", "rho", "success_tolerance", "time_limit"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"MetricContext.{name} must be a positive number, got {value!r}")
+            object.__setattr__(self, name, check_number(f"MetricContext.{name}", getattr(self, name)))
         bounds = tuple(float(b) for b in self.input_bounds)
         if len(bounds) < 3 or not all(math.isfinite(b) and b > 0.0 for b in bounds):
             raise ValueError(f"MetricContext.input_bounds must be >= 3 positive numbers, got {self.input_bounds!r}")

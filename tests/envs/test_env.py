@@ -218,6 +218,9 @@ def test_user_robot_description_goes_through_gym_make():
     ("kwargs", "message"),
     [
         (dict(dt=0.0), "dt"),
+        (dict(dt=True), "dt must be a finite number, got True"),
+        (dict(init_margin="0.1"), "init_margin must be a finite number, got '0.1'"),
+        (dict(singularity_penalty=-1.0), "singularity_penalty must be >= 0, got -1.0"),
         (dict(robot="hexapod"), "robot"),
         (dict(task="dance"), "task"),
         (dict(backend="mujoco"), "backend"),
@@ -231,6 +234,13 @@ def test_user_robot_description_goes_through_gym_make():
 def test_bad_constructor_arguments_are_refused(kwargs, message):
     with pytest.raises(ValueError, match=message):
         MobileManipulatorEnv(**kwargs)
+
+
+def test_numpy_scalars_are_accepted_where_numbers_are():
+    env = MobileManipulatorEnv(dt=np.float32(0.05), success_tolerance=np.float64(0.05), init_margin=np.int64(0))
+    assert type(env.dt) is float and env.dt == pytest.approx(0.05)
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
 
 
 @pytest.mark.parametrize("env_id", IDS)

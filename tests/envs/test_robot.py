@@ -1,11 +1,13 @@
 """Robot descriptions are validated at construction, with errors naming field and value."""
 
 import math
+import re
 
+import numpy as np
 import pytest
 
 from mobman.envs import presets
-from mobman.envs.robot import Joint, Platform, RobotDescription
+from mobman.envs.robot import Joint, Platform, RobotDescription, check_finite, check_number
 
 LIMITED = dict(lower=-2.0, upper=2.0)
 
@@ -94,3 +96,25 @@ def test_descriptions_are_frozen():
     robot = presets.paper_3r()
     with pytest.raises(AttributeError):
         robot.q_star = (0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("value", [True, "0.5", None, [0.5], math.nan, -math.inf])
+def test_number_checks_refuse_flags_text_and_non_finite_values(value):
+    with pytest.raises(ValueError, match=f"length must be a finite number, got {re.escape(repr(value))}"):
+        three_r(joints=(Joint("revolute", value), Joint("revolute", 0.5)), q_star=(0.3, 0.3))
+
+
+@pytest.mark.parametrize("value", [np.float32(0.5), np.float64(0.5), np.int64(1), 1])
+def test_number_checks_accept_numpy_and_python_numbers_as_floats(value):
+    robot = three_r(joints=(Joint("revolute", value), Joint("revolute", 0.5)), q_star=(0.3, 0.3))
+    assert robot.kinematics.forward(robot.q_star) is not None
+    assert check_number("x", value) == float(value) and type(check_number("x", value)) is float
+    assert check_finite("x", -value) == -float(value)
+
+
+def test_range_checks_name_the_bound_and_the_value():
+    with pytest.raises(ValueError, match=r"^x must be > 0, got 0$"):
+        check_number("x", 0)
+    with pytest.raises(ValueError, match=r"^x must be >= 0, got -0.1$"):
+        check_number("x", -0.1, positive=False)
+    assert check_number("x", 0.0, positive=False) == 0.0
