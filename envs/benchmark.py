@@ -196,6 +196,7 @@ def rendering(frames: int, seed: int) -> None:
 
 
 def scripted_actions(n: int, steps: int, seed: int, kind: str) -> np.ndarray:
+    """Normalised actions, shape ``(steps, n)``: uniform draws per step (``"random"``) or 0.2-1 Hz sinusoids."""
     rng = np.random.default_rng(seed)
     if kind == "random":
         return rng.uniform(-1.0, 1.0, (steps, n))
@@ -204,7 +205,13 @@ def scripted_actions(n: int, steps: int, seed: int, kind: str) -> np.ndarray:
 
 
 def difference(env_id: str, kind: str, seed: int, steps: int, options=None) -> tuple[float, float, float, float]:
-    """Largest ||p_e||, ||p_m|| and |q| differences [m, m, rad or m] and lateral slip speed [m/s] over a rollout."""
+    """Largest ||p_e||, ||p_m|| and |q| differences [m, m, rad or m] and lateral slip speed [m/s] over a rollout.
+
+    Both backends start from the same state and take the same ``kind`` of
+    scripted actions (``"random"`` or ``"smooth"``, see :func:`scripted_actions`);
+    ``options`` are the pymunk backend's.  A physics fault raises ``RuntimeError``
+    rather than yielding a figure.
+    """
     exact = gym.make(env_id, backend="kinematic")
     physics = gym.make(env_id, backend="pymunk", backend_options=options or {})
     robot = exact.unwrapped.robot
@@ -212,16 +219,17 @@ def difference(env_id: str, kind: str, seed: int, steps: int, options=None) -> t
     exact.reset(seed=seed, options=start)
     physics.reset(seed=seed, options=start)
     ee = base = joints = slip = 0.0
-    mask = robot.revolute_mask
     for action in scripted_actions(robot.action_dim, steps, seed, kind):
         *_, info_exact = exact.step(action)
         *_, info = physics.step(action)
+        if "physics_error" in info:
+            raise RuntimeError(f"{env_id} with options {options or {}}: {info['physics_error']}")
         ee = max(ee, float(np.linalg.norm(info["ee_pos"] - info_exact["ee_pos"])))
         base = max(base, float(np.linalg.norm(info["base_pose"][:2] - info_exact["base_pose"][:2])))
-        delta = info["q"] - info_exact["q"]
-        delta[mask] = (delta[mask] + math.pi) % (2.0 * math.pi) - math.pi
-        joints = max(joints, float(np.max(np.abs(delta))))
+        joints = max(joints, float(np.max(np.abs(robot.wrap(info["q"] - info_exact["q"])))))
         slip = max(slip, physics.unwrapped.simulator.lateral_slip_speed)
+    exact.close()
+    physics.close()
     return ee, base, joints, slip
 
 

@@ -268,6 +268,11 @@ def plot_trajectory(ax, robot, trace: Mapping[str, Any], title: str, count: int 
     goal = trace.get("goal")
     if goal is not None:
         ax.plot([goal[0]], [goal[1]], "x", color="#d62728", ms=9, mew=2, label="set-point")
+    _finish_plane(ax, title)
+
+
+def _finish_plane(ax, title: str) -> None:
+    """Equal-aspect x-y axes in metres with a title, grid and legend (the trajectory plots)."""
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title(title, fontsize=9)
     ax.set_xlabel("x [m]")
@@ -355,12 +360,7 @@ def plot_path_tracking(ax, robot, trace: Mapping[str, Any], title: str) -> None:
             label="hold begins",
         )
     draw_robot(ax, robot, pose[-1], trace["q"][-1], color="black", alpha=0.8)
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title(title, fontsize=9)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
+    _finish_plane(ax, title)
 
 
 def plot_tracking_against_time(ax, trace: Mapping[str, Any], tolerance: float, title: str) -> None:

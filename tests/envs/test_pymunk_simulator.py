@@ -13,6 +13,7 @@ import pymunk
 import pytest
 
 import mobman.envs  # noqa: F401  (registers the ids)
+from mobman.envs.benchmark import difference, scripted_actions
 from mobman.envs.kinematic_simulator import KinematicSimulator
 from mobman.envs.presets import PRESETS, get_robot
 from mobman.envs.pymunk_simulator import _NATIVE_ACCESS, _PUBLIC_ACCESS, PymunkSimulator
@@ -22,19 +23,7 @@ ROBOTS = sorted(PRESETS)
 
 
 def wrapped_difference(a, b, robot) -> np.ndarray:
-    delta = np.subtract(a, b)
-    mask = robot.revolute_mask
-    delta[mask] = (delta[mask] + math.pi) % (2.0 * math.pi) - math.pi
-    return delta
-
-
-def scripted_actions(n: int, steps: int, seed: int, kind: str) -> np.ndarray:
-    """Normalised actions: independent uniform draws per step, or smooth sinusoids of 0.2-1 Hz."""
-    rng = np.random.default_rng(seed)
-    if kind == "random":
-        return rng.uniform(-1.0, 1.0, (steps, n))
-    t = np.arange(steps)[:, None] * DT
-    return np.sin(2.0 * math.pi * rng.uniform(0.2, 1.0, n) * t + rng.uniform(0.0, 2.0 * math.pi, n))
+    return robot.wrap(np.subtract(a, b))
 
 
 # ------------------------------------------------------------------ construction
@@ -379,21 +368,8 @@ FIDELITY_BOUNDS = {
 
 def rollout_difference(env_id: str, kind: str, seed: int, steps: int, options=None) -> dict[str, float]:
     """Largest end-effector, platform-position and joint differences between the backends [m, m, rad or m]."""
-    exact = gym.make(env_id, backend="kinematic")
-    physics = gym.make(env_id, backend="pymunk", backend_options=options or {})
-    robot = exact.unwrapped.robot
-    start = {"base_pose": (0.3, -0.2, 0.4), "q": robot.q_star, "goal": (50.0, 50.0)}
-    exact.reset(seed=seed, options=start)
-    physics.reset(seed=seed, options=start)
-    worst = {"ee": 0.0, "base": 0.0, "q": 0.0}
-    for action in scripted_actions(robot.action_dim, steps, seed, kind):
-        *_, info_exact = exact.step(action)
-        *_, truncated, info = physics.step(action)
-        assert "physics_error" not in info
-        worst["ee"] = max(worst["ee"], float(np.linalg.norm(info["ee_pos"] - info_exact["ee_pos"])))
-        worst["base"] = max(worst["base"], float(np.linalg.norm(info["base_pose"][:2] - info_exact["base_pose"][:2])))
-        worst["q"] = max(worst["q"], float(np.max(np.abs(wrapped_difference(info["q"], info_exact["q"], robot)))))
-    return worst
+    ee, base, joints, _ = difference(env_id, kind, seed, steps, options)
+    return {"ee": ee, "base": base, "q": joints}
 
 
 @pytest.mark.parametrize("env_id", sorted(FIDELITY_BOUNDS))
