@@ -27,6 +27,8 @@ def trained(tmp_path_factory):
     for algo in ("sac", "td3", "tqc"):
         runs[algo] = folder / algo
         train_fast(fast_settings(algo, "mobman/Reach3R-v0", runs[algo], timesteps=200))
+    runs["her"] = folder / "her"  # dict observations
+    train_fast(fast_settings("her", "mobman/Reach3RGoal-v0", runs["her"], timesteps=200))
     return folder, runs
 
 
@@ -53,7 +55,7 @@ def test_failures_are_the_episodes_the_harness_scores_as_failed(trained):
         assert row["final_error"] == pytest.approx(by_episode[row["episode"]]["final_error"])
 
 
-@pytest.mark.parametrize("algo", ["sac", "td3", "tqc"])
+@pytest.mark.parametrize("algo", ["sac", "td3", "tqc", "her"])
 def test_probe_figures_are_consistent_with_the_critic(trained, algo):
     _, runs = trained
     (row, *_) = failures(runs[algo], 2, 0, None, samples=200)["failures"]
