@@ -130,3 +130,24 @@ def test_every_registered_id_has_an_entry(name):
     content = read_hyperparams_file(default_hyperparams_path(algorithm))
     missing = sorted(set(mobman.envs.ENV_IDS) - set(content))
     assert not missing, f"{algorithm.hyperparams_file}.yml has no entry for {missing}"
+
+
+@pytest.mark.parametrize(
+    ("algo", "env_id", "extra"),
+    [("ppo", "mobman/Reach3R-v0", []), ("sac", "mobman/Reach3RGoal-v0", ["-params", "learning_starts:700"])],
+)
+def test_rl_zoo3_trains_from_the_shipped_yaml(tmp_path, algo, env_id, extra):
+    """rl-zoo3 itself reads the packaged files (skipped where rl-zoo3 is not installed)."""
+    pytest.importorskip("rl_zoo3")
+    import subprocess
+    import sys
+
+    command = [
+        sys.executable, "-m", "rl_zoo3.train", "--algo", algo, "--env", env_id, "--gym-packages", "mobman.envs",
+        "-conf", str(default_hyperparams_path(get_algorithm(algo))), "-n", "800", "--eval-freq", "-1",
+        "-f", str(tmp_path), "--env-kwargs", "backend:'kinematic'", "--n-eval-envs", "1", *extra,
+    ]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    (run,) = (tmp_path / algo).iterdir()
+    assert any(run.glob("*.zip")), sorted(path.name for path in run.iterdir())
