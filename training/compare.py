@@ -11,11 +11,17 @@ Usage::
     python -m mobman.training.compare [--algos ppo sac td3 tqc] [--seeds 3] [--timesteps N]
                                       [--env mobman/Reach3R-v0] [--env-kwargs backend=kinematic]
                                       [--vec-env dummy] [--controllers hybrid pinv] [--episodes 100]
-                                      [--out results/compare]
+                                      [--out results/compare] [--no-train]
 
 The full comparison (default budgets: 2M PPO steps, 300k for the others, per
 seed) takes hours on a few cores; ``--timesteps 500 --seeds 1`` checks the
-pipeline end to end in minutes.
+pipeline end to end in minutes.  ``--no-train`` scores and tabulates only the
+runs that have finished, training nothing (while other runs are still going).
+
+At the end a table gives, per run, the steps trained, the training rate of its
+last session and the success rate with its 95 % interval, and per algorithm
+the mean over seeds against the success targets of :data:`TARGETS`; both are
+also stored in ``OUT/compare.json``.
 """
 
 from __future__ import annotations
@@ -35,6 +41,9 @@ from mobman.training.hyperparams import parse_assignments
 from mobman.training.runs import atomic_write_json, is_run_dir, read_run_info
 
 PROG = "python -m mobman.training.compare"
+
+#: Success targets: algorithm -> (success rate on the harness's suite, steps within which to reach it).
+TARGETS = {"ppo": (0.90, 2_000_000), "sac": (0.90, 300_000), "tqc": (0.90, 300_000)}
 
 
 def eval_command() -> list[str]:
@@ -67,6 +76,98 @@ def train_command(algo: str, seed: int, run_dir: Path, args: argparse.Namespace)
     return command
 
 
+def collect_results(eval_dir: Path, run_dirs: list[Path]) -> list[dict]:
+    """One row per run directory: its algorithm, seed, steps, last session's steps/s and success [95 % CI].
+
+    Raises
+    ------
+    ValueError
+        If ``eval_dir`` holds no evaluation or no results for one of ``run_dirs``.
+    """
+    from mobman.eval.runner import load_run
+    from mobman.eval.storage import read_json
+
+    state = load_run(eval_dir)
+    summary = read_json(eval_dir / "summary.json")
+    labels = {Path(spec.source).resolve(): label for label, spec in state.policies.items() if spec.kind == "sb3"}
+    rows = []
+    for run_dir in run_dirs:
+        label = labels.get(Path(run_dir).resolve())
+        if label is None or label not in summary["policies"]:
+            raise ValueError(f"{eval_dir} holds no results for the run {str(run_dir)!r}")
+        info = read_run_info(run_dir)
+        rate = summary["policies"][label]["success_rate"]
+        rows.append(
+            {
+                "algo": info["algo"],
+                "seed": info["seed"],
+                "label": label,
+                "steps": int(info["num_timesteps"]),
+                "requested_steps": int(info["n_timesteps"]),
+                "steps_per_second": info.get("last_session_steps_per_second"),
+                "success": rate["value"],
+                "ci_low": rate["ci_low"],
+                "ci_high": rate["ci_high"],
+            }
+        )
+    return rows
+
+
+def target_verdicts(rows: list[dict]) -> list[dict]:
+    """Per algorithm: seeds, mean success, and against :data:`TARGETS` how many seeds meet it and the shortfall.
+
+    A seed meets the target when its success rate reaches it and the run was
+    asked for no more steps than the budget (SB3 may finish its last rollout
+    a little past the request); ``shortfall`` is how many percentage points
+    the mean over seeds misses it by (0 when met), ``None`` for an algorithm
+    without a target or with a run asked for more steps.
+    """
+    verdicts = []
+    for algo in dict.fromkeys(row["algo"] for row in rows):
+        own = [row for row in rows if row["algo"] == algo]
+        mean = sum(row["success"] for row in own) / len(own)
+        verdict = {
+            "algo": algo,
+            "seeds": len(own),
+            "mean_success": mean,
+            "target": None,
+            "met": None,
+            "shortfall": None,
+        }
+        if algo in TARGETS:
+            rate, budget = TARGETS[algo]
+            within = [row["requested_steps"] <= budget for row in own]
+            met = sum(1 for row, ok in zip(own, within) if ok and row["success"] >= rate)
+            shortfall = round(100.0 * max(0.0, rate - mean), 1) if all(within) else None
+            verdict.update(target={"success": rate, "steps": budget}, met=met, shortfall=shortfall)
+        verdicts.append(verdict)
+    return verdicts
+
+
+def format_results(rows: list[dict], verdicts: list[dict]) -> str:
+    """The per-run and per-algorithm tables as text."""
+    lines = [f"{'algo':<6} {'seed':>4} {'steps':>10} {'steps/s':>8}  success [95 % CI]"]
+    for row in rows:
+        rate = "-" if row["steps_per_second"] is None else f"{row['steps_per_second']:,.0f}"
+        lines.append(
+            f"{row['algo']:<6} {row['seed']:>4} {row['steps']:>10,} {rate:>8}  "
+            f"{row['success']:.3f} [{row['ci_low']:.3f}, {row['ci_high']:.3f}]"
+        )
+    for verdict in verdicts:
+        text = f"{verdict['algo']}: mean success {verdict['mean_success']:.3f} over {verdict['seeds']} seed(s)"
+        target = verdict["target"]
+        if target is not None:
+            text += f"; target {target['success']:.0%} within {target['steps']:,} steps: met by {verdict['met']}"
+            if verdict["shortfall"] is None:
+                text += ", not comparable (a run was asked for more steps than the budget)"
+            elif verdict["shortfall"] > 0:
+                text += f", mean short by {verdict['shortfall']:.1f} points"
+            else:
+                text += ", met by the mean"
+        lines.append(text)
+    return "\n".join(lines)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     parser.add_argument("--algos", nargs="+", default=["ppo", "sac", "td3", "tqc"])
@@ -82,6 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-seed", type=int, default=0, help="suite seed of mobman-eval (0)")
     parser.add_argument("--out", default="results/compare")
     parser.add_argument("--no-progress-bar", action="store_true")
+    parser.add_argument("--no-train", action="store_true", help="score and tabulate finished runs only; train nothing")
     return parser
 
 
@@ -103,6 +205,9 @@ def main(argv: list[str] | None = None) -> int:
         for seed in range(args.seeds):
             run_dir = out / "runs" / f"{algo}_seed{seed}"
             command = train_command(algo, seed, run_dir, args)
+            if args.no_train and command:
+                print(f"{algo} seed {seed}: not trained or not finished, left out ({run_dir})")
+                continue
             started = time.perf_counter()
             if command:
                 print(f"training {algo} seed {seed}: {shlex.join(command[1:])}", flush=True)
@@ -131,7 +236,13 @@ def main(argv: list[str] | None = None) -> int:
     result = subprocess.run(command)
     if result.returncode != 0:
         print(f"{PROG}: error: mobman-eval failed (status {result.returncode})", file=sys.stderr)
-    return result.returncode
+        return result.returncode
+    rows = collect_results(out / "eval", run_dirs)
+    verdicts = target_verdicts(rows)
+    log.update(results=rows, targets=verdicts)
+    atomic_write_json(out / "compare.json", log)
+    print(format_results(rows, verdicts))
+    return 0
 
 
 if __name__ == "__main__":

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from mobman.training import compare, runs
 from tests.training.helpers import fast_settings, train_fast
 
@@ -35,3 +37,39 @@ def test_vec_env_is_passed_to_new_runs_only_when_given(tmp_path):
 def test_unknown_algorithm_is_refused(capsys, tmp_path):
     assert compare.main(["--algos", "ppo", "a3c", "--out", str(tmp_path)]) == 2
     assert "unknown algorithm 'a3c'" in capsys.readouterr().err
+
+
+def _row(algo, seed, success, requested=300_000):
+    return {"algo": algo, "seed": seed, "success": success, "steps": requested + 17, "requested_steps": requested}
+
+
+def test_target_verdicts_count_seeds_and_the_mean_shortfall():
+    rows = [_row("ppo", s, v, 2_000_000) for s, v in enumerate((0.855, 0.97, 0.925))]
+    rows += [_row("sac", s, v) for s, v in enumerate((0.835, 0.835, 0.88))]
+    rows += [_row("td3", 0, 0.51), _row("tqc", 0, 0.95, requested=600_000)]
+    ppo, sac, td3, tqc = compare.target_verdicts(rows)
+    assert (ppo["met"], ppo["shortfall"], ppo["seeds"]) == (2, 0.0, 3)
+    assert (sac["met"], sac["shortfall"]) == (0, 5.0) and sac["mean_success"] == pytest.approx(0.85)
+    assert td3["target"] is None and td3["met"] is None
+    # asked for more steps than the budget: no verdict, however high the success
+    assert (tqc["met"], tqc["shortfall"]) == (0, None)
+    text = compare.format_results([], [ppo, sac, td3, tqc])
+    assert "met by 2, met by the mean" in text and "mean short by 5.0 points" in text and "not comparable" in text
+
+
+def test_no_train_scores_finished_runs_only_and_stores_the_table(tmp_path, capsys):
+    finished = tmp_path / "runs" / "sac_seed0"
+    train_fast(fast_settings("sac", "mobman/Reach3R-v0", finished, timesteps=160))
+    argv = ["--algos", "sac", "td3", "--seeds", "1", "--env-kwargs", "backend=kinematic", "max_episode_steps=20"]
+    argv += ["--controllers", "hybrid", "--episodes", "3", "--out", str(tmp_path), "--no-train", "--no-progress-bar"]
+    assert compare.main(argv) == 0
+    out = capsys.readouterr().out
+    assert "td3 seed 0: not trained or not finished, left out" in out
+    assert not (tmp_path / "runs" / "td3_seed0").exists()
+    log = json.loads((tmp_path / "compare.json").read_text())
+    (row,) = log["results"]
+    summary = json.loads((tmp_path / "eval" / "summary.json").read_text())
+    assert row["label"] == "sb3:sac_seed0" and row["steps"] == 160 and row["requested_steps"] == 160
+    assert row["success"] == summary["policies"]["sb3:sac_seed0"]["success_rate"]["value"]
+    assert log["targets"][0]["algo"] == "sac" and log["targets"][0]["shortfall"] is not None
+    assert "sac       0        160" in out
