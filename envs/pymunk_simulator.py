@@ -798,9 +798,7 @@ def _validate_physical(robot: RobotDescription) -> None:
     non-finite mass or moment, so nothing reaches pymunk unchecked.
     """
     platform = robot.platform
-    for name in ("mass", "length", "width"):
-        check_number(f"Platform.{name}", getattr(platform, name))
-    for name in ("max_speed", "max_turn_rate"):
+    for name in ("mass", "length", "width", "max_speed", "max_turn_rate"):
         check_number(f"Platform.{name}", getattr(platform, name))
     check_finite("axle_offset", robot.axle_offset)
     for i, joint in enumerate(robot.joints):

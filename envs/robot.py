@@ -270,13 +270,12 @@ class RobotDescription:
     def _validated_tips(self) -> tuple[tuple[int, float], ...]:
         if self.tips is None:
             return ((self.n - 1, 1.0),)
-        tips = tuple((int(i), float(w)) for i, w in self.tips)
+        tips = tuple((int(i), check_number(f"tips weight of joint {i}", w)) for i, w in self.tips)
         if not tips:
             raise ValueError("tips must name at least one link end, got an empty sequence")
-        for i, w in tips:
+        for i, _ in tips:
             if not 0 <= i < self.n:
                 raise ValueError(f"tips joint index must be in 0..{self.n - 1}, got {i!r}")
-            check_number(f"tips weight of joint {i}", w)
         total = sum(w for _, w in tips)
         if abs(total - 1.0) > 1e-9:
             raise ValueError(f"tips weights must sum to 1, got {total!r}")

@@ -114,9 +114,9 @@ class MetricContext:
     def __post_init__(self) -> None:
         for name in ("dt", "rho", "success_tolerance", "time_limit"):
             object.__setattr__(self, name, check_number(f"MetricContext.{name}", getattr(self, name)))
-        bounds = tuple(float(b) for b in self.input_bounds)
-        if len(bounds) < 3 or not all(math.isfinite(b) and b > 0.0 for b in bounds):
+        if len(self.input_bounds) < 3:
             raise ValueError(f"MetricContext.input_bounds must be >= 3 positive numbers, got {self.input_bounds!r}")
+        bounds = tuple(check_number(f"MetricContext.input_bounds[{i}]", b) for i, b in enumerate(self.input_bounds))
         object.__setattr__(self, "input_bounds", bounds)
         object.__setattr__(self, "path_following", bool(self.path_following))
 
