@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from mobman.envs import observation as layout
-from mobman.envs.robot import RobotDescription, check_number
+from mobman.envs.robot import RobotDescription, check_flag, check_number
 
 
 def scale_to_bounds(u: list[float], bounds: tuple[float, ...]) -> list[float]:
@@ -71,7 +71,7 @@ class ScriptedPolicy:
         self.n = robot.n
         self.kinematics = robot.kinematics
         self.feasible_set = robot.feasible_set
-        self.path_following = bool(path_following)
+        self.path_following = check_flag("path_following", path_following)
         # path following: the path rate in [0, 1] rides along as a last input with bound 1, so
         # saturation scales it with the rest
         self.bounds = tuple(float(b) for b in robot.input_bounds) + ((1.0,) if path_following else ())

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from mobman.controllers.base import ScriptedPolicy, scale_to_bounds
 from mobman.controllers.laws import PLATFORM_LAWS, body_offset, geometry, resolved_rate, task_space_command
-from mobman.envs.robot import RobotDescription, check_number
+from mobman.envs.robot import RobotDescription, check_flag, check_number
 
 
 class ResolvedRateController(ScriptedPolicy):
@@ -127,7 +127,7 @@ class DampedLeastSquaresController(ResolvedRateController):
         super().__init__(robot, dt, **kwargs)
         self.damping = check_number("damping", damping)
         self.manipulability_threshold = check_number("manipulability_threshold", manipulability_threshold)
-        self.adaptive = bool(adaptive)
+        self.adaptive = check_flag("adaptive", adaptive)
 
     def damping_squared(self, manipulability: float) -> float:
         """``lambda^2`` at manipulability ``w`` [m^2]."""

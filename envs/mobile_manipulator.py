@@ -13,7 +13,7 @@ from gymnasium import spaces
 from mobman.envs import observation as layout
 from mobman.envs.kinematic_simulator import KinematicSimulator
 from mobman.envs.presets import get_robot
-from mobman.envs.robot import RobotDescription, check_finite, check_number
+from mobman.envs.robot import RobotDescription, check_finite, check_flag, check_number
 from mobman.envs.tasks import PathTask, ReachTask
 
 TASKS = ("reach", "path")
@@ -164,6 +164,11 @@ class MobileManipulatorEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         init_margin = check_number("init_margin", init_margin, positive=False)
+        if goal_clearance is not None:
+            goal_clearance = check_number("goal_clearance", goal_clearance, positive=False)
+        goal_conditioned = check_flag("goal_conditioned", goal_conditioned)
+        terminate_on_success = check_flag("terminate_on_success", terminate_on_success)
+        terminate_on_violation = check_flag("terminate_on_violation", terminate_on_violation)
         if goal_conditioned and not isinstance(self, GoalConditionedMobileManipulatorEnv):
             raise ValueError(
                 "goal_conditioned=True needs GoalConditionedMobileManipulatorEnv (ids ending in Goal-v0), "
@@ -192,10 +197,10 @@ class MobileManipulatorEnv(gym.Env):
         self.backend = backend
         self.simulator = make_simulator(backend, self.robot, stop_margin, backend_options)
         self.dt = float(dt)
-        self.goal_conditioned = bool(goal_conditioned)
+        self.goal_conditioned = goal_conditioned
         self.init_margin = float(init_margin)
-        self.terminate_on_success = bool(terminate_on_success)
-        self.terminate_on_violation = bool(terminate_on_violation)
+        self.terminate_on_success = terminate_on_success
+        self.terminate_on_violation = terminate_on_violation
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / self.dt))}
         self.rho = self.task.rho

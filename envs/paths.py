@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from mobman.envs.robot import check_number
+from mobman.envs.robot import check_flag, check_number
 
 SHAPES = ("line", "circle", "figure_eight")
 
@@ -38,6 +38,7 @@ class Path:
     """
 
     def __init__(self, points: np.ndarray, name: str = "custom", closed: bool = False) -> None:
+        closed = check_flag("closed", closed)
         points = np.asarray(points, dtype=float)
         if points.ndim != 2 or points.shape[1] != 2 or points.shape[0] < 2:
             raise ValueError(f"path points must have shape (m >= 2, 2), got {points.shape}")

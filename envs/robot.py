@@ -63,6 +63,17 @@ def check_number(label: str, value, positive: bool = True) -> float:
     return number
 
 
+def check_flag(label: str, value) -> bool:
+    """``value`` as a bool; ``ValueError`` naming ``label`` unless it is ``True`` or ``False``.
+
+    numpy booleans are accepted; text such as ``"false"`` (truthy in Python),
+    numbers and ``None`` are not.
+    """
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{label} must be True or False, got {value!r}")
+    return bool(value)
+
+
 @dataclass(frozen=True)
 class Joint:
     """One joint of the arm and the link it moves.

@@ -245,6 +245,14 @@ def test_make_builds_every_controller_and_refuses_unknown_names():
         controllers.make("mpc", env)
 
 
+def test_flags_that_are_not_booleans_are_refused():
+    env = make_env()
+    with pytest.raises(ValueError, match="adaptive must be True or False, got 'false'"):
+        controllers.make("dls", env, adaptive="false")
+    with pytest.raises(ValueError, match="path_following must be True or False, got 1"):
+        controllers.make("pinv", env, path_following=1)
+
+
 def test_observation_decoding_round_trips_the_state():
     env = make_env("mobman/ReachRPR-v0")
     observation, info = env.reset(seed=4)

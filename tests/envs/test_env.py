@@ -229,6 +229,10 @@ def test_user_robot_description_goes_through_gym_make():
         (dict(success_tolerance=-1.0), "success_tolerance"),
         (dict(goal_distance=(3.0, 1.0)), "goal_distance"),
         (dict(goal_conditioned=True), "GoalConditionedMobileManipulatorEnv"),
+        (dict(goal_clearance="None"), "goal_clearance must be a finite number, got 'None'"),
+        (dict(terminate_on_violation="false"), "terminate_on_violation must be True or False, got 'false'"),
+        (dict(terminate_on_success=0), "terminate_on_success must be True or False, got 0"),
+        (dict(goal_conditioned=None), "goal_conditioned must be True or False, got None"),
     ],
 )
 def test_bad_constructor_arguments_are_refused(kwargs, message):
@@ -237,8 +241,13 @@ def test_bad_constructor_arguments_are_refused(kwargs, message):
 
 
 def test_numpy_scalars_are_accepted_where_numbers_are():
-    env = MobileManipulatorEnv(dt=np.float32(0.05), success_tolerance=np.float64(0.05), init_margin=np.int64(0))
-    assert type(env.dt) is float and env.dt == pytest.approx(0.05)
+    env = MobileManipulatorEnv(
+        dt=np.float32(0.05),
+        success_tolerance=np.float64(0.05),
+        init_margin=np.int64(0),
+        terminate_on_violation=np.bool_(True),
+    )
+    assert type(env.dt) is float and env.terminate_on_violation is True and env.dt == pytest.approx(0.05)
     env.reset(seed=0)
     env.step(env.action_space.sample())
 

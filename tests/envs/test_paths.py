@@ -55,6 +55,7 @@ def test_placement_rotates_and_translates():
         (lambda: paths.spline([(0, 0)]), "waypoints"),
         (lambda: paths.Path(np.zeros((3, 2))), "coincide"),
         (lambda: paths.make_path("spiral"), "path must be one of"),
+        (lambda: paths.Path(np.eye(2), closed="no"), "closed must be True or False, got 'no'"),
     ],
 )
 def test_bad_paths_are_refused(make, message):
