@@ -23,6 +23,7 @@ import numpy as np
 import mobman.controllers as controllers
 import mobman.envs  # noqa: F401
 from mobman.envs import observation as layout
+from mobman.envs.arguments import positive_int
 
 
 def record_observations(env_id: str, steps: int, seed: int = 0) -> list:
@@ -69,11 +70,9 @@ def time_call(function, items, repeats: int) -> float:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m mobman.controllers.benchmark", description=__doc__.split("\n")[0])
     parser.add_argument("--env", default="mobman/Reach3R-v0")
-    parser.add_argument("--steps", type=int, default=5000, help="recorded observations (> 0)")
-    parser.add_argument("--repeats", type=int, default=5, help="timing repeats, best kept (> 0)")
+    parser.add_argument("--steps", type=positive_int, default=5000, help="recorded observations")
+    parser.add_argument("--repeats", type=positive_int, default=5, help="timing repeats, best kept")
     args = parser.parse_args(argv)
-    if args.steps <= 0 or args.repeats <= 0:
-        parser.error(f"--steps and --repeats must be positive, got {args.steps} and {args.repeats}")
     if args.env not in gym.registry:
         parser.error(f"unknown env id {args.env!r}")
     observations = record_observations(args.env, args.steps)

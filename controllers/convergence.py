@@ -36,6 +36,7 @@ import numpy as np
 
 import mobman.controllers as controllers
 import mobman.envs  # noqa: F401
+from mobman.envs.arguments import non_negative_int, positive_int
 
 DEFAULT_ENVS = ("mobman/Reach3R-v0", "mobman/ReachRPR-v0", "mobman/ReachDualArm-v0")
 
@@ -159,12 +160,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--controller", action="append", help="controller name (repeatable); default: hybrid and hybrid-paper"
     )
-    parser.add_argument("--starts", type=int, default=1000, help="initial conditions per env id (> 0)")
-    parser.add_argument("--seed", type=int, default=0, help="first seed")
+    parser.add_argument("--starts", type=positive_int, default=1000, help="initial conditions per env id")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="first seed")
     parser.add_argument("--backend", default="kinematic", choices=("kinematic", "pymunk"), help="simulator backend")
     args = parser.parse_args(argv)
-    if args.starts <= 0:
-        parser.error(f"--starts must be a positive integer, got {args.starts}")
     names = args.controller or ["hybrid", "hybrid-paper"]
     for name in names:
         if name not in controllers.CONTROLLERS:

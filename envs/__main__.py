@@ -12,17 +12,16 @@ import gymnasium as gym
 import numpy as np
 
 import mobman.envs  # noqa: F401  (registers the ids)
+from mobman.envs.arguments import non_negative_int, positive_int
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m mobman.envs", description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="mobman/Reach3R-v0", help="registered env id")
-    parser.add_argument("--steps", type=int, default=300, help="number of steps (> 0)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--steps", type=positive_int, default=300, help="number of steps")
+    parser.add_argument("--seed", type=non_negative_int, default=0)
     parser.add_argument("--backend", default=None, help="simulator backend (kinematic or pymunk)")
     args = parser.parse_args(argv)
-    if args.steps <= 0:
-        parser.error(f"--steps must be a positive integer, got {args.steps}")
     kwargs = {} if args.backend is None else {"backend": args.backend}
     try:
         env = gym.make(args.env, **kwargs)

@@ -38,6 +38,7 @@ import gymnasium as gym
 import numpy as np
 
 import mobman.envs
+from mobman.envs.arguments import non_negative_int, positive_int
 from mobman.envs.pymunk_simulator import PymunkOptions
 
 BACKENDS = ("kinematic", "pymunk")
@@ -315,22 +316,14 @@ def soak(total: int, seed: int) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m mobman.envs.benchmark", description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=20_000, help="steps per throughput measurement (> 0)")
-    parser.add_argument("--repeats", type=int, default=3, help="interleaved throughput rounds, best kept (> 0)")
-    parser.add_argument("--frames", type=int, default=2_000, help="frames for the rendering rate (> 0)")
+    parser.add_argument("--steps", type=positive_int, default=20_000, help="steps per throughput measurement")
+    parser.add_argument("--repeats", type=positive_int, default=3, help="interleaved throughput rounds, best kept")
+    parser.add_argument("--frames", type=positive_int, default=2_000, help="frames for the rendering rate")
     parser.add_argument("--fidelity", action="store_true", help="also measure backend fidelity and saturation")
-    parser.add_argument("--soak-steps", type=int, default=0, help="random steps of the soak (0: no soak)")
+    parser.add_argument("--soak-steps", type=non_negative_int, default=0, help="random steps of the soak (0: no soak)")
     parser.add_argument("--breakdown", action="store_true", help="also time each layer of a pymunk step")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=non_negative_int, default=0)
     args = parser.parse_args(argv)
-    for label, value, least in (
-        ("--steps", args.steps, 1),
-        ("--repeats", args.repeats, 1),
-        ("--frames", args.frames, 1),
-        ("--soak-steps", args.soak_steps, 0),
-    ):
-        if value < least:
-            parser.error(f"{label} must be >= {least}, got {value}")
     throughput(args.steps, args.seed, args.repeats)
     rendering(args.frames, args.seed)
     if args.breakdown:

@@ -31,7 +31,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from mobman.eval.cli import parse_env_kwargs
+from mobman.envs.arguments import non_negative_int, parse_assignments, positive_int
 from mobman.eval.metrics import MetricContext, episode_metrics
 from mobman.eval.policies import PolicySpec, build_policy, parse_policy
 from mobman.eval.runner import evaluate, make_env, run_episode
@@ -118,16 +118,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--env", default="mobman/Reach3R-v0")
     parser.add_argument("--env-kwargs", nargs="+", default=["backend=kinematic"], metavar="KEY=VALUE")
     parser.add_argument("--policy", default="hybrid")
-    parser.add_argument("--episodes", type=int, default=1000)
-    parser.add_argument("--overhead-episodes", type=int, default=100)
-    parser.add_argument("--repeats", type=int, default=3, help="plays of each start when measuring the overhead")
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--episodes", type=positive_int, default=1000)
+    parser.add_argument("--overhead-episodes", type=positive_int, default=100)
+    parser.add_argument(
+        "--repeats", type=positive_int, default=3, help="plays of each start when measuring the overhead"
+    )
+    parser.add_argument("--workers", type=positive_int, default=2)
+    parser.add_argument("--seed", type=non_negative_int, default=0)
     args = parser.parse_args(argv)
-    if args.episodes < 1 or args.overhead_episodes < 1 or args.workers < 1 or args.repeats < 1:
-        parser.error("--episodes, --overhead-episodes, --repeats and --workers must be positive")
     try:
-        env_kwargs = parse_env_kwargs(args.env_kwargs)
+        env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")
         spec = parse_policy(args.policy)
     except ValueError as error:
         parser.error(str(error))

@@ -16,57 +16,17 @@ resumes when the same command is run again.
 from __future__ import annotations
 
 import argparse
-import ast
 import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
+from mobman.envs.arguments import non_negative_int, parse_assignments, positive_int
 from mobman.eval.policies import CONTROLLER_NAMES
 
 PROG = "mobman-eval"
 DEFAULT_ENV = "mobman/Reach3R-v0"
 SUBCOMMANDS = ("run", "report", "reproduce")
-
-
-def parse_env_kwargs(items: Sequence[str]) -> dict[str, Any]:
-    """``["key=value", ...]`` to a dict; values are Python literals where they parse, else strings.
-
-    Raises
-    ------
-    ValueError
-        For an item without ``=`` or with an empty key.
-    """
-    kwargs: dict[str, Any] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or not key.isidentifier():
-            raise ValueError(f"--env-kwargs takes key=value pairs with a Python name as key, got {item!r}")
-        try:
-            value = ast.literal_eval(text)
-        except (ValueError, SyntaxError, MemoryError, RecursionError):
-            value = text
-        kwargs[key] = value
-    return kwargs
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = _non_negative_int(text)
-    if value == 0:
-        raise argparse.ArgumentTypeError("must be > 0, got 0")
-    return value
 
 
 def _run_parser() -> argparse.ArgumentParser:
@@ -89,11 +49,11 @@ def _run_parser() -> argparse.ArgumentParser:
         action="extend",
         default=[],
         metavar="KEY=VALUE",
-        help="keyword arguments of gym.make, e.g. backend=kinematic (values parsed as Python literals)",
+        help="keyword arguments of gym.make, e.g. backend=kinematic (values: Python literals, else YAML, else text)",
     )
-    parser.add_argument("--episodes", type=_positive_int, default=100, metavar="N", help="episodes (default 100)")
-    parser.add_argument("--seed", type=_non_negative_int, default=0, metavar="S", help="suite seed (default 0)")
-    parser.add_argument("--workers", type=_positive_int, default=None, metavar="W", help="processes (default: cores)")
+    parser.add_argument("--episodes", type=positive_int, default=100, metavar="N", help="episodes (default 100)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="suite seed (default 0)")
+    parser.add_argument("--workers", type=positive_int, default=None, metavar="W", help="processes (default: cores)")
     parser.add_argument("--out", default=None, metavar="DIR", help="results folder (default results/<env>-seed<S>)")
     parser.add_argument("--reference", default=None, metavar="NAME", help="reference policy of paired differences")
     parser.add_argument("--no-report", action="store_true", help="skip report.md / report.html")
@@ -128,7 +88,7 @@ def _run(argv: list[str]) -> int:
     from mobman.eval.runner import evaluate
 
     args = _run_parser().parse_args(argv)
-    env_kwargs = parse_env_kwargs(args.env_kwargs)
+    env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")
     specs = [parse_policy(text) for text in args.policy]
     labels = [spec.label for spec in specs]
     if len(set(labels)) != len(labels):

@@ -21,10 +21,10 @@ from pathlib import Path
 
 import yaml
 
+from mobman.envs.arguments import non_negative_int, parse_assignments, positive_int
 from mobman.training.algorithms import get_algorithm
-from mobman.training.cli import positive_int
 from mobman.training.experiment import Options, RunSettings, available_cores, start_run
-from mobman.training.hyperparams import load_hyperparams, parse_assignments
+from mobman.training.hyperparams import load_hyperparams
 from mobman.training.runs import read_run_info
 
 REFERENCE_ENV = "Pendulum-v1"
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timesteps", type=positive_int, default=3000)
     parser.add_argument("--learning-starts", type=positive_int, default=500, help="cap of learning_starts (500)")
     parser.add_argument("--n-envs", type=positive_int, help="override n_envs of the YAML")
-    parser.add_argument("--torch-threads", type=int, default=1, help="torch threads, 0 = all cores (1)")
+    parser.add_argument("--torch-threads", type=non_negative_int, default=1, help="torch threads, 0 = all cores (1)")
     args = parser.parse_args(argv)
     try:
         env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")

@@ -17,6 +17,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from mobman.envs.arguments import finite_float, non_negative_int, parse_assignments, positive_int
 from mobman.training.algorithms import ALGORITHMS
 
 #: Options that define a run and therefore cannot change on --resume.
@@ -39,45 +40,6 @@ RUN_DEFINING = (
 )
 
 
-def positive_int(text: str) -> int:
-    """An integer >= 1 (``200000``, ``200_000`` or ``2e5``)."""
-    value = _integer(text)
-    if value is None or value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
-    return value
-
-
-def non_negative_int(text: str) -> int:
-    """An integer >= 0."""
-    value = _integer(text)
-    if value is None or value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return value
-
-
-def finite_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if value != value or value in (float("inf"), float("-inf")):
-        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
-    return value
-
-
-def _integer(text: str) -> int | None:
-    text = text.strip().replace("_", "")
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        number = float(text)
-    except ValueError:
-        return None
-    return int(number) if number.is_integer() else None
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mobman-train",
@@ -87,12 +49,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--algo", type=str.lower, choices=sorted(ALGORITHMS), help="algorithm (her = SAC + HER)")
     parser.add_argument("--env", help="env id, e.g. mobman/Reach3R-v0")
-    parser.add_argument("--env-kwargs", nargs="+", metavar="KEY=VALUE", help="env keyword arguments (YAML values)")
+    parser.add_argument(
+        "--env-kwargs",
+        nargs="+",
+        action="extend",
+        metavar="KEY=VALUE",
+        help="env keyword arguments, as mobman-eval reads them (Python literals, else YAML, else text)",
+    )
     parser.add_argument("--timesteps", type=positive_int, help="training steps (default: n_timesteps of the YAML)")
     parser.add_argument("--seed", type=non_negative_int, help="random seed (default 0)")
     parser.add_argument("--n-envs", type=positive_int, help="parallel training envs (default: n_envs of the YAML)")
     parser.add_argument("--out", help="run directory (default runs/<algo>/<env>_seed<seed>)")
-    parser.add_argument("--hyperparams", nargs="+", metavar="KEY=VALUE", help="override YAML hyper-parameters")
+    parser.add_argument(
+        "--hyperparams", nargs="+", action="extend", metavar="KEY=VALUE", help="override YAML hyper-parameters"
+    )
     parser.add_argument("--conf-file", help="hyper-parameter YAML file instead of the packaged one")
     parser.add_argument("--resume", metavar="RUN_DIR", help="continue this run from its newest checkpoint")
     parser.add_argument("--eval-freq", type=non_negative_int, help="steps between evaluations, 0 = none (25000)")
@@ -123,7 +93,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _settings(args: argparse.Namespace, parser: argparse.ArgumentParser):
     from mobman.training.experiment import LagrangianSettings, RunSettings
-    from mobman.training.hyperparams import parse_assignments
 
     if args.algo is None or args.env is None:
         parser.error("--algo and --env are required (or --resume RUN_DIR)")

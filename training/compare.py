@@ -34,10 +34,9 @@ import sys
 import time
 from pathlib import Path
 
+from mobman.envs.arguments import non_negative_int, parse_assignments, positive_int
 from mobman.training.algorithms import get_algorithm
-from mobman.training.cli import positive_int
 from mobman.training.environment import check_env_id
-from mobman.training.hyperparams import parse_assignments
 from mobman.training.runs import atomic_write_json, is_run_dir, read_run_info
 
 PROG = "python -m mobman.training.compare"
@@ -176,11 +175,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--env", default="mobman/Reach3R-v0")
     parser.add_argument("--env-kwargs", nargs="+", metavar="KEY=VALUE", help="for training and evaluation")
     parser.add_argument("--n-envs", type=positive_int, help="override n_envs of the YAML")
-    parser.add_argument("--eval-freq", type=int, help="mobman-train --eval-freq")
+    parser.add_argument("--eval-freq", type=non_negative_int, help="mobman-train --eval-freq")
     parser.add_argument("--vec-env", choices=("subproc", "dummy"), help="mobman-train --vec-env")
     parser.add_argument("--controllers", nargs="*", default=["hybrid", "pinv"], help="controllers scored beside")
     parser.add_argument("--episodes", type=positive_int, default=100, help="evaluation episodes (100)")
-    parser.add_argument("--eval-seed", type=int, default=0, help="suite seed of mobman-eval (0)")
+    parser.add_argument("--eval-seed", type=non_negative_int, default=0, help="suite seed of mobman-eval (0)")
     parser.add_argument("--out", default="results/compare")
     parser.add_argument("--no-progress-bar", action="store_true")
     parser.add_argument("--no-train", action="store_true", help="score and tabulate finished runs only; train nothing")

@@ -44,8 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from mobman.training.cli import positive_int
-from mobman.training.hyperparams import parse_assignments
+from mobman.envs.arguments import non_negative_int, parse_assignments, positive_int
 from mobman.training.runs import atomic_write_json, load_policy, read_run_info
 
 PROG = "python -m mobman.training.failures"
@@ -200,13 +199,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     parser.add_argument("run_dir", help="a mobman-train run directory (SAC, TD3, TQC or HER)")
     parser.add_argument("--episodes", type=positive_int, default=200, help="suite size, as mobman-eval (200)")
-    parser.add_argument("--seed", type=int, default=0, help="suite seed, as mobman-eval (0)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="suite seed, as mobman-eval (0)")
     parser.add_argument("--env-kwargs", nargs="+", metavar="KEY=VALUE", help="default: the run's own")
     parser.add_argument("--samples", type=positive_int, default=4000, help="actions drawn per failure (4000)")
     parser.add_argument("--json", type=Path, help="also write the rows to this JSON file (atomically)")
     args = parser.parse_args(argv)
-    if args.seed < 0:
-        parser.error(f"--seed must be >= 0, got {args.seed}")
     try:
         kwargs = parse_assignments(args.env_kwargs, "--env-kwargs") if args.env_kwargs else None
         result = failures(args.run_dir, args.episodes, args.seed, kwargs, args.samples)

@@ -250,33 +250,3 @@ def to_int(value: Any, key: str, minimum: int = 1) -> int:
     if int(value) < minimum:
         raise ValueError(f"hyper-parameter {key!r} must be >= {minimum}, got {value!r}")
     return int(value)
-
-
-def parse_assignments(items: list[str] | None, what: str) -> dict[str, Any]:
-    """``["key=value", ...]`` -> dict, each value read as YAML (``0.1``, ``true``, ``[0.2, 0.4]``, ``lin_3e-4``).
-
-    Raises
-    ------
-    ValueError
-        On an item without ``=`` or with an empty key.
-    """
-    result: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ValueError(f"{what}: expected key=value, got {item!r}")
-        try:
-            value = yaml.safe_load(text) if text.strip() else ""
-        except yaml.YAMLError:
-            value = text
-        if isinstance(value, str):
-            # YAML 1.1 reads 3e-4 and 1e5 as strings.
-            try:
-                number = float(value)
-            except ValueError:
-                pass
-            else:
-                value = int(number) if number.is_integer() and "." not in value and "e-" not in value else number
-        result[key] = value
-    return result

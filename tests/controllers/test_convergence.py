@@ -27,7 +27,7 @@ def test_cli_refuses_bad_arguments(capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["--starts", "0"])
     assert exit_info.value.code == 2
-    assert "--starts must be a positive integer" in capsys.readouterr().err
+    assert "--starts: must be a positive integer, got '0'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["--controller", "mpc"])
 

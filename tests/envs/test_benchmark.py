@@ -13,7 +13,7 @@ def test_rejects_a_non_positive_step_count(capsys):
     with pytest.raises(SystemExit) as raised:
         benchmark.main(["--steps", "0"])
     assert raised.value.code == 2
-    assert "--steps must be >= 1, got 0" in capsys.readouterr().err
+    assert "--steps: must be a positive integer, got '0'" in capsys.readouterr().err
 
 
 def test_breakdown_layers_add_up_to_the_whole_step(capsys):

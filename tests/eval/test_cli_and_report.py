@@ -3,7 +3,7 @@ import json
 
 import pytest
 
-from mobman.eval.cli import main, parse_env_kwargs
+from mobman.eval.cli import main
 from mobman.eval.storage import read_json
 
 ENV = "mobman/Reach3R-v0"
@@ -13,18 +13,6 @@ def run_cli(capsys, *argv):
     status = main(list(argv))
     captured = capsys.readouterr()
     return status, captured.out, captured.err
-
-
-def test_env_kwargs_are_parsed_as_literals_where_possible():
-    items = ["backend=kinematic", "dt=0.1", "goal_distance=(1.0, 2.0)", "terminate_on_success=False"]
-    assert parse_env_kwargs(items) == {
-        "backend": "kinematic",
-        "dt": 0.1,
-        "goal_distance": (1.0, 2.0),
-        "terminate_on_success": False,
-    }
-    with pytest.raises(ValueError, match="key=value"):
-        parse_env_kwargs(["backend"])
 
 
 @pytest.mark.parametrize(

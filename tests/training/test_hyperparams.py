@@ -12,7 +12,6 @@ from mobman.training.hyperparams import (
     LinearDecay,
     default_hyperparams_path,
     load_hyperparams,
-    parse_assignments,
     parse_literal,
     parse_schedule,
     read_hyperparams_file,
@@ -104,22 +103,6 @@ def test_linear_schedule_decays_to_zero():
     assert parse_schedule(1, "learning_rate") == 1.0
     with pytest.raises(ValueError, match="'learning_rate'"):
         parse_schedule("exp_3e-4", "learning_rate")
-
-
-def test_assignments_read_values_as_yaml_and_numbers():
-    parsed = parse_assignments(
-        ["goal_distance=[1.0, 2.0]", "learning_rate=3e-4", "n_steps=1e3", "terminate_on_violation=true", "x=lin_1e-3"],
-        "--hyperparams",
-    )
-    assert parsed == {
-        "goal_distance": [1.0, 2.0],
-        "learning_rate": 3e-4,
-        "n_steps": 1000,
-        "terminate_on_violation": True,
-        "x": "lin_1e-3",
-    }
-    with pytest.raises(ValueError, match="expected key=value"):
-        parse_assignments(["novalue"], "--env-kwargs")
 
 
 @pytest.mark.parametrize("name", sorted(set(ALGORITHMS) - {"her"}))
