@@ -2,7 +2,7 @@
 
 Usage::
 
-    mobman-eval --policy hybrid --policy pinv [--policy RUN_DIR ...] [--env ID]
+    mobman-eval --policy hybrid --policy pinv [--policy RUN_DIR ...] [--stochastic RUN_DIR ...] [--env ID]
                 [--env-kwargs backend=kinematic dt=0.05 ...] [--episodes N] [--seed S]
                 [--workers W] [--out DIR] [--reference NAME] [--no-report] [--no-animation]
     mobman-eval report DIR [--reference NAME] [--no-animation]
@@ -38,9 +38,17 @@ def _run_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--policy",
         action="append",
-        required=True,
+        default=[],
         metavar="NAME|RUN_DIR",
         help=f"policy to score (repeatable): one of {', '.join(CONTROLLER_NAMES)} or a saved SB3 run directory",
+    )
+    parser.add_argument(
+        "--stochastic",
+        action="append",
+        default=[],
+        metavar="RUN_DIR",
+        help="a saved run scored with actions sampled from its policy, seeded per episode (repeatable; "
+        "label sb3:NAME:sampled)",
     )
     parser.add_argument("--env", default=DEFAULT_ENV, metavar="ID", help=f"registered env id (default {DEFAULT_ENV})")
     parser.add_argument(
@@ -87,9 +95,13 @@ def _run(argv: list[str]) -> int:
     from mobman.eval.policies import parse_policy
     from mobman.eval.runner import evaluate
 
-    args = _run_parser().parse_args(argv)
+    parser = _run_parser()
+    args = parser.parse_args(argv)
+    if not args.policy and not args.stochastic:
+        parser.error("give at least one --policy (or --stochastic RUN_DIR)")
     env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")
     specs = [parse_policy(text) for text in args.policy]
+    specs += [parse_policy(text, sample_actions=True) for text in args.stochastic]
     labels = [spec.label for spec in specs]
     if len(set(labels)) != len(labels):
         raise ValueError(f"--policy names the same policy twice: {labels}")

@@ -6,7 +6,9 @@ policy from it next to their own env.  Three kinds:
 * ``"controller"``: ``mobman.controllers.make(name, env, **params)`` for the
   names in :data:`CONTROLLER_NAMES`;
 * ``"sb3"``: a saved Stable-Baselines3 run directory, loaded by
-  ``mobman.training.runs.load_policy(run_dir, env_id)``;
+  ``mobman.training.runs.load_policy(run_dir, env_id, **params)``
+  (``params={"sample_actions": True}`` scores actions drawn from the
+  policy's distribution, seeded per episode, instead of its mode);
 * ``"factory"``: ``"package.module:function"``, called as
   ``function(env, **params)`` (for policies outside the package).
 
@@ -76,18 +78,27 @@ class PolicySpec:
         return re.sub(r"[^A-Za-z0-9._-]+", "_", self.label).strip("_") or "policy"
 
 
-def parse_policy(text: str, label: str | None = None) -> PolicySpec:
+def parse_policy(text: str, label: str | None = None, sample_actions: bool = False) -> PolicySpec:
     """Turn a ``--policy`` value into a spec: a controller name or a saved SB3 run directory.
+
+    With ``sample_actions`` (``--stochastic``), ``text`` must be a run
+    directory; its label ends in ``:sampled``.
 
     Raises
     ------
     PolicyError
-        If ``text`` is neither a controller name nor an existing directory.
+        If ``text`` is neither a controller name nor an existing directory,
+        or is a controller name with ``sample_actions``.
     """
     if text in CONTROLLER_NAMES:
+        if sample_actions:
+            raise PolicyError(f"policy {text!r} is a deterministic controller; sampled actions need a saved run")
         return PolicySpec(label or text, "controller", text)
     path = Path(text).expanduser()
     if path.is_dir():
+        if sample_actions:
+            name = f"sb3:{path.resolve().name}:sampled"
+            return PolicySpec(label or name, "sb3", str(path.resolve()), {"sample_actions": True})
         return PolicySpec(label or f"sb3:{path.resolve().name}", "sb3", str(path.resolve()))
     if path.exists():
         raise PolicyError(f"policy {text!r} is a file; a saved run is a directory (the --out of mobman-train)")
@@ -134,8 +145,8 @@ def build_policy(spec: PolicySpec, env: Any) -> Any:
         if is_run_dir is not None and not is_run_dir(spec.source):
             raise PolicyError(f"policy {spec.source!r}: the directory holds no saved model")
         try:
-            return runs.load_policy(spec.source, env_id)
-        except (ValueError, FileNotFoundError) as error:
+            return runs.load_policy(spec.source, env_id, **spec.params)
+        except (ValueError, FileNotFoundError, TypeError) as error:
             raise PolicyError(f"policy {spec.source!r}: {error}") from None
     module_name, _, attribute = spec.source.partition(":")
     try:

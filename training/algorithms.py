@@ -38,12 +38,16 @@ class Algorithm:
         Stem of the YAML file in ``mobman/training/hyperparams``.
     her:
         Train with :class:`~stable_baselines3.HerReplayBuffer` (goal-conditioned envs only).
+    stochastic_policy:
+        Whether the trained policy is a distribution that actions can be sampled
+        from (TD3's actor is deterministic: its exploration noise is not part of it).
     """
 
     name: str
     class_path: str
     hyperparams_file: str
     her: bool = False
+    stochastic_policy: bool = True
 
     @property
     def cls(self) -> type[BaseAlgorithm]:
@@ -80,7 +84,7 @@ class Algorithm:
 ALGORITHMS: dict[str, Algorithm] = {
     "ppo": Algorithm("ppo", "stable_baselines3:PPO", "ppo"),
     "sac": Algorithm("sac", "stable_baselines3:SAC", "sac"),
-    "td3": Algorithm("td3", "stable_baselines3:TD3", "td3"),
+    "td3": Algorithm("td3", "stable_baselines3:TD3", "td3", stochastic_policy=False),
     "tqc": Algorithm("tqc", "sb3_contrib:TQC", "tqc"),
     # SAC with hindsight relabelling; its entries live in sac.yml under the goal-conditioned ids.
     "her": Algorithm("her", "stable_baselines3:SAC", "sac", her=True),

@@ -11,12 +11,16 @@ Usage::
     python -m mobman.training.compare [--algos ppo sac td3 tqc] [--seeds 3] [--timesteps N]
                                       [--env mobman/Reach3R-v0] [--env-kwargs backend=kinematic]
                                       [--vec-env dummy] [--controllers hybrid pinv] [--episodes 100]
-                                      [--out results/compare] [--no-train]
+                                      [--out results/compare] [--no-train] [--stochastic]
 
 The full comparison (default budgets: 2M PPO steps, 300k for the others, per
 seed) takes hours on a few cores; ``--timesteps 500 --seeds 1`` checks the
 pipeline end to end in minutes.  ``--no-train`` scores and tabulates only the
 runs that have finished, training nothing (while other runs are still going).
+``--stochastic`` also scores every run with actions sampled from its policy
+(``mobman-eval --stochastic``, seeded per episode) beside the deterministic
+actions that SB3 evaluates by default; the tables then show both.  TD3 runs
+are scored once: their policy is deterministic.
 
 At the end a table gives, per run, the steps trained, the training rate of its
 last session and the success rate with its 95 % interval, and per algorithm
@@ -75,8 +79,16 @@ def train_command(algo: str, seed: int, run_dir: Path, args: argparse.Namespace)
     return command
 
 
-def collect_results(eval_dir: Path, run_dirs: list[Path]) -> list[dict]:
+def wants_sampled(run_dir: Path, args: argparse.Namespace) -> bool:
+    """Whether ``run_dir`` is also scored with sampled actions (``--stochastic``, and a stochastic policy)."""
+    return bool(args.stochastic) and get_algorithm(read_run_info(run_dir)["algo"]).stochastic_policy
+
+
+def collect_results(eval_dir: Path, run_dirs: list[Path], sampled: list[Path] = ()) -> list[dict]:
     """One row per run directory: its algorithm, seed, steps, last session's steps/s and success [95 % CI].
+
+    ``actions`` is ``"mode"`` (deterministic actions); each run of
+    ``sampled`` has a second row, ``"sampled"``, for its score with sampled actions.
 
     Raises
     ------
@@ -88,18 +100,27 @@ def collect_results(eval_dir: Path, run_dirs: list[Path]) -> list[dict]:
 
     state = load_run(eval_dir)
     summary = read_json(eval_dir / "summary.json")
-    labels = {Path(spec.source).resolve(): label for label, spec in state.policies.items() if spec.kind == "sb3"}
+    labels = {
+        (Path(spec.source).resolve(), "sampled" if spec.params.get("sample_actions") else "mode"): label
+        for label, spec in state.policies.items()
+        if spec.kind == "sb3"
+    }
     rows = []
-    for run_dir in run_dirs:
-        label = labels.get(Path(run_dir).resolve())
+    both = {Path(d).resolve() for d in sampled}
+    for run_dir, actions in [
+        (d, a) for d in run_dirs for a in (("mode", "sampled") if Path(d).resolve() in both else ("mode",))
+    ]:
+        label = labels.get((Path(run_dir).resolve(), actions))
         if label is None or label not in summary["policies"]:
-            raise ValueError(f"{eval_dir} holds no results for the run {str(run_dir)!r}")
+            which = " with sampled actions" if actions == "sampled" else ""
+            raise ValueError(f"{eval_dir} holds no results for the run {str(run_dir)!r}{which}")
         info = read_run_info(run_dir)
         rate = summary["policies"][label]["success_rate"]
         rows.append(
             {
                 "algo": info["algo"],
                 "seed": info["seed"],
+                "actions": actions,
                 "label": label,
                 "steps": int(info["num_timesteps"]),
                 "requested_steps": int(info["n_timesteps"]),
@@ -113,7 +134,7 @@ def collect_results(eval_dir: Path, run_dirs: list[Path]) -> list[dict]:
 
 
 def target_verdicts(rows: list[dict]) -> list[dict]:
-    """Per algorithm: seeds, mean success, and against :data:`TARGETS` how many seeds meet it and the shortfall.
+    """Per algorithm (and kind of actions): seeds, mean success, and against :data:`TARGETS` the seeds meeting it.
 
     A seed meets the target when its success rate reaches it and the run was
     asked for no more steps than the budget (SB3 may finish its last rollout
@@ -122,11 +143,12 @@ def target_verdicts(rows: list[dict]) -> list[dict]:
     without a target or with a run asked for more steps.
     """
     verdicts = []
-    for algo in dict.fromkeys(row["algo"] for row in rows):
-        own = [row for row in rows if row["algo"] == algo]
+    for algo, actions in dict.fromkeys((row["algo"], row.get("actions", "mode")) for row in rows):
+        own = [row for row in rows if row["algo"] == algo and row.get("actions", "mode") == actions]
         mean = sum(row["success"] for row in own) / len(own)
         verdict = {
             "algo": algo,
+            "actions": actions,
             "seeds": len(own),
             "mean_success": mean,
             "target": None,
@@ -145,15 +167,16 @@ def target_verdicts(rows: list[dict]) -> list[dict]:
 
 def format_results(rows: list[dict], verdicts: list[dict]) -> str:
     """The per-run and per-algorithm tables as text."""
-    lines = [f"{'algo':<6} {'seed':>4} {'steps':>10} {'steps/s':>8}  success [95 % CI]"]
+    lines = [f"{'algo':<6} {'seed':>4} {'actions':<8} {'steps':>10} {'steps/s':>8}  success [95 % CI]"]
     for row in rows:
         rate = "-" if row["steps_per_second"] is None else f"{row['steps_per_second']:,.0f}"
         lines.append(
-            f"{row['algo']:<6} {row['seed']:>4} {row['steps']:>10,} {rate:>8}  "
+            f"{row['algo']:<6} {row['seed']:>4} {row.get('actions', 'mode'):<8} {row['steps']:>10,} {rate:>8}  "
             f"{row['success']:.3f} [{row['ci_low']:.3f}, {row['ci_high']:.3f}]"
         )
     for verdict in verdicts:
-        text = f"{verdict['algo']}: mean success {verdict['mean_success']:.3f} over {verdict['seeds']} seed(s)"
+        name = verdict["algo"] + (" (sampled actions)" if verdict.get("actions") == "sampled" else "")
+        text = f"{name}: mean success {verdict['mean_success']:.3f} over {verdict['seeds']} seed(s)"
         target = verdict["target"]
         if target is not None:
             text += f"; target {target['success']:.0%} within {target['steps']:,} steps: met by {verdict['met']}"
@@ -183,6 +206,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", default="results/compare")
     parser.add_argument("--no-progress-bar", action="store_true")
     parser.add_argument("--no-train", action="store_true", help="score and tabulate finished runs only; train nothing")
+    parser.add_argument(
+        "--stochastic", action="store_true", help="also score every run with sampled actions (mobman-eval --stochastic)"
+    )
     return parser
 
 
@@ -221,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
             run_dirs.append(run_dir)
     command = [*eval_command(), "--env", args.env]
     for run_dir in run_dirs:
-        command += ["--policy", str(run_dir)]
+        command += ["--policy", str(run_dir), *(["--stochastic", str(run_dir)] if wants_sampled(run_dir, args) else [])]
     for name in args.controllers:
         command += ["--policy", name]
     if args.env_kwargs:
@@ -236,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     if result.returncode != 0:
         print(f"{PROG}: error: mobman-eval failed (status {result.returncode})", file=sys.stderr)
         return result.returncode
-    rows = collect_results(out / "eval", run_dirs)
+    rows = collect_results(out / "eval", run_dirs, sampled=[d for d in run_dirs if wants_sampled(d, args)])
     verdicts = target_verdicts(rows)
     log.update(results=rows, targets=verdicts)
     atomic_write_json(out / "compare.json", log)

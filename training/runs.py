@@ -25,11 +25,14 @@ import json
 import os
 import pickle
 import tempfile
+import zlib
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+
+from mobman.envs.robot import check_flag
 
 RUN_FILE = "run.json"
 RUN_FORMAT = "mobman-run"
@@ -177,19 +180,30 @@ class TrainedPolicy:
     .. note:: ``deterministic`` defaults to ``True`` here (SB3's default is
        ``False``): this object exists to score finished runs.
 
+    With ``sample_actions=True`` every action is drawn from the policy's
+    distribution whatever ``deterministic`` says, and the draws are
+    reproducible: at each episode start (``episode_start`` true) torch's
+    generator is seeded from the episode's first observation, so an episode
+    replays identically in any worker and in any order.
+
     Attributes
     ----------
     model:
         The SB3 algorithm.
     obs_normalizer:
         The ``VecNormalize`` whose statistics are applied (``None`` if the run used none).
+    sample_actions:
+        Whether actions are sampled (seeded per episode) instead of the distribution's mode.
     algo, env_id, env_kwargs, run_dir:
         From the run's ``run.json``.
     """
 
-    def __init__(self, model, obs_normalizer, info: dict[str, Any], run_dir: Path) -> None:
+    def __init__(
+        self, model, obs_normalizer, info: dict[str, Any], run_dir: Path, sample_actions: bool = False
+    ) -> None:
         self.model = model
         self.obs_normalizer = obs_normalizer
+        self.sample_actions = check_flag("sample_actions", sample_actions)
         self.algo = str(info["algo"])
         self.env_id = str(info["env_id"])
         self.env_kwargs = dict(info.get("env_kwargs") or {})
@@ -205,15 +219,31 @@ class TrainedPolicy:
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """Actions for one observation or a batch, as :meth:`BaseAlgorithm.predict`."""
+        if self.sample_actions:
+            deterministic = False
+            if episode_start is None or np.any(episode_start):
+                import torch
+
+                torch.manual_seed(observation_seed(observation))
         return self.model.predict(
             self.normalize_obs(observation), state=state, episode_start=episode_start, deterministic=deterministic
         )
 
     def __repr__(self) -> str:
-        return f"TrainedPolicy(algo={self.algo!r}, env_id={self.env_id!r}, run_dir={str(self.run_dir)!r})"
+        sampled = ", sample_actions=True" if self.sample_actions else ""
+        return f"TrainedPolicy(algo={self.algo!r}, env_id={self.env_id!r}, run_dir={str(self.run_dir)!r}{sampled})"
 
 
-def load_policy(run_dir: str | Path, env_id: str, which: str = "last") -> TrainedPolicy:
+def observation_seed(observation) -> int:
+    """A 32-bit seed from an observation's float32 bytes (a dict's entries in key order)."""
+    if isinstance(observation, dict):
+        parts = [np.asarray(observation[key], dtype=np.float32).tobytes() for key in sorted(observation)]
+    else:
+        parts = [np.asarray(observation, dtype=np.float32).tobytes()]
+    return zlib.crc32(b"".join(parts))
+
+
+def load_policy(run_dir: str | Path, env_id: str, which: str = "last", sample_actions: bool = False) -> TrainedPolicy:
     """Load the policy of a run directory for ``env_id``.
 
     Parameters
@@ -224,6 +254,8 @@ def load_policy(run_dir: str | Path, env_id: str, which: str = "last") -> Traine
         The env the caller will run the policy on; it must be the one the run was trained for.
     which:
         See :func:`model_folder` (default: the final model, else the newest checkpoint).
+    sample_actions:
+        Draw actions from the policy's distribution, seeded per episode (see :class:`TrainedPolicy`).
 
     Returns
     -------
@@ -240,12 +272,18 @@ def load_policy(run_dir: str | Path, env_id: str, which: str = "last") -> Traine
 
     from mobman.training.algorithms import get_algorithm
 
+    sample_actions = check_flag("sample_actions", sample_actions)
     run_dir = Path(run_dir)
     info = read_run_info(run_dir)
     if info.get("env_id") != env_id:
         raise ValueError(f"run {str(run_dir)!r} was trained for {info.get('env_id')!r}, not for {env_id!r}")
     folder = model_folder(run_dir, which)
     algorithm = get_algorithm(info["algo"])
+    if sample_actions and not algorithm.stochastic_policy:
+        raise ValueError(
+            f"run {str(run_dir)!r} is {algorithm.name}, whose policy is deterministic: sampled actions would be its "
+            "actions"
+        )
     # Prediction needs no replay buffer; HER's cannot even be built without an env.
     prediction_only = {"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1}
     custom_objects = prediction_only if algorithm.off_policy else None
@@ -257,4 +295,4 @@ def load_policy(run_dir: str | Path, env_id: str, which: str = "last") -> Traine
         if not isinstance(normalizer, VecNormalize):
             raise ValueError(f"{str(folder / VECNORMALIZE_FILE)!r} does not hold VecNormalize statistics")
         normalizer.training = False
-    return TrainedPolicy(model, normalizer, info, run_dir)
+    return TrainedPolicy(model, normalizer, info, run_dir, sample_actions=sample_actions)

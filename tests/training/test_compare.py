@@ -58,18 +58,26 @@ def test_target_verdicts_count_seeds_and_the_mean_shortfall():
 
 
 def test_no_train_scores_finished_runs_only_and_stores_the_table(tmp_path, capsys):
+    """Also with --stochastic: each run is scored twice, and each way gets its own row and verdict."""
     finished = tmp_path / "runs" / "sac_seed0"
     train_fast(fast_settings("sac", "mobman/Reach3R-v0", finished, timesteps=160))
-    argv = ["--algos", "sac", "td3", "--seeds", "1", "--env-kwargs", "backend=kinematic", "max_episode_steps=20"]
+    train_fast(fast_settings("td3", "mobman/Reach3R-v0", tmp_path / "runs" / "td3_seed0", timesteps=160))
+    argv = ["--algos", "sac", "td3", "ppo", "--seeds", "1", "--env-kwargs", "backend=kinematic", "max_episode_steps=20"]
     argv += ["--controllers", "hybrid", "--episodes", "3", "--out", str(tmp_path), "--no-train", "--no-progress-bar"]
+    argv += ["--stochastic"]
     assert compare.main(argv) == 0
     out = capsys.readouterr().out
-    assert "td3 seed 0: not trained or not finished, left out" in out
-    assert not (tmp_path / "runs" / "td3_seed0").exists()
+    assert "ppo seed 0: not trained or not finished, left out" in out
+    assert not (tmp_path / "runs" / "ppo_seed0").exists()
     log = json.loads((tmp_path / "compare.json").read_text())
-    (row,) = log["results"]
+    row, sampled, td3 = log["results"]  # a TD3 policy is deterministic: scored once
+    assert (td3["algo"], td3["actions"]) == ("td3", "mode")
     summary = json.loads((tmp_path / "eval" / "summary.json").read_text())
     assert row["label"] == "sb3:sac_seed0" and row["steps"] == 160 and row["requested_steps"] == 160
     assert row["success"] == summary["policies"]["sb3:sac_seed0"]["success_rate"]["value"]
-    assert log["targets"][0]["algo"] == "sac" and log["targets"][0]["shortfall"] is not None
-    assert "sac       0        160" in out
+    assert (sampled["label"], sampled["actions"], row["actions"]) == ("sb3:sac_seed0:sampled", "sampled", "mode")
+    assert sampled["success"] == summary["policies"]["sb3:sac_seed0:sampled"]["success_rate"]["value"]
+    assert [(v["algo"], v["actions"]) for v in log["targets"]] == [("sac", "mode"), ("sac", "sampled"), ("td3", "mode")]
+    assert all(v["shortfall"] is not None for v in log["targets"][:2])
+    assert "sac       0 mode            160" in out and "sac       0 sampled         160" in out
+    assert "sac (sampled actions): mean success" in out
