@@ -369,7 +369,10 @@ class MobileManipulatorEnv(gym.Env):
     def _option_vector(self, options, key: str, size: int):
         if key not in options or options[key] is None:
             return None
-        value = np.asarray(options[key], dtype=float)
+        try:
+            value = np.asarray(options[key], dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"reset option {key!r} must be {size} numbers, got {options[key]!r}") from None
         if value.shape != (size,):
             raise ValueError(f"reset option {key!r} must have shape ({size},), got {value.shape}")
         if not np.all(np.isfinite(value)):
@@ -378,11 +381,16 @@ class MobileManipulatorEnv(gym.Env):
 
     def _scaled_action(self, action) -> list[float]:
         size = self._action_size
-        values = action.tolist() if isinstance(action, np.ndarray) else np.asarray(action, dtype=float).tolist()
+        try:
+            values = action.tolist() if isinstance(action, np.ndarray) else np.asarray(action, dtype=float).tolist()
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be {size} numbers, got {action!r}") from None
         if not isinstance(values, list) or len(values) != size or isinstance(values[0], list):
             raise ValueError(f"action must have shape ({size},), got {np.shape(action)}")
         u = []
         for value, bound in zip(values, self._bounds + (1.0,) if self.path_following else self._bounds):
+            if isinstance(value, (str, bytes)) or not isinstance(value, (int, float)):
+                raise ValueError(f"action must be {size} numbers, got {action!r}")
             if not math.isfinite(value):
                 raise ValueError(f"action must be finite, got {values}")
             u.append((1.0 if value > 1.0 else -1.0 if value < -1.0 else value) * bound)

@@ -118,6 +118,18 @@ def test_bad_actions_raise_and_leave_the_state_unchanged(action):
     assert env.unwrapped.render_state() == before
 
 
+@pytest.mark.parametrize("action", ["abc", np.array(["a"] * 5), [0, 0, "x", 0, 0], np.array([0, 0, None, 0, 0])])
+def test_actions_that_are_not_numbers_are_refused_by_name(action):
+    env = gym.make("mobman/Reach3R-v0", backend="kinematic")
+    env.reset(seed=1)
+    before = env.unwrapped.render_state()
+    with pytest.raises(ValueError, match=r"^action must be 5 numbers, got "):
+        env.unwrapped.step(action)
+    assert env.unwrapped.render_state() == before
+    with pytest.raises(ValueError, match=r"^reset option 'q' must be 3 numbers, got 'abc'$"):
+        env.unwrapped.reset(options={"q": "abc"})
+
+
 def test_out_of_range_actions_are_clipped_to_the_bounds():
     env = MobileManipulatorEnv(backend="kinematic")
     env.reset(seed=0, options={"base_pose": (0, 0, 0), "q": (0.0, 0.5, 0.5), "goal": (5.0, 5.0)})
