@@ -162,7 +162,12 @@ class ScriptedPolicy:
             keys = ("observation", "achieved_goal", "desired_goal")
             batch = [{key: np.asarray(observation[key])[k] for key in keys} for k in range(vector.shape[0])]
             return batch, False
-        array = np.asarray(observation, dtype=float)
+        try:
+            array = np.asarray(observation, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"observation must be an array of numbers or a goal-conditioned dict, got {observation!r}"
+            ) from None
         if array.ndim == 1:
             return [array], True
         if array.ndim == 2:

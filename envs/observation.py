@@ -97,20 +97,32 @@ def decode(observation, n: int) -> DecodedObservation:
         a path) or a goal-conditioned dict.
     n:
         Number of joints.
+
+    Raises
+    ------
+    ValueError
+        For an observation of another shape, or not numbers, or not finite.
     """
-    if isinstance(observation, Mapping):
-        vector = np.asarray(observation["observation"], dtype=float).tolist()
-        goal = tuple(np.asarray(observation["desired_goal"], dtype=float).tolist())
-        expected = goal_conditioned_size(n)
-    else:
-        vector = np.asarray(observation, dtype=float).tolist()
-        expected = flat_size(n, path=len(vector) == flat_size(n, path=True))
-        goal = (vector[6 + n], vector[7 + n]) if len(vector) == expected else ()
+    try:
+        if isinstance(observation, Mapping):
+            vector = np.asarray(observation["observation"], dtype=float).tolist()
+            goal = tuple(np.asarray(observation["desired_goal"], dtype=float).tolist())
+            expected = goal_conditioned_size(n)
+        else:
+            vector = np.asarray(observation, dtype=float).tolist()
+            expected = flat_size(n, path=len(vector) == flat_size(n, path=True))
+            goal = (vector[6 + n], vector[7 + n]) if len(vector) == expected else ()
+    except (TypeError, ValueError, KeyError):
+        raise ValueError(
+            f"observation must be an array of numbers or a goal-conditioned dict, got {observation!r}"
+        ) from None
     if len(vector) != expected or len(goal) != 2 or not isinstance(vector[0], float):
         raise ValueError(
             f"observation must have shape ({flat_size(n)},) or ({flat_size(n, True)},) for n={n} joints, "
             f"got {np.shape(observation)}"
         )
+    if not (all(map(math.isfinite, vector)) and all(map(math.isfinite, goal))):
+        raise ValueError(f"observation must be finite, got {vector}")
     theta = math.atan2(vector[3], vector[2])
     if expected == flat_size(n, path=True):
         return DecodedObservation(

@@ -214,6 +214,21 @@ def test_wrong_observation_shape_is_refused():
         policy.predict(np.zeros(17, dtype=np.float32), None, np.array([True, False]))
 
 
+@pytest.mark.parametrize("name", ["hybrid", "pinv", "dls", "wln"])
+def test_observations_that_are_not_finite_numbers_are_refused(name):
+    env = make_env()
+    policy = make_policy(name, env)
+    observation, _ = env.reset(seed=0)
+    broken = observation.copy()
+    broken[2] = np.nan
+    with pytest.raises(ValueError, match=r"^observation must be finite"):
+        policy.predict(broken)
+    with pytest.raises(ValueError, match=r"^observation must be finite"):
+        policy.predict(np.stack([observation, np.where(np.arange(observation.size) == 0, np.inf, observation)]))
+    with pytest.raises(ValueError, match=r"^observation must be an array of numbers .*, got 'abc'"):
+        policy.predict("abc")
+
+
 def in_p_region(policy, shape, cosine=0.05):
     """A configuration with the given shape whose end effector sits nearly abeam of the platform."""
     q = np.array([0.0, *shape])
