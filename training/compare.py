@@ -11,11 +11,14 @@ Usage::
     python -m mobman.training.compare [--algos ppo sac td3 tqc] [--seeds 3] [--timesteps N]
                                       [--env mobman/Reach3R-v0] [--env-kwargs backend=kinematic]
                                       [--vec-env dummy] [--controllers hybrid pinv] [--episodes 100]
-                                      [--out results/compare] [--no-train] [--stochastic]
+                                      [--out results/compare] [--no-train] [--stochastic] [--parallel N]
 
 The full comparison (default budgets: 2M PPO steps, 300k for the others, per
 seed) takes hours on a few cores; ``--timesteps 500 --seeds 1`` checks the
-pipeline end to end in minutes.  ``--no-train`` scores and tabulates only the
+pipeline end to end in minutes.  ``--parallel N`` trains N runs at once (each
+with one torch thread, its output in ``OUT/logs``): off-policy training is
+bound by its gradient steps on one core, so N cores give about N times the
+runs per hour.  ``--no-train`` scores and tabulates only the
 runs that have finished, training nothing (while other runs are still going).
 ``--stochastic`` also scores every run with actions sampled from its policy
 (``mobman-eval --stochastic``, seeded per episode) beside the deterministic
@@ -36,7 +39,9 @@ import shutil
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from mobman.envs.arguments import non_negative_int, parse_assignments, positive_int
 from mobman.training.algorithms import get_algorithm
@@ -82,6 +87,81 @@ def train_command(algo: str, seed: int, run_dir: Path, args: argparse.Namespace)
 def wants_sampled(run_dir: Path, args: argparse.Namespace) -> bool:
     """Whether ``run_dir`` is also scored with sampled actions (``--stochastic``, and a stochastic policy)."""
     return bool(args.stochastic) and get_algorithm(read_run_info(run_dir)["algo"]).stochastic_policy
+
+
+@dataclass
+class Job:
+    """One (algorithm, seed) run of the comparison and the command that trains it (``[]``: kept as it is)."""
+
+    algo: str
+    seed: int
+    run_dir: Path
+    command: list[str]
+
+
+def train_all(jobs: list[Job], parallel: int, log_dir: Path, log: dict, poll: float = 0.5) -> int:
+    """Run the jobs' training commands, ``parallel`` at a time, in order; 0, or the first failure's status.
+
+    With ``parallel`` 1 the runs print to the console; otherwise each writes to
+    ``log_dir/<algo>_seed<seed>.log``.  After a failure no further run starts,
+    and the running ones are waited for.  On Ctrl-C every run gets the
+    interrupt (it saves a checkpoint, so ``--resume`` or a rerun continues)
+    and is waited for; the status is then 130.  Each finished run is listed in
+    ``log["runs"]``, in the jobs' order, with its wall time.
+    """
+    pending = list(enumerate(jobs))
+    running: dict[subprocess.Popen, tuple[int, float, Any]] = {}
+    seconds: dict[int, float] = {}
+    failure = 0
+
+    def finish(process: subprocess.Popen, code: int) -> None:
+        nonlocal failure
+        index, started, output = running.pop(process)
+        if output is not None:
+            output.close()
+        job = jobs[index]
+        if code == 130:
+            print(f"{PROG}: training {job.algo} seed {job.seed} interrupted; run the same command to resume it")
+            failure = failure or code
+        elif code != 0:
+            print(f"{PROG}: error: training {job.algo} seed {job.seed} failed ({code})", file=sys.stderr)
+            failure = failure or code
+        else:
+            seconds[index] = time.perf_counter() - started
+
+    try:
+        while running or (pending and not failure):
+            while pending and not failure and len(running) < parallel:
+                index, job = pending.pop(0)
+                if not job.command:
+                    print(f"{job.algo} seed {job.seed}: finished run kept ({job.run_dir})")
+                    seconds[index] = 0.0
+                    continue
+                output, where = None, ""
+                if parallel > 1:
+                    log_dir.mkdir(parents=True, exist_ok=True)
+                    path = log_dir / f"{job.algo}_seed{job.seed}.log"
+                    output, where = open(path, "a"), f" (output in {path})"
+                print(f"training {job.algo} seed {job.seed}: {shlex.join(job.command[1:])}{where}", flush=True)
+                process = subprocess.Popen(job.command, stdout=output, stderr=subprocess.STDOUT if output else None)
+                running[process] = (index, time.perf_counter(), output)
+            for process in list(running):
+                code = process.poll()
+                if code is not None:
+                    finish(process, code)
+            if running:
+                time.sleep(poll)
+    except KeyboardInterrupt:
+        for process in list(running):
+            finish(process, process.wait())
+        failure = 130
+    finally:
+        log["runs"] = [
+            {"algo": job.algo, "seed": job.seed, "run_dir": str(job.run_dir), "seconds": seconds[index]}
+            for index, job in enumerate(jobs)
+            if index in seconds
+        ]
+    return failure
 
 
 def collect_results(eval_dir: Path, run_dirs: list[Path], sampled: list[Path] = ()) -> list[dict]:
@@ -198,6 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--env", default="mobman/Reach3R-v0")
     parser.add_argument("--env-kwargs", nargs="+", metavar="KEY=VALUE", help="for training and evaluation")
     parser.add_argument("--n-envs", type=positive_int, help="override n_envs of the YAML")
+    parser.add_argument(
+        "--parallel", type=positive_int, default=1, help="runs trained at once, each with one torch thread (1)"
+    )
     parser.add_argument("--eval-freq", type=non_negative_int, help="mobman-train --eval-freq")
     parser.add_argument("--vec-env", choices=("subproc", "dummy"), help="mobman-train --vec-env")
     parser.add_argument("--controllers", nargs="*", default=["hybrid", "pinv"], help="controllers scored beside")
@@ -225,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     log: dict = {"command": shlex.join([PROG, *(argv if argv is not None else sys.argv[1:])]), "runs": []}
-    run_dirs: list[Path] = []
+    jobs: list[Job] = []
     for algo in algorithms:
         for seed in range(args.seeds):
             run_dir = out / "runs" / f"{algo}_seed{seed}"
@@ -233,18 +316,11 @@ def main(argv: list[str] | None = None) -> int:
             if args.no_train and command:
                 print(f"{algo} seed {seed}: not trained or not finished, left out ({run_dir})")
                 continue
-            started = time.perf_counter()
-            if command:
-                print(f"training {algo} seed {seed}: {shlex.join(command[1:])}", flush=True)
-                result = subprocess.run(command)
-                if result.returncode != 0:
-                    print(f"{PROG}: error: training {algo} seed {seed} failed ({result.returncode})", file=sys.stderr)
-                    return result.returncode
-            else:
-                print(f"{algo} seed {seed}: finished run kept ({run_dir})")
-            seconds = time.perf_counter() - started
-            log["runs"].append({"algo": algo, "seed": seed, "run_dir": str(run_dir), "seconds": seconds})
-            run_dirs.append(run_dir)
+            jobs.append(Job(algo, seed, run_dir, command))
+    status = train_all(jobs, args.parallel, out / "logs", log)
+    if status != 0:
+        return status
+    run_dirs = [job.run_dir for job in jobs]
     command = [*eval_command(), "--env", args.env]
     for run_dir in run_dirs:
         command += ["--policy", str(run_dir), *(["--stochastic", str(run_dir)] if wants_sampled(run_dir, args) else [])]

@@ -81,3 +81,30 @@ def test_no_train_scores_finished_runs_only_and_stores_the_table(tmp_path, capsy
     assert all(v["shortfall"] is not None for v in log["targets"][:2])
     assert "sac       0 mode            160" in out and "sac       0 sampled         160" in out
     assert "sac (sampled actions): mean success" in out
+
+
+def test_parallel_runs_train_at_once_each_with_its_own_log(tmp_path, capsys):
+    argv = ["--algos", "sac", "td3", "--seeds", "1", "--timesteps", "64", "--parallel", "2"]
+    argv += ["--env-kwargs", "backend=kinematic", "max_episode_steps=20", "--eval-freq", "0"]
+    argv += ["--controllers", "hybrid", "--episodes", "2", "--out", str(tmp_path), "--no-progress-bar"]
+    assert compare.main(argv) == 0
+    out = capsys.readouterr().out
+    for name in ("sac_seed0", "td3_seed0"):
+        info = json.loads((tmp_path / "runs" / name / runs.RUN_FILE).read_text())
+        assert info["status"] == "finished" and info["num_timesteps"] == 64
+        assert f"output in {tmp_path / 'logs' / name}.log" in out
+        assert "run directory" in (tmp_path / "logs" / f"{name}.log").read_text()
+    log = json.loads((tmp_path / "compare.json").read_text())
+    assert [(r["algo"], r["seed"]) for r in log["runs"]] == [("sac", 0), ("td3", 0)]
+    assert all(r["seconds"] > 0 for r in log["runs"]) and len(log["results"]) == 2
+
+
+def test_a_failed_run_stops_the_next_from_starting(tmp_path, capsys):
+    blocked = tmp_path / "runs" / "td3_seed0"
+    blocked.mkdir(parents=True)
+    (blocked / "notes.txt").write_text("not a run")
+    argv = ["--algos", "td3", "sac", "--seeds", "1", "--timesteps", "64", "--env-kwargs", "backend=kinematic"]
+    argv += ["--out", str(tmp_path), "--no-progress-bar"]
+    assert compare.main(argv) == 2
+    assert "training td3 seed 0 failed (2)" in capsys.readouterr().err
+    assert not (tmp_path / "runs" / "sac_seed0").exists() and not (tmp_path / "eval").exists()
