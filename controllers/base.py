@@ -165,9 +165,7 @@ class ScriptedPolicy:
         try:
             array = np.asarray(observation, dtype=float)
         except (TypeError, ValueError):
-            raise ValueError(
-                f"observation must be an array of numbers or a goal-conditioned dict, got {observation!r}"
-            ) from None
+            raise layout.not_numbers(observation) from None
         if array.ndim == 1:
             return [array], True
         if array.ndim == 2:

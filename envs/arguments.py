@@ -50,7 +50,7 @@ def parse_value(text: str) -> Any:
     try:
         value = yaml.safe_load(stripped)
     except yaml.YAMLError:
-        return text
+        return stripped
     return value
 
 

@@ -389,9 +389,11 @@ class MobileManipulatorEnv(gym.Env):
             raise ValueError(f"action must have shape ({size},), got {np.shape(action)}")
         u = []
         for value, bound in zip(values, self._bounds + (1.0,) if self.path_following else self._bounds):
-            if isinstance(value, (str, bytes)) or not isinstance(value, (int, float)):
-                raise ValueError(f"action must be {size} numbers, got {action!r}")
-            if not math.isfinite(value):
+            try:
+                finite = math.isfinite(value)
+            except TypeError:  # text or None in an object array
+                raise ValueError(f"action must be {size} numbers, got {action!r}") from None
+            if not finite:
                 raise ValueError(f"action must be finite, got {values}")
             u.append((1.0 if value > 1.0 else -1.0 if value < -1.0 else value) * bound)
         return u

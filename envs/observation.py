@@ -87,6 +87,11 @@ class DecodedObservation(NamedTuple):
     progress: float | None = None  # path following: s / L
 
 
+def not_numbers(observation) -> ValueError:
+    """The error for an observation that cannot be read as numbers (raised by :func:`decode` and the policies)."""
+    return ValueError(f"observation must be an array of numbers or a goal-conditioned dict, got {observation!r}")
+
+
 def decode(observation, n: int) -> DecodedObservation:
     """Recover pose, ``q``, end effector and set-point from a flat or Dict observation.
 
@@ -113,9 +118,7 @@ def decode(observation, n: int) -> DecodedObservation:
             expected = flat_size(n, path=len(vector) == flat_size(n, path=True))
             goal = (vector[6 + n], vector[7 + n]) if len(vector) == expected else ()
     except (TypeError, ValueError, KeyError):
-        raise ValueError(
-            f"observation must be an array of numbers or a goal-conditioned dict, got {observation!r}"
-        ) from None
+        raise not_numbers(observation) from None
     if len(vector) != expected or len(goal) != 2 or not isinstance(vector[0], float):
         raise ValueError(
             f"observation must have shape ({flat_size(n)},) or ({flat_size(n, True)},) for n={n} joints, "

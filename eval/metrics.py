@@ -73,7 +73,7 @@ from typing import Any
 
 import numpy as np
 
-from mobman.envs.robot import check_number
+from mobman.envs.robot import check_flag, check_number
 from mobman.eval.records import MODES, EpisodeRecord
 
 #: The switching sequences the paper allows: a ``t`` between these pairs.
@@ -118,7 +118,7 @@ class MetricContext:
             raise ValueError(f"MetricContext.input_bounds must be >= 3 positive numbers, got {self.input_bounds!r}")
         bounds = tuple(check_number(f"MetricContext.input_bounds[{i}]", b) for i, b in enumerate(self.input_bounds))
         object.__setattr__(self, "input_bounds", bounds)
-        object.__setattr__(self, "path_following", bool(self.path_following))
+        object.__setattr__(self, "path_following", check_flag("MetricContext.path_following", self.path_following))
 
     @property
     def channels(self) -> tuple[str, ...]:

@@ -120,14 +120,14 @@ def train_all(jobs: list[Job], parallel: int, log_dir: Path, log: dict, poll: fl
         if output is not None:
             output.close()
         job = jobs[index]
+        if code == 0:
+            seconds[index] = time.perf_counter() - started
+            return
+        failure = failure or code
         if code == 130:
             print(f"{PROG}: training {job.algo} seed {job.seed} interrupted; run the same command to resume it")
-            failure = failure or code
-        elif code != 0:
-            print(f"{PROG}: error: training {job.algo} seed {job.seed} failed ({code})", file=sys.stderr)
-            failure = failure or code
         else:
-            seconds[index] = time.perf_counter() - started
+            print(f"{PROG}: error: training {job.algo} seed {job.seed} failed ({code})", file=sys.stderr)
 
     try:
         while running or (pending and not failure):
@@ -321,9 +321,10 @@ def main(argv: list[str] | None = None) -> int:
     if status != 0:
         return status
     run_dirs = [job.run_dir for job in jobs]
+    sampled = [run_dir for run_dir in run_dirs if wants_sampled(run_dir, args)]
     command = [*eval_command(), "--env", args.env]
     for run_dir in run_dirs:
-        command += ["--policy", str(run_dir), *(["--stochastic", str(run_dir)] if wants_sampled(run_dir, args) else [])]
+        command += ["--policy", str(run_dir), *(["--stochastic", str(run_dir)] if run_dir in sampled else [])]
     for name in args.controllers:
         command += ["--policy", name]
     if args.env_kwargs:
@@ -338,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
     if result.returncode != 0:
         print(f"{PROG}: error: mobman-eval failed (status {result.returncode})", file=sys.stderr)
         return result.returncode
-    rows = collect_results(out / "eval", run_dirs, sampled=[d for d in run_dirs if wants_sampled(d, args)])
+    rows = collect_results(out / "eval", run_dirs, sampled=sampled)
     verdicts = target_verdicts(rows)
     log.update(results=rows, targets=verdicts)
     atomic_write_json(out / "compare.json", log)

@@ -26,7 +26,7 @@ import os
 import pickle
 import tempfile
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO, Any
 
@@ -236,7 +236,7 @@ class TrainedPolicy:
 
 def observation_seed(observation) -> int:
     """A 32-bit seed from an observation's float32 bytes (a dict's entries in key order)."""
-    if isinstance(observation, dict):
+    if isinstance(observation, Mapping):
         parts = [np.asarray(observation[key], dtype=np.float32).tobytes() for key in sorted(observation)]
     else:
         parts = [np.asarray(observation, dtype=np.float32).tobytes()]

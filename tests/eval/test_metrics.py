@@ -115,6 +115,16 @@ def test_context_refuses_bad_values():
         MetricContext(dt=0.0, rho=5.0, epsilon=0.1, input_bounds=(1, 1, 1), success_tolerance=0.05, time_limit=1)
     with pytest.raises(ValueError, match="input_bounds"):
         MetricContext(dt=0.1, rho=5.0, epsilon=0.1, input_bounds=(1, -1, 1), success_tolerance=0.05, time_limit=1)
+    with pytest.raises(ValueError, match="MetricContext.path_following must be True or False, got 'yes'"):
+        MetricContext(
+            dt=0.1,
+            rho=5.0,
+            epsilon=0.1,
+            input_bounds=(1, 1, 1),
+            success_tolerance=0.05,
+            time_limit=1,
+            path_following="yes",
+        )
     with pytest.raises(ValueError, match="channels"):
         episode_metrics(records_from_sequences([1, 1], [(0, 0)] * 2, [(0, 0)], 0.5), CONTEXT)
     assert np.isfinite(episode_metrics(straight_episode(), CONTEXT)["us_per_action"])
