@@ -10,6 +10,11 @@ Usage::
 
     python -m mobman.training.benchmark [--timesteps 3000] [--algos ppo sac td3 tqc]
                                         [--env mobman/Reach3R-v0] [--env-kwargs backend=kinematic]
+                                        [--hyperparams KEY=VALUE ...]
+
+``--hyperparams`` overrides the YAML for every algorithm measured, as in
+``mobman-train``, so that the cost of a setting can be measured before training with it,
+e.g. ``--algos tqc --hyperparams "policy_kwargs=dict(net_arch=[256, 256], n_quantiles=25)"``.
 """
 
 from __future__ import annotations
@@ -70,16 +75,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timesteps", type=positive_int, default=3000)
     parser.add_argument("--learning-starts", type=positive_int, default=500, help="cap of learning_starts (500)")
     parser.add_argument("--n-envs", type=positive_int, help="override n_envs of the YAML")
+    parser.add_argument(
+        "--hyperparams", nargs="+", action="extend", metavar="KEY=VALUE", help="override YAML hyper-parameters"
+    )
     parser.add_argument("--torch-threads", type=non_negative_int, default=1, help="torch threads, 0 = all cores (1)")
     args = parser.parse_args(argv)
     try:
         env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")
         algorithms = [get_algorithm(name) for name in args.algos]
-        entries = {a.name: load_hyperparams(a, args.env) for a in algorithms}
+        overrides = parse_assignments(args.hyperparams, "--hyperparams")
+        entries = {a.name: load_hyperparams(a, args.env, overrides) for a in algorithms}
     except ValueError as error:
         print(f"{parser.prog}: error: {error}", file=sys.stderr)
         return 2
     print(f"{args.timesteps} steps per run, {available_cores()} cores, env kwargs {env_kwargs or 'default'}")
+    if overrides:
+        print(f"hyper-parameter overrides {overrides}")
     print(f"{'algo':<6} {'n_envs':>6} {args.env + ' [steps/s]':>32} {REFERENCE_ENV + ' [steps/s]':>24} {'ratio':>6}")
     with tempfile.TemporaryDirectory() as workdir:
         for algorithm in algorithms:

@@ -1,0 +1,27 @@
+"""The throughput benchmark: it trains with the YAML's settings, overrides included, and refuses bad keys."""
+
+from __future__ import annotations
+
+from mobman.training import benchmark
+
+SMALL = ["--algos", "sac", "--timesteps", "60", "--learning-starts", "20"]
+
+
+def test_prints_a_rate_for_the_env_and_pendulum(capsys):
+    status = benchmark.main(
+        [*SMALL, "--env-kwargs", "backend=kinematic", "--hyperparams", "policy_kwargs=dict(net_arch=[8])"]
+    )
+    out = capsys.readouterr().out
+    assert status == 0
+    assert "hyper-parameter overrides {'policy_kwargs': 'dict(net_arch=[8])'}" in out
+    row = next(line for line in out.splitlines() if line.startswith("sac "))
+    n_envs, env_rate, pendulum_rate, ratio = row.split()[1:]
+    assert n_envs == "1" and float(env_rate) > 0 and float(pendulum_rate) > 0
+    assert abs(float(ratio) - float(env_rate) / float(pendulum_rate)) < 0.05 * float(ratio) + 0.01
+
+
+def test_unknown_hyperparameter_is_refused(capsys):
+    status = benchmark.main([*SMALL, "--hyperparams", "n_quantiles=10"])
+    err = capsys.readouterr().err
+    assert status == 2
+    assert "n_quantiles" in err and "Traceback" not in err
