@@ -182,9 +182,12 @@ class TrainedPolicy:
 
     With ``sample_actions=True`` every action is drawn from the policy's
     distribution whatever ``deterministic`` says, and the draws are
-    reproducible: at each episode start (``episode_start`` true) torch's
-    generator is seeded from the episode's first observation, so an episode
-    replays identically in any worker and in any order.
+    reproducible: at each episode start (``episode_start`` true) the policy's
+    own torch generator state is seeded from the episode's first observation,
+    so an episode replays identically in any worker and in any order.  The
+    draws run under :func:`torch.random.fork_rng`, so the caller's torch
+    random stream is left as it was, and two such policies stepped in turn
+    draw as they would alone.
 
     Attributes
     ----------
@@ -210,6 +213,7 @@ class TrainedPolicy:
         self.run_dir = run_dir
         self.observation_space = model.observation_space
         self.action_space = model.action_space
+        self._rng_state = None  # torch CPU generator state of the sampled draws
 
     def normalize_obs(self, observation):
         """``observation`` as the model saw it in training."""
@@ -219,15 +223,22 @@ class TrainedPolicy:
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """Actions for one observation or a batch, as :meth:`BaseAlgorithm.predict`."""
-        if self.sample_actions:
-            deterministic = False
-            if episode_start is None or np.any(episode_start):
-                import torch
+        if not self.sample_actions:
+            return self.model.predict(
+                self.normalize_obs(observation), state=state, episode_start=episode_start, deterministic=deterministic
+            )
+        import torch
 
+        with torch.random.fork_rng(devices=[]):
+            if episode_start is None or np.any(episode_start) or self._rng_state is None:
                 torch.manual_seed(observation_seed(observation))
-        return self.model.predict(
-            self.normalize_obs(observation), state=state, episode_start=episode_start, deterministic=deterministic
-        )
+            else:
+                torch.set_rng_state(self._rng_state)
+            result = self.model.predict(
+                self.normalize_obs(observation), state=state, episode_start=episode_start, deterministic=False
+            )
+            self._rng_state = torch.get_rng_state()
+        return result
 
     def __repr__(self) -> str:
         sampled = ", sample_actions=True" if self.sample_actions else ""

@@ -84,3 +84,30 @@ def test_cli_needs_a_policy(capsys):
     with pytest.raises(SystemExit) as exit_:
         eval_main(["--episodes", "3"])
     assert exit_.value.code == 2 and "give at least one --policy" in capsys.readouterr().err
+
+
+def test_sampled_actions_leave_the_callers_torch_stream_alone(run_dir):
+    import torch
+
+    policy = load_policy(run_dir, ENV, sample_actions=True)  # loading draws initial weights
+    torch.manual_seed(5)
+    expected = torch.rand(4)
+    torch.manual_seed(5)
+    play(policy, seed=1)
+    torch.testing.assert_close(torch.rand(4), expected)
+
+
+def test_two_sampled_policies_stepped_in_turn_draw_as_they_would_alone(run_dir):
+    alone = [play(load_policy(run_dir, ENV, sample_actions=True), seed=s) for s in (1, 2)]
+    policies = [load_policy(run_dir, ENV, sample_actions=True) for _ in range(2)]
+    envs = [gym.make(ENV, **FAST_ENV_KWARGS) for _ in range(2)]
+    observations = [env.reset(seed=s)[0] for env, s in zip(envs, (1, 2))]
+    actions = [[], []]
+    for step in range(5):
+        for i in range(2):  # one step of each episode in turn
+            start = np.array([step == 0])
+            action, _ = policies[i].predict(observations[i], episode_start=start)
+            actions[i].append(action)
+            observations[i] = envs[i].step(action)[0]
+    for i in range(2):
+        np.testing.assert_array_equal(np.array(actions[i]), alone[i])
