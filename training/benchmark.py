@@ -14,7 +14,9 @@ Usage::
 
 ``--hyperparams`` overrides the YAML for every algorithm measured, as in
 ``mobman-train``, so that the cost of a setting can be measured before training with it,
-e.g. ``--algos tqc --hyperparams "policy_kwargs=dict(net_arch=[256, 256], n_quantiles=25)"``.
+e.g. TQC with 25 quantiles, two dropped: ``--algos tqc --hyperparams
+"policy_kwargs=dict(net_arch=[256, 256], n_critics=2, n_quantiles=25)"
+top_quantiles_to_drop_per_net=2``.
 """
 
 from __future__ import annotations

@@ -21,6 +21,7 @@ once complete, so a killed process never leaves a half-written file behind.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pickle
@@ -224,9 +225,17 @@ class TrainedPolicy:
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """Actions for one observation or a batch, as :meth:`BaseAlgorithm.predict`."""
         if not self.sample_actions:
+            stream = contextlib.nullcontext()
+        else:
+            stream, deterministic = self._own_torch_stream(observation, episode_start), False
+        with stream:
             return self.model.predict(
                 self.normalize_obs(observation), state=state, episode_start=episode_start, deterministic=deterministic
             )
+
+    @contextlib.contextmanager
+    def _own_torch_stream(self, observation, episode_start):
+        """Run the draws on this policy's generator state, reseeded at an episode start."""
         import torch
 
         with torch.random.fork_rng(devices=[]):
@@ -234,11 +243,8 @@ class TrainedPolicy:
                 torch.manual_seed(observation_seed(observation))
             else:
                 torch.set_rng_state(self._rng_state)
-            result = self.model.predict(
-                self.normalize_obs(observation), state=state, episode_start=episode_start, deterministic=False
-            )
+            yield
             self._rng_state = torch.get_rng_state()
-        return result
 
     def __repr__(self) -> str:
         sampled = ", sample_actions=True" if self.sample_actions else ""
