@@ -12,6 +12,7 @@ Usage::
                                       [--env mobman/Reach3R-v0] [--env-kwargs backend=kinematic]
                                       [--vec-env dummy] [--controllers hybrid pinv] [--episodes 100]
                                       [--out results/compare] [--no-train] [--stochastic] [--parallel N]
+                                      [--no-report] [--no-animation]
 
 The full comparison (default budgets: 2M PPO steps, 300k for the others, per
 seed) takes hours on a few cores; ``--timesteps 500 --seeds 1`` checks the
@@ -23,7 +24,10 @@ runs that have finished, training nothing (while other runs are still going).
 ``--stochastic`` also scores every run with actions sampled from its policy
 (``mobman-eval --stochastic``, seeded per episode) beside the deterministic
 actions that SB3 evaluates by default; the tables then show both.  TD3 runs
-are scored once: their policy is deterministic.
+are scored once: their policy is deterministic.  ``--no-report`` and
+``--no-animation`` are handed to ``mobman-eval``: the figures and animations
+of ``OUT/eval/report.md`` take most of its time when the suite is small, and
+``mobman-eval report OUT/eval`` draws them later from the stored results.
 
 At the end a table gives, per run, the steps trained, the training rate of its
 last session and the success rate with its 95 % interval, and per algorithm
@@ -81,6 +85,27 @@ def train_command(algo: str, seed: int, run_dir: Path, args: argparse.Namespace)
         command += ["--eval-freq", str(args.eval_freq)]
     if args.vec_env:
         command += ["--vec-env", args.vec_env]
+    return command
+
+
+def evaluation_command(
+    run_dirs: list[Path], sampled: list[Path], eval_dir: Path, args: argparse.Namespace
+) -> list[str]:
+    """The ``mobman-eval`` call that scores ``run_dirs`` (``sampled`` also with sampled actions) and the controllers."""
+    command = [*eval_command(), "--env", args.env]
+    for run_dir in run_dirs:
+        command += ["--policy", str(run_dir), *(["--stochastic", str(run_dir)] if run_dir in sampled else [])]
+    for name in args.controllers:
+        command += ["--policy", name]
+    if args.env_kwargs:
+        command += ["--env-kwargs", *args.env_kwargs]
+    command += ["--episodes", str(args.episodes), "--seed", str(args.eval_seed), "--out", str(eval_dir)]
+    if args.no_report:
+        command.append("--no-report")
+    if args.no_animation:
+        command.append("--no-animation")
+    if args.no_progress_bar:
+        command.append("--no-progress")
     return command
 
 
@@ -287,6 +312,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--episodes", type=positive_int, default=100, help="evaluation episodes (100)")
     parser.add_argument("--eval-seed", type=non_negative_int, default=0, help="suite seed of mobman-eval (0)")
     parser.add_argument("--out", default="results/compare")
+    parser.add_argument("--no-report", action="store_true", help="mobman-eval --no-report: the results only")
+    parser.add_argument("--no-animation", action="store_true", help="mobman-eval --no-animation")
     parser.add_argument("--no-progress-bar", action="store_true")
     parser.add_argument("--no-train", action="store_true", help="score and tabulate finished runs only; train nothing")
     parser.add_argument(
@@ -322,16 +349,7 @@ def main(argv: list[str] | None = None) -> int:
         return status
     run_dirs = [job.run_dir for job in jobs]
     sampled = [run_dir for run_dir in run_dirs if wants_sampled(run_dir, args)]
-    command = [*eval_command(), "--env", args.env]
-    for run_dir in run_dirs:
-        command += ["--policy", str(run_dir), *(["--stochastic", str(run_dir)] if run_dir in sampled else [])]
-    for name in args.controllers:
-        command += ["--policy", name]
-    if args.env_kwargs:
-        command += ["--env-kwargs", *args.env_kwargs]
-    command += ["--episodes", str(args.episodes), "--seed", str(args.eval_seed), "--out", str(out / "eval")]
-    if args.no_progress_bar:
-        command.append("--no-progress")
+    command = evaluation_command(run_dirs, sampled, out / "eval", args)
     print(f"evaluating: {shlex.join(command)}", flush=True)
     log["eval_command"] = command
     atomic_write_json(out / "compare.json", log)

@@ -34,6 +34,18 @@ def test_vec_env_is_passed_to_new_runs_only_when_given(tmp_path):
     assert chosen[chosen.index("--vec-env") + 1] == "subproc"
 
 
+def test_report_flags_reach_the_evaluation_command_only_when_given(tmp_path):
+    parser = compare.build_parser()
+    runs_ = [tmp_path / "sac_seed0", tmp_path / "tqc_seed0"]
+    plain = compare.evaluation_command(runs_, runs_[1:], tmp_path / "eval", parser.parse_args(["--no-progress-bar"]))
+    assert "--no-report" not in plain and "--no-animation" not in plain and plain[-1] == "--no-progress"
+    assert plain.count("--stochastic") == 1 and plain[plain.index("--stochastic") + 1] == str(runs_[1])
+    assert plain[plain.index("--out") + 1] == str(tmp_path / "eval")
+    quiet = parser.parse_args(["--no-report", "--no-animation"])
+    command = compare.evaluation_command(runs_, [], tmp_path / "eval", quiet)
+    assert command[-2:] == ["--no-report", "--no-animation"] and "--stochastic" not in command
+
+
 def test_unknown_algorithm_is_refused(capsys, tmp_path):
     assert compare.main(["--algos", "ppo", "a3c", "--out", str(tmp_path)]) == 2
     assert "unknown algorithm 'a3c'" in capsys.readouterr().err
@@ -64,7 +76,7 @@ def test_no_train_scores_finished_runs_only_and_stores_the_table(tmp_path, capsy
     train_fast(fast_settings("td3", "mobman/Reach3R-v0", tmp_path / "runs" / "td3_seed0", timesteps=160))
     argv = ["--algos", "sac", "td3", "ppo", "--seeds", "1", "--env-kwargs", "backend=kinematic", "max_episode_steps=20"]
     argv += ["--controllers", "hybrid", "--episodes", "3", "--out", str(tmp_path), "--no-train", "--no-progress-bar"]
-    argv += ["--stochastic"]
+    argv += ["--stochastic", "--no-animation"]
     assert compare.main(argv) == 0
     out = capsys.readouterr().out
     assert "ppo seed 0: not trained or not finished, left out" in out
@@ -81,12 +93,13 @@ def test_no_train_scores_finished_runs_only_and_stores_the_table(tmp_path, capsy
     assert all(v["shortfall"] is not None for v in log["targets"][:2])
     assert "sac       0 mode            160" in out and "sac       0 sampled         160" in out
     assert "sac (sampled actions): mean success" in out
+    assert (tmp_path / "eval" / "report.md").is_file() and not list((tmp_path / "eval").rglob("*.gif"))
 
 
 def test_parallel_runs_train_at_once_each_with_its_own_log(tmp_path, capsys):
     argv = ["--algos", "sac", "td3", "--seeds", "1", "--timesteps", "64", "--parallel", "2"]
     argv += ["--env-kwargs", "backend=kinematic", "max_episode_steps=20", "--eval-freq", "0"]
-    argv += ["--controllers", "hybrid", "--episodes", "2", "--out", str(tmp_path), "--no-progress-bar"]
+    argv += ["--controllers", "hybrid", "--episodes", "2", "--out", str(tmp_path), "--no-progress-bar", "--no-report"]
     assert compare.main(argv) == 0
     out = capsys.readouterr().out
     for name in ("sac_seed0", "td3_seed0"):
@@ -97,6 +110,7 @@ def test_parallel_runs_train_at_once_each_with_its_own_log(tmp_path, capsys):
     log = json.loads((tmp_path / "compare.json").read_text())
     assert [(r["algo"], r["seed"]) for r in log["runs"]] == [("sac", 0), ("td3", 0)]
     assert all(r["seconds"] > 0 for r in log["runs"]) and len(log["results"]) == 2
+    assert "--no-report" in log["eval_command"] and not (tmp_path / "eval" / "report.md").exists()
 
 
 def test_a_failed_run_stops_the_next_from_starting(tmp_path, capsys):
