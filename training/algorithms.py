@@ -5,9 +5,10 @@ from __future__ import annotations
 import importlib
 import inspect
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+if TYPE_CHECKING:  # SB3 (and torch) are imported on first use: ``mobman-train --help`` answers at once
+    from stable_baselines3.common.base_class import BaseAlgorithm
 
 #: Keys of an rl-zoo3 hyper-parameter entry that are not constructor arguments.
 ZOO_KEYS = frozenset({"n_timesteps", "policy", "n_envs", "normalize", "noise_type", "noise_std"})
@@ -57,6 +58,8 @@ class Algorithm:
 
     @property
     def off_policy(self) -> bool:
+        from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
         return issubclass(self.cls, OffPolicyAlgorithm)
 
     def constructor_keys(self) -> frozenset[str]:

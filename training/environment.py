@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
-from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+
+if TYPE_CHECKING:  # SB3 (and torch) are imported where an env is built, not by the command lines' checks
+    from stable_baselines3.common.vec_env import VecEnv
 
 #: Modules imported before an env id is looked up (they register ids).
 ENV_PACKAGES = ("mobman.envs",)
@@ -54,6 +55,8 @@ class EnvFactory:
         self.env_kwargs = dict(env_kwargs or {})
 
     def __call__(self) -> gym.Env:
+        from stable_baselines3.common.monitor import Monitor
+
         import_env_packages()
         env = gym.make(self.env_id, **self.env_kwargs)
         return Monitor(env, info_keywords=("is_success",) if _has_success(env) else ())
@@ -104,6 +107,8 @@ def make_vec_env(
     seed:
         Env ``i`` is seeded with ``seed + i`` at its first reset; ``None`` leaves the envs unseeded.
     """
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
     factories = [EnvFactory(env_id, env_kwargs) for _ in range(n_envs)]
     if subprocess and n_envs > 1:
         venv: VecEnv = SubprocVecEnv(factories)

@@ -97,3 +97,21 @@ def test_hyperparameter_value_the_algorithm_refuses_leaves_no_run_behind(capsys,
     status, err = run_main(capsys, [*argv, "--hyperparams", "batch_size=1", "--vec-env", "dummy"])
     assert status == 2 and "PPO refuses these hyper-parameters" in err
     assert not out.exists()
+
+
+def test_command_lines_answer_help_and_bad_algorithms_without_importing_torch():
+    """``--help`` and argument errors come back at once: SB3 and torch load only when a run is built."""
+    code = (
+        "import contextlib, io, sys\n"
+        "from mobman.training import cli, compare, failures\n"
+        "for parser in (cli.build_parser(), compare.build_parser()):\n"
+        "    with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
+        "        parser.parse_args(['--help'])\n"
+        "with contextlib.redirect_stderr(io.StringIO()) as err:\n"
+        "    assert compare.main(['--algos', 'a3c']) == 2\n"
+        "assert \"unknown algorithm 'a3c'\" in err.getvalue(), err.getvalue()\n"
+        "print(sorted(m for m in ('torch', 'stable_baselines3', 'sb3_contrib') if m in sys.modules))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"
