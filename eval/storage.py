@@ -18,45 +18,146 @@ run recomputes.
 JSON floats: ``nan`` is written as ``null`` and ``+-inf`` as the strings
 ``"inf"`` / ``"-inf"`` (strict JSON has neither); :func:`decode_float`
 reverses this.
+
+Files are created with the permissions the process's umask gives a new file
+(``0o666 & ~umask``, as ``open`` would), not the ``0o600`` of a bare
+:func:`tempfile.mkstemp`.
+
+A folder that one process writes (a results folder, a run directory) is held
+with :func:`exclusive_lock`: a second writer is refused with
+:class:`FolderLockedError` naming the folder and the holder, instead of
+interleaving its files with the first's.  The lock is an advisory
+``fcntl.flock`` on a ``.lock`` file, so it is released when the holder exits,
+however it exits (``SIGKILL`` included), and a stale ``.lock`` file left behind
+locks nothing.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import pickle
+import sys
 import tempfile
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import IO, Any, BinaryIO
+
+try:  # POSIX; on other systems the lock is a no-op (see exclusive_lock)
+    import fcntl
+except ImportError:  # pragma: no cover - Windows
+    fcntl = None  # type: ignore[assignment]
 
 #: Longest time between two fsyncs of the episode log [s].
 FSYNC_INTERVAL = 1.0
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temporary file in the same folder, then ``os.replace``)."""
+def current_umask() -> int:
+    """The process's file-mode creation mask (read without changing it where ``/proc`` allows)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> None:
+    """Write ``path`` through ``write(stream)`` into a temporary file in the same folder, then rename it.
+
+    The temporary file gets the mode a plain ``open`` would give (``0o666 &
+    ~umask``), is flushed and ``fsync``-ed before :func:`os.replace`, and is
+    removed if ``write`` raises, so ``path`` holds the old content or the new,
+    never a mix.  Missing parent folders are created.
+    """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
+        os.fchmod(handle, 0o666 & ~current_umask())
         with os.fdopen(handle, "wb") as stream:
-            stream.write(data)
+            write(stream)
             stream.flush()
             os.fsync(stream.fileno())
         os.replace(temporary, target)
     except BaseException:
-        try:
+        with contextlib.suppress(FileNotFoundError):
             os.unlink(temporary)
-        except FileNotFoundError:
-            pass
         raise
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (:func:`atomic_write`)."""
+    atomic_write(path, lambda stream: stream.write(data))
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """Write UTF-8 ``text`` to ``path`` atomically."""
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_pickle(path: str | os.PathLike, obj: Any) -> None:
+    """Write a pickle of ``obj`` to ``path`` atomically."""
+    atomic_write(path, lambda stream: pickle.dump(obj, stream, protocol=pickle.HIGHEST_PROTOCOL))
+
+
+class FolderLockedError(RuntimeError):
+    """Another process holds the :func:`exclusive_lock` of a folder."""
+
+
+LOCK_FILE = ".lock"
+
+
+@contextlib.contextmanager
+def exclusive_lock(folder: str | os.PathLike, what: str = "folder") -> Iterator[Path]:
+    """Hold an exclusive, non-blocking lock on ``folder`` for the duration of the ``with`` block.
+
+    Parameters
+    ----------
+    folder:
+        The folder to lock (created if missing).  The lock lives in
+        ``folder/.lock``, which also records the holder's pid and command.
+    what:
+        What the folder is, for the error message (``"results folder"``,
+        ``"run directory"``).
+
+    Raises
+    ------
+    FolderLockedError
+        At once, if another process holds the lock: the message names the
+        folder and, where it can be read, the holder's pid and command.
+    """
+    root = Path(folder)
+    root.mkdir(parents=True, exist_ok=True)
+    path = root / LOCK_FILE
+    descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        if fcntl is not None:
+            try:
+                fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(descriptor, 4096, 0).decode("utf-8", "replace").strip()
+                detail = f" (held by {holder})" if holder else ""
+                raise FolderLockedError(
+                    f"{what} {str(root)!r} is in use by another process{detail}; "
+                    "wait for it to finish or stop it, then run again"
+                ) from None
+        os.ftruncate(descriptor, 0)
+        os.pwrite(descriptor, f"pid {os.getpid()}: {' '.join(_command_line())}\n".encode(), 0)
+        yield root
+    finally:
+        os.close(descriptor)
+
+
+def _command_line() -> list[str]:
+    return [Path(sys.argv[0]).name, *sys.argv[1:]] if sys.argv and sys.argv[0] else ["python"]
 
 
 def encode_floats(value: Any) -> Any:
@@ -69,10 +170,10 @@ def encode_floats(value: Any) -> Any:
         return value
     if isinstance(value, Mapping):
         return {str(k): encode_floats(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
+    if isinstance(value, (list, tuple, set, frozenset)):
         return [encode_floats(v) for v in value]
-    if hasattr(value, "item") and callable(value.item):  # numpy scalar
-        return encode_floats(value.item())
+    if hasattr(value, "tolist") and callable(value.tolist):  # numpy array or scalar
+        return encode_floats(value.tolist())
     return value
 
 

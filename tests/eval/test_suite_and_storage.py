@@ -1,9 +1,14 @@
 import json
+import os
+import stat
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from mobman.eval import storage
 from mobman.eval.runner import make_env
 from mobman.eval.storage import JsonLines, read_json, write_json
 from mobman.eval.suite import InitialCondition, Suite, generate_suite, reset_seeds
@@ -112,3 +117,28 @@ def test_an_unknown_suite_format_or_malformed_options_are_refused():
         Suite.from_json(data)
     with pytest.raises(ValueError, match="no reset options"):
         InitialCondition(0, 1, {})
+
+
+def test_atomic_writes_respect_the_umask(tmp_path):
+    previous = os.umask(0o027)
+    try:
+        storage.write_json(tmp_path / "a.json", {"x": 1})
+        storage.atomic_write_bytes(tmp_path / "b.bin", b"x")
+    finally:
+        os.umask(previous)
+    assert stat.S_IMODE(os.stat(tmp_path / "a.json").st_mode) == 0o640
+    assert stat.S_IMODE(os.stat(tmp_path / "b.bin").st_mode) == 0o640
+
+
+def test_a_second_process_cannot_take_a_held_folder_lock(tmp_path):
+    script = (
+        "import sys\nfrom mobman.eval import storage\n"
+        "try:\n    with storage.exclusive_lock(sys.argv[1], 'results folder'):\n        pass\n"
+        "except storage.FolderLockedError as error:\n    print(error)\n    sys.exit(3)\n"
+    )
+    with storage.exclusive_lock(tmp_path, "results folder"):
+        held = subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True, text=True)
+    assert held.returncode == 3, held.stderr
+    assert str(tmp_path) in held.stdout and f"pid {os.getpid()}" in held.stdout
+    free = subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True, text=True)
+    assert free.returncode == 0, free.stdout + free.stderr
