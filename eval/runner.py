@@ -84,21 +84,24 @@ def package_versions() -> dict[str, str | None]:
 def make_env(env_id: str, env_kwargs: Mapping[str, Any] | None = None, **extra: Any):
     """``gym.make(env_id, **env_kwargs, **extra)`` with mobman's ids registered.
 
+    ``env_id`` is a registered id or Gymnasium's ``module:id`` form (the
+    module is imported first, as ``gym.make`` does), resolved by
+    :func:`mobman.envs.ids.resolve_env_id`.
+
     Raises
     ------
     ValueError
-        For an unknown env id or keyword arguments the env refuses.
+        For an unknown env id, a module that cannot be imported or keyword
+        arguments the env refuses.
     """
     import gymnasium as gym
 
-    import mobman.envs  # noqa: F401  (registers the ids)
+    from mobman.envs.ids import resolve_env_id
 
-    if env_id not in gym.registry:
-        known = ", ".join(sorted(k for k in gym.registry if k.startswith("mobman/")))
-        raise ValueError(f"unknown env id {env_id!r}; registered mobman ids: {known}")
+    spec = resolve_env_id(env_id)
     kwargs = {**dict(env_kwargs or {}), **extra}
     try:
-        return gym.make(env_id, **kwargs)
+        return gym.make(spec.id, **kwargs)
     except TypeError as error:
         raise ValueError(f"env {env_id} refuses the keyword arguments {sorted(kwargs)}: {error}") from None
     except gym.error.Error as error:

@@ -287,7 +287,7 @@ def generate_suite(env_id: str, episodes: int, seed: int, env_kwargs: Mapping[st
     Parameters
     ----------
     env_id:
-        A registered env id.
+        A registered env id or a ``module:id`` (stored as given).
     episodes:
         Number of conditions (>= 0).
     seed:
@@ -298,11 +298,11 @@ def generate_suite(env_id: str, episodes: int, seed: int, env_kwargs: Mapping[st
     """
     import gymnasium as gym
 
-    import mobman.envs  # noqa: F401  (registers the ids)
+    from mobman.envs.ids import resolve_env_id
 
     kwargs = suite_env_kwargs(env_kwargs)
     seeds = reset_seeds(seed, episodes)
-    env = gym.make(env_id, **kwargs, backend="kinematic")
+    env = gym.make(resolve_env_id(env_id).id, **kwargs, backend="kinematic")
     try:
         conditions = []
         for index, reset_seed in enumerate(seeds):

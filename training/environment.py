@@ -25,18 +25,19 @@ def import_env_packages() -> None:
 
 
 def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
-    """The spec of a registered env id.
+    """The spec of a registered env id, or of a user's own ``module:id`` (its module imported first).
 
     Raises
     ------
     ValueError
-        If ``env_id`` is not registered, listing the mobman ids.
+        If the module of a ``module:id`` cannot be imported, or the id is not
+        registered (the message lists the mobman ids); see
+        :func:`mobman.envs.ids.resolve_env_id`.
     """
+    from mobman.envs.ids import resolve_env_id
+
     import_env_packages()
-    if not isinstance(env_id, str) or env_id not in gym.registry:
-        mobman_ids = sorted(k for k in gym.registry if k.startswith("mobman/"))
-        raise ValueError(f"unknown env id {env_id!r}; mobman ids are {', '.join(mobman_ids)}")
-    return gym.spec(env_id)
+    return resolve_env_id(env_id)
 
 
 class EnvFactory:
