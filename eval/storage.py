@@ -10,7 +10,11 @@ or the new one, never a mix.
 run killed mid-write can leave at most one partial last line;
 :meth:`JsonLines.read` ignores it and :meth:`JsonLines.open_for_append`
 truncates the file back to its last complete line before appending, so a
-resumed run starts from a clean file.  Rewriting the whole log after every
+resumed run starts from a clean file.  Any other line that cannot be read back
+(cut or garbled in the middle of the file, not a JSON object) is an error
+naming the file and the line (:class:`DamagedLogError`), never skipped in
+silence; :meth:`JsonLines.move_out` moves such lines into another file, kept,
+and rewrites the log atomically without them.  Rewriting the whole log after every
 episode would cost time quadratic in the number of episodes; appending is
 linear and loses at most the episodes of the last second, which the resumed
 run recomputes.
@@ -29,7 +33,7 @@ with :func:`exclusive_lock`: a second writer is refused with
 interleaving its files with the first's.  The lock is an advisory
 ``fcntl.flock`` on a ``.lock`` file, so it is released when the holder exits,
 however it exits (``SIGKILL`` included), and a stale ``.lock`` file left behind
-locks nothing.
+locks nothing.  Within one process the lock is re-entrant.
 """
 
 from __future__ import annotations
@@ -41,8 +45,10 @@ import os
 import pickle
 import sys
 import tempfile
+import threading
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, BinaryIO
 
@@ -115,9 +121,19 @@ class FolderLockedError(RuntimeError):
 LOCK_FILE = ".lock"
 
 
+#: Folders this process holds the lock of: real path -> (pid that took it, nesting depth).
+_HELD: dict[str, tuple[int, int]] = {}
+_HELD_GUARD = threading.Lock()
+
+
 @contextlib.contextmanager
 def exclusive_lock(folder: str | os.PathLike, what: str = "folder") -> Iterator[Path]:
     """Hold an exclusive, non-blocking lock on ``folder`` for the duration of the ``with`` block.
+
+    The lock is re-entrant within one process: a ``with`` block nested in
+    another that holds the same folder (e.g. the command line holding a
+    results folder across a run and its report, and the run taking it again)
+    passes at once, and the lock is released when the outermost block ends.
 
     Parameters
     ----------
@@ -136,6 +152,19 @@ def exclusive_lock(folder: str | os.PathLike, what: str = "folder") -> Iterator[
     """
     root = Path(folder)
     root.mkdir(parents=True, exist_ok=True)
+    key = os.path.realpath(root)
+    with _HELD_GUARD:
+        pid, depth = _HELD.get(key, (None, 0))
+        nested = pid == os.getpid()
+        if nested:
+            _HELD[key] = (pid, depth + 1)
+    if nested:
+        try:
+            yield root
+        finally:
+            with _HELD_GUARD:
+                _HELD[key] = (os.getpid(), _HELD[key][1] - 1)
+        return
     path = root / LOCK_FILE
     descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
     try:
@@ -151,7 +180,13 @@ def exclusive_lock(folder: str | os.PathLike, what: str = "folder") -> Iterator[
                 ) from None
         os.ftruncate(descriptor, 0)
         os.pwrite(descriptor, f"pid {os.getpid()}: {' '.join(_command_line())}\n".encode(), 0)
-        yield root
+        with _HELD_GUARD:
+            _HELD[key] = (os.getpid(), 1)
+        try:
+            yield root
+        finally:
+            with _HELD_GUARD:
+                _HELD.pop(key, None)
     finally:
         os.close(descriptor)
 
@@ -204,6 +239,77 @@ def read_json(path: str | os.PathLike) -> Any:
         return json.load(stream)
 
 
+@dataclass(frozen=True)
+class LogLine:
+    """One complete line of a :class:`JsonLines` log.
+
+    Attributes
+    ----------
+    number:
+        Line number in the file, from 1.
+    raw:
+        The line's bytes, ``\\n`` included.
+    record:
+        The parsed object, ``None`` if the line is damaged.
+    problem:
+        What is wrong with the line, ``None`` if nothing.
+    """
+
+    number: int
+    raw: bytes
+    record: dict[str, Any] | None
+    problem: str | None
+
+
+class DamagedLogError(ValueError):
+    """Complete lines of a JSON-lines log that cannot be read back.
+
+    Parameters
+    ----------
+    path:
+        The log.
+    lines:
+        The damaged lines (at least one).
+    advice:
+        What the user can do about it, appended to the message.
+    """
+
+    def __init__(self, path: str | os.PathLike, lines: Sequence[LogLine], advice: str = "") -> None:
+        self.path = Path(path)
+        self.lines = list(lines)
+        first = self.lines[0]
+        message = f"{self.path}: line {first.number} is damaged: {first.problem}"
+        if len(self.lines) > 1:
+            others = ", ".join(str(line.number) for line in self.lines[1:11])
+            more = ", ..." if len(self.lines) > 11 else ""
+            message += f" (and {len(self.lines) - 1} more damaged lines: {others}{more})"
+        super().__init__(message + (f"; {advice}" if advice else ""))
+
+
+def _parse_line(raw: bytes) -> tuple[dict[str, Any] | None, str | None]:
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as error:
+        return None, f"not UTF-8 text (byte {error.start})"
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as error:
+        return None, f"not valid JSON ({error.msg} at column {error.colno})"
+    if not isinstance(value, dict):
+        return None, f"a JSON {_json_kind(value)}, not an object"
+    return value, None
+
+
+def _json_kind(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "boolean"
+    if isinstance(value, (int, float)):
+        return "number"
+    return {str: "string", list: "list"}.get(type(value), type(value).__name__)
+
+
 class JsonLines:
     """An append-only JSON-lines file of records (see the module docstring).
 
@@ -219,23 +325,81 @@ class JsonLines:
         self._last_sync = 0.0
 
     def read(self) -> list[dict[str, Any]]:
-        """All complete lines as dicts; a partial (unterminated) last line is ignored."""
-        return list(self._iter_complete())
+        """All complete lines as dicts; a partial (unterminated) last line is ignored.
 
-    def _iter_complete(self) -> Iterator[dict[str, Any]]:
+        Raises
+        ------
+        DamagedLogError
+            If a complete line is not a JSON object (not UTF-8, not JSON,
+            ``null``, a list, ...): the message names the file and the line.
+        """
+        lines, _ = self.scan()
+        damaged = [line for line in lines if line.problem is not None]
+        if damaged:
+            raise DamagedLogError(self.path, damaged)
+        return [line.record for line in lines]  # type: ignore[misc]
+
+    def scan(self, check: Callable[[dict[str, Any]], str | None] | None = None) -> tuple[list[LogLine], bytes]:
+        """Every complete line, parsed or with what is wrong with it, and the partial last line.
+
+        Parameters
+        ----------
+        check:
+            Further test of a line that is a JSON object: returns what is
+            wrong with the record, or ``None`` if it is fine.
+
+        Returns
+        -------
+        tuple
+            ``(lines, tail)``: one :class:`LogLine` per complete non-blank
+            line, and the bytes after the last ``\\n`` (a run killed
+            mid-write; ``b""`` if none).
+        """
+        if not self.path.exists():
+            return [], b""
+        data = self.path.read_bytes()
+        end = data.rfind(b"\n") + 1
+        lines = []
+        for number, raw in enumerate(data[:end].splitlines(keepends=True), start=1):
+            if not raw.strip():
+                continue
+            record, problem = _parse_line(raw)
+            if problem is None and check is not None:
+                problem = check(record)  # type: ignore[arg-type]
+            lines.append(LogLine(number, raw, record if problem is None else None, problem))
+        return lines, data[end:]
+
+    def move_out(self, lines: Sequence[LogLine], to: str | os.PathLike, tail: bool = True) -> None:
+        """Move ``lines`` (from :meth:`scan`) and, with ``tail``, a partial last line into the file ``to``.
+
+        ``to`` keeps what it held and gets the moved lines appended (a partial
+        line completed with ``\\n``), written atomically before this log is
+        rewritten atomically without them, so a crash in between leaves the
+        lines in both files, never in neither.  The log must not be open for
+        appending (hold the folder's :func:`exclusive_lock`).
+        """
+        if self._stream is not None:
+            raise ValueError(f"{self.path} is open for appending; close it before moving lines out")
         if not self.path.exists():
             return
         data = self.path.read_bytes()
-        end = data.rfind(b"\n")
-        if end < 0:
+        end = data.rfind(b"\n") + 1
+        numbers = {line.number for line in lines}
+        kept, moved = [], []
+        for number, raw in enumerate(data[:end].splitlines(keepends=True), start=1):
+            (moved if number in numbers else kept).append(raw)
+        if tail and data[end:]:
+            moved.append(data[end:] + b"\n")
+        elif data[end:]:
+            kept.append(data[end:])
+        if not moved:
             return
-        for number, line in enumerate(data[: end + 1].splitlines(), start=1):
-            if not line.strip():
-                continue
-            try:
-                yield json.loads(line)
-            except json.JSONDecodeError as error:
-                raise ValueError(f"{self.path}: line {number} is not valid JSON ({error.msg})") from None
+        target = Path(to)
+        previous = target.read_bytes() if target.exists() else b""
+        if previous and not previous.endswith(b"\n"):
+            previous += b"\n"
+        atomic_write_bytes(target, previous + b"".join(moved))
+        atomic_write_bytes(self.path, b"".join(kept))
 
     def open_for_append(self) -> None:
         """Trim a partial last line, then open the file for appending."""
