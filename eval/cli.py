@@ -6,11 +6,15 @@ Usage::
                 [--env-kwargs backend=kinematic dt=0.05 ...] [--episodes N] [--seed S]
                 [--workers W] [--out DIR] [--reference NAME] [--no-report] [--no-animation]
     mobman-eval report DIR [--reference NAME] [--no-animation]
+    mobman-eval repair DIR
     mobman-eval reproduce [--out DIR]
 
 ``python -m mobman.eval`` is the same program.  Bad input ends with a
-message on stderr and exit status 2; an interrupted run exits with 130 and
-resumes when the same command is run again.
+message on stderr and exit status 2; so does a second command writing a
+results folder that another process is writing.  An interrupted run exits
+with 130 and resumes when the same command is run again; ``repair`` sets a
+damaged ``episodes.jsonl`` aside line by line so that the same command then
+re-runs the episodes it held.
 """
 
 from __future__ import annotations
@@ -26,14 +30,15 @@ from mobman.eval.policies import CONTROLLER_NAMES
 
 PROG = "mobman-eval"
 DEFAULT_ENV = "mobman/Reach3R-v0"
-SUBCOMMANDS = ("run", "report", "reproduce")
+SUBCOMMANDS = ("run", "report", "repair", "reproduce")
 
 
 def _run_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG,
         description="Score policies on the same seeded initial conditions with the same metrics.",
-        epilog="Subcommands: 'mobman-eval report DIR' and 'mobman-eval reproduce' (see --help of each).",
+        epilog="Subcommands: 'mobman-eval report DIR', 'mobman-eval repair DIR' and 'mobman-eval reproduce' "
+        "(see --help of each).",
     )
     parser.add_argument(
         "--policy",
@@ -78,6 +83,17 @@ def _report_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _repair_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=f"{PROG} repair",
+        description="Move the damaged lines of DIR/episodes.jsonl to DIR/episodes.damaged.jsonl (kept, never "
+        "deleted) and rewrite episodes.jsonl without them; running the same evaluation command again then "
+        "re-runs exactly those episodes.",
+    )
+    parser.add_argument("dir", metavar="DIR", help="results folder of an earlier run")
+    return parser
+
+
 def _reproduce_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=f"{PROG} reproduce", description="Run the paper's Section V example and write Fig. 7 / Fig. 8 analogues."
@@ -93,7 +109,8 @@ def _fail(message: str) -> int:
 
 def _run(argv: list[str]) -> int:
     from mobman.eval.policies import parse_policy
-    from mobman.eval.runner import evaluate
+    from mobman.eval.runner import check_policies
+    from mobman.eval.storage import exclusive_lock
 
     parser = _run_parser()
     args = parser.parse_args(argv)
@@ -107,7 +124,20 @@ def _run(argv: list[str]) -> int:
         raise ValueError(f"--policy names the same policy twice: {labels}")
     if args.reference is not None and args.reference not in labels:
         raise ValueError(f"--reference {args.reference!r} is not one of the --policy values {labels}")
-    out = args.out or os.path.join("results", f"{args.env.replace('/', '-')}-seed{args.seed}")
+    out = args.out or os.path.join("results", f"{args.env.replace('/', '-').replace(':', '-')}-seed{args.seed}")
+    # every policy is built once before the folder is touched, so bad input leaves no trace in it
+    check_policies(args.env, specs, env_kwargs)
+    if Path(out).exists() and not Path(out).is_dir():
+        raise ValueError(f"--out {out} exists and is not a directory")
+    # one writer per results folder, from its first file to its report
+    with exclusive_lock(out, "results folder"):
+        return _evaluate_and_report(args, argv, specs, env_kwargs, out)
+
+
+def _evaluate_and_report(args: argparse.Namespace, argv: list[str], specs: list, env_kwargs: dict, out: str) -> int:
+    """Run the evaluation of ``_run`` into ``out`` (whose lock the caller holds), print it and write the report."""
+    from mobman.eval.runner import evaluate
+
     summary = evaluate(
         args.env,
         specs,
@@ -119,6 +149,7 @@ def _run(argv: list[str]) -> int:
         reference=args.reference,
         progress=not args.no_progress,
         command=[PROG, *argv],
+        policies_checked=True,
     )
     for label, entry in summary["policies"].items():
         rate = entry["success_rate"]
@@ -146,6 +177,27 @@ def _report(argv: list[str]) -> int:
     return 0
 
 
+def _repair(argv: list[str]) -> int:
+    from mobman.eval.runner import repair
+
+    args = _repair_parser().parse_args(argv)
+    if not Path(args.dir).is_dir():
+        raise ValueError(f"{args.dir} is not a results folder (no such directory)")
+    result = repair(args.dir)
+    moved = len(result["damaged"]) + int(result["partial_last_line"])
+    if not moved:
+        print(f"{args.dir}: no damaged lines; {result['kept']} episode lines kept")
+        return 0
+    where = ", ".join(str(number) for number in result["damaged"])
+    parts = [f"damaged lines {where}"] if where else []
+    parts += ["a partial last line"] if result["partial_last_line"] else []
+    print(
+        f"{args.dir}: moved {' and '.join(parts)} to {result['moved_to']}; {result['kept']} episode lines kept. "
+        "Run the same evaluation command again to re-run the missing episodes."
+    )
+    return 0
+
+
 def _reproduce(argv: list[str]) -> int:
     from mobman.eval.reproduce import reproduce
 
@@ -162,7 +214,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     command = argv[0] if argv and argv[0] in SUBCOMMANDS else "run"
     rest = argv[1:] if argv and argv[0] in SUBCOMMANDS else argv
-    handlers = {"run": _run, "report": _report, "reproduce": _reproduce}
+    handlers = {"run": _run, "report": _report, "repair": _repair, "reproduce": _reproduce}
     try:
         return handlers[command](rest)
     except KeyboardInterrupt:

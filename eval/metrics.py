@@ -60,7 +60,8 @@ Modes (``nan`` for a policy without modes)
     (changes that are not part of ``e -> t -> m``, ``m -> t -> e``,
     ``m -> t -> p`` or ``p -> t -> m``).
 Compute
-    ``us_per_action``: mean wall time of one ``predict`` call [us].
+    ``us_per_action``: mean CPU time of one ``predict`` call [us]
+    (:func:`time.process_time_ns`, so time descheduled does not count).
 Bookkeeping
     ``steps``, ``episode_time`` [s], ``truncated``, ``physics_error`` (0/1).
 """

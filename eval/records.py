@@ -57,7 +57,8 @@ class EpisodeRecord:
     transitions:
         ``(from, to)`` while ``sigma_k = "t"``, else ``None``; length ``T``.
     compute_ns:
-        Wall time of each ``predict`` call, shape ``(T,)`` [ns].
+        CPU time of each ``predict`` call (the episode loop measures it with
+        :func:`time.process_time_ns`), shape ``(T,)`` [ns].
     terminated, truncated:
         How the episode ended.
     physics_error:
@@ -216,7 +217,7 @@ class EpisodeRecorder:
         self._last = info
 
     def act(self, action: Any, description: Mapping[str, Any] | None, compute_ns: int) -> None:
-        """Record action ``a_k``, the mode the policy reported for it and the time ``predict`` took [ns].
+        """Record action ``a_k``, the mode the policy reported for it and the CPU time ``predict`` took [ns].
 
         ``description`` is one entry of ``policy.describe(state)``; ``None``
         for a policy that reports no mode (then the action counts as

@@ -32,6 +32,7 @@ import os
 import platform
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -44,12 +45,14 @@ import numpy as np
 from mobman.eval.metrics import MetricContext, episode_metrics
 from mobman.eval.policies import PolicySpec, build_policy, describer
 from mobman.eval.records import EpisodeRecord, EpisodeRecorder
-from mobman.eval.storage import JsonLines, read_json, write_json
+from mobman.eval.storage import DamagedLogError, JsonLines, exclusive_lock, read_json, write_json
 from mobman.eval.suite import InitialCondition, Suite, canonical_env_kwargs, generate_suite
 
 SUITE_FILE = "suite.json"
 RUN_FILE = "run.json"
 EPISODES_FILE = "episodes.jsonl"
+#: Damaged lines moved out of the log by :func:`repair` (kept, never deleted).
+DAMAGED_FILE = "episodes.damaged.jsonl"
 SUMMARY_FILE = "summary.json"
 TRACES_DIR = "traces"
 
@@ -143,7 +146,9 @@ def run_episode(
     state = None
     start, running = np.array([True]), np.array([False])
     episode_start = start
-    clock = time.perf_counter_ns
+    # CPU time, not wall time: time the process spends descheduled (other
+    # workers, other programs on the cores) is not the policy's cost
+    clock = time.process_time_ns
     predict, step, observe, act = policy.predict, env.step, recorder.observe, recorder.act
     while True:
         began = clock()
@@ -162,8 +167,15 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(
-    env_id: str, env_kwargs: dict, specs: list[dict], conditions: list[dict], ignore_interrupt: bool
+    env_id: str,
+    env_kwargs: dict,
+    specs: list[dict],
+    conditions: list[dict],
+    ignore_interrupt: bool,
+    parent: int | None = None,
 ) -> None:
+    if parent is not None:
+        _end_with_parent(parent)
     if ignore_interrupt:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -176,6 +188,44 @@ def _init_worker(
         policies={},
         conditions={c["index"]: InitialCondition.from_json(c) for c in conditions},
     )
+
+
+#: How often a worker checks that its parent process is still alive [s].
+PARENT_POLL_INTERVAL = 0.5
+#: ``prctl`` option that delivers a signal to a process when its parent ends (Linux).
+_PR_SET_PDEATHSIG = 1
+
+
+def _end_with_parent(parent: int) -> None:
+    """Make this worker process end when ``parent`` ends, however it ends (``SIGKILL`` included).
+
+    A worker outliving a killed ``mobman-eval`` would run its chunk of
+    episodes to the end for nobody, and keep the multiprocessing resource
+    tracker alive (every spawned worker holds the tracker's pipe, and the
+    tracker exits only when the last holder closes it).  On Linux the kernel
+    sends ``SIGKILL`` when the parent goes (``prctl(PR_SET_PDEATHSIG)``; it
+    fires when the thread that started the worker ends, which is the thread
+    that runs :func:`execute`).  Everywhere, a daemon thread also ends the
+    worker within :data:`PARENT_POLL_INTERVAL` once ``os.getppid()`` stops
+    being ``parent``; checking it once here also catches a parent that ended
+    before the ``prctl``.
+    """
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):  # no libc prctl: the thread below still watches
+            pass
+    if os.getppid() != parent:
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent,), name="mobman-watch-parent", daemon=True).start()
+
+
+def _watch_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_INTERVAL)
+    os._exit(1)
 
 
 def _worker_policy(label: str):
@@ -235,11 +285,12 @@ def execute(
         [s.to_json() for s in specs],
         [c.to_json() for c in conditions],
         workers > 1,
+        os.getpid(),
     )
     bar = tqdm(total=len(tasks), unit="ep", disable=not progress or not tasks, desc="episodes", dynamic_ncols=True)
     try:
         if workers <= 1 or len(tasks) <= 1:
-            _init_worker(*args[:4], ignore_interrupt=False)
+            _init_worker(*args[:4], ignore_interrupt=False, parent=None)
             try:
                 for chunk in _chunks(tasks, 1):
                     for result in _run_chunk(chunk):
@@ -381,15 +432,118 @@ def open_results(
     return state
 
 
+def episode_line_problem(line: Mapping[str, Any]) -> str | None:
+    """What is wrong with one parsed line of ``episodes.jsonl``, or ``None`` if it can be read back.
+
+    A line needs ``policy`` (a string), ``episode`` (an integer >= 0) and
+    ``seed`` (an integer); every other field is a metric: a number, ``null``
+    (``nan``), ``"inf"`` or ``"-inf"`` (:mod:`mobman.eval.storage`).
+    """
+    for key in ("policy", "episode", "seed"):
+        if key not in line:
+            return f"the record has no {key!r}"
+    if not isinstance(line["policy"], str) or not line["policy"]:
+        return f"'policy' is {line['policy']!r}, not a non-empty string"
+    for key in ("episode", "seed"):
+        value = line[key]
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            return f"{key!r} is {value!r}, not an integer >= 0"
+    for key, value in line.items():
+        if key in ("policy", "episode", "seed") or value is None or value in ("inf", "-inf"):
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return f"metric {key!r} is {value!r}, not a number, null, 'inf' or '-inf'"
+    return None
+
+
+def repair_advice(out_dir: str | os.PathLike) -> str:
+    """How to recover from damaged lines in ``out_dir/episodes.jsonl``, for error messages."""
+    return (
+        f"run 'mobman-eval repair {out_dir}' to move the damaged lines to {DAMAGED_FILE} (kept) and then "
+        "the same evaluation command again to re-run exactly those episodes"
+    )
+
+
 def completed(out_dir: str | os.PathLike, suite: Suite) -> dict[tuple[str, int], dict[str, Any]]:
-    """Episode lines of the log that belong to ``suite`` (index and reset seed match), by (policy, episode)."""
-    lines = JsonLines(Path(out_dir) / EPISODES_FILE).read()
+    """Episode lines of the log that belong to ``suite`` (index and reset seed match), by (policy, episode).
+
+    Raises
+    ------
+    DamagedLogError
+        If a complete line of the log cannot be read back (not JSON, not an
+        object, a missing or mistyped field): the message names the file,
+        the line and what is wrong, and tells how to repair the folder
+        (:func:`repair`).  A partial last line, left by a run killed
+        mid-write, is not damage: it is ignored, and the next run trims it.
+    """
+    log = JsonLines(Path(out_dir) / EPISODES_FILE)
+    lines, _ = log.scan(check=episode_line_problem)
+    damaged = [line for line in lines if line.problem is not None]
+    if damaged:
+        raise DamagedLogError(log.path, damaged, advice=repair_advice(out_dir))
     done: dict[tuple[str, int], dict[str, Any]] = {}
-    for line in lines:
-        index = line.get("episode")
-        if isinstance(index, int) and 0 <= index < len(suite) and suite.conditions[index].seed == line.get("seed"):
-            done[(str(line["policy"]), index)] = line
+    for entry in lines:
+        line = entry.record
+        index = line["episode"]
+        if index < len(suite) and suite.conditions[index].seed == line["seed"]:
+            done[(line["policy"], index)] = line
     return done
+
+
+def repair(out_dir: str | os.PathLike) -> dict[str, Any]:
+    """Move the damaged lines of ``out_dir/episodes.jsonl`` to ``episodes.damaged.jsonl``, under the folder lock.
+
+    The damaged lines (see :func:`completed`) and a partial last line are
+    appended to :data:`DAMAGED_FILE`, which keeps everything ever moved there,
+    and the log is rewritten atomically without them.  Running the same
+    evaluation command again then re-runs exactly the episodes whose lines
+    were moved.  Nothing is imported or built from the folder's contents.
+
+    Returns
+    -------
+    dict
+        ``{"damaged": [line numbers], "partial_last_line": bool, "kept": int,
+        "moved_to": path}``.
+
+    Raises
+    ------
+    ValueError
+        If ``out_dir`` holds no evaluation results.
+    FolderLockedError
+        If another process is writing the folder.
+    """
+    out = Path(out_dir)
+    if not (out / RUN_FILE).is_file() or not (out / SUITE_FILE).is_file():
+        raise ValueError(f"{out} holds no evaluation results (no {RUN_FILE} and {SUITE_FILE})")
+    with exclusive_lock(out, "results folder"):
+        log = JsonLines(out / EPISODES_FILE)
+        lines, tail = log.scan(check=episode_line_problem)
+        damaged = [line for line in lines if line.problem is not None]
+        log.move_out(damaged, out / DAMAGED_FILE, tail=True)
+    return {
+        "damaged": [line.number for line in damaged],
+        "partial_last_line": bool(tail),
+        "kept": len(lines) - len(damaged),
+        "moved_to": str(out / DAMAGED_FILE),
+    }
+
+
+def check_policies(env_id: str, policies: Sequence[PolicySpec], env_kwargs: Mapping[str, Any] | None = None) -> None:
+    """Build every policy once on a probe env, so bad input fails before any file or worker exists.
+
+    Raises
+    ------
+    ValueError
+        For an unknown env id or env keyword arguments the env refuses.
+    PolicyError
+        For a policy that cannot be built for this env.
+    """
+    probe = make_env(env_id, canonical_env_kwargs(env_kwargs))
+    try:
+        for spec in policies:
+            build_policy(spec, probe)
+    finally:
+        probe.close()
 
 
 def evaluate(
@@ -404,13 +558,19 @@ def evaluate(
     trace_episodes: Sequence[int] = (0,),
     progress: bool = True,
     command: Sequence[str] | None = None,
+    policies_checked: bool = False,
 ) -> dict[str, Any]:
     """Score ``policies`` on the first ``episodes`` conditions of the suite ``(env_id, seed)``.
+
+    The results folder is held with :func:`~mobman.eval.storage.exclusive_lock`
+    from before its first file is written until the summary is: a second
+    process evaluating into the same folder is refused with
+    :class:`~mobman.eval.storage.FolderLockedError` before it writes anything.
 
     Parameters
     ----------
     env_id:
-        Registered env id.
+        Registered env id, or ``module:id`` (stored as given).
     policies:
         Recipes with unique labels.
     episodes:
@@ -432,14 +592,25 @@ def evaluate(
         Show a progress bar.
     command:
         The command line to store (default ``sys.argv``).
+    policies_checked:
+        The caller has already run :func:`check_policies` on these inputs
+        (``mobman-eval`` does, before it locks the folder), so the policies
+        are not built a second time here.
 
     Returns
     -------
     dict
         The summary written to ``summary.json``.
-    """
-    from mobman.eval.summary import write_summary
 
+    Raises
+    ------
+    ValueError
+        For bad input (named), damaged results
+        (:class:`~mobman.eval.storage.DamagedLogError`) or results of another
+        configuration (:class:`ResultsConflictError`).
+    FolderLockedError
+        If another process is writing ``out_dir``.
+    """
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -457,22 +628,52 @@ def evaluate(
     if reference is not None and reference not in labels:
         raise ValueError(f"reference {reference!r} is not one of the evaluated policies {labels}")
     env_kwargs = canonical_env_kwargs(env_kwargs)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ResultsConflictError(f"--out {out} exists and is not a directory")
+    if not policies_checked:
+        check_policies(env_id, specs, env_kwargs)
+    with exclusive_lock(out, "results folder"):
+        return _evaluate_locked(
+            env_id,
+            specs,
+            int(episodes),
+            out,
+            int(seed),
+            env_kwargs,
+            int(workers),
+            reference,
+            trace_episodes,
+            progress,
+            command,
+        )
 
-    # build every policy once here, so bad input fails before any worker starts
-    probe = make_env(env_id, env_kwargs)
-    try:
-        for spec in specs:
-            build_policy(spec, probe)
-    finally:
-        probe.close()
 
-    state = open_results(out_dir, env_id, env_kwargs, int(episodes), int(seed), specs)
-    state.out_dir.mkdir(parents=True, exist_ok=True)
+def _evaluate_locked(
+    env_id: str,
+    specs: list[PolicySpec],
+    episodes: int,
+    out_dir: Path,
+    seed: int,
+    env_kwargs: dict[str, Any],
+    workers: int,
+    reference: str | None,
+    trace_episodes: Sequence[int],
+    progress: bool,
+    command: Sequence[str] | None,
+) -> dict[str, Any]:
+    from mobman.eval.summary import write_summary
+
+    labels = [s.label for s in specs]
+    state = open_results(out_dir, env_id, env_kwargs, episodes, seed, specs)
+    # read (and check) the log before anything is written: a damaged log
+    # is refused with the folder as it was
+    done = completed(state.out_dir, state.suite)
     state.commands.append(
         {
             "argv": list(sys.argv if command is None else command),
-            "episodes": int(episodes),
-            "workers": int(workers),
+            "episodes": episodes,
+            "workers": workers,
             "policies": labels,
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "versions": package_versions(),
@@ -480,8 +681,7 @@ def evaluate(
     )
     state.save()
 
-    conditions = state.suite.conditions[: int(episodes)]
-    done = completed(state.out_dir, state.suite)
+    conditions = state.suite.conditions[:episodes]
     traced = {int(i) for i in trace_episodes}
     traces_dir = state.out_dir / TRACES_DIR
     tasks = []

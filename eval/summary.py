@@ -45,6 +45,13 @@ there) and ``final_path_progress`` (``s / L`` at the last state).  Their
 ``success`` is the env's: the end of the path reached with the tracking error
 below the tolerance.
 
+``us_per_action`` (in ``aggregates``) is the mean CPU time of one
+``predict`` call [us], measured with :func:`time.process_time_ns` (every
+thread of the process, so a policy's helper threads count) rather than wall
+time: time the process spends descheduled while other workers or programs
+share the cores does not count.  It is the policy's compute cost, not its
+latency on an idle machine.
+
 Metric names and units: :mod:`mobman.eval.metrics`.  Interval methods:
 :mod:`mobman.eval.stats`.  ``null`` stands for ``nan`` and ``"inf"`` for an
 infinite value (:mod:`mobman.eval.storage`).
@@ -61,7 +68,7 @@ import numpy as np
 
 from mobman.eval.metrics import RATE_METRICS
 from mobman.eval.stats import CONFIDENCE, mean_summary, paired_difference, rate_summary
-from mobman.eval.storage import decode_float, write_json
+from mobman.eval.storage import decode_float, exclusive_lock, write_json
 
 SUMMARY_FORMAT = 1
 #: Keys of an episode line that are not metrics.
@@ -137,11 +144,30 @@ def write_summary(out_dir: str | os.PathLike, reference: str | None = None) -> d
     """Compute the summary of a results folder from its log and write ``summary.json`` atomically.
 
     Only episodes of the stored suite count.  ``reference`` defaults to the
-    previous summary's reference, else the first policy of ``run.json``.
-    """
-    from mobman.eval.runner import SUMMARY_FILE, completed, load_run
+    previous summary's reference, else the first policy of ``run.json``.  The
+    folder's :func:`~mobman.eval.storage.exclusive_lock` is held while the
+    log is read and the summary written (a run writing the folder refuses
+    this, and this refuses such a run); nothing the folder names is imported.
 
-    state = load_run(out_dir)
+    Raises
+    ------
+    ValueError
+        If the folder holds no results, its log is damaged
+        (:class:`~mobman.eval.storage.DamagedLogError`, naming the file and
+        line) or ``reference`` is not one of its policies.
+    FolderLockedError
+        If another process is writing the folder.
+    """
+    from mobman.eval.runner import load_run
+
+    state = load_run(out_dir)  # first: refuses (and creates nothing in) a folder without results
+    with exclusive_lock(out_dir, "results folder"):
+        return _write_summary(out_dir, state, reference)
+
+
+def _write_summary(out_dir: str | os.PathLike, state: Any, reference: str | None) -> dict[str, Any]:
+    from mobman.eval.runner import SUMMARY_FILE, completed
+
     lines = list(completed(out_dir, state.suite).values())
     table = episode_table(lines)
     order = [label for label in state.policies if label in table]

@@ -1,4 +1,5 @@
 import math
+import time
 
 import numpy as np
 import pytest
@@ -148,3 +149,30 @@ def test_a_path_suite_scores_every_policy_with_the_path_metrics(tmp_path):
     assert line["share_path_held"] == pytest.approx(float(np.mean(rates == 0.0)))
     assert line["final_path_progress"] == trace["path_progress"][-1]
     assert len(trace["path"]) > 2 and len(trace["path"][0]) == 2
+
+
+class SleepingPolicy:
+    """Zero actions after a sleep: wall time per call far above its CPU time."""
+
+    def __init__(self, env, seconds):
+        self.action = np.zeros(env.action_space.shape, dtype=np.float32)
+        self.seconds = seconds
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        time.sleep(self.seconds)
+        return self.action, state
+
+
+def test_us_per_action_counts_the_cpu_time_of_predict_not_time_spent_off_the_cpu():
+    from mobman.eval.metrics import MetricContext, episode_metrics
+    from mobman.eval.runner import make_env, run_episode
+    from mobman.eval.suite import generate_suite
+
+    env = make_env(ENV, {**KINEMATIC, "max_episode_steps": 10})
+    condition = generate_suite(ENV, 1, seed=0).conditions[0]
+    record = run_episode(env, SleepingPolicy(env, 0.02), condition)
+    metrics = episode_metrics(record, MetricContext.from_env(env))
+    env.close()
+    assert record.steps == 10
+    # each call slept 20 ms off the CPU; its CPU time is a small fraction of that
+    assert metrics["us_per_action"] < 5000.0

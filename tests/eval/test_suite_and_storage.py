@@ -142,3 +142,25 @@ def test_a_second_process_cannot_take_a_held_folder_lock(tmp_path):
     assert str(tmp_path) in held.stdout and f"pid {os.getpid()}" in held.stdout
     free = subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True, text=True)
     assert free.returncode == 0, free.stdout + free.stderr
+
+
+def test_every_file_of_a_results_folder_gets_the_mode_the_umask_gives(tmp_path):
+    from mobman.eval.policies import parse_policy
+    from mobman.eval.runner import EPISODES_FILE, evaluate, repair
+
+    out = tmp_path / "out"
+    previous = os.umask(0o027)
+    try:
+        evaluate(ENV, [parse_policy("pinv")], 2, out, env_kwargs={"backend": "kinematic"}, workers=1, progress=False)
+        with open(out / EPISODES_FILE, "ab") as stream:
+            stream.write(b"null\n")
+        repair(out)  # writes episodes.damaged.jsonl and rewrites the log
+    finally:
+        os.umask(previous)
+    files = [p for p in out.rglob("*") if p.is_file()]
+    names = {p.relative_to(out).as_posix() for p in files}
+    assert {".lock", "run.json", "suite.json", "episodes.jsonl", "episodes.damaged.jsonl", "summary.json"} <= names
+    assert any(name.startswith("traces/") for name in names)
+    assert {p.relative_to(out).as_posix(): oct(stat.S_IMODE(p.stat().st_mode)) for p in files} == {
+        name: oct(0o640) for name in names
+    }
