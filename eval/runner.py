@@ -17,12 +17,24 @@ Results folder (every file but the log written atomically, see
                      mobman.eval.metrics plus "policy", "episode", "seed"
     traces/          per-step traces of the traced episodes (for plots)
     summary.json     aggregates (mobman.eval.summary)
+    .lock            the writer's lock (mobman.eval.storage.exclusive_lock)
+    episodes.damaged.jsonl
+                     log lines set aside by :func:`repair` (kept)
 
 A folder belongs to one env id, one env configuration and one suite seed;
 anything else is refused (:class:`ResultsConflictError`).  Re-running a command
 skips the episodes already in the log, so an interrupted run resumes where it
 stopped; a larger ``episodes`` extends the suite (its first conditions do not
 change).
+
+One process writes a folder at a time: :func:`evaluate`,
+:func:`~mobman.eval.summary.write_summary` and :func:`repair` hold its lock,
+and a second writer is refused before it writes anything.  A log line that
+cannot be read back stops every reader with an error naming the file and the
+line (:func:`completed`); :func:`repair` sets such lines aside so that the
+same command re-runs their episodes.  The env id is stored as given (a
+``module:id`` included); reading a folder back imports nothing it names.
+Worker processes end with the process that started them, however it ends.
 """
 
 from __future__ import annotations
@@ -30,6 +42,7 @@ from __future__ import annotations
 import math
 import os
 import platform
+import shlex
 import signal
 import sys
 import threading
@@ -459,8 +472,8 @@ def episode_line_problem(line: Mapping[str, Any]) -> str | None:
 def repair_advice(out_dir: str | os.PathLike) -> str:
     """How to recover from damaged lines in ``out_dir/episodes.jsonl``, for error messages."""
     return (
-        f"run 'mobman-eval repair {out_dir}' to move the damaged lines to {DAMAGED_FILE} (kept) and then "
-        "the same evaluation command again to re-run exactly those episodes"
+        f"run 'mobman-eval repair {shlex.quote(str(out_dir))}' to move the damaged lines to {DAMAGED_FILE} "
+        "(kept) and then the same evaluation command again to re-run exactly those episodes"
     )
 
 
@@ -497,7 +510,8 @@ def repair(out_dir: str | os.PathLike) -> dict[str, Any]:
     appended to :data:`DAMAGED_FILE`, which keeps everything ever moved there,
     and the log is rewritten atomically without them.  Running the same
     evaluation command again then re-runs exactly the episodes whose lines
-    were moved.  Nothing is imported or built from the folder's contents.
+    were moved; ``summary.json`` keeps its earlier figures until that run
+    rewrites it.  Nothing is imported or built from the folder's contents.
 
     Returns
     -------
