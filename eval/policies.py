@@ -1,16 +1,28 @@
 """Which policies the harness can score, and how each is built inside a worker.
 
 A :class:`PolicySpec` is a picklable recipe: worker processes rebuild the
-policy from it next to their own env.  Three kinds:
+policy from it next to their own env.  Five kinds:
 
 * ``"controller"``: ``mobman.controllers.make(name, env, **params)`` for the
   names in :data:`CONTROLLER_NAMES`;
-* ``"sb3"``: a saved Stable-Baselines3 run directory, loaded by
+* ``"sb3"``: a ``mobman-train`` run directory, loaded by
   ``mobman.training.runs.load_policy(run_dir, env_id, **params)``
   (``params={"sample_actions": True}`` scores actions drawn from the
   policy's distribution, seeded per episode, instead of its mode);
+* ``"sb3-zip"``: a bare SB3 model file (``model.save("agent")`` ->
+  ``agent.zip``), loaded by ``mobman.training.runs.load_zip_policy``;
+* ``"rl-zoo3"``: an rl-zoo3 run directory (``logs/<algo>/<env name>_<n>``),
+  loaded by ``mobman.training.runs.load_zoo_policy`` with its VecNormalize
+  statistics where it has them;
 * ``"factory"``: ``"package.module:function"``, called as
   ``function(env, **params)`` (for policies outside the package).
+
+The saved kinds are checked against the env (env id where the source records
+it, observation and action spaces) and refused with both named when they
+differ.
+
+.. warning:: A saved policy is code: SB3 zips, ``vecnormalize.pkl`` and the
+   other pickles run what they contain when loaded.  Only score policies you trust.
 
 Every policy follows SB3's ``predict(observation, state, episode_start,
 deterministic)`` contract; one with a ``describe(state)`` method also reports
@@ -30,7 +42,10 @@ from typing import Any
 #: Controller names accepted by ``--policy``.
 CONTROLLER_NAMES = ("hybrid", "hybrid-paper", "pinv", "dls", "wln")
 
-KINDS = ("controller", "sb3", "factory")
+KINDS = ("controller", "sb3", "sb3-zip", "rl-zoo3", "factory")
+
+#: The kinds that load a saved SB3 model (they accept ``params={"sample_actions": True}``).
+SAVED_KINDS = ("sb3", "sb3-zip", "rl-zoo3")
 
 
 class PolicyError(ValueError):
@@ -46,9 +61,10 @@ class PolicySpec:
     label:
         Name in results, tables and plots (unique within a run).
     kind:
-        ``"controller"``, ``"sb3"`` or ``"factory"``.
+        One of :data:`KINDS`.
     source:
-        Controller name, run directory or ``"module:function"``.
+        Controller name, run directory, model file or ``"module:function"``
+        (saved policies: the resolved path).
     params:
         Keyword arguments of the constructor (JSON data).
     """
@@ -78,34 +94,53 @@ class PolicySpec:
         return re.sub(r"[^A-Za-z0-9._-]+", "_", self.label).strip("_") or "policy"
 
 
-def parse_policy(text: str, label: str | None = None, sample_actions: bool = False) -> PolicySpec:
-    """Turn a ``--policy`` value into a spec: a controller name or a saved SB3 run directory.
+def _saved_kind(path: Path) -> str | None:
+    """``"sb3"``, ``"rl-zoo3"``, ``"sb3-zip"`` or ``None``, from the files alone (nothing is loaded)."""
+    try:
+        runs = importlib.import_module("mobman.training.runs")
+    except ImportError:
+        return "sb3" if path.is_dir() else None
+    return runs.saved_policy_kind(path)
 
-    With ``sample_actions`` (``--stochastic``), ``text`` must be a run
-    directory; its label ends in ``:sampled``.
+
+def parse_policy(text: str, label: str | None = None, sample_actions: bool = False) -> PolicySpec:
+    """Turn a ``--policy`` value into a spec: a controller name, a saved run directory or an SB3 ``.zip``.
+
+    Saved policies are a ``mobman-train`` run directory (kind ``"sb3"``,
+    label ``sb3:<folder>``), an rl-zoo3 run directory (``"rl-zoo3"``,
+    ``rl-zoo3:<folder>``) or a bare SB3 model file (``"sb3-zip"``,
+    ``sb3-zip:<file stem>``).  With ``sample_actions`` (``--stochastic``),
+    ``text`` must be a saved policy; its label ends in ``:sampled``.
 
     Raises
     ------
     PolicyError
-        If ``text`` is neither a controller name nor an existing directory,
-        or is a controller name with ``sample_actions``.
+        If ``text`` is neither a controller name nor a saved policy, or is a
+        controller name with ``sample_actions``.
     """
     if text in CONTROLLER_NAMES:
         if sample_actions:
             raise PolicyError(f"policy {text!r} is a deterministic controller; sampled actions need a saved run")
         return PolicySpec(label or text, "controller", text)
     path = Path(text).expanduser()
-    if path.is_dir():
-        if sample_actions:
-            name = f"sb3:{path.resolve().name}:sampled"
-            return PolicySpec(label or name, "sb3", str(path.resolve()), {"sample_actions": True})
-        return PolicySpec(label or f"sb3:{path.resolve().name}", "sb3", str(path.resolve()))
     if path.exists():
-        raise PolicyError(f"policy {text!r} is a file; a saved run is a directory (the --out of mobman-train)")
-    if os.sep in text or text.startswith("."):
-        raise PolicyError(f"policy {text!r}: no such run directory")
+        kind = _saved_kind(path)
+        if kind is None and path.is_dir():
+            kind = "sb3"  # build_policy names what the directory lacks
+        if kind is None:
+            raise PolicyError(
+                f"policy {text!r} is a file but not an SB3 model (.zip); a saved policy is a run directory "
+                "(mobman-train's --out or an rl-zoo3 log folder) or an SB3 .zip"
+            )
+        resolved = path.resolve()
+        name = f"{kind}:{resolved.stem if kind == 'sb3-zip' else resolved.name}"
+        if sample_actions:
+            return PolicySpec(label or f"{name}:sampled", kind, str(resolved), {"sample_actions": True})
+        return PolicySpec(label or name, kind, str(resolved))
+    if os.sep in text or text.startswith(".") or text.endswith(".zip"):
+        raise PolicyError(f"policy {text!r}: no such run directory or model file")
     names = ", ".join(CONTROLLER_NAMES)
-    raise PolicyError(f"unknown policy {text!r}; expected one of {names} or a saved run directory")
+    raise PolicyError(f"unknown policy {text!r}; expected one of {names}, a saved run directory or an SB3 .zip")
 
 
 def _controllers():
@@ -133,19 +168,19 @@ def build_policy(spec: PolicySpec, env: Any) -> Any:
             return make(spec.source, env, **spec.params)
         except (ValueError, KeyError, TypeError) as error:
             raise PolicyError(f"policy {spec.source!r} cannot be built for {env_id}: {error}") from None
-    if spec.kind == "sb3":
+    if spec.kind in SAVED_KINDS:
         try:
             runs = importlib.import_module("mobman.training.runs")
         except ImportError:
             raise PolicyError(
-                f"policy {spec.source!r} is a saved run, but loading runs needs mobman.training.runs, "
+                f"policy {spec.source!r} is a saved policy, but loading one needs mobman.training.runs, "
                 "which this installation does not provide"
             ) from None
-        is_run_dir = getattr(runs, "is_run_dir", None)
-        if is_run_dir is not None and not is_run_dir(spec.source):
+        if spec.kind == "sb3" and not runs.is_run_dir(spec.source):
             raise PolicyError(f"policy {spec.source!r}: the directory holds no saved model")
+        loader = {"sb3": runs.load_policy, "sb3-zip": runs.load_zip_policy, "rl-zoo3": runs.load_zoo_policy}
         try:
-            return runs.load_policy(spec.source, env_id, **spec.params)
+            return loader[spec.kind](spec.source, env_id, env=env, **spec.params)
         except (ValueError, FileNotFoundError, TypeError) as error:
             raise PolicyError(f"policy {spec.source!r}: {error}") from None
     module_name, _, attribute = spec.source.partition(":")

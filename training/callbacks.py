@@ -14,6 +14,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import unwrap_vec_normalize
 
+from mobman.eval.storage import atomic_write
 from mobman.training import checkpoint, runs
 from mobman.training.lagrangian import find_lagrangian
 
@@ -187,7 +188,7 @@ class RunEvalCallback(BaseCallback):
             np.savez(buffer, **arrays)
             file.write(buffer.getvalue())
 
-        runs.atomic_write(self.run_dir / "evaluations.npz", write)
+        atomic_write(self.run_dir / "evaluations.npz", write)
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -214,7 +215,11 @@ class CheckpointEveryCallback(BaseCallback):
 
     Checkpoints are taken at the start of a rollout, i.e. right after a
     training update, so the model, the statistics and the replay buffer agree
-    with ``num_timesteps``.
+    with ``num_timesteps`` and a resume continues exactly.  The same holds for
+    a stop asked for while training (SIGINT, see :meth:`request_stop`): the
+    rollout in progress and its update finish, the checkpoint is written at
+    the next rollout start and training stops there, so nothing trained is
+    lost.
 
     Parameters
     ----------
@@ -232,16 +237,27 @@ class CheckpointEveryCallback(BaseCallback):
         self.save_freq = int(save_freq)
         self.state_providers = state_providers
         self.last_saved = 0
+        self.stop_requested = False
+        #: Whether training stopped at a rollout start after :meth:`request_stop` (a checkpoint was written there).
+        self.stopped = False
+
+    def request_stop(self) -> None:
+        """Stop at the next rollout start, after writing a checkpoint there."""
+        self.stop_requested = True
 
     def _on_training_start(self) -> None:
         self.last_saved = self.model.num_timesteps
 
     def _on_rollout_start(self) -> None:
-        if self.save_freq > 0 and self.model.num_timesteps - self.last_saved >= self.save_freq:
+        if self.stop_requested:
+            self.save()
+            self.stopped = True
+        elif self.save_freq > 0 and self.model.num_timesteps - self.last_saved >= self.save_freq:
             self.save()
 
     def _on_step(self) -> bool:
-        return True
+        # Returning False ends learn(); the env step just taken is not in the checkpoint.
+        return not self.stopped
 
     def save(self) -> Path:
         state = {name: provider.state_dict() for name, provider in self.state_providers.items()}

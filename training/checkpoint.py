@@ -1,4 +1,11 @@
-"""Saving and restoring everything a run needs to continue: model, statistics, replay buffer, RNG states."""
+"""Saving and restoring everything a run needs to continue: model, statistics, replay buffer, RNG states.
+
+A checkpoint is complete or absent: its files are written into a hidden
+temporary folder, ``manifest.json`` (sizes and SHA-256 of the others) is
+written last, and the folder is renamed to ``checkpoints/step_<n>``.  Before
+anything of a checkpoint is unpickled its manifest is verified
+(:func:`mobman.training.runs.manifest_problem`).
+"""
 
 from __future__ import annotations
 
@@ -15,18 +22,32 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
+from mobman.eval.storage import atomic_write, atomic_write_pickle, write_json
 from mobman.training import runs
 
 #: Complete checkpoints kept per run (older ones are deleted once a newer one is in place).
 KEEP_CHECKPOINTS = 2
 
 
-def save_model_files(folder: Path, model: BaseAlgorithm) -> None:
-    """``model.zip`` and, where used, ``vecnormalize.pkl`` into ``folder``, each atomically."""
-    runs.atomic_write(folder / runs.MODEL_FILE, model.save)
+def save_model_files(folder: Path, model: BaseAlgorithm, manifest: bool = True) -> None:
+    """``model.zip`` and, where used, ``vecnormalize.pkl`` into ``folder``, each atomically, then the manifest.
+
+    Parameters
+    ----------
+    manifest:
+        Write ``manifest.json`` after the model files (``False`` when the
+        caller adds more files and writes the manifest itself).
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / runs.MANIFEST_FILE).unlink(missing_ok=True)  # the folder is incomplete until the new manifest
+    atomic_write(folder / runs.MODEL_FILE, model.save)
     normalizer = model.get_vec_normalize_env()
     if normalizer is not None:
-        runs.atomic_write_pickle(folder / runs.VECNORMALIZE_FILE, normalizer)
+        atomic_write_pickle(folder / runs.VECNORMALIZE_FILE, normalizer)
+    else:
+        (folder / runs.VECNORMALIZE_FILE).unlink(missing_ok=True)
+    if manifest:
+        runs.write_manifest(folder)
 
 
 def rng_states(venv: VecEnv) -> dict[str, Any]:
@@ -57,10 +78,12 @@ def restore_rng_states(states: dict[str, Any], venv: VecEnv) -> None:
 def save_checkpoint(run_dir: Path, model: BaseAlgorithm, state: dict[str, Any]) -> Path:
     """Write a complete checkpoint of ``model`` at its current ``num_timesteps`` and point ``latest.json`` at it.
 
-    The files go into a hidden temporary folder that is renamed to
-    ``checkpoints/step_<n>`` once all are written; only then is
-    ``latest.json`` replaced.  Checkpoints beyond :data:`KEEP_CHECKPOINTS`
-    are removed afterwards.
+    The files go into a hidden temporary folder, ``manifest.json`` last, and
+    the folder is renamed to ``checkpoints/step_<n>``; only then is
+    ``latest.json`` replaced.  A complete checkpoint already at that step is
+    kept as it is.  Afterwards, of the checkpoints at earlier steps, the
+    newest complete ones are kept up to :data:`KEEP_CHECKPOINTS` in all and
+    the rest removed; checkpoints at later steps are never touched.
 
     Parameters
     ----------
@@ -71,31 +94,41 @@ def save_checkpoint(run_dir: Path, model: BaseAlgorithm, state: dict[str, Any]) 
     root.mkdir(parents=True, exist_ok=True)
     name = f"step_{model.num_timesteps:012d}"
     final = root / name
-    if (final / runs.MODEL_FILE).is_file() and runs.latest_checkpoint(run_dir) == final:
+    if runs.manifest_problem(final, runs.CHECKPOINT_REQUIRED) is None:
         return final
     temporary = root / f".{name}.tmp"
     if temporary.exists():
         shutil.rmtree(temporary)
     temporary.mkdir()
-    save_model_files(temporary, model)
+    save_model_files(temporary, model, manifest=False)
     if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
-        runs.atomic_write(temporary / runs.REPLAY_BUFFER_FILE, lambda file: pickle.dump(model.replay_buffer, file))
-    runs.atomic_write_pickle(temporary / runs.RNG_FILE, rng_states(model.get_env()))
-    runs.atomic_write_json(temporary / runs.STATE_FILE, {"num_timesteps": int(model.num_timesteps), **state})
+        atomic_write(temporary / runs.REPLAY_BUFFER_FILE, lambda file: pickle.dump(model.replay_buffer, file))
+    atomic_write_pickle(temporary / runs.RNG_FILE, rng_states(model.get_env()))
+    write_json(temporary / runs.STATE_FILE, {"num_timesteps": int(model.num_timesteps), **state})
+    runs.write_manifest(temporary)
     _fsync_directory(temporary)
-    if final.exists():
+    if final.exists():  # an incomplete folder of the same step (checked above)
         shutil.rmtree(final)
     os.replace(temporary, final)
     _fsync_directory(root)
-    runs.atomic_write_json(root / runs.LATEST, {"checkpoint": name, "num_timesteps": int(model.num_timesteps)})
+    write_json(root / runs.LATEST, {"checkpoint": name, "num_timesteps": int(model.num_timesteps)})
     _prune(root, keep=final)
     return final
 
 
 def _prune(root: Path, keep: Path) -> None:
-    complete = sorted(p for p in root.iterdir() if p.is_dir() and p.name.startswith("step_"))
-    old = [p for p in complete if p != keep][: max(0, len(complete) - KEEP_CHECKPOINTS)]
-    for folder in old:
+    step = runs.checkpoint_step(keep)
+    earlier = sorted(
+        (p for p in root.iterdir() if p.is_dir() and (runs.checkpoint_step(p) or 0) < step and p != keep),
+        key=runs.checkpoint_step,
+        reverse=True,
+    )
+    earlier = [p for p in earlier if runs.checkpoint_step(p) is not None]
+    kept = 1
+    for folder in earlier:
+        if kept < KEEP_CHECKPOINTS and runs.manifest_problem(folder, runs.CHECKPOINT_REQUIRED, legacy=True) is None:
+            kept += 1
+            continue
         shutil.rmtree(folder, ignore_errors=True)
     for leftover in root.glob(".step_*.tmp"):
         shutil.rmtree(leftover, ignore_errors=True)
@@ -110,7 +143,10 @@ def _fsync_directory(path: Path) -> None:
 
 
 def load_vec_normalize(folder: Path, venv: VecEnv) -> VecNormalize | None:
-    """The checkpoint's ``VecNormalize`` around ``venv``, or ``None`` if the run used none."""
+    """The checkpoint's ``VecNormalize`` around ``venv``, or ``None`` if the run used none.
+
+    The caller verifies the checkpoint's manifest first (see :func:`mobman.training.runs.find_checkpoint`).
+    """
     path = folder / runs.VECNORMALIZE_FILE
     if not path.is_file():
         return None
@@ -129,5 +165,6 @@ def load_replay_buffer(folder: Path, model: BaseAlgorithm) -> bool:
 
 
 def load_rng_states(folder: Path) -> dict[str, Any]:
+    """The RNG states of a (verified) checkpoint."""
     with open(folder / runs.RNG_FILE, "rb") as file:
         return pickle.load(file)

@@ -8,6 +8,25 @@ Examples::
     mobman-train --algo ppo --env mobman/Reach3R-v0 --lagrangian-budget 0.05
     mobman-train --resume runs/sac_1                      # after an interruption
     mobman-train --resume runs/sac_1 --timesteps 600000   # train a finished run further
+    python -m mobman.training.hyperparams --algo ppo      # where the packaged YAML file is installed
+
+Checkpoints are taken at rollout starts (after a training update), so a
+resume continues exactly.  Ctrl-C (SIGINT) lets the rollout in progress and
+its update finish, writes a checkpoint at the next rollout start and exits
+with status 130; a second Ctrl-C exits at once, and --resume then continues
+from the previous checkpoint.  --resume uses the newest complete checkpoint
+(each one's manifest.json lists its files' sizes and SHA-256) and names any
+newer one it skips.  One process at a time trains a run (a lock on the run
+directory refuses a second).  A run that fails is marked failed in run.json;
+the same command (or --resume) takes it up again.
+
+A run directory is code: model.zip, vecnormalize.pkl, replay_buffer.pkl and
+rng.pkl are pickles (like SB3's zip files and torch's checkpoints), and
+loading them runs what they contain.  The format, manifest, env id and
+spaces are checked before anything is unpickled, which catches corruption
+and mix-ups, not malice: only resume or load runs you trust.
+
+Exit status: 0 done, 1 training failed, 2 bad input or run in use, 130 interrupted.
 """
 
 from __future__ import annotations
@@ -15,6 +34,7 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
+import traceback
 from pathlib import Path
 
 from mobman.envs.arguments import finite_float, non_negative_int, parse_assignments, positive_int
@@ -134,7 +154,7 @@ def _settings(args: argparse.Namespace, parser: argparse.ArgumentParser):
 
 
 def main(argv: list[str] | None = None, prog: str = "mobman-train") -> int:
-    """Run the CLI; returns the exit status (0 done, 2 bad input, 130 interrupted)."""
+    """Run the CLI; returns the exit status (0 done, 1 training failed, 2 bad input or run in use, 130 interrupted)."""
     parser = build_parser()
     parser.prog = prog
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -150,7 +170,10 @@ def main(argv: list[str] | None = None, prog: str = "mobman-train") -> int:
         command=f"{prog} {shlex.join(argv)}",
         args={key: vars(args)[key] for key in sorted(vars(args))},
     )
+    from mobman.eval.storage import FolderLockedError
+
     run_dir = args.resume
+    experiment = None
     try:
         if args.resume is not None:
             given = [o for o in RUN_DEFINING if getattr(args, o) is not None]
@@ -161,18 +184,34 @@ def main(argv: list[str] | None = None, prog: str = "mobman-train") -> int:
                 if getattr(args, option) is not None and getattr(args, option) != info[key]:
                     raise ValueError(f"run {args.resume!r} is {key}={info[key]!r}, not {getattr(args, option)!r}")
             experiment = open_run(args.resume, args.timesteps, options)
-            experiment.train(resume=True)
         else:
             settings = _settings(args, parser)
             run_dir = str(settings.run_dir)
             experiment = prepare_run(settings, options)
-            experiment.train(resume=False)
-    except ValueError as error:
+        for note in experiment.notes:
+            print(f"{prog}: {note}", file=sys.stderr)
+        experiment.train()
+    except (ValueError, FolderLockedError) as error:
         print(f"{prog}: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"{prog}: interrupted; a checkpoint was saved, continue with --resume {run_dir}", file=sys.stderr)
+        stopped_at = experiment.stopped_at if experiment is not None else None
+        if stopped_at is not None:
+            saved = f"a checkpoint was saved ({stopped_at.name})"
+        else:
+            saved = "stopped at once: resuming continues from the last checkpoint, if any"
+        print(f"{prog}: interrupted; {saved}; continue with --resume {run_dir}", file=sys.stderr)
         return 130
+    except Exception as error:  # noqa: BLE001 - reported, and the run is marked failed
+        if args.verbose >= 2:
+            traceback.print_exc()
+        print(
+            f"{prog}: error: training failed: {type(error).__name__}: {error}\n"
+            f"{prog}: the run is marked failed in {run_dir}/run.json; fix the cause and rerun the same command "
+            f"(or --resume {run_dir}); -v 2 prints the traceback",
+            file=sys.stderr,
+        )
+        return 1
     print(f"run directory: {experiment.run_dir} ({experiment.info['num_timesteps']} steps)")
     return 0
 

@@ -9,10 +9,15 @@ RNG states and the TensorBoard run carried on.  The CLI in
 
 from __future__ import annotations
 
+import contextlib
+import json
 import math
 import os
 import platform
 import shlex
+import signal
+import sys
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from importlib import metadata
@@ -29,6 +34,7 @@ from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckA
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
+from mobman.eval.storage import LOCK_FILE, atomic_write_text, exclusive_lock, write_json
 from mobman.training import checkpoint, runs
 from mobman.training.algorithms import Algorithm, get_algorithm
 from mobman.training.callbacks import CheckpointEveryCallback, ConstraintStatsCallback, RunEvalCallback
@@ -240,17 +246,57 @@ def _action_noise(spec: tuple[str, float], venv: VecEnv):
 class Experiment:
     """One run directory and the objects that train it.
 
-    Use :func:`start_run` or :func:`resume_run` rather than the constructor.
+    Use :func:`start_run`, :func:`prepare_run`, :func:`open_run` or
+    :func:`resume_run` rather than the constructor.  From
+    :func:`prepare_run` / :func:`open_run` until :meth:`train` returns (or
+    :meth:`close`), the experiment holds the run directory's exclusive lock,
+    so no second process trains the same run.
+
+    Attributes
+    ----------
+    resume:
+        Whether :meth:`train` continues the run from :attr:`checkpoint_folder`
+        (``None``: from step 0) rather than starting it.
+    notes:
+        Messages for the user about how the run was opened (checkpoints
+        skipped and why, a failed run taken up again).
+    stopped_at:
+        After an interruption: the checkpoint written when it stopped, or
+        ``None`` when it stopped at once (the previous checkpoint stands).
     """
 
-    def __init__(self, run_dir: Path, info: dict[str, Any], config: dict[str, Any], options: Options) -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        info: dict[str, Any],
+        config: dict[str, Any],
+        options: Options,
+        resume: bool = False,
+        checkpoint_folder: Path | None = None,
+        notes: list[str] | None = None,
+        lock: contextlib.ExitStack | None = None,
+    ) -> None:
         self.run_dir = Path(run_dir)
         self.info = info
         self.config = config
         self.options = options
-        self.algorithm = get_algorithm(info["algo"])
-        self.resolved = resolve_hyperparams(self.algorithm, config, info["env_id"], info["env_kwargs"])
+        self.resume = resume
+        self.checkpoint_folder = checkpoint_folder
+        self.notes = list(notes or [])
+        self.stopped_at: Path | None = None
+        self._lock = lock if lock is not None else contextlib.ExitStack()
+        self._pending_config = False
         self.model = None
+        try:
+            self.algorithm = get_algorithm(info["algo"])
+            self.resolved = resolve_hyperparams(self.algorithm, config, info["env_id"], info["env_kwargs"])
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Release the run directory's lock (done by :meth:`train` when it returns or raises)."""
+        self._lock.close()
 
     # ------------------------------------------------------------ envs
     def _lagrangian_settings(self) -> LagrangianSettings | None:
@@ -259,9 +305,9 @@ class Experiment:
 
     def _train_env(self, seed: int | None) -> VecEnv:
         info = self.info
-        venv = make_vec_env(
-            info["env_id"], self.resolved.n_envs, info["env_kwargs"], seed, subprocess=info["vec_env"] == "subproc"
-        )
+        subprocess = info["vec_env"] == "subproc"
+        with _sigint_ignored() if subprocess else contextlib.nullcontext():
+            venv = make_vec_env(info["env_id"], self.resolved.n_envs, info["env_kwargs"], seed, subprocess=subprocess)
         settings = self._lagrangian_settings()
         if settings is not None:
             venv = LagrangianPenalty(venv, **asdict(settings))
@@ -318,11 +364,44 @@ class Experiment:
         return model
 
     # ------------------------------------------------------------ training
-    def train(self, resume: bool) -> Any:
-        """Train to ``info["n_timesteps"]`` steps, from the newest checkpoint when ``resume``; return the model."""
+    def train(self, resume: bool | None = None) -> Any:
+        """Train to ``info["n_timesteps"]`` steps and return the model.
+
+        ``resume`` (default: :attr:`resume`) continues from
+        :attr:`checkpoint_folder`, the newest complete checkpoint found when
+        the run was opened.  Any exception once the run directory exists marks
+        the run ``failed`` in ``run.json`` (with the error), so the same
+        command can take it up again; a hyper-parameter value the algorithm
+        refuses when a new run is built removes the new run instead.
+
+        SIGINT (Ctrl-C) while training does not stop at once: the rollout in
+        progress and its update finish, a checkpoint is written at the next
+        rollout start, the run is marked ``interrupted`` and
+        :class:`KeyboardInterrupt` is raised, so ``--resume`` continues
+        exactly where it stopped.  A second SIGINT stops at once, without a
+        checkpoint (the previous one stands).  Env worker processes
+        (``vec_env="subproc"``) ignore SIGINT, so they outlive the first one.
+        """
+        resume = bool(resume) or self.resume
+        try:
+            return self._train(resume)
+        except KeyboardInterrupt:
+            raise
+        except BaseException as error:
+            if (self.run_dir / runs.RUN_FILE).exists():
+                self._update_info(status="failed", error=f"{type(error).__name__}: {error}")
+            raise
+        finally:
+            self.close()
+
+    def _train(self, resume: bool) -> Any:
         threads = self.options.torch_threads
         torch.set_num_threads(available_cores() if threads == 0 else threads)
-        folder = runs.latest_checkpoint(self.run_dir) if resume else None
+        if resume:
+            if self._pending_config:
+                atomic_write_text(self.run_dir / "config.yml", yaml.safe_dump(_yaml_ready(self.config), sort_keys=True))
+            _append_command(self.run_dir, self.options.command)
+        folder = self.checkpoint_folder if resume else None
         state: dict[str, Any] = {}
         if folder is not None:
             state = runs.read_json(folder / runs.STATE_FILE)
@@ -356,6 +435,7 @@ class Experiment:
             callbacks.append(evaluation)
         saver = CheckpointEveryCallback(self.run_dir, self.info["save_freq"], providers, verbose=self.options.verbose)
         callbacks.append(saver)
+        self.info.pop("error", None)
         self._update_info(status="running", num_timesteps=int(model.num_timesteps))
         learn_kwargs: dict[str, Any] = {}
         if self.options.log_interval is not None:
@@ -363,24 +443,32 @@ class Experiment:
         started = time.perf_counter()
         steps_before = model.num_timesteps
         try:
-            if remaining > 0:
-                model.learn(
-                    total_timesteps=remaining,
-                    callback=CallbackList(callbacks),
-                    tb_log_name=self.algorithm.cls.__name__,
-                    reset_num_timesteps=folder is None,
-                    progress_bar=self.options.progress_bar,
-                    **learn_kwargs,
-                )
+            with _stop_at_rollout_start_on_sigint(saver):
+                if remaining > 0:
+                    model.learn(
+                        total_timesteps=remaining,
+                        callback=CallbackList(callbacks),
+                        tb_log_name=self.algorithm.cls.__name__,
+                        reset_num_timesteps=folder is None,
+                        progress_bar=self.options.progress_bar,
+                        **learn_kwargs,
+                    )
         except KeyboardInterrupt:
-            saver.save()
-            self._update_info(status="interrupted", num_timesteps=int(model.num_timesteps))
+            # A second SIGINT mid-rollout: the model is ahead of any consistent state, so nothing is saved.
+            self._update_info(status="interrupted", num_timesteps=_checkpoint_steps(self.run_dir))
             _close(model, callbacks)
             raise
+        except BaseException:
+            _close(model, callbacks)
+            raise
+        if saver.stopped:
+            self.stopped_at = runs.latest_checkpoint(self.run_dir)
+            self._update_info(status="interrupted", num_timesteps=_checkpoint_steps(self.run_dir))
+            _close(model, callbacks)
+            raise KeyboardInterrupt
         elapsed = time.perf_counter() - started
         saver.save()
         final = self.run_dir / runs.FINAL
-        final.mkdir(exist_ok=True)
         checkpoint.save_model_files(final, model)
         self._update_info(
             status="finished",
@@ -392,17 +480,74 @@ class Experiment:
 
     def _discard_new_run(self) -> None:
         """Remove the identity files of a run that could not even start, so the same command can be retried."""
-        for name in (runs.RUN_FILE, "config.yml", "args.yml", "versions.yml", "command.txt"):
-            (self.run_dir / name).unlink(missing_ok=True)
+        self._discard_files(self.run_dir, self._lock)
+
+    @staticmethod
+    def _discard_files(run_dir: Path, lock: contextlib.ExitStack) -> None:
+        lock.close()
+        for name in (runs.RUN_FILE, "config.yml", "args.yml", "versions.yml", "command.txt", LOCK_FILE):
+            (run_dir / name).unlink(missing_ok=True)
         try:
-            self.run_dir.rmdir()
+            run_dir.rmdir()
         except OSError:
             pass
 
     def _update_info(self, **changes: Any) -> None:
         self.info.update(changes)
         self.info["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-        runs.atomic_write_json(self.run_dir / runs.RUN_FILE, self.info)
+        write_json(self.run_dir / runs.RUN_FILE, self.info)
+
+
+def _checkpoint_steps(run_dir: Path) -> int:
+    """Steps of the newest complete checkpoint (0 without one): what a resume starts from."""
+    folder = runs.latest_checkpoint(run_dir)
+    if folder is None:
+        return 0
+    return int(runs.read_json(folder / runs.STATE_FILE)["num_timesteps"])
+
+
+@contextlib.contextmanager
+def _stop_at_rollout_start_on_sigint(saver: CheckpointEveryCallback):
+    """While training: the first SIGINT asks ``saver`` to stop at the next rollout start, a second stops at once.
+
+    Signal handlers can only be set from the main thread; elsewhere SIGINT keeps its default behaviour.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_sigint(signum, frame) -> None:
+        if saver.stop_requested:
+            raise KeyboardInterrupt
+        saver.request_stop()
+        print(
+            "SIGINT: finishing this rollout, then saving a checkpoint and stopping (SIGINT again: stop now, "
+            "without a checkpoint)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """Ignore SIGINT while env worker processes are started, so that they inherit it and outlive a Ctrl-C.
+
+    The training process decides when to stop (see :meth:`Experiment.train`) and closes its workers itself.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _close(model, callbacks) -> None:
@@ -415,25 +560,107 @@ def _close(model, callbacks) -> None:
         env.close()
 
 
-def _check_output_dir(run_dir: Path) -> None:
+#: ``run.json`` keys that, with ``config.yml``, define a run: a failed run is taken up again only if they agree.
+IDENTITY_KEYS = (
+    "algo",
+    "env_id",
+    "env_kwargs",
+    "seed",
+    "n_timesteps",
+    "n_envs",
+    "vec_env",
+    "eval_freq",
+    "eval_episodes",
+    "save_freq",
+    "lagrangian",
+    "hyperparams_file",
+)
+
+
+def _lock_run(run_dir: Path) -> contextlib.ExitStack:
+    """The run directory's exclusive lock, held by the returned stack until it is closed.
+
+    Raises
+    ------
+    FolderLockedError
+        If another process holds it (the message names the run and the holder).
+    """
+    stack = contextlib.ExitStack()
+    stack.enter_context(exclusive_lock(run_dir, "run directory"))
+    return stack
+
+
+def _probe_lock(run_dir: Path) -> None:
+    """Refuse at once if another process trains the run in ``run_dir``."""
+    with exclusive_lock(run_dir, "run directory"):
+        pass
+
+
+def _check_output_dir(run_dir: Path, info: dict[str, Any], config: dict[str, Any]) -> bool:
+    """Whether ``run_dir`` holds a failed run with exactly these settings, to take up again.
+
+    ``False`` for a missing or empty directory; any other content is refused.
+    """
     if runs.is_run_dir(run_dir):
-        info = runs.read_run_info(run_dir)
+        _probe_lock(run_dir)
+        old = runs.read_run_info(run_dir)
+        if old.get("status") == "failed":
+            try:
+                old_config = yaml.safe_load((run_dir / "config.yml").read_text())
+            except (OSError, yaml.YAMLError):
+                old_config = None
+            differing = [key for key in IDENTITY_KEYS if _jsonable(old.get(key)) != _jsonable(info.get(key))]
+            if old_config != _yaml_ready(config):
+                differing.append("hyper-parameters (config.yml)")
+            if not differing:
+                return True
+            raise ValueError(
+                f"{str(run_dir)!r} holds a failed run ({old.get('error')}) with other settings ({', '.join(differing)}"
+                f" differ); rerun its own command, --resume {shlex.quote(str(run_dir))}, or choose another --out"
+            )
         raise ValueError(
-            f"{str(run_dir)!r} already holds a run ({info.get('algo')} on {info.get('env_id')}, seed "
-            f"{info.get('seed')}); continue it with --resume {shlex.quote(str(run_dir))} or choose another --out"
+            f"{str(run_dir)!r} already holds a run ({old.get('algo')} on {old.get('env_id')}, seed "
+            f"{old.get('seed')}); continue it with --resume {shlex.quote(str(run_dir))} or choose another --out"
         )
     if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
         raise ValueError(f"{str(run_dir)!r} exists and is not an empty directory; choose another --out")
+    return False
+
+
+def _jsonable(value: Any) -> Any:
+    return json.loads(json.dumps(_yaml_ready(value), default=str))
+
+
+def env_spaces(env_id: str, env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Plain-JSON summaries of the env's observation and action spaces (stored in ``run.json``)."""
+    env = gym.make(env_id, **dict(env_kwargs))
+    try:
+        return {
+            "observation_space": runs.space_summary(env.observation_space),
+            "action_space": runs.space_summary(env.action_space),
+        }
+    finally:
+        env.close()
 
 
 def prepare_run(settings: RunSettings, options: Options | None = None) -> Experiment:
     """Check every input of a new run and write its identity files; nothing is trained yet.
+
+    Everything is checked before anything is written: the algorithm, env id
+    and env kwargs, the hyper-parameter keys and their values' types and
+    ranges, and the output directory.  If the output directory holds a run
+    that *failed* with exactly these settings, that run is opened as by
+    :func:`open_run` instead (it resumes from its newest complete
+    checkpoint, or starts again from step 0), so the same command can be
+    repeated after a failure.
 
     Raises
     ------
     ValueError
         On an unknown algorithm, env id or hyper-parameter key, a bad value,
         or an output directory that already holds something.
+    FolderLockedError
+        If another process trains the run in the output directory.
     """
     options = options or Options()
     algorithm = get_algorithm(settings.algo)
@@ -449,7 +676,8 @@ def prepare_run(settings: RunSettings, options: Options | None = None) -> Experi
     if settings.vec_env not in ("subproc", "dummy"):
         raise ValueError(f"vec_env must be 'subproc' or 'dummy', got {settings.vec_env!r}")
     run_dir = Path(settings.run_dir)
-    _check_output_dir(run_dir)
+    if run_dir.exists() and not runs.is_run_dir(run_dir):
+        _check_output_dir(run_dir, {}, {})
     config = load_hyperparams(algorithm, settings.env_id, settings.hyperparams, settings.hyperparams_file)
     if settings.timesteps is not None:
         config["n_timesteps"] = int(settings.timesteps)
@@ -462,7 +690,6 @@ def prepare_run(settings: RunSettings, options: Options | None = None) -> Experi
         if resolved.model_kwargs.get("replay_buffer_class") is HerReplayBuffer:
             raise ValueError("the Lagrangian penalty cannot be combined with HER (HER recomputes rewards)")
         check_lagrangian(**asdict(settings.lagrangian))
-    run_dir.mkdir(parents=True, exist_ok=True)
     info = {
         "format": runs.RUN_FORMAT,
         "format_version": runs.RUN_FORMAT_VERSION,
@@ -478,16 +705,31 @@ def prepare_run(settings: RunSettings, options: Options | None = None) -> Experi
         "save_freq": int(settings.save_freq),
         "lagrangian": asdict(settings.lagrangian) if settings.lagrangian is not None else None,
         "hyperparams_file": Path(settings.hyperparams_file).name if settings.hyperparams_file else None,
+        **env_spaces(settings.env_id, settings.env_kwargs),
         "status": "created",
         "num_timesteps": 0,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
-    runs.atomic_write_text(run_dir / "config.yml", yaml.safe_dump(_yaml_ready(config), sort_keys=True))
-    runs.atomic_write_text(run_dir / "args.yml", yaml.safe_dump(_yaml_ready(options.args), sort_keys=True))
-    runs.atomic_write_text(run_dir / "versions.yml", yaml.safe_dump(package_versions(), sort_keys=False))
-    _append_command(run_dir, options.command)
-    runs.atomic_write_json(run_dir / runs.RUN_FILE, info)
-    return Experiment(run_dir, info, config, options)
+    if _check_output_dir(run_dir, info, config):
+        error = runs.read_run_info(run_dir).get("error") or "see run.json"
+        experiment = open_run(run_dir, None, options)
+        experiment.notes.insert(0, f"run {str(run_dir)!r} failed earlier ({error}); taking it up again")
+        return experiment
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lock = _lock_run(run_dir)
+    experiment = None
+    try:
+        atomic_write_text(run_dir / "config.yml", yaml.safe_dump(_yaml_ready(config), sort_keys=True))
+        atomic_write_text(run_dir / "args.yml", yaml.safe_dump(_yaml_ready(options.args), sort_keys=True))
+        atomic_write_text(run_dir / "versions.yml", yaml.safe_dump(package_versions(), sort_keys=False))
+        _append_command(run_dir, options.command)
+        write_json(run_dir / runs.RUN_FILE, info)
+        experiment = Experiment(run_dir, info, config, options, lock=lock)
+    except BaseException:
+        if experiment is None:
+            Experiment._discard_files(run_dir, lock)
+        raise
+    return experiment
 
 
 def _yaml_ready(value: Any) -> Any:
@@ -507,17 +749,23 @@ def _append_command(run_dir: Path, command: str) -> None:
         return
     path = run_dir / "command.txt"
     previous = path.read_text() if path.exists() else ""
-    runs.atomic_write_text(path, previous + command + "\n")
+    atomic_write_text(path, previous + command + "\n")
 
 
 def start_run(settings: RunSettings, options: Options | None = None):
     """:func:`prepare_run`, then train; returns the trained model."""
     experiment = prepare_run(settings, options)
-    return experiment.train(resume=False)
+    return experiment.train()
 
 
 def open_run(run_dir: str | Path, timesteps: int | None = None, options: Options | None = None) -> Experiment:
-    """The :class:`Experiment` of an existing run, ready to :meth:`~Experiment.train` with ``resume=True``.
+    """The :class:`Experiment` of an existing run, ready to :meth:`~Experiment.train` from its newest checkpoint.
+
+    Nothing in the run directory changes here: a new total is written (to
+    ``run.json`` and ``config.yml``) and the command appended only once
+    training starts.  The checkpoint chosen is the newest complete one
+    (:func:`mobman.training.runs.find_checkpoint`); newer ones that fail
+    their manifest are named in :attr:`Experiment.notes` and left alone.
 
     Parameters
     ----------
@@ -527,31 +775,63 @@ def open_run(run_dir: str | Path, timesteps: int | None = None, options: Options
     Raises
     ------
     ValueError
-        If ``run_dir`` is not a run directory, or ``timesteps`` is invalid or already reached.
+        If ``run_dir`` is not a run directory, has checkpoints of which none
+        is complete, or ``timesteps`` is invalid, below the steps trained or
+        already reached.
+    FolderLockedError
+        If another process trains the run.
     """
     options = options or Options()
     run_dir = Path(run_dir)
     info = runs.read_run_info(run_dir)
-    try:
-        config = yaml.safe_load((run_dir / "config.yml").read_text())
-    except (OSError, yaml.YAMLError) as error:
-        raise ValueError(f"run {str(run_dir)!r} has no readable config.yml: {error}") from None
-    folder = runs.latest_checkpoint(run_dir)
-    done = runs.read_json(folder / runs.STATE_FILE)["num_timesteps"] if folder is not None else 0
     if timesteps is not None:
         _check_positive_int(timesteps, "timesteps")
-        info["n_timesteps"] = int(timesteps)
-        config["n_timesteps"] = int(timesteps)
-    if info["n_timesteps"] <= done and info.get("status") == "finished":
-        raise ValueError(
-            f"run {str(run_dir)!r} has finished its {info['n_timesteps']} steps; pass a larger --timesteps to extend it"
-        )
-    if timesteps is not None:
-        runs.atomic_write_text(run_dir / "config.yml", yaml.safe_dump(_yaml_ready(config), sort_keys=True))
-    _append_command(run_dir, options.command)
-    return Experiment(run_dir, info, config, options)
+    lock = _lock_run(run_dir)
+    try:
+        try:
+            config = yaml.safe_load((run_dir / "config.yml").read_text())
+        except (OSError, yaml.YAMLError) as error:
+            raise ValueError(f"run {str(run_dir)!r} has no readable config.yml: {error}") from None
+        if not isinstance(config, dict):
+            raise ValueError(f"run {str(run_dir)!r}: config.yml is not a mapping of hyper-parameters")
+        choice = runs.find_checkpoint(run_dir)
+        if choice.folder is None and choice.any_present:
+            details = "; ".join(choice.explain()) or "no checkpoint is complete"
+            raise ValueError(
+                f"run {str(run_dir)!r} has checkpoints but none is complete ({details}); nothing was changed. "
+                f"To train it again from step 0, move {runs.CHECKPOINTS}/ aside and resume again"
+            )
+        done = 0
+        if choice.folder is not None:
+            try:
+                done = int(runs.read_json(choice.folder / runs.STATE_FILE)["num_timesteps"])
+            except (OSError, ValueError, KeyError, TypeError) as error:
+                raise ValueError(f"checkpoint {str(choice.folder)!r} has no readable state: {error}") from None
+        total = info["n_timesteps"] if timesteps is None else int(timesteps)
+        if total < done:
+            raise ValueError(
+                f"run {str(run_dir)!r} has trained {done} steps already (checkpoint {choice.folder.name}); "
+                f"--timesteps {total} is below that: pass a total of at least {done}"
+            )
+        if total <= done and info.get("status") == "finished":
+            raise ValueError(
+                f"run {str(run_dir)!r} has finished its {info['n_timesteps']} steps; pass a larger --timesteps to "
+                "extend it"
+            )
+        pending = timesteps is not None and int(timesteps) != info["n_timesteps"]
+        info["n_timesteps"] = total
+        config["n_timesteps"] = total
+        experiment = Experiment(
+            run_dir, info, config, options, resume=True, checkpoint_folder=choice.folder, notes=choice.explain(),
+            lock=lock,
+        )  # fmt: skip
+        experiment._pending_config = pending
+    except BaseException:
+        lock.close()
+        raise
+    return experiment
 
 
 def resume_run(run_dir: str | Path, timesteps: int | None = None, options: Options | None = None):
-    """Continue a run from its newest checkpoint (from the start if it has none); returns the model."""
+    """Continue a run from its newest complete checkpoint (from the start if it has none); returns the model."""
     return open_run(run_dir, timesteps, options).train(resume=True)

@@ -10,17 +10,26 @@ A file ``hyperparams/<algo>.yml`` maps env ids to entries such as::
       learning_rate: lin_3e-4
       policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"
 
-The same files work with ``rl_zoo3 train --gym-packages mobman.envs``.  Unlike
+The same files work with ``rl_zoo3 train --gym-packages mobman.envs``; for an
+installed package they live in site-packages, and ``python -m
+mobman.training.hyperparams [--algo ALGO]`` prints where (the folder, or
+that algorithm's file, to pass to ``rl_zoo3.train -conf``).  Unlike
 rl-zoo3, the strings in ``policy_kwargs``, ``normalize``, ``replay_buffer_class``
 and ``replay_buffer_kwargs`` are parsed by a small literal evaluator (dicts,
 lists, numbers, strings, ``nn.<Activation>``, ``HerReplayBuffer``), never by
-``eval``, and a key the algorithm does not accept is refused.
+``eval``, a key the algorithm does not accept is refused, and the values of
+the known keys are checked for type and range (:func:`check_values`) before a
+run directory is written, so a bad value is named at once instead of failing
+mid-training.
 """
 
 from __future__ import annotations
 
+import argparse
 import ast
 import copy
+import math
+import sys
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
@@ -138,7 +147,8 @@ def load_hyperparams(
     Raises
     ------
     ValueError
-        If the file has no entry for ``env_id`` or a key is unknown.
+        If the file has no entry for ``env_id``, a key is unknown or a value
+        has the wrong type or range (see :func:`check_values`).
     """
     path = Path(path) if path is not None else default_hyperparams_path(algorithm)
     content = read_hyperparams_file(path)
@@ -148,9 +158,12 @@ def load_hyperparams(
             f"it has entries for {', '.join(sorted(content)) or 'nothing'}"
         )
     entry = copy.deepcopy(content[env_id])
-    check_keys(entry, algorithm, f"{path.name}[{env_id}]")
+    where = f"{path.name}[{env_id}]"
+    check_keys(entry, algorithm, where)
+    check_values(entry, algorithm, where)
     if overrides:
         check_keys(overrides, algorithm, "--hyperparams")
+        check_values(overrides, algorithm, "--hyperparams")
         entry.update(copy.deepcopy(dict(overrides)))
     return {key: entry[key] for key in sorted(entry)}
 
@@ -250,3 +263,160 @@ def to_int(value: Any, key: str, minimum: int = 1) -> int:
     if int(value) < minimum:
         raise ValueError(f"hyper-parameter {key!r} must be >= {minimum}, got {value!r}")
     return int(value)
+
+
+# ------------------------------------------------------------------ value checks
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _is_integer(value: Any) -> bool:
+    return _is_number(value) and float(value) == int(value)
+
+
+def _integer_at_least(minimum: int):
+    return lambda value: _is_integer(value) and int(value) >= minimum, f"an integer >= {minimum}"
+
+
+def _in_unit_interval():
+    return lambda value: _is_number(value) and 0.0 <= value <= 1.0, "a number in [0, 1]"
+
+
+def _at_least_zero():
+    return lambda value: _is_number(value) and value >= 0.0, "a number >= 0"
+
+
+def _above_zero():
+    return lambda value: _is_number(value) and value > 0.0, "a number > 0"
+
+
+def _boolean():
+    return lambda value: isinstance(value, bool), "true or false"
+
+
+def _positive_schedule(value: Any) -> bool:
+    if isinstance(value, str):
+        kind, _, number = value.partition("_")
+        try:
+            initial = float(number)
+        except ValueError:
+            return False
+        return kind == "lin" and math.isfinite(initial) and initial > 0.0
+    return _is_number(value) and value > 0.0
+
+
+def _train_freq(value: Any) -> bool:
+    if isinstance(value, (list, tuple)) and len(value) == 2:
+        return _is_integer(value[0]) and int(value[0]) >= 1 and value[1] in ("step", "episode")
+    return _is_integer(value) and int(value) >= 1
+
+
+def _ent_coef(value: Any) -> bool:
+    if isinstance(value, str):
+        if value == "auto":
+            return True
+        kind, _, number = value.partition("_")
+        try:
+            return kind == "auto" and math.isfinite(float(number)) and float(number) > 0.0
+        except ValueError:
+            return False
+    return _is_number(value) and value >= 0.0
+
+
+_SCHEDULE = (_positive_schedule, "a number > 0 or 'lin_<number > 0>'")
+
+#: key -> (test, what the value must be); a key an algorithm does not accept is refused earlier by check_keys.
+VALUE_CHECKS: dict[str, tuple[Any, str]] = {
+    "n_timesteps": _integer_at_least(1),
+    "n_envs": _integer_at_least(1),
+    "n_steps": _integer_at_least(1),
+    "batch_size": _integer_at_least(1),
+    "n_epochs": _integer_at_least(1),
+    "buffer_size": _integer_at_least(1),
+    "learning_starts": _integer_at_least(0),
+    "target_update_interval": _integer_at_least(1),
+    "policy_delay": _integer_at_least(1),
+    "stats_window_size": _integer_at_least(1),
+    "top_quantiles_to_drop_per_net": _integer_at_least(0),
+    "sde_sample_freq": _integer_at_least(-1),
+    "gradient_steps": (lambda v: _is_integer(v) and (int(v) == -1 or int(v) >= 1), "-1 or an integer >= 1"),
+    "train_freq": (_train_freq, "an integer >= 1 or [integer >= 1, 'step' | 'episode']"),
+    "gamma": _in_unit_interval(),
+    "gae_lambda": _in_unit_interval(),
+    "tau": _in_unit_interval(),
+    "learning_rate": _SCHEDULE,
+    "clip_range": _SCHEDULE,
+    "clip_range_vf": (lambda v: v is None or _positive_schedule(v), "null, a number > 0 or 'lin_<number > 0>'"),
+    "vf_coef": _at_least_zero(),
+    "max_grad_norm": _above_zero(),
+    "target_kl": (lambda v: v is None or (_is_number(v) and v > 0.0), "null or a number > 0"),
+    "target_policy_noise": _at_least_zero(),
+    "target_noise_clip": _at_least_zero(),
+    "target_entropy": (lambda v: v == "auto" or _is_number(v), "'auto' or a finite number"),
+    "normalize_advantage": _boolean(),
+    "use_sde": _boolean(),
+    "use_sde_at_warmup": _boolean(),
+    "optimize_memory_usage": _boolean(),
+    "noise_std": _at_least_zero(),
+    "noise_type": (lambda v: v in NOISE_TYPES, f"one of {NOISE_TYPES}"),
+    "policy": (lambda v: isinstance(v, str) and bool(v), "a policy name such as 'MlpPolicy'"),
+}
+
+
+def check_values(entry: Mapping[str, Any], algorithm: Algorithm, where: str) -> None:
+    """Refuse a value of a known key with the wrong type or range, naming key and value.
+
+    ``ent_coef`` is a number >= 0 for every algorithm and may also be
+    ``"auto"`` / ``"auto_<initial>"`` for the off-policy ones; strings of
+    ``policy_kwargs`` and friends are checked when they are parsed
+    (:func:`parse_literal`).
+
+    Raises
+    ------
+    ValueError
+        ``"<where>: hyper-parameter 'gamma' must be a number in [0, 1], got 5.0"``.
+    """
+    for key, value in entry.items():
+        if key == "ent_coef":
+            if algorithm.off_policy:
+                test, expected = _ent_coef, "a number >= 0, 'auto' or 'auto_<number > 0>'"
+            else:
+                test, expected = _at_least_zero()
+        elif key in VALUE_CHECKS:
+            test, expected = VALUE_CHECKS[key]
+        else:
+            continue
+        if not test(value):
+            raise ValueError(f"{where}: hyper-parameter {key!r} must be {expected}, got {value!r}")
+
+
+# ------------------------------------------------------------------ where the files are
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m mobman.training.hyperparams",
+        description=(
+            "Print where the packaged hyper-parameter YAML files are installed: the folder, or with --algo that "
+            "algorithm's file (e.g. for rl_zoo3.train -conf)."
+        ),
+    )
+    from mobman.training.algorithms import ALGORITHMS
+
+    parser.add_argument("--algo", type=str.lower, choices=sorted(ALGORITHMS), help="print this algorithm's file")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print the folder of the packaged YAML files, or one algorithm's file; returns the exit status."""
+    from mobman.training.algorithms import get_algorithm
+
+    args = build_parser().parse_args(argv)
+    if args.algo is None:
+        print(Path(str(resources.files("mobman.training") / "hyperparams")))
+    else:
+        print(default_hyperparams_path(get_algorithm(args.algo)))
+    sys.stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,43 +1,60 @@
-"""Run directories: their layout, atomic writes, and loading a trained policy back.
+"""Run directories: their layout, integrity checks, and loading a trained policy back.
 
 A run directory holds::
 
-    run.json              identity and status: algo, env id, env kwargs, seed, timesteps
+    run.json              identity and status: algo, env id, env kwargs, seed, timesteps,
+                          the observation and action spaces (plain JSON)
     config.yml            the resolved hyper-parameters (rl-zoo3 level, as in the YAML file)
     args.yml              the command-line arguments
     command.txt           every command that trained this run (the first, then each --resume)
     versions.yml          versions of Python and the packages that matter
     tensorboard/<ALGO>_1  TensorBoard events (one run, continued across resumes)
-    checkpoints/          step_<n>/ {model.zip, vecnormalize.pkl, replay_buffer.pkl, rng.pkl, state.json}
-                          and latest.json naming the newest complete one
-    final/                model.zip (+ vecnormalize.pkl) once training has finished
-    best/                 model.zip (+ vecnormalize.pkl) of the best periodic evaluation
+    checkpoints/          step_<n>/ {model.zip, vecnormalize.pkl, replay_buffer.pkl, rng.pkl, state.json,
+                          manifest.json} and latest.json naming the newest one written
+    final/                model.zip (+ vecnormalize.pkl, manifest.json) once training has finished
+    best/                 model.zip (+ vecnormalize.pkl, manifest.json) of the best periodic evaluation
     evaluations.npz       the periodic evaluations (as SB3's EvalCallback writes them)
+    .lock                 held (``flock``) by the process training the run
 
 Every file is written to a temporary name in its own folder and renamed
-(:func:`atomic_write`), and a checkpoint folder is renamed into place only
-once complete, so a killed process never leaves a half-written file behind.
+(:func:`mobman.eval.storage.atomic_write`), and a checkpoint folder is
+renamed into place only once complete.  Each model folder ends with a
+``manifest.json`` (written last) giving the name, size and SHA-256 of every
+other file in it; a folder whose files do not match its manifest is
+incomplete and is never trusted: :func:`find_checkpoint` skips it, naming it
+and why, in favour of the newest complete one.
+
+.. warning:: A run directory is code.  ``model.zip`` (SB3's format),
+   ``vecnormalize.pkl``, ``replay_buffer.pkl`` and ``rng.pkl`` are pickles,
+   and unpickling runs whatever the file says, like SB3's zip files and
+   torch's pickles.  The checks here (``run.json``'s format, the manifest,
+   the env id, the spaces) run before anything is unpickled and catch
+   corruption and mix-ups, not malice: only load runs you trust.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
-import os
-import pickle
-import tempfile
+import re
+import zipfile
 import zlib
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
+import yaml
 
 from mobman.envs.robot import check_flag
+from mobman.eval.storage import read_json, write_json
 
 RUN_FILE = "run.json"
 RUN_FORMAT = "mobman-run"
-RUN_FORMAT_VERSION = 1
+#: 1: no manifests, no spaces in run.json; 2: both.
+RUN_FORMAT_VERSION = 2
 CHECKPOINTS = "checkpoints"
 LATEST = "latest.json"
 FINAL = "final"
@@ -47,61 +64,99 @@ VECNORMALIZE_FILE = "vecnormalize.pkl"
 REPLAY_BUFFER_FILE = "replay_buffer.pkl"
 RNG_FILE = "rng.pkl"
 STATE_FILE = "state.json"
+MANIFEST_FILE = "manifest.json"
+MANIFEST_FORMAT = "mobman-manifest"
 TENSORBOARD = "tensorboard"
 
+#: Files a checkpoint cannot be resumed without (``vecnormalize.pkl`` and ``replay_buffer.pkl`` are optional).
+CHECKPOINT_REQUIRED = (MODEL_FILE, RNG_FILE, STATE_FILE)
 
-# ------------------------------------------------------------------ atomic writes
-def atomic_write(path: str | Path, write: Callable[[IO[bytes]], Any]) -> None:
-    """Write ``path`` through ``write(file)`` into a temporary file in the same folder, then rename it.
+#: JSON written atomically (:func:`mobman.eval.storage.write_json`); kept under this name for the modules that
+#: import it from here.
+atomic_write_json = write_json
 
-    The temporary file is flushed and fsynced before :func:`os.replace`, and
-    removed if ``write`` raises.
+_CHECKPOINT_NAME = re.compile(r"^step_(\d+)$")
+
+
+# ------------------------------------------------------------------ manifests
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_manifest(folder: str | Path) -> None:
+    """Write ``folder/manifest.json``: name, size and SHA-256 of every other (non-hidden) file in ``folder``.
+
+    Written last, atomically, so a folder with a manifest that matches its
+    files is complete.
     """
-    path = Path(path)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    folder = Path(folder)
+    files = {
+        path.name: {"size": path.stat().st_size, "sha256": _sha256(path)}
+        for path in sorted(folder.iterdir())
+        if path.is_file() and not path.name.startswith(".") and path.name != MANIFEST_FILE
+    }
+    write_json(folder / MANIFEST_FILE, {"format": MANIFEST_FORMAT, "version": 1, "files": files})
+
+
+def manifest_problem(folder: str | Path, required: tuple[str, ...] = (MODEL_FILE,), legacy: bool = False) -> str | None:
+    """Why ``folder`` is not a complete model folder, or ``None`` if it is.
+
+    Reads only ``manifest.json`` (JSON) and hashes the files it lists;
+    nothing is unpickled.
+
+    Parameters
+    ----------
+    required:
+        Files that must be listed in the manifest.
+    legacy:
+        The folder comes from a run written before manifests existed
+        (``run.json`` format version 1): without a manifest, the required
+        files must exist and ``model.zip`` must be a readable zip archive.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return "it does not exist"
+    manifest_path = folder / MANIFEST_FILE
+    if not manifest_path.is_file():
+        if not legacy:
+            return f"it has no {MANIFEST_FILE} (a checkpoint interrupted while it was written)"
+        missing = [name for name in required if not (folder / name).is_file()]
+        if missing:
+            return f"{missing[0]} is missing"
+        if not zipfile.is_zipfile(folder / MODEL_FILE):
+            return f"{MODEL_FILE} is not a zip archive (truncated?)"
+        return None
     try:
-        with os.fdopen(handle, "wb") as file:
-            write(file)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        if os.path.exists(temporary):
-            os.unlink(temporary)
-        raise
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """:func:`atomic_write` of a UTF-8 string."""
-    atomic_write(path, lambda file: file.write(text.encode("utf-8")))
-
-
-def atomic_write_json(path: str | Path, data: Any) -> None:
-    """:func:`atomic_write` of JSON (indented, keys in insertion order)."""
-    atomic_write_text(path, json.dumps(data, indent=2, default=_json_default) + "\n")
-
-
-def atomic_write_pickle(path: str | Path, obj: Any) -> None:
-    """:func:`atomic_write` of a pickle."""
-    atomic_write(path, lambda file: pickle.dump(obj, file, protocol=pickle.HIGHEST_PROTOCOL))
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (tuple, set)):
-        return list(value)
-    raise TypeError(f"cannot store {type(value).__name__} in JSON")
+        manifest = read_json(manifest_path)
+        files = manifest["files"]
+        if manifest.get("format") != MANIFEST_FORMAT or not isinstance(files, dict):
+            raise ValueError("not a manifest")
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        return f"its {MANIFEST_FILE} is unreadable ({error})"
+    for name in required:
+        if name not in files:
+            return f"{name} is missing from its manifest"
+    for name, expected in files.items():
+        path = folder / str(name)
+        if not path.is_file():
+            return f"{name} is missing"
+        try:
+            size, digest = int(expected["size"]), str(expected["sha256"])
+        except (KeyError, TypeError, ValueError):
+            return f"its {MANIFEST_FILE} entry for {name} is unreadable"
+        actual = path.stat().st_size
+        if actual != size:
+            return f"{name} has {actual} bytes, its manifest says {size} (truncated or replaced)"
+        if _sha256(path) != digest:
+            return f"{name} does not match the SHA-256 in its manifest (corrupted or replaced)"
+    return None
 
 
 # ------------------------------------------------------------------ reading runs
-def read_json(path: str | Path) -> Any:
-    """The JSON document at ``path``."""
-    return json.loads(Path(path).read_text())
-
-
 def is_run_dir(path: str | Path) -> bool:
     """Whether ``path`` is a run directory written by ``mobman-train`` (it holds a readable ``run.json``)."""
     try:
@@ -112,62 +167,332 @@ def is_run_dir(path: str | Path) -> bool:
 
 
 def read_run_info(run_dir: str | Path) -> dict[str, Any]:
-    """The contents of ``run.json``.
+    """The contents of ``run.json``, checked for format, version and the keys every run has.
 
     Raises
     ------
     ValueError
-        If ``run_dir`` is not a run directory.
+        If ``run_dir`` is not a run directory, or was written by a newer
+        mobman (a format version this one does not know).
     """
     if not is_run_dir(run_dir):
         raise ValueError(f"{str(run_dir)!r} is not a mobman-train run directory (no valid {RUN_FILE})")
-    return json.loads((Path(run_dir) / RUN_FILE).read_text())
+    info = json.loads((Path(run_dir) / RUN_FILE).read_text())
+    version = info.get("format_version", 1)
+    if not isinstance(version, int) or isinstance(version, bool) or not 1 <= version <= RUN_FORMAT_VERSION:
+        raise ValueError(
+            f"run {str(run_dir)!r} has {RUN_FILE} format version {version!r}; this mobman reads versions 1 to "
+            f"{RUN_FORMAT_VERSION}"
+        )
+    for key in ("algo", "env_id"):
+        if not isinstance(info.get(key), str):
+            raise ValueError(f"run {str(run_dir)!r}: {RUN_FILE} has no valid {key!r} ({info.get(key)!r})")
+    return info
+
+
+def _legacy(run_dir: Path) -> bool:
+    """Whether the run predates manifests (``run.json`` format version 1)."""
+    try:
+        return read_run_info(run_dir).get("format_version", 1) < 2
+    except ValueError:
+        return False
+
+
+def checkpoint_step(folder: Path) -> int | None:
+    """The step count in a checkpoint folder's name (``step_<n>``), or ``None`` for another name."""
+    match = _CHECKPOINT_NAME.match(folder.name)
+    return int(match.group(1)) if match else None
+
+
+@dataclass
+class CheckpointChoice:
+    """What :func:`find_checkpoint` found.
+
+    Attributes
+    ----------
+    folder:
+        The newest complete checkpoint, or ``None``.
+    skipped:
+        ``(folder name, reason)`` of each newer checkpoint that is not complete.
+    pointer_problem:
+        Why ``latest.json`` could not be followed (``None`` if it names ``folder``
+        or there is no checkpoint at all).
+    """
+
+    folder: Path | None
+    skipped: list[tuple[str, str]] = field(default_factory=list)
+    pointer_problem: str | None = None
+
+    @property
+    def any_present(self) -> bool:
+        """Whether the run has any checkpoint folder, complete or not (or a ``latest.json``)."""
+        return self.folder is not None or bool(self.skipped) or self.pointer_problem is not None
+
+    def explain(self) -> list[str]:
+        """One line per fact a user resuming the run should be told (empty when all is as expected)."""
+        lines = [f"checkpoint {name} skipped: {reason}" for name, reason in self.skipped]
+        if self.pointer_problem is not None:
+            lines.append(f"{CHECKPOINTS}/{LATEST}: {self.pointer_problem}")
+        if lines and self.folder is not None:
+            lines.append(f"resuming from {self.folder.name}, the newest complete checkpoint")
+        return lines
+
+
+def find_checkpoint(run_dir: str | Path) -> CheckpointChoice:
+    """The newest complete checkpoint of a run, and every newer one skipped with why.
+
+    Completeness is decided by each folder's manifest (see :func:`manifest_problem`),
+    not by ``latest.json``, which only names the checkpoint written last.
+    Nothing is unpickled.
+    """
+    run_dir = Path(run_dir)
+    root = run_dir / CHECKPOINTS
+    legacy = _legacy(run_dir)
+    folders = []
+    if root.is_dir():
+        folders = sorted(
+            (p for p in root.iterdir() if p.is_dir() and checkpoint_step(p) is not None),
+            key=checkpoint_step,
+            reverse=True,
+        )
+    choice = CheckpointChoice(None)
+    for folder in folders:
+        problem = manifest_problem(folder, CHECKPOINT_REQUIRED, legacy=legacy)
+        if problem is None:
+            choice.folder = folder
+            break
+        choice.skipped.append((folder.name, problem))
+    pointer = root / LATEST
+    if pointer.exists():
+        try:
+            name = str(read_json(pointer)["checkpoint"])
+        except (OSError, ValueError, KeyError, TypeError) as error:
+            choice.pointer_problem = f"unreadable ({type(error).__name__}: {error}); ignored"
+        else:
+            if choice.folder is None or name != choice.folder.name:
+                if name not in {skipped for skipped, _ in choice.skipped}:
+                    choice.pointer_problem = f"names {name!r}, which is not a complete checkpoint; ignored"
+    elif folders:
+        choice.pointer_problem = "missing; ignored"
+    return choice
 
 
 def latest_checkpoint(run_dir: str | Path) -> Path | None:
-    """The newest complete checkpoint folder of a run, or ``None``."""
-    pointer = Path(run_dir) / CHECKPOINTS / LATEST
-    try:
-        name = json.loads(pointer.read_text())["checkpoint"]
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-    folder = Path(run_dir) / CHECKPOINTS / str(name)
-    return folder if (folder / MODEL_FILE).is_file() else None
+    """The newest complete checkpoint folder of a run, or ``None`` (see :func:`find_checkpoint`)."""
+    return find_checkpoint(run_dir).folder
 
 
 def model_folder(run_dir: str | Path, which: str = "last") -> Path:
-    """The folder holding the model ``which`` names.
+    """The folder holding the model ``which`` names, checked against its manifest.
 
     Parameters
     ----------
     which:
         ``"last"``: the final model when training finished, else the newest
-        checkpoint; ``"final"``, ``"best"`` (best periodic evaluation) or
-        ``"checkpoint"`` (newest checkpoint) exactly.
+        complete checkpoint; ``"final"``, ``"best"`` (best periodic
+        evaluation) or ``"checkpoint"`` (newest complete checkpoint) exactly.
 
     Raises
     ------
     ValueError
-        If that model does not exist.
+        If that model does not exist or its folder does not match its manifest.
     """
     run_dir = Path(run_dir)
     choices = ("last", "final", "best", "checkpoint")
     if which not in choices:
         raise ValueError(f"which must be one of {choices}, got {which!r}")
-    final = run_dir / FINAL
-    best = run_dir / BEST
-    checkpoint = latest_checkpoint(run_dir)
+    legacy = _legacy(run_dir)
+
+    def complete(folder: Path) -> Path | None:
+        if not (folder / MODEL_FILE).is_file() and not (folder / MANIFEST_FILE).is_file():
+            return None
+        problem = manifest_problem(folder, legacy=legacy)
+        if problem is not None:
+            if which != "last" or folder.name != FINAL:
+                raise ValueError(f"run {str(run_dir)!r}: {folder.name}/ is incomplete: {problem}")
+            return None
+        return folder
+
+    folder: Path | None
     if which == "last":
-        folder = final if (final / MODEL_FILE).is_file() else checkpoint
+        folder = complete(run_dir / FINAL) or latest_checkpoint(run_dir)
     elif which == "final":
-        folder = final if (final / MODEL_FILE).is_file() else None
+        folder = complete(run_dir / FINAL)
     elif which == "best":
-        folder = best if (best / MODEL_FILE).is_file() else None
+        folder = complete(run_dir / BEST)
     else:
-        folder = checkpoint
+        folder = latest_checkpoint(run_dir)
     if folder is None:
         raise ValueError(f"run directory {str(run_dir)!r} holds no {which} model yet")
     return folder
+
+
+# ------------------------------------------------------------------ spaces in plain JSON
+def space_summary(space: Any) -> dict[str, Any]:
+    """A plain-JSON description of a Gymnasium space: its type and shape (a ``Dict``'s per key)."""
+    import gymnasium as gym
+
+    if isinstance(space, gym.spaces.Dict):
+        return {"type": "Dict", "spaces": {str(k): space_summary(v) for k, v in space.spaces.items()}}
+    if isinstance(space, gym.spaces.Discrete):
+        return {"type": "Discrete", "n": int(space.n)}
+    shape = getattr(space, "shape", None)
+    return {"type": type(space).__name__, "shape": None if shape is None else [int(n) for n in shape]}
+
+
+def describe_summary(summary: Mapping[str, Any]) -> str:
+    """Text of a :func:`space_summary` for messages: ``Box(12,)``, ``Dict(observation: Box(8,), ...)``."""
+    kind = summary.get("type")
+    if kind == "Dict":
+        parts = ", ".join(f"{k}: {describe_summary(v)}" for k, v in dict(summary.get("spaces") or {}).items())
+        return f"Dict({parts})"
+    if kind == "Discrete":
+        return f"Discrete({summary.get('n')})"
+    shape = summary.get("shape")
+    return f"{kind}{tuple(shape) if shape is not None else '(?)'}"
+
+
+def check_spaces(
+    source: str, stored: Mapping[str, Any], observation_space: Any, action_space: Any, env_id: str | None
+) -> None:
+    """Refuse an env whose spaces differ from those a policy was trained on.
+
+    Parameters
+    ----------
+    source:
+        The run directory or file, for the message.
+    stored:
+        ``{"observation_space": summary, "action_space": summary}``; a
+        missing entry is not checked (runs from before spaces were stored).
+
+    Raises
+    ------
+    ValueError
+        Naming the source, both spaces and what to change.
+    """
+    for key, space in (("observation_space", observation_space), ("action_space", action_space)):
+        expected = stored.get(key)
+        if expected is None or space is None:
+            continue
+        actual = space_summary(space)
+        if _comparable(expected) != _comparable(actual):
+            what = "observations" if key == "observation_space" else "actions"
+            raise ValueError(
+                f"{source!r} was trained with {what} {describe_summary(expected)}, but {env_id or 'the env'} with "
+                f"these env kwargs has {describe_summary(actual)}; use the env kwargs the policy was trained with"
+            )
+
+
+def _comparable(summary: Mapping[str, Any]) -> Any:
+    if summary.get("type") == "Dict":
+        return ("Dict", sorted((k, _comparable(v)) for k, v in dict(summary.get("spaces") or {}).items()))
+    if summary.get("type") == "Discrete":
+        return ("Discrete", summary.get("n"))
+    shape = summary.get("shape")
+    return (summary.get("type"), tuple(shape) if shape is not None else None)
+
+
+# ------------------------------------------------------------------ SB3 zip files
+def read_zip_data(path: str | Path) -> dict[str, Any]:
+    """The JSON ``data`` member of an SB3 ``.zip``, read without unpickling anything.
+
+    Raises
+    ------
+    ValueError
+        If ``path`` is not a zip archive or holds no readable ``data``.
+    """
+    path = Path(path)
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"{str(path)!r} is not a zip archive (truncated, or not an SB3 model)")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (KeyError, ValueError, OSError, zipfile.BadZipFile) as error:
+        raise ValueError(f"{str(path)!r} is not an SB3 model file (no readable 'data': {error})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{str(path)!r} is not an SB3 model file ('data' is not a mapping)")
+    return data
+
+
+def zip_spaces(data: Mapping[str, Any]) -> dict[str, Any]:
+    """Space summaries of ``Box`` spaces found in an SB3 zip's JSON ``data`` (others are left unchecked)."""
+    spaces: dict[str, Any] = {}
+    for key in ("observation_space", "action_space"):
+        entry = data.get(key)
+        if isinstance(entry, dict) and "Box'" in str(entry.get(":type:", "")) and isinstance(entry.get("_shape"), list):
+            spaces[key] = {"type": "Box", "shape": [int(n) for n in entry["_shape"]]}
+    return spaces
+
+
+def zip_algorithm(data: Mapping[str, Any]) -> str | None:
+    """The ``--algo`` name of an SB3 zip, read from its policy class's module, or ``None`` if unknown."""
+    policy = data.get("policy_class")
+    module = str(policy.get("__module__", "")) if isinstance(policy, dict) else ""
+    by_module = {
+        "stable_baselines3.sac.policies": "sac",
+        "stable_baselines3.td3.policies": "td3",
+        "sb3_contrib.tqc.policies": "tqc",
+    }
+    if module in by_module:
+        return by_module[module]
+    if module == "stable_baselines3.common.policies" and "clip_range" in data and "n_epochs" in data:
+        return "ppo"
+    return None
+
+
+# ------------------------------------------------------------------ rl-zoo3 run directories
+def zoo_env_name(env_id: str) -> str:
+    """The folder and file name rl-zoo3 gives an env id (``mobman/Reach3R-v0`` -> ``mobman-Reach3R-v0``)."""
+    return env_id.replace(":", "-").replace("/", "-")
+
+
+def zoo_env_folder(path: str | Path) -> Path | None:
+    """In an rl-zoo3 run directory (``logs/<algo>/<env name>_<n>``), its ``<env name>`` folder, else ``None``.
+
+    rl-zoo3 saves the final model as ``<env name>.zip`` beside a folder
+    ``<env name>/`` holding ``config.yml``, ``args.yml`` and, for normalised
+    runs, ``vecnormalize.pkl``.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        return None
+    for folder in sorted(p for p in path.iterdir() if p.is_dir()):
+        if (folder / "config.yml").is_file() or (folder / "args.yml").is_file():
+            return folder
+    return None
+
+
+class _ZooLoader(yaml.SafeLoader):
+    """A safe YAML loader that also reads the ``OrderedDict`` tag rl-zoo3 writes (as a plain dict)."""
+
+
+def _ordered_dict(loader, node):
+    (pairs,) = loader.construct_sequence(node, deep=True)
+    return {str(key): value for key, value in pairs}
+
+
+_ZooLoader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", _ordered_dict)
+
+
+def read_zoo_yaml(path: str | Path) -> dict[str, Any] | None:
+    """``config.yml`` / ``args.yml`` of an rl-zoo3 run, read safely; ``None`` if it is missing or unreadable."""
+    try:
+        content = yaml.load(Path(path).read_text(), Loader=_ZooLoader)  # noqa: S506 - a SafeLoader subclass
+    except (OSError, yaml.YAMLError, ValueError, TypeError):
+        return None
+    return content if isinstance(content, dict) else None
+
+
+def saved_policy_kind(path: str | Path) -> str | None:
+    """What ``path`` holds: ``"sb3"`` (a mobman-train run), ``"rl-zoo3"``, ``"sb3-zip"`` or ``None``."""
+    path = Path(path)
+    if path.is_file() and path.suffix == ".zip":
+        return "sb3-zip"
+    if is_run_dir(path):
+        return "sb3"
+    if zoo_env_folder(path) is not None:
+        return "rl-zoo3"
+    return None
 
 
 class TrainedPolicy:
@@ -260,8 +585,58 @@ def observation_seed(observation) -> int:
     return zlib.crc32(b"".join(parts))
 
 
-def load_policy(run_dir: str | Path, env_id: str, which: str = "last", sample_actions: bool = False) -> TrainedPolicy:
-    """Load the policy of a run directory for ``env_id``.
+def _check_sample_actions(algorithm, source: str, sample_actions: bool) -> None:
+    if sample_actions and not algorithm.stochastic_policy:
+        raise ValueError(
+            f"{source!r} is {algorithm.name}, whose policy is deterministic: sampled actions would be its actions"
+        )
+
+
+def _env_spaces(env: Any) -> tuple[Any, Any]:
+    if env is None:
+        return None, None
+    return getattr(env, "observation_space", None), getattr(env, "action_space", None)
+
+
+def _load_model_and_normalizer(
+    algorithm, model_path: Path, vecnormalize_path: Path | None, source: str, env: Any, env_id: str
+):
+    """Load an SB3 model (and its VecNormalize statistics) and check its spaces against ``env``'s."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    # Prediction needs no replay buffer; HER's cannot even be built without an env.
+    prediction_only = {"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1}
+    custom_objects = prediction_only if algorithm.off_policy else None
+    model = algorithm.cls.load(model_path, device="cpu", custom_objects=custom_objects)
+    observation_space, action_space = _env_spaces(env)
+    trained = {"observation_space": space_summary(model.observation_space)}
+    trained["action_space"] = space_summary(model.action_space)
+    check_spaces(source, trained, observation_space, action_space, env_id)
+    normalizer = None
+    if vecnormalize_path is not None and vecnormalize_path.is_file():
+        import pickle
+
+        with open(vecnormalize_path, "rb") as file:
+            normalizer = pickle.load(file)
+        if not isinstance(normalizer, VecNormalize):
+            raise ValueError(f"{str(vecnormalize_path)!r} does not hold VecNormalize statistics")
+        normalizer.training = False
+    return model, normalizer
+
+
+def load_policy(
+    run_dir: str | Path, env_id: str, which: str = "last", sample_actions: bool = False, env: Any = None
+) -> TrainedPolicy:
+    """Load the policy of a ``mobman-train`` run directory for ``env_id``.
+
+    .. warning:: A run directory is code: ``model.zip`` and
+       ``vecnormalize.pkl`` are pickles (as SB3's zip files and torch's
+       checkpoints are), and unpickling runs whatever they say.  Everything
+       that can be checked is checked first, from plain JSON: ``run.json``'s
+       format, the model folder's manifest (sizes and SHA-256 of its files),
+       the env id and the observation and action spaces stored in
+       ``run.json``.  These checks catch corrupted or mismatched runs, not
+       malicious ones: only load runs you trust.
 
     Parameters
     ----------
@@ -270,9 +645,13 @@ def load_policy(run_dir: str | Path, env_id: str, which: str = "last", sample_ac
     env_id:
         The env the caller will run the policy on; it must be the one the run was trained for.
     which:
-        See :func:`model_folder` (default: the final model, else the newest checkpoint).
+        See :func:`model_folder` (default: the final model, else the newest complete checkpoint).
     sample_actions:
         Draw actions from the policy's distribution, seeded per episode (see :class:`TrainedPolicy`).
+    env:
+        The env the policy will act in (anything with ``observation_space`` and
+        ``action_space``); its spaces must be the run's.  Runs written before
+        spaces were stored in ``run.json`` are checked after loading instead.
 
     Returns
     -------
@@ -282,11 +661,10 @@ def load_policy(run_dir: str | Path, env_id: str, which: str = "last", sample_ac
     Raises
     ------
     ValueError
-        If ``run_dir`` is no run directory or holds no model, or the run was
-        trained for another env id.
+        If ``run_dir`` is no run directory or holds no complete model, the
+        run was trained for another env id, or the env's spaces differ from
+        the run's (both are named).
     """
-    from stable_baselines3.common.vec_env import VecNormalize
-
     from mobman.training.algorithms import get_algorithm
 
     sample_actions = check_flag("sample_actions", sample_actions)
@@ -296,20 +674,97 @@ def load_policy(run_dir: str | Path, env_id: str, which: str = "last", sample_ac
         raise ValueError(f"run {str(run_dir)!r} was trained for {info.get('env_id')!r}, not for {env_id!r}")
     folder = model_folder(run_dir, which)
     algorithm = get_algorithm(info["algo"])
-    if sample_actions and not algorithm.stochastic_policy:
-        raise ValueError(
-            f"run {str(run_dir)!r} is {algorithm.name}, whose policy is deterministic: sampled actions would be its "
-            "actions"
-        )
-    # Prediction needs no replay buffer; HER's cannot even be built without an env.
-    prediction_only = {"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1}
-    custom_objects = prediction_only if algorithm.off_policy else None
-    model = algorithm.cls.load(folder / MODEL_FILE, device="cpu", custom_objects=custom_objects)
-    normalizer = None
-    if (folder / VECNORMALIZE_FILE).is_file():
-        with open(folder / VECNORMALIZE_FILE, "rb") as file:
-            normalizer = pickle.load(file)
-        if not isinstance(normalizer, VecNormalize):
-            raise ValueError(f"{str(folder / VECNORMALIZE_FILE)!r} does not hold VecNormalize statistics")
-        normalizer.training = False
+    _check_sample_actions(algorithm, f"run {run_dir}", sample_actions)
+    check_spaces(f"run {run_dir}", info, *_env_spaces(env), env_id)
+    model, normalizer = _load_model_and_normalizer(
+        algorithm, folder / MODEL_FILE, folder / VECNORMALIZE_FILE, f"run {run_dir}", env, env_id
+    )
     return TrainedPolicy(model, normalizer, info, run_dir, sample_actions=sample_actions)
+
+
+def load_zip_policy(
+    path: str | Path,
+    env_id: str,
+    sample_actions: bool = False,
+    env: Any = None,
+    vecnormalize: str | Path | None = None,
+    algo: str | None = None,
+) -> TrainedPolicy:
+    """Load a bare SB3 ``.zip`` (``model.save(...)``) as a policy for ``env_id``.
+
+    The algorithm is read from the zip's JSON ``data`` (its policy class),
+    else taken from ``algo``; the spaces recorded there in plain JSON are
+    checked against ``env``'s before the model is unpickled.  A zip carries
+    no env id, so only the spaces tie it to the env.
+
+    .. warning:: An SB3 zip is code (its ``data`` holds pickles): only load files you trust.
+
+    Raises
+    ------
+    ValueError
+        If the file is no SB3 model, its algorithm cannot be told, or its spaces differ from the env's.
+    """
+    from mobman.training.algorithms import get_algorithm
+
+    sample_actions = check_flag("sample_actions", sample_actions)
+    path = Path(path)
+    data = read_zip_data(path)
+    name = zip_algorithm(data) or algo
+    if name is None:
+        raise ValueError(
+            f"cannot tell which algorithm saved {str(path)!r} (its policy class is none of PPO, SAC, TD3, TQC)"
+        )
+    algorithm = get_algorithm(name)
+    source = f"model {path}"
+    _check_sample_actions(algorithm, source, sample_actions)
+    check_spaces(source, zip_spaces(data), *_env_spaces(env), env_id)
+    vecnormalize_path = Path(vecnormalize) if vecnormalize is not None else None
+    model, normalizer = _load_model_and_normalizer(algorithm, path, vecnormalize_path, source, env, env_id)
+    info = {"algo": algorithm.name, "env_id": env_id, "env_kwargs": {}}
+    return TrainedPolicy(model, normalizer, info, path, sample_actions=sample_actions)
+
+
+def load_zoo_policy(
+    run_dir: str | Path, env_id: str, which: str = "last", sample_actions: bool = False, env: Any = None
+) -> TrainedPolicy:
+    """Load an rl-zoo3 run directory (``logs/<algo>/<env name>_<n>``) as a policy for ``env_id``.
+
+    The final model ``<env name>.zip`` (``which="best"``: ``best_model.zip``)
+    is used with ``<env name>/vecnormalize.pkl`` where the run was
+    normalised.  The env id is checked against ``args.yml`` (read with a safe
+    YAML loader) or the folder's name, the algorithm is read from the zip, else
+    from ``args.yml`` or the parent folder's name (``logs/<algo>/``), and the
+    spaces as for :func:`load_zip_policy`.
+
+    .. warning:: An rl-zoo3 run is code (pickles): only load runs you trust.
+
+    Raises
+    ------
+    ValueError
+        If the layout is not rl-zoo3's, the run was trained on another env, or the spaces differ.
+    """
+    run_dir = Path(run_dir)
+    params = zoo_env_folder(run_dir)
+    if params is None:
+        raise ValueError(f"{str(run_dir)!r} is not an rl-zoo3 run directory (no <env>/config.yml or args.yml)")
+    args = read_zoo_yaml(params / "args.yml") or {}
+    trained_env = args.get("env")
+    if isinstance(trained_env, str):
+        if trained_env != env_id:
+            raise ValueError(f"rl-zoo3 run {str(run_dir)!r} was trained for {trained_env!r}, not for {env_id!r}")
+    elif params.name != zoo_env_name(env_id):
+        raise ValueError(f"rl-zoo3 run {str(run_dir)!r} was trained for {params.name!r}, not for {env_id!r}")
+    choices = {"last": f"{params.name}.zip", "final": f"{params.name}.zip", "best": "best_model.zip"}
+    if which not in choices:
+        raise ValueError(f"which must be one of {tuple(choices)} for an rl-zoo3 run, got {which!r}")
+    model_path = run_dir / choices[which]
+    if not model_path.is_file():
+        raise ValueError(f"rl-zoo3 run {str(run_dir)!r} has no {model_path.name}")
+    algo = args.get("algo") if isinstance(args.get("algo"), str) else run_dir.parent.name
+    policy = load_zip_policy(
+        model_path, env_id, sample_actions, env, vecnormalize=params / VECNORMALIZE_FILE, algo=str(algo).lower()
+    )
+    env_kwargs = args.get("env_kwargs")
+    policy.env_kwargs = dict(env_kwargs) if isinstance(env_kwargs, dict) else {}
+    policy.run_dir = run_dir
+    return policy
