@@ -76,10 +76,17 @@ def _run_parser() -> argparse.ArgumentParser:
 
 
 def _report_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=f"{PROG} report", description="Write report.md and report.html of DIR.")
+    parser = argparse.ArgumentParser(
+        prog=f"{PROG} report",
+        description="Write report.md and report.html of DIR from its stored results alone: no policy or env "
+        "is built from DIR and nothing it names is imported or run. So this makes no animations; it reuses the "
+        "GIFs an earlier 'mobman-eval run' wrote into DIR/figures (run that to make them).",
+    )
     parser.add_argument("dir", metavar="DIR", help="results folder of an earlier run")
     parser.add_argument("--reference", default=None, metavar="NAME", help="reference policy of paired differences")
-    parser.add_argument("--no-animation", action="store_true", help="skip the animations")
+    parser.add_argument(
+        "--no-animation", action="store_true", help="leave out the GIFs an earlier run wrote into DIR/figures"
+    )
     return parser
 
 
@@ -159,9 +166,11 @@ def _evaluate_and_report(args: argparse.Namespace, argv: list[str], specs: list,
         )
     print(f"results in {out}")
     if not args.no_report:
-        from mobman.eval.report import write_report
+        from mobman.eval.report import Replay, write_report
 
-        paths = write_report(out, reference=args.reference, animation=not args.no_animation)
+        # the animations replay only what this command line named, never what the folder's run.json names
+        replay = Replay(args.env, env_kwargs, specs)
+        paths = write_report(out, reference=args.reference, animation=not args.no_animation, replay=replay)
         print(f"report: {paths['markdown']} and {paths['html']}")
     return 0
 

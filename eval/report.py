@@ -17,23 +17,35 @@ Contents, in order:
 5. the distribution of every metric per policy;
 6. success against the initial distance (binned, Wilson intervals);
 7. a short GIF of one episode per policy from the env's ``rgb_array`` frames
-   (replayed from the suite; skipped with a note if the env cannot render);
+   (see below);
 8. the full table: every metric's aggregate per policy.
+
+A results folder is data, never code: :func:`write_report` builds no policy
+and no env from it, so a crafted ``run.json`` (a ``factory`` policy, an env
+id) runs nothing.  The figures need only the stored traces and the robot and
+thresholds that :func:`plot_setting` resolves from mobman's own presets.
+Animations replay policies, so they are made only from a :class:`Replay` that
+the caller takes from its command line (``mobman-eval run``); without one the
+report reuses the GIFs an earlier run wrote into ``DIR/figures``.
 
 PNGs and GIFs go to ``DIR/figures``; ``report.md`` links them and
 ``report.html`` embeds them as base64 data URIs, so the HTML file alone is the
-whole report.  Drawing uses matplotlib's Agg canvas directly (no global
-backend is set) and the shared kinematic model for the arm.
+whole report.  Its tables sit in boxes that scroll sideways when they are
+wider than the page, so the page itself never does.  Drawing uses
+matplotlib's Agg canvas directly (no global backend is set) and the shared
+kinematic model for the arm.
 """
 
 from __future__ import annotations
 
 import base64
 import html
+import inspect
 import io
 import math
 import os
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -45,24 +57,48 @@ from mobman.eval.storage import atomic_write_bytes, atomic_write_text, read_json
 from mobman.eval.summary import episode_table, write_summary
 
 FIGURES_DIR = "figures"
-#: Metrics of the headline comparison table.
-HEADLINE = (
-    "time_to_goal",
-    "final_error",
-    "path_ratio",
-    "max_jpinv",
-    "max_jpinv_task_space",
-    "share_jpinv_above_rho",
-    "min_margin",
-    "share_margin_below_epsilon",
-    "cost",
-    "max_u_ratio",
-    "lipschitz",
-    "total_variation",
-    "switches",
-    "illegal_switches",
-    "us_per_action",
+#: Groups of the headline comparison, one table each so that every table fits a page: (title, metrics).
+HEADLINE_GROUPS = (
+    ("Outcome", ("time_to_goal", "final_error", "path_ratio")),
+    ("Singularity", ("max_jpinv", "max_jpinv_task_space", "share_jpinv_above_rho")),
+    ("Constraints", ("min_margin", "share_margin_below_epsilon", "cost")),
+    ("Effort and smoothness", ("max_u_ratio", "lipschitz", "total_variation")),
+    ("Modes and compute time", ("switches", "illegal_switches", "us_per_action")),
 )
+#: Metrics of the headline comparison, in table order.
+HEADLINE = tuple(name for _, names in HEADLINE_GROUPS for name in names)
+#: Readable names with units of the metrics of :mod:`mobman.eval.metrics`; ``{margin}`` is the unit of
+#: ``d(q, F^c)`` (see :func:`metric_label`).
+METRIC_LABELS = {
+    "success": "success rate",
+    "time_to_goal": "time to goal [s]",
+    "final_error": "final error ||p_e - p*|| [m]",
+    "initial_distance": "initial distance ||p_e(0) - p*|| [m]",
+    "path_ratio": "path ratio (EE path / distance gained)",
+    "rms_tracking_error": "RMS tracking error [m]",
+    "max_tracking_error": "max tracking error [m]",
+    "share_path_held": "share of steps with the path held",
+    "time_to_complete": "time to complete the path [s]",
+    "final_path_progress": "final path progress s / L",
+    "max_jpinv": "max ||J†|| [1/m]",
+    "max_jpinv_task_space": "max ||J†|| under task-space control [1/m]",
+    "share_jpinv_above_rho": "share of steps with ||J†|| > ρ",
+    "min_margin": "min d(q, F^c) [{margin}]",
+    "share_margin_below_epsilon": "share of steps with d(q, F^c) < ε",
+    "share_margin_negative": "share of steps with d(q, F^c) < 0",
+    "cost": "cost [steps]",
+    "max_u_ratio": "max |u| / U",
+    "saturation_share": "share of steps with a clipped action",
+    "lipschitz": "max |Δu| / (U dt) [1/s]",
+    "total_variation": "total variation Σ |Δu| / U",
+    "switches": "mode switches",
+    "illegal_switches": "illegal mode switches",
+    "us_per_action": "predict time [µs]",
+    "steps": "steps",
+    "episode_time": "episode time [s]",
+    "truncated": "truncated (rate)",
+    "physics_error": "physics error (rate)",
+}
 #: Colour of the steps where the path parameter was held.
 HELD_COLOR = "#ff7f0e"
 #: Vertical position of each mode in the sigma(t) plot.
@@ -87,8 +123,9 @@ class Document:
     def paragraph(self, text: str) -> None:
         self.blocks.append(("paragraph", text))
 
-    def table(self, header: Sequence[str], rows: Sequence[Sequence[str]]) -> None:
-        self.blocks.append(("table", (list(header), [list(r) for r in rows])))
+    def table(self, header: Sequence[str], rows: Sequence[Sequence[str]], caption: str | None = None) -> None:
+        """A table with an optional caption (a bold line above it in Markdown, ``<caption>`` in HTML)."""
+        self.blocks.append(("table", (list(header), [list(r) for r in rows], caption)))
 
     def image(self, path: Path, caption: str, mime: str = "image/png") -> None:
         self.blocks.append(("image", (path, caption, mime)))
@@ -106,10 +143,12 @@ class Document:
             elif kind == "code":
                 out.append("```\n" + value + "\n```")
             elif kind == "table":
-                header, rows = value
-                out.append("| " + " | ".join(header) + " |")
+                header, rows, caption = value
+                if caption:
+                    out.append(f"**{caption}**\n")
+                out.append("| " + " | ".join(_markdown_cell(h) for h in header) + " |")
                 out.append("| " + " | ".join("---" for _ in header) + " |")
-                out.extend("| " + " | ".join(cell.replace("|", "\\|") for cell in row) + " |" for row in rows)
+                out.extend("| " + " | ".join(_markdown_cell(c) for c in row) + " |" for row in rows)
             else:
                 path, caption, _ = value
                 out.append(f"![{caption}]({os.path.relpath(path, base).replace(os.sep, '/')})\n\n*{caption}*")
@@ -121,12 +160,7 @@ class Document:
             "<!DOCTYPE html>",
             '<html lang="en"><head><meta charset="utf-8">',
             f"<title>{html.escape(title)}</title>",
-            "<style>body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
-            "table{border-collapse:collapse;font-size:0.85em;margin:1em 0}"
-            "th,td{border:1px solid #ccc;padding:3px 6px;text-align:right}th{background:#f0f0f0}"
-            "td:first-child,th:first-child{text-align:left}img{max-width:100%}"
-            "figure{margin:1em 0}figcaption{font-style:italic;color:#555}pre{background:#f6f6f6;padding:0.6em;"
-            "overflow-x:auto;font-size:0.8em}</style></head><body>",
+            f"<style>{_STYLE}</style></head><body>",
         ]
         for kind, value in self.blocks:
             if kind == "heading":
@@ -136,10 +170,13 @@ class Document:
             elif kind == "code":
                 out.append(f"<pre>{html.escape(value)}</pre>")
             elif kind == "table":
-                header, rows = value
-                out.append("<table><tr>" + "".join(f"<th>{_inline_html(h)}</th>" for h in header) + "</tr>")
+                header, rows, caption = value
+                out.append(f'<div class="{TABLE_BOX_CLASS}"><table>')
+                if caption:
+                    out.append(f"<caption>{_inline_html(caption)}</caption>")
+                out.append("<tr>" + "".join(f"<th>{_inline_html(h)}</th>" for h in header) + "</tr>")
                 out.extend("<tr>" + "".join(f"<td>{_inline_html(c)}</td>" for c in row) + "</tr>" for row in rows)
-                out.append("</table>")
+                out.append("</table></div>")
             else:
                 path, caption, mime = value
                 data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
@@ -149,6 +186,30 @@ class Document:
                 )
         out.append("</body></html>")
         return "\n".join(out)
+
+
+#: Class of the box around each HTML table: it scrolls sideways when the table is wider than the page.
+TABLE_BOX_CLASS = "table-box"
+#: Style sheet of ``report.html``: the body is at most 1200 px wide, long words and inline code break rather
+#: than widen the page, and a table wider than the body scrolls inside its own box.
+_STYLE = (
+    "body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222;"
+    "overflow-wrap:break-word}"
+    f".{TABLE_BOX_CLASS}{{overflow-x:auto;max-width:100%;margin:1em 0}}"
+    "table{border-collapse:collapse;font-size:0.85em}"
+    "caption{text-align:left;font-weight:bold;padding:0 0 0.3em}"
+    "th,td{border:1px solid #ccc;padding:3px 6px;text-align:right;white-space:nowrap}"
+    "th{background:#f0f0f0;white-space:normal;min-width:6em;vertical-align:bottom}"
+    "td:first-child,th:first-child{text-align:left}img{max-width:100%;height:auto}"
+    "p code{overflow-wrap:anywhere}"
+    "figure{margin:1em 0}figcaption{font-style:italic;color:#555}pre{background:#f6f6f6;padding:0.6em;"
+    "overflow-x:auto;font-size:0.8em}"
+)
+
+
+def _markdown_cell(text: str) -> str:
+    """A Markdown table cell: ``|`` escaped (``||J†||`` would split the cell) and no line breaks."""
+    return text.replace("|", "\\|").replace("\n", " ")
 
 
 def _inline_html(text: str) -> str:
@@ -186,6 +247,131 @@ def _number(value: Any) -> float:
     if isinstance(value, str):
         return float(value)
     return float(value)
+
+
+def _unit_of(kinds: Sequence[str] | None, revolute: str, prismatic: str) -> str:
+    """``revolute`` or ``prismatic`` when every joint is of that kind, both otherwise (or if unknown)."""
+    found = set(kinds or ())
+    if found == {"revolute"}:
+        return revolute
+    if found == {"prismatic"}:
+        return prismatic
+    return f"{revolute} or {prismatic}"
+
+
+def metric_label(name: str, joint_kinds: Sequence[str] | None = None) -> str:
+    """The readable name, with its unit, of a metric of :mod:`mobman.eval.metrics`.
+
+    Parameters
+    ----------
+    name:
+        Metric key, e.g. ``"min_margin"`` or ``"max_du_dt_q2"``.
+    joint_kinds:
+        ``Joint.kind`` of each arm joint (``"revolute"`` or ``"prismatic"``),
+        which sets the units of ``d(q, F^c)`` and of the joint channels;
+        ``None`` when the robot is unknown.
+
+    Returns
+    -------
+    str
+        The label; a key it does not know comes back unchanged, so no column goes unnamed.
+    """
+    kinds = list(joint_kinds) if joint_kinds is not None else None
+    if name in METRIC_LABELS:
+        return METRIC_LABELS[name].format(margin=_unit_of(kinds, "rad", "m"))
+    for prefix, template in (("max_u_ratio_", "max |u_{c}| / U_{c}"), ("max_du_dt_", "max |du_{c}/dt| [{unit}]")):
+        if name.startswith(prefix):
+            channel = name[len(prefix) :]
+            if channel == "v":
+                unit = "m/s²"
+            elif channel == "omega":
+                unit = "rad/s²"
+            elif channel.startswith("q") and channel[1:].isdigit():
+                joint = int(channel[1:]) - 1
+                known = kinds is not None and 0 <= joint < len(kinds)
+                unit = _unit_of([kinds[joint]] if known else None, "rad/s²", "m/s²")
+            else:
+                return name
+            return template.format(c=channel, unit=unit)
+    for prefix, template in (("time_in_", "time in mode {m} [s]"), ("intervals_", "intervals of mode {m}")):
+        if name.startswith(prefix):
+            return template.format(m=name[len(prefix) :])
+    return name
+
+
+# ----------------------------------------------------------- stored setting
+@dataclass(frozen=True)
+class PlotSetting:
+    """What the figures draw besides the traces: the robot and the env's thresholds.
+
+    Attributes
+    ----------
+    robot:
+        The robot description of the env (a :mod:`mobman.envs.presets` preset).
+    rho:
+        Threshold on ``||J^dagger||`` of the env [1/m].
+    success_tolerance:
+        Distance under which the task counts as done [m].
+    """
+
+    robot: Any
+    rho: float
+    success_tolerance: float
+
+
+def plot_setting(env_id: str, env_kwargs: Mapping[str, Any]) -> PlotSetting:
+    """Resolve the robot and thresholds of a stored env configuration without building the env.
+
+    A results folder is data: building its env would run whatever its env id
+    names.  Here the id must be one of mobman's own registered ids, the robot
+    a preset name, and ``rho`` and ``success_tolerance`` numbers; a value the
+    kwargs do not set takes the env's default (read from the signature of
+    :class:`~mobman.envs.MobileManipulatorEnv`, so there is one copy of it).
+
+    Raises
+    ------
+    ValueError
+        For an env id that is not mobman's, a robot that is not a preset name,
+        or a threshold that is not a finite positive number, naming the value.
+    """
+    from mobman.envs import ENV_IDS, MobileManipulatorEnv, get_robot
+    from mobman.envs.robot import check_number
+
+    if env_id not in ENV_IDS:
+        raise ValueError(f"env {env_id!r} is not one of mobman's env ids {sorted(ENV_IDS)}")
+    kwargs = {**ENV_IDS[env_id][1], **dict(env_kwargs)}
+    defaults = inspect.signature(MobileManipulatorEnv.__init__).parameters
+
+    def value(name: str) -> Any:
+        return kwargs.get(name, defaults[name].default)
+
+    robot = value("robot")
+    if not isinstance(robot, str):
+        raise ValueError(f"stored env kwarg robot must be a preset name, got {robot!r}")
+    return PlotSetting(
+        get_robot(robot),
+        check_number("rho", value("rho")),
+        check_number("success_tolerance", value("success_tolerance")),
+    )
+
+
+def stored_rho_prime(spec) -> float | None:
+    """``rho'`` of a stored hybrid-controller recipe (its parameter, else the default), ``None`` for others.
+
+    Read from the recipe and :class:`~mobman.controllers.HybridParameters`
+    alone: no policy is built from a results folder.
+
+    Raises
+    ------
+    ValueError
+        If the stored ``rho_prime`` is not a finite positive number.
+    """
+    if spec.kind != "controller" or not spec.source.startswith("hybrid"):
+        return None
+    from mobman.controllers import HybridParameters
+    from mobman.envs.robot import check_number
+
+    return check_number(f"rho_prime of policy {spec.label!r}", spec.params.get("rho_prime", HybridParameters.rho_prime))
 
 
 # -------------------------------------------------------------------- plots
@@ -460,6 +646,27 @@ def plot_success_vs_distance(
 
 
 # ---------------------------------------------------------------- animation
+@dataclass(frozen=True)
+class Replay:
+    """What the animations may replay: an env and policies the user named on a command line.
+
+    Never built from a results folder, whose ``run.json`` is data that anyone
+    could have written; :func:`write_report` replays only these.
+
+    Attributes
+    ----------
+    env_id, env_kwargs:
+        The env of the run, as given on the command line.
+    policies:
+        The :class:`~mobman.eval.policies.PolicySpec` recipes given on the
+        command line (matched to the folder's policies by label).
+    """
+
+    env_id: str
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    policies: Sequence[Any] = ()
+
+
 def record_animation(
     path: Path, env_id: str, env_kwargs: Mapping[str, Any], spec, condition, frames: int = ANIMATION_FRAMES
 ) -> Path:
@@ -520,24 +727,146 @@ def _load_traces(out_dir: Path, state) -> dict[str, dict[str, Any]]:
     return traces
 
 
-def _rho_prime(env_id: str, env_kwargs: Mapping[str, Any], spec) -> float | None:
-    if spec.kind != "controller" or not spec.source.startswith("hybrid"):
-        return None
-    from mobman.eval.policies import build_policy
-    from mobman.eval.runner import make_env
-
-    env = make_env(env_id, env_kwargs)
+def _is_gif(path: Path) -> bool:
+    """Whether ``path`` is a regular file that starts like a GIF (the only animations a report embeds)."""
     try:
-        policy = build_policy(spec, env)
-    finally:
-        env.close()
-    parameters = getattr(policy, "params", None)
-    value = getattr(parameters, "rho_prime", None)
-    return float(value) if value is not None else None
+        with open(path, "rb") as handle:
+            return path.is_file() and handle.read(6) in (b"GIF87a", b"GIF89a")
+    except OSError:
+        return False
 
 
-def write_report(out_dir: str | os.PathLike, reference: str | None = None, animation: bool = True) -> dict[str, Path]:
+def _animations(doc: Document, figures_dir: Path, state, labels: Sequence[str], replay: Replay | None) -> list[Path]:
+    """The Animations section: fresh GIFs of the :class:`Replay` policies, else those an earlier run wrote."""
+    doc.heading("Animations")
+    doc.paragraph(
+        "Animations: made by `mobman-eval run` from the policies named on its command line, "
+        "not by `mobman-eval report`, which builds no policy from a results folder."
+    )
+    fresh = {spec.label: spec for spec in replay.policies} if replay is not None else {}
+    gifs = []
+    for label in labels:
+        spec = state.policies[label]
+        gif = figures_dir / f"animation_{spec.slug}.gif"
+        if label in fresh:
+            try:
+                record_animation(gif, replay.env_id, replay.env_kwargs, fresh[label], state.suite.conditions[0])
+            except ValueError as error:
+                doc.paragraph(f"No animation of {label}: {error}")
+                continue
+            caption = f"{label}, episode 0 (rgb_array frames, subsampled)"
+        elif _is_gif(gif):
+            caption = f"{label}, episode 0 (rgb_array frames, subsampled; written by an earlier mobman-eval run)"
+        else:
+            doc.paragraph(f"No animation of {label}: none in `{FIGURES_DIR}/` from an earlier `mobman-eval run`.")
+            continue
+        gifs.append(gif)
+        doc.image(gif, caption, mime="image/gif")
+    return gifs
+
+
+# ------------------------------------------------------------------- report
+def _trace_figures(
+    doc: Document, figures_dir: Path, state, traces: Mapping[str, Mapping[str, Any]], setting: PlotSetting, path: bool
+) -> list[Path]:
+    """The Fig. 7 and Fig. 8 analogues and, for path following, the tracking figures, from stored traces."""
+    robot, figures = setting.robot, []
+    count = len(traces)
+    figure = _figure(5.0 * min(count, 3), 4.6 * math.ceil(count / 3))
+    for k, (label, trace) in enumerate(traces.items()):
+        ax = figure.add_subplot(math.ceil(count / 3), min(count, 3), k + 1)
+        plot_trajectory(ax, robot, trace, f"{label}, episode {trace['episode']}")
+    figure.tight_layout()
+    figures.append(_save(figure, figures_dir / "trajectories.png"))
+    doc.heading("Trajectories (Fig. 7 analogue)")
+    target = "path to follow (grey)" if path else "set-point (red x)"
+    doc.image(
+        figures[-1],
+        "The robot at four instants (black: last, grey: earlier), end-effector path (blue), "
+        f"platform path (green dashed), {target}.",
+    )
+
+    figure = _figure(6.0 * min(count, 2), 3.4 * math.ceil(count / 2))
+    for k, (label, trace) in enumerate(traces.items()):
+        ax = figure.add_subplot(math.ceil(count / 2), min(count, 2), k + 1)
+        rho_prime = stored_rho_prime(state.policies[label])
+        plot_modes_jpinv(ax, trace, setting.rho, rho_prime, f"{label}, episode {trace['episode']}")
+    figure.tight_layout()
+    figures.append(_save(figure, figures_dir / "modes_jpinv.png"))
+    doc.heading("Mode and ||J†|| against time (Fig. 8 analogue)")
+    doc.image(figures[-1], "sigma(t) (black steps, left axis; hybrid policies) and ||J†||(t) (blue, right axis).")
+
+    path_traces = {label: trace for label, trace in traces.items() if "path" in trace and "path_rate" in trace}
+    if not path_traces:
+        return figures
+    count = len(path_traces)
+    rows, cols = math.ceil(count / 3), min(count, 3)
+    figure = _figure(5.2 * cols, 4.8 * rows)
+    for k, (label, trace) in enumerate(path_traces.items()):
+        ax = figure.add_subplot(rows, cols, k + 1)
+        held = float(np.mean(np.asarray(trace["path_rate"])[1:] == 0.0)) if len(trace["path_rate"]) > 1 else 0.0
+        plot_path_tracking(ax, robot, trace, f"{label}, episode {trace['episode']} (held {held:.0%} of steps)")
+    figure.tight_layout()
+    figures.append(_save(figure, figures_dir / "path_tracking.png"))
+    doc.heading("Path following: traces and held intervals")
+    doc.image(
+        figures[-1],
+        "Path r(s) (grey), end-effector trace (blue), platform trace (green dashed), "
+        "steps where the path parameter was held (thick orange on both traces, a dot "
+        "where each held interval begins), robot at the last state (black).",
+    )
+
+    figure = _figure(6.0 * min(count, 2), 3.4 * math.ceil(count / 2))
+    for k, (label, trace) in enumerate(path_traces.items()):
+        ax = figure.add_subplot(math.ceil(count / 2), min(count, 2), k + 1)
+        plot_tracking_against_time(ax, trace, setting.success_tolerance, f"{label}, episode {trace['episode']}")
+    figure.tight_layout()
+    figures.append(_save(figure, figures_dir / "path_tracking_time.png"))
+    doc.image(
+        figures[-1],
+        "Tracking error (blue, left axis) and path progress s / L (black dotted, right "
+        "axis) against time; shaded: intervals where the path parameter was held.",
+    )
+    return figures
+
+
+def _group_tables(
+    doc: Document,
+    groups: Sequence[tuple[str, Sequence[str]]],
+    lead: Sequence[str],
+    cells: Mapping[str, Sequence[str]],
+    values,
+    joint_kinds: Sequence[str] | None,
+) -> None:
+    """One table per group of metrics, so that each fits a page.
+
+    The first table starts with the ``lead`` columns (policy, then e.g. the
+    episode count), the others with the first of them only: the policy.
+    ``cells[label]`` are the lead cells of a policy's row and
+    ``values(label, name)`` the cell of metric ``name``; a group without
+    metrics is left out.
+    """
+    width = len(lead)
+    for title, names in groups:
+        if not names:
+            continue
+        header = list(lead[:width]) + [metric_label(name, joint_kinds) for name in names]
+        rows = [list(first[:width]) + [values(label, name) for name in names] for label, first in cells.items()]
+        doc.table(header, rows, caption=title)
+        width = 1
+
+
+def write_report(
+    out_dir: str | os.PathLike,
+    reference: str | None = None,
+    animation: bool = True,
+    replay: Replay | None = None,
+) -> dict[str, Path]:
     """Refresh ``summary.json`` and write ``report.md``, ``report.html`` and the figures of a results folder.
+
+    Only stored results are read: no policy and no env is built from the
+    folder, so nothing it names (a ``factory`` policy, an env id) is imported
+    or run.
 
     Parameters
     ----------
@@ -546,7 +875,12 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
     reference:
         Reference policy of the paired differences (default: the summary's).
     animation:
-        Replay one episode per policy to write GIFs.
+        Include the Animations section.
+    replay:
+        The env and policies the caller's user named (``mobman-eval run``):
+        their GIFs are recorded afresh.  The other policies of the folder
+        (all of them when ``None``) get the GIF an earlier run wrote into
+        ``DIR/figures``, or a note that there is none.
 
     Returns
     -------
@@ -563,6 +897,11 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
     table = {label: table[label] for label in state.policies if label in table}
     if not table:
         raise ValueError(f"{out} holds no recorded episodes yet; run an evaluation into it first")
+    try:
+        setting, setting_error = plot_setting(state.env_id, state.env_kwargs), None
+    except ValueError as error:
+        setting, setting_error = None, str(error)
+    joint_kinds = [joint.kind for joint in setting.robot.joints] if setting is not None else None
     figures_dir = out / FIGURES_DIR
     figures: list[Path] = []
     doc = Document()
@@ -577,118 +916,67 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
 
     path_names = [name for name in PATH_METRICS if name in summary["metrics"]]
     # path_ratio is undefined for path following (nan), so it leaves the headline there
-    headline = [name for name in HEADLINE if not (path_names and name == "path_ratio")]
+    groups = [
+        (group, [name for name in names if not (path_names and name == "path_ratio")])
+        for group, names in HEADLINE_GROUPS
+    ]
+    policies = summary["policies"]
     doc.heading("Comparison")
-    header = ["policy", "episodes", "success rate"] + headline
-    rows = []
-    for label, entry in summary["policies"].items():
-        rate = entry["success_rate"]
-        row = [label, str(entry["episodes"]), fmt_interval(rate, "value")]
-        row += [fmt_interval(entry["aggregates"].get(name)) for name in headline]
-        rows.append(row)
-    doc.table(header, rows)
     doc.paragraph(
         "Each cell: mean over episodes [95% interval]; `-` where the metric is undefined (no modes, "
-        "no success). Definitions and units: `mobman.eval.metrics`."
+        "no success). One table per group of metrics; definitions: `mobman.eval.metrics`. "
+        "Cost: steps with ||J†|| > ρ or d(q, F^c) < ε."
+    )
+    lead = {
+        label: [label, str(entry["episodes"]), fmt_interval(entry["success_rate"], "value")]
+        for label, entry in policies.items()
+    }
+    _group_tables(
+        doc,
+        groups,
+        ["policy", "episodes", "success rate"],
+        lead,
+        lambda label, name: fmt_interval(policies[label]["aggregates"].get(name)),
+        joint_kinds,
     )
 
     if path_names:
         doc.heading("Path following")
         rows = []
-        for label, entry in summary["policies"].items():
+        for label, entry in policies.items():
             row = [label, fmt_interval(entry["success_rate"], "value")]
             row += [fmt_interval(entry["aggregates"].get(name)) for name in path_names]
             row.append(str(entry["aggregates"].get("time_to_complete", {}).get("n", "-")))
             rows.append(row)
-        doc.table(["policy", "success rate"] + path_names + ["episodes completed"], rows)
+        header = ["policy", "success rate"] + [metric_label(name, joint_kinds) for name in path_names]
+        doc.table(header + ["episodes completed"], rows)
         doc.paragraph(
             "Tracking error `||p_e - r(s)||` [m] over the steps that advance the path parameter; "
-            "`share_path_held`: share of steps with path rate 0; `time_to_complete` [s]: when the path "
+            "path held: path rate 0; time to complete [s]: when the path "
             "parameter reaches the end (mean over the episodes that got there); success also asks for "
             "the end effector within the tolerance at the end."
         )
 
-    paired = [
-        (label, entry["paired_vs_reference"])
-        for label, entry in summary["policies"].items()
-        if "paired_vs_reference" in entry
-    ]
+    paired = {
+        label: entry["paired_vs_reference"] for label, entry in policies.items() if "paired_vs_reference" in entry
+    }
     if paired:
         doc.heading(f"Paired differences against {summary['reference']}")
-        names = ["success"] + path_names + headline
-        rows = []
-        for label, differences in paired:
-            row = [label]
-            for name in names:
-                entry = differences.get(name)
-                row.append("-" if entry is None else fmt_interval(entry, "mean_difference"))
-            rows.append(row)
-        doc.table(["policy"] + names, rows)
         doc.paragraph("Mean of (policy - reference) over the episodes both ran from the same initial condition.")
+        outcome, *rest = groups
+        paired_groups = [(outcome[0], ["success", *outcome[1]]), ("Path following", path_names), *rest]
+
+        def difference(label: str, name: str) -> str:
+            entry = paired[label].get(name)
+            return "-" if entry is None else fmt_interval(entry, "mean_difference")
+
+        _group_tables(doc, paired_groups, ["policy"], {label: [label] for label in paired}, difference, joint_kinds)
 
     traces = _load_traces(out, state)
-    if traces:
-        from mobman.eval.runner import make_env
-
-        env = make_env(state.env_id, state.env_kwargs)
-        robot, rho = env.unwrapped.robot, float(env.unwrapped.rho)
-        tolerance = float(env.unwrapped.task.success_tolerance)
-        env.close()
-        count = len(traces)
-        figure = _figure(5.0 * min(count, 3), 4.6 * math.ceil(count / 3))
-        for k, (label, trace) in enumerate(traces.items()):
-            ax = figure.add_subplot(math.ceil(count / 3), min(count, 3), k + 1)
-            plot_trajectory(ax, robot, trace, f"{label}, episode {trace['episode']}")
-        figure.tight_layout()
-        figures.append(_save(figure, figures_dir / "trajectories.png"))
-        doc.heading("Trajectories (Fig. 7 analogue)")
-        target = "path to follow (grey)" if path_names else "set-point (red x)"
-        doc.image(
-            figures[-1],
-            "The robot at four instants (black: last, grey: earlier), end-effector path (blue), "
-            f"platform path (green dashed), {target}.",
-        )
-
-        figure = _figure(6.0 * min(count, 2), 3.4 * math.ceil(count / 2))
-        for k, (label, trace) in enumerate(traces.items()):
-            ax = figure.add_subplot(math.ceil(count / 2), min(count, 2), k + 1)
-            rho_prime = _rho_prime(state.env_id, state.env_kwargs, state.policies[label])
-            plot_modes_jpinv(ax, trace, rho, rho_prime, f"{label}, episode {trace['episode']}")
-        figure.tight_layout()
-        figures.append(_save(figure, figures_dir / "modes_jpinv.png"))
-        doc.heading("Mode and ||J†|| against time (Fig. 8 analogue)")
-        doc.image(figures[-1], "sigma(t) (black steps, left axis; hybrid policies) and ||J†||(t) (blue, right axis).")
-
-        path_traces = {label: trace for label, trace in traces.items() if "path" in trace and "path_rate" in trace}
-        if path_traces:
-            count = len(path_traces)
-            rows_, cols_ = math.ceil(count / 3), min(count, 3)
-            figure = _figure(5.2 * cols_, 4.8 * rows_)
-            for k, (label, trace) in enumerate(path_traces.items()):
-                ax = figure.add_subplot(rows_, cols_, k + 1)
-                held = float(np.mean(np.asarray(trace["path_rate"])[1:] == 0.0)) if len(trace["path_rate"]) > 1 else 0.0
-                plot_path_tracking(ax, robot, trace, f"{label}, episode {trace['episode']} (held {held:.0%} of steps)")
-            figure.tight_layout()
-            figures.append(_save(figure, figures_dir / "path_tracking.png"))
-            doc.heading("Path following: traces and held intervals")
-            doc.image(
-                figures[-1],
-                "Path r(s) (grey), end-effector trace (blue), platform trace (green dashed), "
-                "steps where the path parameter was held (thick orange on both traces, a dot "
-                "where each held interval begins), robot at the last state (black).",
-            )
-
-            figure = _figure(6.0 * min(count, 2), 3.4 * math.ceil(count / 2))
-            for k, (label, trace) in enumerate(path_traces.items()):
-                ax = figure.add_subplot(math.ceil(count / 2), min(count, 2), k + 1)
-                plot_tracking_against_time(ax, trace, tolerance, f"{label}, episode {trace['episode']}")
-            figure.tight_layout()
-            figures.append(_save(figure, figures_dir / "path_tracking_time.png"))
-            doc.image(
-                figures[-1],
-                "Tracking error (blue, left axis) and path progress s / L (black dotted, right "
-                "axis) against time; shaded: intervals where the path parameter was held.",
-            )
+    if traces and setting is None:
+        doc.paragraph(f"No trajectory figures: {setting_error}.")
+    elif traces:
+        figures += _trace_figures(doc, figures_dir, state, traces, setting, bool(path_names))
 
     names = [n for n in summary["metrics"]]
     path = plot_distributions(figures_dir / "distributions.png", table, names)
@@ -705,31 +993,15 @@ def write_report(out_dir: str | os.PathLike, reference: str | None = None, anima
         doc.image(path, f"Success rate per bin of initial {what}, with Wilson 95% intervals.")
 
     if animation:
-        doc.heading("Animations")
-        for label, spec in state.policies.items():
-            if label not in table:
-                continue
-            try:
-                gif = record_animation(
-                    figures_dir / f"animation_{spec.slug}.gif",
-                    state.env_id,
-                    state.env_kwargs,
-                    spec,
-                    state.suite.conditions[0],
-                )
-            except ValueError as error:
-                doc.paragraph(f"No animation of {label}: {error}")
-                continue
-            figures.append(gif)
-            doc.image(gif, f"{label}, episode 0 (rgb_array frames, subsampled)", mime="image/gif")
+        figures += _animations(doc, figures_dir, state, list(table), replay)
 
     doc.heading("All metrics")
-    header = ["metric"] + list(table)
+    header = ["metric", "key"] + list(table)
     rows = []
     for name in summary["metrics"]:
-        row = [name]
+        row = [metric_label(name, joint_kinds), f"`{name}`"]
         for label in table:
-            entry = summary["policies"][label]
+            entry = policies[label]
             row.append(
                 fmt_interval(entry["rates"][name], "value")
                 if name in entry["rates"]

@@ -149,7 +149,7 @@ def test_a_path_following_run_writes_path_metrics_figures_and_animations(capsys,
     summary = read_json(tmp_path / "summary.json")
     assert summary["policies"]["hybrid"]["aggregates"]["time_to_complete"]["n_missing"] == 2
     markdown = (tmp_path / "report.md").read_text()
-    assert "## Path following" in markdown and "| policy | success rate | rms_tracking_error |" in markdown
+    assert "## Path following" in markdown and "| policy | success rate | RMS tracking error [m] |" in markdown
     assert "figures/path_tracking.png" in markdown and "figures/path_tracking_time.png" in markdown
     for name in ("path_tracking.png", "path_tracking_time.png", "animation_hybrid.gif", "animation_pinv.gif"):
         assert (tmp_path / "figures" / name).stat().st_size > 0, name
