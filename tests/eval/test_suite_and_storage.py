@@ -164,3 +164,20 @@ def test_every_file_of_a_results_folder_gets_the_mode_the_umask_gives(tmp_path):
     assert {p.relative_to(out).as_posix(): oct(stat.S_IMODE(p.stat().st_mode)) for p in files} == {
         name: oct(0o640) for name in names
     }
+
+
+def test_the_folder_lock_is_reentrant_in_one_process_and_released_by_the_outermost_block(tmp_path):
+    script = (
+        "import sys\nfrom mobman.eval import storage\n"
+        "try:\n    with storage.exclusive_lock(sys.argv[1]):\n        pass\n"
+        "except storage.FolderLockedError:\n    sys.exit(3)\n"
+    )
+
+    def other_process():
+        return subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True).returncode
+
+    with storage.exclusive_lock(tmp_path, "results folder"):
+        with storage.exclusive_lock(os.path.relpath(tmp_path), "results folder"):  # spelled otherwise
+            pass
+        assert other_process() == 3  # the inner block's end released nothing
+    assert other_process() == 0
