@@ -129,6 +129,9 @@ def test_the_command_line_reports_damage_and_repairs_it(clean_folder, tmp_path, 
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "line 2 is damaged: a JSON null" in err and "mobman-eval repair" in err and "Traceback" not in err
+    assert main(["report", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "line 2 is damaged: a JSON null" in err and "mobman-eval repair" in err
     assert main(["repair", str(out)]) == 0
     assert "moved damaged lines 2" in capsys.readouterr().out
     assert main(argv) == 0
