@@ -29,6 +29,12 @@ are scored once: their policy is deterministic.  ``--no-report`` and
 of ``OUT/eval/report.md`` take most of its time when the suite is small, and
 ``mobman-eval report OUT/eval`` draws them later from the stored results.
 
+Every child (each ``mobman-train``, the ``mobman-eval`` call) ends with this
+script: Ctrl-C reaches them as it reaches the script, SIGTERM is handed on to
+them as an interrupt, so either way each run saves a checkpoint and stays
+resumable, and a script killed outright (SIGKILL) takes them with it (see
+:class:`ChildProcesses`).
+
 At the end a table gives, per run, the steps trained, the training rate of its
 last session and the success rate with its 95 % interval, and per algorithm
 the mean over seeds against the success targets of :data:`TARGETS`; both are
@@ -38,11 +44,17 @@ also stored in ``OUT/compare.json``.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
+import os
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -53,6 +65,28 @@ from mobman.training.environment import check_env_id
 from mobman.training.runs import atomic_write_json, is_run_dir, read_run_info
 
 PROG = "python -m mobman.training.compare"
+
+#: ``prctl`` option that sends the calling process a signal when its parent thread ends (Linux, ``<sys/prctl.h>``).
+PR_SET_PDEATHSIG = 1
+
+#: Exit status after SIGTERM (128 + the signal's number, as a shell reports it).
+TERMINATED_STATUS = 128 + signal.SIGTERM
+
+#: Source of the fallback watchdog: it reads ``+pid`` / ``-pid`` lines and, at
+#: end of input (its parent has ended, however), kills the pids still listed.
+WATCHDOG_SOURCE = """
+import os, signal, sys
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+alive = set()
+for line in sys.stdin:
+    sign, pid = line[:1], int(line[1:])
+    (alive.add if sign == "+" else alive.discard)(pid)
+for pid in alive:
+    try:
+        os.kill(pid, getattr(signal, "SIGKILL", signal.SIGTERM))
+    except OSError:
+        pass
+"""
 
 #: Success targets: algorithm -> (success rate on the harness's suite, steps within which to reach it).
 TARGETS = {"ppo": (0.90, 2_000_000), "sac": (0.90, 300_000), "tqc": (0.90, 300_000)}
@@ -114,6 +148,124 @@ def wants_sampled(run_dir: Path, args: argparse.Namespace) -> bool:
     return bool(args.stochastic) and get_algorithm(read_run_info(run_dir)["algo"]).stochastic_policy
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that the script stops as on Ctrl-C (its children get SIGINT)."""
+
+
+def _raise_terminated(signum: int, frame: Any) -> None:
+    # later SIGTERMs are ignored while the children save their checkpoints; SIGKILL still ends everything
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Terminated
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Within the block, SIGTERM raises :class:`Terminated` (in the main thread; elsewhere nothing changes)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def parent_death_signal() -> Callable[[], None] | None:
+    """A ``preexec_fn`` that makes Linux SIGKILL the child when this process ends; ``None`` without ``prctl``.
+
+    The kernel sends the signal when the *thread* that started the child
+    ends, so children must be started from a thread that lives as long as
+    the script (its main thread).  The child also checks that its parent is
+    still the one that forked it, in case that ended before ``prctl`` ran.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+
+    def die_with_parent() -> None:
+        if prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
+        if os.getppid() != parent:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    return die_with_parent
+
+
+class ChildProcesses:
+    """Starts the script's children so that none outlives it, even when it is killed outright.
+
+    On Linux each child asks the kernel for SIGKILL when the script ends
+    (:func:`parent_death_signal`).  Elsewhere a small watchdog process holds
+    a pipe from the script and the list of children that have not been
+    waited for; when the pipe closes -- the script has ended, however -- it
+    kills the children still listed.  :meth:`close` ends the watchdog.
+    """
+
+    def __init__(self) -> None:
+        self._preexec = parent_death_signal()
+        self._watchdog: subprocess.Popen | None = None
+
+    def start(self, command: list[str], **kwargs: Any) -> subprocess.Popen:
+        """``subprocess.Popen(command, **kwargs)``, bound to this process's life."""
+        if self._preexec is not None:
+            return subprocess.Popen(command, preexec_fn=self._preexec, **kwargs)
+        if self._watchdog is None:
+            self._watchdog = subprocess.Popen(
+                [sys.executable, "-c", WATCHDOG_SOURCE], stdin=subprocess.PIPE, text=True, bufsize=1
+            )
+        process = subprocess.Popen(command, **kwargs)
+        self._tell(f"+{process.pid}")
+        return process
+
+    def wait(self, process: subprocess.Popen) -> int:
+        """Wait for ``process`` and strike it off the watchdog's list; its exit status."""
+        return self.waited(process, process.wait())
+
+    def waited(self, process: subprocess.Popen, code: int | None) -> int | None:
+        """Strike ``process`` off the watchdog's list once ``code`` (from ``poll``) says it has ended."""
+        if code is not None and self._watchdog is not None:
+            self._tell(f"-{process.pid}")
+        return code
+
+    def _tell(self, line: str) -> None:
+        assert self._watchdog is not None and self._watchdog.stdin is not None
+        self._watchdog.stdin.write(line + "\n")
+        self._watchdog.stdin.flush()
+
+    def close(self) -> None:
+        """End the watchdog (the children still listed, if any, are killed)."""
+        if self._watchdog is not None:
+            self._watchdog.stdin.close()
+            self._watchdog.wait()
+            self._watchdog = None
+
+    def __enter__(self) -> ChildProcesses:
+        return self
+
+    def __exit__(self, *exc_info: Any) -> None:
+        self.close()
+
+
+def interrupt_and_wait(
+    children: ChildProcesses, processes: list[subprocess.Popen], interrupt: KeyboardInterrupt
+) -> list[int]:
+    """After Ctrl-C or SIGTERM: the exit status of each process once it has saved its work and ended.
+
+    Ctrl-C reaches the children from the terminal already; after SIGTERM
+    (:class:`Terminated`) each gets one SIGINT here, the same interrupt.
+    """
+    if isinstance(interrupt, Terminated):
+        for process in processes:
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+    return [children.wait(process) for process in processes]
+
+
 @dataclass
 class Job:
     """One (algorithm, seed) run of the comparison and the command that trains it (``[]``: kept as it is)."""
@@ -124,16 +276,28 @@ class Job:
     command: list[str]
 
 
-def train_all(jobs: list[Job], parallel: int, log_dir: Path, log: dict, poll: float = 0.5) -> int:
+def train_all(
+    jobs: list[Job],
+    parallel: int,
+    log_dir: Path,
+    log: dict,
+    poll: float = 0.5,
+    children: ChildProcesses | None = None,
+) -> int:
     """Run the jobs' training commands, ``parallel`` at a time, in order; 0, or the first failure's status.
 
     With ``parallel`` 1 the runs print to the console; otherwise each writes to
     ``log_dir/<algo>_seed<seed>.log``.  After a failure no further run starts,
     and the running ones are waited for.  On Ctrl-C every run gets the
     interrupt (it saves a checkpoint, so ``--resume`` or a rerun continues)
-    and is waited for; the status is then 130.  Each finished run is listed in
-    ``log["runs"]``, in the jobs' order, with its wall time.
+    and is waited for; the status is then 130 (after SIGTERM, with
+    :class:`Terminated` raised, 143).  Each finished run is listed in
+    ``log["runs"]``, in the jobs' order, with its wall time.  The runs are
+    started by ``children`` (a new :class:`ChildProcesses` when ``None``).
     """
+    if children is None:
+        with ChildProcesses() as own:
+            return train_all(jobs, parallel, log_dir, log, poll, own)
     pending = list(enumerate(jobs))
     running: dict[subprocess.Popen, tuple[int, float, Any]] = {}
     seconds: dict[int, float] = {}
@@ -168,18 +332,19 @@ def train_all(jobs: list[Job], parallel: int, log_dir: Path, log: dict, poll: fl
                     path = log_dir / f"{job.algo}_seed{job.seed}.log"
                     output, where = open(path, "a"), f" (output in {path})"
                 print(f"training {job.algo} seed {job.seed}: {shlex.join(job.command[1:])}{where}", flush=True)
-                process = subprocess.Popen(job.command, stdout=output, stderr=subprocess.STDOUT if output else None)
+                process = children.start(job.command, stdout=output, stderr=subprocess.STDOUT if output else None)
                 running[process] = (index, time.perf_counter(), output)
             for process in list(running):
-                code = process.poll()
+                code = children.waited(process, process.poll())
                 if code is not None:
                     finish(process, code)
             if running:
                 time.sleep(poll)
-    except KeyboardInterrupt:
-        for process in list(running):
-            finish(process, process.wait())
-        failure = 130
+    except KeyboardInterrupt as interrupt:
+        processes = list(running)
+        for process, code in zip(processes, interrupt_and_wait(children, processes, interrupt)):
+            finish(process, code)
+        failure = TERMINATED_STATUS if isinstance(interrupt, Terminated) else 130
     finally:
         log["runs"] = [
             {"algo": job.algo, "seed": job.seed, "run_dir": str(job.run_dir), "seconds": seconds[index]}
@@ -323,6 +488,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status.  SIGTERM stops it as Ctrl-C does (:func:`sigterm_as_interrupt`)."""
+    try:
+        with sigterm_as_interrupt():
+            return _main(argv)
+    except Terminated:
+        return TERMINATED_STATUS
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -344,19 +518,31 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{algo} seed {seed}: not trained or not finished, left out ({run_dir})")
                 continue
             jobs.append(Job(algo, seed, run_dir, command))
-    status = train_all(jobs, args.parallel, out / "logs", log)
-    if status != 0:
-        return status
+    with ChildProcesses() as children:
+        status = train_all(jobs, args.parallel, out / "logs", log, children=children)
+        if status != 0:
+            return status
+        return _evaluate(jobs, out, log, args, children)
+
+
+def _evaluate(jobs: list[Job], out: Path, log: dict, args: argparse.Namespace, children: ChildProcesses) -> int:
+    """Score the runs and the controllers with one ``mobman-eval`` child, then tabulate."""
     run_dirs = [job.run_dir for job in jobs]
     sampled = [run_dir for run_dir in run_dirs if wants_sampled(run_dir, args)]
     command = evaluation_command(run_dirs, sampled, out / "eval", args)
     print(f"evaluating: {shlex.join(command)}", flush=True)
     log["eval_command"] = command
     atomic_write_json(out / "compare.json", log)
-    result = subprocess.run(command)
-    if result.returncode != 0:
-        print(f"{PROG}: error: mobman-eval failed (status {result.returncode})", file=sys.stderr)
-        return result.returncode
+    process = children.start(command)
+    try:
+        code = children.wait(process)
+    except KeyboardInterrupt as interrupt:
+        interrupt_and_wait(children, [process], interrupt)
+        print(f"{PROG}: evaluation interrupted; run the same command to resume it", file=sys.stderr)
+        return TERMINATED_STATUS if isinstance(interrupt, Terminated) else 130
+    if code != 0:
+        print(f"{PROG}: error: mobman-eval failed (status {code})", file=sys.stderr)
+        return code
     rows = collect_results(out / "eval", run_dirs, sampled=sampled)
     verdicts = target_verdicts(rows)
     log.update(results=rows, targets=verdicts)
