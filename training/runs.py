@@ -295,7 +295,9 @@ def model_folder(run_dir: str | Path, which: str = "last") -> Path:
     Raises
     ------
     ValueError
-        If that model does not exist or its folder does not match its manifest.
+        If that model does not exist, or its folder does not match its
+        manifest (a damaged ``final/`` is named, not silently replaced by a
+        checkpoint).
     """
     run_dir = Path(run_dir)
     choices = ("last", "final", "best", "checkpoint")
@@ -308,9 +310,7 @@ def model_folder(run_dir: str | Path, which: str = "last") -> Path:
             return None
         problem = manifest_problem(folder, legacy=legacy)
         if problem is not None:
-            if which != "last" or folder.name != FINAL:
-                raise ValueError(f"run {str(run_dir)!r}: {folder.name}/ is incomplete: {problem}")
-            return None
+            raise ValueError(f"run {str(run_dir)!r}: {folder.name}/ is incomplete or damaged: {problem}")
         return folder
 
     folder: Path | None
