@@ -44,6 +44,7 @@ import inspect
 import io
 import math
 import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -134,23 +135,27 @@ class Document:
         self.blocks.append(("code", text))
 
     def markdown(self, base: Path) -> str:
+        """The document as Markdown; text that stored data put in it cannot open raw HTML or leave its block."""
         out: list[str] = []
         for kind, value in self.blocks:
             if kind == "heading":
-                out.append("#" * value[0] + " " + value[1])
+                out.append("#" * value[0] + " " + _markdown_text(value[1]))
             elif kind == "paragraph":
-                out.append(value)
+                out.append(_markdown_text(value))
             elif kind == "code":
-                out.append("```\n" + value + "\n```")
+                longest = max((len(run) for run in re.findall(r"`+", value)), default=0)
+                fence = "`" * max(3, longest + 1)
+                out.append(f"{fence}\n{value}\n{fence}")
             elif kind == "table":
                 header, rows, caption = value
                 if caption:
-                    out.append(f"**{caption}**\n")
+                    out.append(f"**{_markdown_text(caption)}**\n")
                 out.append("| " + " | ".join(_markdown_cell(h) for h in header) + " |")
                 out.append("| " + " | ".join("---" for _ in header) + " |")
                 out.extend("| " + " | ".join(_markdown_cell(c) for c in row) + " |" for row in rows)
             else:
                 path, caption, _ = value
+                caption = _markdown_text(caption)
                 out.append(f"![{caption}]({os.path.relpath(path, base).replace(os.sep, '/')})\n\n*{caption}*")
             out.append("")
         return "\n".join(out)
@@ -207,9 +212,19 @@ _STYLE = (
 )
 
 
+def _markdown_text(text: str) -> str:
+    """Text for one Markdown block: on one line, and no ``<`` that could open raw HTML (``<tag``, ``</``, ``<!``).
+
+    Labels and kwargs come from a results folder; a renderer that passes raw
+    HTML through must not meet a ``<script>`` there.  ``<`` before a space
+    (``d < ε``) cannot open a tag and stays as it is.
+    """
+    return re.sub(r"<(?=[A-Za-z/!?])", "&lt;", text.replace("\r", " ").replace("\n", " "))
+
+
 def _markdown_cell(text: str) -> str:
-    """A Markdown table cell: ``|`` escaped (``||J†||`` would split the cell) and no line breaks."""
-    return text.replace("|", "\\|").replace("\n", " ")
+    """A Markdown table cell: :func:`_markdown_text` with ``|`` escaped (``||J†||`` would split the cell)."""
+    return _markdown_text(text).replace("|", "\\|")
 
 
 def _inline_html(text: str) -> str:
@@ -672,6 +687,10 @@ def record_animation(
 ) -> Path:
     """Replay ``condition`` with the policy of ``spec`` and write a GIF of the env's ``rgb_array`` frames.
 
+    This builds the env and the policy, so ``env_id``, ``env_kwargs`` and
+    ``spec`` must come from the user's command line (a :class:`Replay`),
+    never from a results folder.
+
     Raises
     ------
     ValueError
@@ -712,6 +731,13 @@ def record_animation(
 
 # ------------------------------------------------------------------- report
 def _load_traces(out_dir: Path, state) -> dict[str, dict[str, Any]]:
+    """The stored trace of episode 0 of each policy that has one, as arrays, with its set-point.
+
+    Raises
+    ------
+    ValueError
+        If a trace names an episode that is not in the suite.
+    """
     from mobman.eval.runner import trace_path
 
     traces = {}
@@ -719,7 +745,9 @@ def _load_traces(out_dir: Path, state) -> dict[str, dict[str, Any]]:
         path = trace_path(out_dir, spec, 0)
         if path.exists():
             data = read_json(path)
-            index = int(data.get("episode", 0))
+            index = data.get("episode", 0)
+            if isinstance(index, bool) or not isinstance(index, int) or not 0 <= index < len(state.suite):
+                raise ValueError(f"{path} names episode {index!r}, not one of the suite's 0..{len(state.suite) - 1}")
             arrays = trace_arrays({k: v for k, v in data.items() if k not in ("policy", "episode")})
             arrays["goal"] = state.suite.conditions[index].goal
             arrays["episode"] = index

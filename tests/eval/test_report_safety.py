@@ -9,8 +9,8 @@ import pytest
 
 from mobman.eval.cli import main
 from mobman.eval.policies import PolicySpec, parse_policy
-from mobman.eval.report import plot_setting, stored_rho_prime
-from mobman.eval.runner import evaluate
+from mobman.eval.report import Document, _load_traces, plot_setting, stored_rho_prime
+from mobman.eval.runner import evaluate, load_run
 from mobman.eval.storage import read_json, write_json
 
 ENV = "mobman/Reach3R-v0"
@@ -119,6 +119,15 @@ def test_report_of_a_folder_naming_a_module_env_id_imports_nothing_and_says_why_
     assert "figures/distributions.png" in markdown
 
 
+def test_a_trace_naming_an_episode_outside_the_suite_is_refused_by_name(crafted, tmp_path):
+    out = tmp_path / "results"
+    shutil.copytree(crafted["out"], out)
+    trace = out / "traces" / "hybrid-00000.json"
+    write_json(trace, {**read_json(trace), "episode": 7})
+    with pytest.raises(ValueError, match="hybrid-00000.json names episode 7, not one of the suite's 0..1"):
+        _load_traces(out, load_run(out))
+
+
 def test_report_help_says_it_makes_no_animations(capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["report", "--help"])
@@ -157,3 +166,18 @@ def test_stored_rho_prime_comes_from_the_recipe_or_the_default_without_a_policy(
     assert stored_rho_prime(PolicySpec("f", "factory", f"{MARKER_MODULE}:make")) is None
     with pytest.raises(ValueError, match="rho_prime of policy 'h'"):
         stored_rho_prime(PolicySpec("h", "controller", "hybrid", {"rho_prime": "4"}))
+
+
+def test_markdown_of_stored_text_opens_no_raw_html_and_no_code_fence_breaks_out(tmp_path):
+    doc = Document()
+    label = "<script>alert(1)</script>"
+    doc.heading(f"Evaluation of {label}\n<img src=x onerror=alert(1)>")
+    doc.paragraph(f"policy `{label}` and d < ε")
+    doc.table(["policy", "max ||J†||"], [[label, "1"]], caption=label)
+    doc.code("mobman-eval --policy x\n```\n<script>alert(2)</script>")
+    markdown = doc.markdown(tmp_path)
+    assert "<script" not in markdown.replace("```\n<script>alert(2)", "") and "<img" not in markdown
+    assert "d < ε" in markdown and "&lt;script>" in markdown
+    # the stored text stays inside a fence longer than any backtick run in it
+    assert "````\nmobman-eval --policy x\n```\n<script>alert(2)</script>\n````" in markdown
+    assert "| &lt;script>alert(1)&lt;/script> | 1 |" in markdown
