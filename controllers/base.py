@@ -23,7 +23,7 @@ feasible set, ``q*``, input bounds) and the env's control period ``dt``.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -59,6 +59,15 @@ class ScriptedPolicy:
 
     Subclasses implement :meth:`control` (one env, physical units) and may
     override :meth:`initial_state` / :meth:`describe_one`.
+
+    Attributes
+    ----------
+    observation_source:
+        ``None`` (``predict`` reads the observations it is given), or a
+        callable that maps each observation given to ``predict`` to the raw
+        env observation behind it; :func:`mobman.controllers.make` sets it
+        for an env whose observations are normalised (SB3's ``VecNormalize``),
+        since the control laws need positions and angles in their own units.
     """
 
     #: Width of one env's row of the ``state`` array.
@@ -75,6 +84,7 @@ class ScriptedPolicy:
         # path following: the path rate in [0, 1] rides along as a last input with bound 1, so
         # saturation scales it with the rest
         self.bounds = tuple(float(b) for b in robot.input_bounds) + ((1.0,) if path_following else ())
+        self.observation_source: Callable[[Any], Any] | None = None
 
     # ------------------------------------------------------------ protocol
     def predict(
@@ -90,7 +100,8 @@ class ScriptedPolicy:
         ----------
         observation:
             Flat observation ``(14 + n,)`` or batch ``(n_envs, 14 + n)``, or a
-            goal-conditioned dict (entries with or without a batch axis).
+            goal-conditioned dict (entries with or without a batch axis);
+            first passed through :attr:`observation_source` when one is set.
         state:
             ``(n_envs, STATE_SIZE)`` from the previous call, or ``None``.
         episode_start:
@@ -105,6 +116,8 @@ class ScriptedPolicy:
         state : np.ndarray
             The updated discrete state, shape ``(n_envs, STATE_SIZE)``.
         """
+        if self.observation_source is not None:
+            observation = self.observation_source(observation)
         if isinstance(observation, np.ndarray) and observation.ndim == 1:
             observations, single = [observation], True
         else:
