@@ -756,10 +756,15 @@ def _load_traces(out_dir: Path, state) -> dict[str, dict[str, Any]]:
 
 
 def _is_gif(path: Path) -> bool:
-    """Whether ``path`` is a regular file that starts like a GIF (the only animations a report embeds)."""
+    """Whether ``path`` is a regular file that starts like a GIF (the only animations a report embeds).
+
+    The regular-file test comes first: opening a FIFO put there would block.
+    """
     try:
+        if not path.is_file():
+            return False
         with open(path, "rb") as handle:
-            return path.is_file() and handle.read(6) in (b"GIF87a", b"GIF89a")
+            return handle.read(6) in (b"GIF87a", b"GIF89a")
     except OSError:
         return False
 

@@ -1,6 +1,7 @@
 """A report is built from stored results alone: a crafted results folder runs no code."""
 
 import io
+import os
 import shutil
 import sys
 
@@ -9,7 +10,7 @@ import pytest
 
 from mobman.eval.cli import main
 from mobman.eval.policies import PolicySpec, parse_policy
-from mobman.eval.report import Document, _load_traces, plot_setting, stored_rho_prime
+from mobman.eval.report import Document, _is_gif, _load_traces, plot_setting, stored_rho_prime
 from mobman.eval.runner import evaluate, load_run
 from mobman.eval.storage import read_json, write_json
 
@@ -181,3 +182,12 @@ def test_markdown_of_stored_text_opens_no_raw_html_and_no_code_fence_breaks_out(
     # the stored text stays inside a fence longer than any backtick run in it
     assert "````\nmobman-eval --policy x\n```\n<script>alert(2)</script>\n````" in markdown
     assert "| &lt;script>alert(1)&lt;/script> | 1 |" in markdown
+
+
+def test_only_regular_files_that_start_like_a_gif_count_as_stored_animations(tmp_path):
+    (tmp_path / "real.gif").write_bytes(_tiny_gif())
+    (tmp_path / "fake.gif").write_text("GIF but not")
+    os.mkfifo(tmp_path / "pipe.gif")  # opening it would block until a writer came
+    assert _is_gif(tmp_path / "real.gif")
+    assert not _is_gif(tmp_path / "fake.gif") and not _is_gif(tmp_path / "pipe.gif")
+    assert not _is_gif(tmp_path / "missing.gif")
