@@ -736,13 +736,16 @@ def _load_traces(out_dir: Path, state) -> dict[str, dict[str, Any]]:
     Raises
     ------
     ValueError
-        If a trace names an episode that is not in the suite.
+        If a trace is not a regular file (reading a FIFO would block) or
+        names an episode that is not in the suite.
     """
     from mobman.eval.runner import trace_path
 
     traces = {}
     for label, spec in state.policies.items():
         path = trace_path(out_dir, spec, 0)
+        if path.exists() and not path.is_file():
+            raise ValueError(f"{path} is not a regular file (a trace is a JSON file)")
         if path.exists():
             data = read_json(path)
             index = data.get("episode", 0)

@@ -191,3 +191,13 @@ def test_only_regular_files_that_start_like_a_gif_count_as_stored_animations(tmp
     assert _is_gif(tmp_path / "real.gif")
     assert not _is_gif(tmp_path / "fake.gif") and not _is_gif(tmp_path / "pipe.gif")
     assert not _is_gif(tmp_path / "missing.gif")
+
+
+def test_a_trace_that_is_not_a_regular_file_is_refused_by_name(crafted, tmp_path):
+    out = tmp_path / "results"
+    shutil.copytree(crafted["out"], out)
+    trace = out / "traces" / "hybrid-00000.json"
+    trace.unlink()
+    os.mkfifo(trace)
+    with pytest.raises(ValueError, match="hybrid-00000.json is not a regular file"):
+        _load_traces(out, load_run(out))
