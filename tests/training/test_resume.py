@@ -118,3 +118,132 @@ def test_off_policy_resume_keeps_replay_buffer_and_rng_states(tmp_path):
     resumed = experiment.train(resume=True)
     assert resumed.num_timesteps == 600 and resumed.replay_buffer.pos == 600
     assert json.loads((run_dir / runs.RUN_FILE).read_text())["n_timesteps"] == 600
+
+
+LONG_COMMAND = [
+    "--algo", "ppo", "--env", "mobman/Reach3R-v0",
+    "--env-kwargs", "backend=kinematic", "max_episode_steps=50",
+    "--timesteps", "1000000", "--n-envs", "2", "--save-freq", "0", "--eval-freq", "0",
+    "--torch-threads", "1", "--no-progress-bar", "-v", "0",
+    "--hyperparams", "n_steps=128", "batch_size=64", "n_epochs=2", "policy_kwargs=dict(net_arch=[32, 32])",
+]  # fmt: skip
+
+
+def _start_long_run(run_dir, vec_env):
+    return subprocess.Popen(
+        [sys.executable, "-m", "mobman.training", *LONG_COMMAND, "--vec-env", vec_env, "--out", str(run_dir)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+
+
+def _wait_until_training(run_dir, process, timeout=120.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert process is None or process.poll() is None, process.stderr.read()
+        try:
+            if json.loads((run_dir / runs.RUN_FILE).read_text())["status"] == "running":
+                return
+        except (OSError, ValueError, KeyError):
+            pass
+        time.sleep(0.05)
+    raise AssertionError(f"training did not start within {timeout} s")
+
+
+def _main(argv):
+    """``mobman-train`` in this process (a second process beside the one started), with its stderr."""
+    import contextlib
+    import io
+
+    from mobman.training.cli import main
+
+    stream = io.StringIO()
+    with contextlib.redirect_stderr(stream):
+        status = main(argv)
+    return status, stream.getvalue()
+
+
+def _kill_group(process):
+    try:
+        os.killpg(process.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    process.wait(timeout=30)
+
+
+def test_sigint_checkpoints_at_a_rollout_start_and_the_resume_continues_from_there(tmp_path):
+    """SIGINT while training loses no trained step: the checkpoint is taken at the next rollout start."""
+    import threading
+
+    from mobman.training.experiment import prepare_run
+
+    run_dir = tmp_path / "run"
+    options = Options(progress_bar=False, verbose=0, torch_threads=1)
+    settings = fast_settings("ppo", "mobman/Reach3R-v0", run_dir, timesteps=1_000_000, n_envs=2)
+    settings.hyperparams = {**settings.hyperparams, "n_steps": 128}
+    experiment = prepare_run(settings, options)
+
+    def interrupt_once_training() -> None:
+        _wait_until_training(run_dir, None)
+        time.sleep(1.0)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    sender = threading.Thread(target=interrupt_once_training)
+    sender.start()
+    try:
+        experiment.train()
+        raise AssertionError("training was not interrupted")
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sender.join()
+    info = json.loads((run_dir / runs.RUN_FILE).read_text())
+    folder = runs.latest_checkpoint(run_dir)
+    steps = runs.read_json(folder / runs.STATE_FILE)["num_timesteps"]
+    assert experiment.stopped_at == folder
+    assert info["status"] == "interrupted" and info["num_timesteps"] == steps
+    assert steps > 0 and steps % (128 * 2) == 0  # a rollout boundary, not mid-rollout
+
+    model = open_run(run_dir, timesteps=steps + 256, options=options).train()
+    assert model.num_timesteps == steps + 256 and model._num_timesteps_at_start == steps
+    assert json.loads((run_dir / runs.RUN_FILE).read_text())["status"] == "finished"
+
+
+def test_a_second_trainer_of_the_same_run_is_refused_and_a_killed_holder_leaves_no_lock(tmp_path):
+    from mobman.eval.storage import exclusive_lock
+
+    run_dir = tmp_path / "run"
+    holder = _start_long_run(run_dir, "dummy")
+    try:
+        _wait_until_training(run_dir, holder)
+        for argv in (["--resume", str(run_dir)], [*LONG_COMMAND, "--vec-env", "dummy", "--out", str(run_dir)]):
+            status, err = _main(argv)
+            assert status == 2, err
+            assert f"run directory '{run_dir}' is in use by another process" in err
+            assert f"pid {holder.pid}" in err and "Traceback" not in err
+        os.kill(holder.pid, signal.SIGKILL)
+        holder.wait(timeout=30)
+    finally:
+        _kill_group(holder)
+    with exclusive_lock(run_dir, "run directory"):
+        pass
+    experiment = open_run(run_dir, options=Options(progress_bar=False, verbose=0))
+    experiment.close()
+
+
+def test_timesteps_below_the_steps_done_is_refused_and_changes_nothing(capsys, tmp_path):
+    from mobman.training.cli import main
+
+    run_dir = tmp_path / "run"
+    train_fast(fast_settings("ppo", "mobman/Reach3R-v0", run_dir, timesteps=192, save_freq=64))
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file() and p.name != ".lock"}
+    assert main(["--resume", str(run_dir), "--timesteps", "100", "--no-progress-bar"]) == 2
+    err = capsys.readouterr().err
+    assert "has trained 192 steps already" in err and "--timesteps 100 is below that" in err
+    assert "Traceback" not in err
+    after = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file() and p.name != ".lock"}
+    assert after == before
+    assert main(["--resume", str(run_dir), "--no-progress-bar"]) == 2
+    assert "has finished its 192 steps" in capsys.readouterr().err
