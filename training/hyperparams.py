@@ -36,9 +36,6 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from stable_baselines3 import HerReplayBuffer
-from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
-from torch import nn
 
 from mobman.training.algorithms import UNSUPPORTED_ZOO_KEYS, Algorithm
 
@@ -48,11 +45,17 @@ SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
 #: Keys whose string values are Python literals (rl-zoo3 evaluates them).
 LITERAL_KEYS = ("policy_kwargs", "replay_buffer_kwargs", "normalize", "replay_buffer_class")
 
-_CLASSES = {
-    "HerReplayBuffer": HerReplayBuffer,
-    "ReplayBuffer": ReplayBuffer,
-    "DictReplayBuffer": DictReplayBuffer,
-}
+#: Classes a literal may name, imported on first use (SB3 and torch load only when a run is built).
+_CLASS_NAMES = ("HerReplayBuffer", "ReplayBuffer", "DictReplayBuffer")
+
+
+def _named_class(name: str) -> type:
+    from stable_baselines3 import HerReplayBuffer
+    from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
+
+    classes = {"HerReplayBuffer": HerReplayBuffer, "ReplayBuffer": ReplayBuffer, "DictReplayBuffer": DictReplayBuffer}
+    return classes[name]
+
 
 NOISE_TYPES = ("normal", "ornstein-uhlenbeck")
 
@@ -206,11 +209,13 @@ def _evaluate(node: ast.AST, key: str, text: str) -> Any:
         if all(keyword.arg is not None for keyword in node.keywords):
             return {keyword.arg: _evaluate(keyword.value, key, text) for keyword in node.keywords}
     elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "nn":
+        from torch import nn
+
         module = getattr(nn, node.attr, None)
         if isinstance(module, type) and issubclass(module, nn.Module):
             return module
-    elif isinstance(node, ast.Name) and node.id in _CLASSES:
-        return _CLASSES[node.id]
+    elif isinstance(node, ast.Name) and node.id in _CLASS_NAMES:
+        return _named_class(node.id)
     raise ValueError(
         f"hyper-parameter {key!r}: {ast.get_source_segment(text.strip(), node)!r} is not allowed in {text!r}"
     )

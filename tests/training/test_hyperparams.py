@@ -134,3 +134,63 @@ def test_rl_zoo3_trains_from_the_shipped_yaml(tmp_path, algo, env_id, extra):
     assert done.returncode == 0, done.stderr[-2000:]
     (run,) = (tmp_path / algo).iterdir()
     assert any(run.glob("*.zip")), sorted(path.name for path in run.iterdir())
+
+
+@pytest.mark.parametrize(
+    ("algo", "key", "value", "expected"),
+    [
+        ("ppo", "gamma", float("nan"), "a number in [0, 1]"),
+        ("ppo", "gamma", 5.0, "a number in [0, 1]"),
+        ("ppo", "n_epochs", "ten", "an integer >= 1"),
+        ("ppo", "learning_rate", -3e-4, "a number > 0 or 'lin_<number > 0>'"),
+        ("ppo", "learning_rate", "lin_-3e-4", "a number > 0 or 'lin_<number > 0>'"),
+        ("ppo", "batch_size", 0, "an integer >= 1"),
+        ("ppo", "n_steps", 2.5, "an integer >= 1"),
+        ("ppo", "clip_range", True, "a number > 0 or 'lin_<number > 0>'"),
+        ("sac", "buffer_size", -1, "an integer >= 1"),
+        ("sac", "tau", 1.5, "a number in [0, 1]"),
+        ("sac", "ent_coef", "auto_x", "a number >= 0, 'auto' or 'auto_<number > 0>'"),
+        ("sac", "train_freq", [1, "hour"], "an integer >= 1 or [integer >= 1, 'step' | 'episode']"),
+        ("td3", "learning_starts", -5, "an integer >= 0"),
+    ],
+)
+def test_values_of_the_wrong_type_or_range_are_refused_naming_key_and_value(algo, key, value, expected):
+    with pytest.raises(ValueError, match="--hyperparams: hyper-parameter") as error:
+        load_hyperparams(get_algorithm(algo), "mobman/Reach3R-v0", {key: value})
+    assert f"{key!r} must be {expected}" in str(error.value) and f"got {value!r}" in str(error.value)
+
+
+def test_a_bad_value_in_the_file_is_refused_naming_the_file_entry(tmp_path):
+    path = write(tmp_path, "mobman/Reach3R-v0:\n  n_timesteps: 1000\n  gamma: 5.0\n")
+    with pytest.raises(ValueError, match=r"custom.yml\[mobman/Reach3R-v0\]: hyper-parameter 'gamma' .* got 5.0"):
+        load_hyperparams(get_algorithm("ppo"), "mobman/Reach3R-v0", path=path)
+
+
+def test_accepted_values_pass_the_checks():
+    config = load_hyperparams(
+        get_algorithm("sac"),
+        "mobman/Reach3R-v0",
+        {"ent_coef": "auto_0.1", "train_freq": [1, "episode"], "gamma": 1, "learning_rate": "lin_1e-3"},
+    )
+    assert config["ent_coef"] == "auto_0.1"
+    assert load_hyperparams(get_algorithm("ppo"), "mobman/Reach3R-v0", {"target_kl": None})["target_kl"] is None
+
+
+def test_the_installed_yaml_files_are_printed_for_rl_zoo3(capsys):
+    """``python -m mobman.training.hyperparams [--algo A]`` prints what to pass to ``rl_zoo3.train -conf``."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from mobman.training.hyperparams import main
+
+    command = [sys.executable, "-m", "mobman.training.hyperparams", "--algo", "ppo"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert Path(done.stdout.strip()) == default_hyperparams_path(get_algorithm("ppo"))
+    assert Path(done.stdout.strip()).is_file()
+    assert main(["--algo", "her"]) == 0
+    assert Path(capsys.readouterr().out.strip()).name == "sac.yml"
+    assert main([]) == 0
+    folder = Path(capsys.readouterr().out.strip())
+    assert {p.name for p in folder.glob("*.yml")} >= {"ppo.yml", "sac.yml", "td3.yml", "tqc.yml"}
