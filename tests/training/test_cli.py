@@ -115,3 +115,61 @@ def test_command_lines_answer_help_and_bad_algorithms_without_importing_torch():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "[]"
+
+
+FAST_RUN = [
+    "--algo", "ppo", "--env", "mobman/Reach3R-v0", "--env-kwargs", "backend=kinematic", "max_episode_steps=50",
+    "--timesteps", "128", "--n-envs", "1", "--vec-env", "dummy", "--eval-freq", "0", "-v", "0",
+    "--hyperparams", "n_steps=64", "batch_size=64", "n_epochs=1", "policy_kwargs=dict(net_arch=[16])",
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("override", ["gamma=nan", "gamma=5.0", "n_epochs=ten", "learning_rate=-0.001", "batch_size=0"])
+def test_a_bad_hyperparameter_value_is_refused_before_anything_is_written(capsys, tmp_path, override):
+    out = tmp_path / "r"
+    status, err = run_main(capsys, [*FAST_RUN, "--no-progress-bar", "--hyperparams", override, "--out", str(out)])
+    key = override.split("=")[0]
+    assert status == 2 and f"hyper-parameter {key!r} must be" in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_the_default_progress_bar_trains_a_tiny_run(capsys, tmp_path):
+    """No --no-progress-bar: SB3's bar needs tqdm and rich, which must be installed with mobman."""
+    import json
+
+    out = tmp_path / "r"
+    status, err = run_main(capsys, [*FAST_RUN, "--out", str(out)])
+    assert status == 0, err
+    assert json.loads((out / "run.json").read_text())["status"] == "finished"
+
+
+def test_a_run_that_fails_after_its_directory_exists_is_marked_failed_and_the_same_command_retries(
+    capsys, tmp_path, monkeypatch
+):
+    import json
+
+    import stable_baselines3.common.base_class as base_class
+
+    class MissingProgressBar:
+        def __init__(self, *args, **kwargs):
+            raise ImportError("You must install tqdm and rich in order to use the progress bar callback.")
+
+    out = tmp_path / "r"
+    argv = [*FAST_RUN, "--out", str(out)]
+    with monkeypatch.context() as patch:
+        patch.setattr(base_class, "ProgressBarCallback", MissingProgressBar)
+        status, err = run_main(capsys, argv)
+    assert status == 1 and "training failed: ImportError: You must install tqdm and rich" in err
+    assert "marked failed" in err and "Traceback" not in err
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "failed" and info["error"].startswith("ImportError: You must install tqdm")
+
+    status, err = run_main(capsys, argv)
+    assert status == 0, err
+    assert "failed earlier" in err
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "finished" and info["num_timesteps"] == 128 and "error" not in info
+    assert len((out / "command.txt").read_text().splitlines()) == 2
+
+    status, err = run_main(capsys, [*FAST_RUN, "--timesteps", "256", "--out", str(out)])
+    assert status == 2 and "already holds a run" in err  # a finished run is not taken up by another command
