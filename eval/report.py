@@ -54,7 +54,7 @@ import numpy as np
 
 from mobman.eval.metrics import PATH_METRICS
 from mobman.eval.records import trace_arrays
-from mobman.eval.storage import atomic_write_bytes, atomic_write_text, read_json
+from mobman.eval.storage import atomic_write_bytes, atomic_write_text, exclusive_lock, read_json
 from mobman.eval.summary import episode_table, write_summary
 
 FIGURES_DIR = "figures"
@@ -923,6 +923,15 @@ def write_report(
     dict
         ``{"markdown": path, "html": path, "figures": [paths]}``.
     """
+    if not Path(out_dir).is_dir():
+        raise ValueError(f"{out_dir} is not a results folder (there is no such folder)")
+    with exclusive_lock(out_dir, "results folder"):
+        return _write_report(out_dir, reference, animation, replay)
+
+
+def _write_report(
+    out_dir: str | os.PathLike, reference: str | None, animation: bool, replay: Replay | None
+) -> dict[str, Path]:
     from mobman.eval.runner import RUN_FILE, completed, load_run
 
     out = Path(out_dir)

@@ -201,3 +201,40 @@ def test_a_trace_that_is_not_a_regular_file_is_refused_by_name(crafted, tmp_path
     os.mkfifo(trace)
     with pytest.raises(ValueError, match="hybrid-00000.json is not a regular file"):
         _load_traces(out, load_run(out))
+
+
+def test_a_report_is_refused_while_another_process_writes_the_folder(crafted, tmp_path):
+    import subprocess
+
+    from mobman.eval.report import write_report
+    from mobman.eval.storage import FolderLockedError
+
+    out = crafted["out"]
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time\nfrom mobman.eval.storage import exclusive_lock\n"
+            "with exclusive_lock(sys.argv[1], 'results folder'):\n    print('held', flush=True)\n    time.sleep(60)\n",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        before = sorted(p.name for p in out.iterdir())
+        with pytest.raises(FolderLockedError, match="in use by another process"):
+            write_report(out)
+        assert sorted(p.name for p in out.iterdir()) == before
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_a_report_of_a_missing_folder_creates_nothing(tmp_path):
+    from mobman.eval.report import write_report
+
+    with pytest.raises(ValueError, match="no such folder"):
+        write_report(tmp_path / "missing")
+    assert not (tmp_path / "missing").exists()
