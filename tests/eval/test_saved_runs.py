@@ -1,7 +1,9 @@
 """A saved SB3 run is scored by the same code as the controllers."""
 
 import json
+import shutil
 
+import numpy as np
 import pytest
 
 from mobman.eval.cli import main
@@ -74,3 +76,173 @@ def test_a_run_trained_for_another_env_is_refused(capsys, tmp_path, run_dir):
     )
     err = capsys.readouterr().err
     assert status == 2 and "trained for 'mobman/Reach3R-v0'" in err and "Traceback" not in err
+
+
+# ------------------------------------------------------------------ checked before anything is unpickled
+FAST_EVAL = ["--episodes", "1", "--workers", "1", "--no-report", "--no-progress"]
+KINEMATIC = ["--env-kwargs", "backend=kinematic", "max_episode_steps=50"]
+
+
+def _spaces(**env_kwargs):
+    import gymnasium as gym
+
+    env = gym.make(ENV, backend="kinematic", **env_kwargs)
+    shapes = env.observation_space.shape, env.action_space.shape
+    env.close()
+    return shapes
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    """A normalised PPO run written by mobman-train (with manifests and spaces in run.json)."""
+    from tests.training.conftest import FAST_HYPERPARAMS
+    from tests.training.helpers import fast_settings, train_fast
+
+    run = tmp_path_factory.mktemp("trained") / "run"
+    hyperparams = {**FAST_HYPERPARAMS["ppo"], "normalize": True}
+    train_fast(fast_settings("ppo", ENV, run, timesteps=64, hyperparams=hyperparams))
+    return run
+
+
+@pytest.fixture(scope="module")
+def zoo_run(tmp_path_factory, trained_run):
+    """rl-zoo3's layout (logs/ppo/mobman-Reach3R-v0_1), its YAML written as rl-zoo3 writes it (OrderedDict)."""
+    from collections import OrderedDict
+
+    import yaml
+
+    from mobman.training.runs import VECNORMALIZE_FILE
+
+    run = tmp_path_factory.mktemp("logs") / "ppo" / "mobman-Reach3R-v0_1"
+    params = run / "mobman-Reach3R-v0"
+    params.mkdir(parents=True)
+    shutil.copy(trained_run / FINAL / MODEL_FILE, run / "mobman-Reach3R-v0.zip")
+    shutil.copy(trained_run / FINAL / VECNORMALIZE_FILE, params / VECNORMALIZE_FILE)
+    config = OrderedDict([("n_timesteps", 64), ("normalize", True), ("policy", "MlpPolicy")])
+    args = OrderedDict([("algo", "ppo"), ("env", ENV), ("env_kwargs", {"backend": "kinematic"})])
+    (params / "config.yml").write_text(yaml.dump(config))
+    (params / "args.yml").write_text(yaml.dump(args))
+    assert "python/object/apply:collections.OrderedDict" in (params / "args.yml").read_text()
+    return run
+
+
+def _recorded_policies(out):
+    return json.loads((out / "run.json").read_text())["policies"]
+
+
+def test_run_json_stores_the_spaces_in_plain_json(trained_run):
+    info = json.loads((trained_run / RUN_FILE).read_text())
+    (observation,), (action,) = _spaces()
+    assert info["observation_space"] == {"type": "Box", "shape": [observation]}
+    assert info["action_space"] == {"type": "Box", "shape": [action]}
+
+
+def test_another_robot_is_refused_naming_both_shapes_before_loading(capsys, tmp_path, trained_run, monkeypatch):
+    from stable_baselines3 import PPO
+
+    def no_unpickling(*args, **kwargs):
+        raise AssertionError("the model was loaded before the spaces were checked")
+
+    monkeypatch.setattr(PPO, "load", no_unpickling)
+    status = main(
+        ["--policy", str(trained_run), *KINEMATIC, "robot=dual_arm", "--out", str(tmp_path / "out"), *FAST_EVAL]
+    )
+    err = capsys.readouterr().err
+    (ours,), _ = _spaces()
+    (theirs,), _ = _spaces(robot="dual_arm")
+    assert status == 2 and "Traceback" not in err
+    assert f"Box({ours},)" in err and f"Box({theirs},)" in err and str(trained_run) in err
+
+
+def test_a_run_without_stored_spaces_is_checked_after_loading(run_dir):
+    import gymnasium as gym
+
+    from mobman.training.runs import load_policy
+
+    env = gym.make(ENV, backend="kinematic", robot="dual_arm")
+    with pytest.raises(ValueError, match=r"trained with observations Box\(\d+,\), but .* has Box\(\d+,\)"):
+        load_policy(run_dir, ENV, env=env)
+    env.close()
+
+
+def test_a_damaged_pickle_is_refused_by_the_manifest_before_it_is_unpickled(tmp_path, trained_run):
+    from mobman.training.runs import VECNORMALIZE_FILE, load_policy
+
+    run = tmp_path / "run"
+    shutil.copytree(trained_run, run)
+    # Unpickling this would import a module that does not exist.
+    (run / FINAL / VECNORMALIZE_FILE).write_bytes(b"cno_such_module_for_this_test\nthing\n.")
+    with pytest.raises(ValueError, match=r"final/ is incomplete or damaged: vecnormalize.pkl has \d+ bytes"):
+        load_policy(run, ENV)
+
+
+def test_a_run_json_of_an_unknown_format_version_is_refused(tmp_path, trained_run):
+    from mobman.training.runs import load_policy
+
+    run = tmp_path / "run"
+    shutil.copytree(trained_run, run)
+    info = json.loads((run / RUN_FILE).read_text())
+    (run / RUN_FILE).write_text(json.dumps({**info, "format_version": 99}))
+    with pytest.raises(ValueError, match="format version 99"):
+        load_policy(run, ENV)
+
+
+def test_a_bare_sb3_zip_is_scored_and_recorded_as_such(capsys, tmp_path, trained_run):
+    model = tmp_path / "agent.zip"
+    shutil.copy(trained_run / FINAL / MODEL_FILE, model)
+    out = tmp_path / "out"
+    status = main(["--policy", str(model), *KINEMATIC, "--out", str(out), *FAST_EVAL])
+    assert status == 0, capsys.readouterr().err
+    assert _recorded_policies(out)["sb3-zip:agent"] == {
+        "label": "sb3-zip:agent", "kind": "sb3-zip", "source": str(model.resolve()), "params": {},
+    }  # fmt: skip
+
+
+def test_an_rl_zoo3_run_is_scored_with_its_normalisation(capsys, tmp_path, zoo_run):
+    import gymnasium as gym
+
+    from mobman.training.runs import load_zoo_policy
+
+    env = gym.make(ENV, backend="kinematic", max_episode_steps=50)
+    policy = load_zoo_policy(zoo_run, ENV, env=env)
+    assert policy.algo == "ppo" and policy.obs_normalizer is not None
+    assert policy.env_kwargs == {"backend": "kinematic"}
+    obs, _ = env.reset(seed=1)
+    action, _ = policy.predict(obs)
+    expected, _ = policy.model.predict(policy.obs_normalizer.normalize_obs(obs), deterministic=True)
+    np.testing.assert_allclose(action, expected)
+    env.close()
+
+    out = tmp_path / "out"
+    status = main(["--policy", str(zoo_run), *KINEMATIC, "--out", str(out), *FAST_EVAL])
+    assert status == 0, capsys.readouterr().err
+    record = _recorded_policies(out)["rl-zoo3:mobman-Reach3R-v0_1"]
+    assert record["kind"] == "rl-zoo3" and record["source"] == str(zoo_run.resolve())
+
+
+def test_an_rl_zoo3_run_of_another_env_is_refused(zoo_run):
+    from mobman.training.runs import load_zoo_policy
+
+    with pytest.raises(ValueError, match="was trained for 'mobman/Reach3R-v0', not for 'mobman/ReachRPR-v0'"):
+        load_zoo_policy(zoo_run, "mobman/ReachRPR-v0")
+
+
+def test_a_zip_of_other_spaces_is_refused_from_its_json_data(tmp_path, monkeypatch):
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+
+    from mobman.training.runs import load_zip_policy
+
+    pendulum = gym.make("Pendulum-v1")
+    PPO("MlpPolicy", pendulum, n_steps=64, batch_size=64, device="cpu").save(tmp_path / "pendulum.zip")
+    pendulum.close()
+
+    def no_unpickling(*args, **kwargs):
+        raise AssertionError("the model was loaded before the spaces were checked")
+
+    monkeypatch.setattr(PPO, "load", no_unpickling)
+    env = gym.make(ENV, backend="kinematic")
+    (observation,), _ = _spaces()
+    with pytest.raises(ValueError, match=rf"trained with observations Box\(3,\), but .* has Box\({observation},\)"):
+        load_zip_policy(tmp_path / "pendulum.zip", ENV, env=env)
+    env.close()
