@@ -63,7 +63,7 @@ def make(name: str, env, **params: Any) -> ScriptedPolicy:
         models: a Gymnasium env, an SB3 ``VecEnv`` (``DummyVecEnv``,
         ``SubprocVecEnv``, possibly under ``VecNormalize``) or a Gymnasium
         ``SyncVectorEnv``.  A vectorised env is modelled by its first env
-        (all of its envs are taken to share the robot and ``dt``), and
+        (its envs must share the robot, ``dt``, ``rho`` and ``epsilon``), and
         ``predict`` then takes its batch of observations, one row per env.
     **params:
         Controller parameters (for the hybrid controller: fields of
@@ -85,8 +85,9 @@ def make(name: str, env, **params: Any) -> ScriptedPolicy:
     Raises
     ------
     ValueError
-        On an unknown ``name``, an env without a robot description, an env
-        whose observations are normalised beyond recovery, or an
+        On an unknown ``name``, an env without a robot description, a
+        vectorised env whose envs differ in what the controller models, an
+        env whose observations are normalised beyond recovery, or an
         ``AsyncVectorEnv`` (build from a single env and pass its batches).
     """
     if name not in CONTROLLERS:
@@ -96,8 +97,8 @@ def make(name: str, env, **params: Any) -> ScriptedPolicy:
     if robot is None:
         raise ValueError(f"env {env!r} has no robot description (env.unwrapped.robot)")
     dt = read("dt", _MISSING)
-    task = read("task", None)
-    params.setdefault("path_following", getattr(task, "name", "reach") == "path")
+    task_name = read("task", None, lambda task: getattr(task, "name", "reach"))
+    params.setdefault("path_following", task_name == "path")
     if name.startswith("hybrid"):
         if name == "hybrid-paper":
             if params.get("variant", "paper") != "paper":
@@ -112,7 +113,7 @@ def make(name: str, env, **params: Any) -> ScriptedPolicy:
     return controller
 
 
-def _model_source(env) -> tuple[Callable[[str, Any], Any], Callable[[Any], Any] | None]:
+def _model_source(env) -> tuple[Callable[..., Any], Callable[[Any], Any] | None]:
     """How to read an attribute of the (first) modelled env, and how to recover raw observations (``None``: raw)."""
     sb3_vec_env = sys.modules.get("stable_baselines3.common.vec_env")  # an SB3 VecEnv implies SB3 is imported
     if sb3_vec_env is not None and isinstance(env, sb3_vec_env.VecEnv):
@@ -132,7 +133,12 @@ def _model_source(env) -> tuple[Callable[[str, Any], Any], Callable[[Any], Any] 
                 f"env {env!r} keeps its envs in other processes: build the controller from one env "
                 "(gym.make with the same id and arguments); its predict takes the vector env's batches"
             )
-        return _model_source(envs[0])
+        readers = [_model_source(member)[0] for member in envs]
+
+        def read_all(attribute: str, default: Any) -> list[Any]:
+            return [read(attribute, default) for read in readers]  # each env's own value, unviewed
+
+        return _same_in_every_env(env, read_all), None
     inner = env
     while isinstance(inner, gym.Wrapper):
         if isinstance(inner, gym.wrappers.NormalizeObservation):
@@ -143,15 +149,15 @@ def _model_source(env) -> tuple[Callable[[str, Any], Any], Callable[[Any], Any] 
         inner = inner.env
     unwrapped = getattr(env, "unwrapped", env)
 
-    def read(attribute: str, default: Any) -> Any:
+    def read(attribute: str, default: Any, view: Callable[[Any], Any] = lambda value: value) -> Any:
         if default is _MISSING:
-            return getattr(unwrapped, attribute)
-        return getattr(unwrapped, attribute, default)
+            return view(getattr(unwrapped, attribute))
+        return view(getattr(unwrapped, attribute, default))
 
     return read, None
 
 
-def _sb3_source(venv, sb3_vec_env) -> tuple[Callable[[str, Any], Any], Callable[[Any], Any] | None]:
+def _sb3_source(venv, sb3_vec_env) -> tuple[Callable[..., Any], Callable[[Any], Any] | None]:
     """:func:`_model_source` for an SB3 ``VecEnv``: attributes of env 0, raw observations from ``VecNormalize``."""
     observation_source = None
     if isinstance(venv, sb3_vec_env.VecNormalize) and venv.norm_obs:
@@ -166,15 +172,35 @@ def _sb3_source(venv, sb3_vec_env) -> tuple[Callable[[str, Any], Any], Callable[
             )
         inner = getattr(inner, "venv", None)
 
-    def read(attribute: str, default: Any) -> Any:
+    def read(attribute: str, default: Any) -> list[Any]:
         # has_attr first: a SubprocVecEnv worker asked for a missing attribute dies
         if not venv.has_attr(attribute):
             if default is _MISSING:
                 raise ValueError(f"env {venv!r} has no attribute {attribute!r} in its envs")
-            return default
-        return venv.get_attr(attribute, indices=[0])[0]
+            return [default]
+        return venv.get_attr(attribute)
 
-    return read, observation_source
+    return _same_in_every_env(venv, read), observation_source
+
+
+def _same_in_every_env(env, read_all: Callable[[str, Any], list[Any]]) -> Callable[..., Any]:
+    """A reader of one attribute from a reader of every env's, refusing envs that disagree.
+
+    ``read(attribute, default, view)`` compares and returns ``view(value)``
+    (the value itself by default), so that envs can agree on what is modelled
+    -- a task's name -- without equal objects.
+    """
+
+    def read(attribute: str, default: Any, view: Callable[[Any], Any] = lambda value: value) -> Any:
+        values = [view(value) for value in read_all(attribute, default)]
+        if any(value != values[0] for value in values[1:]):
+            raise ValueError(
+                f"the envs of {env!r} differ in {attribute!r}, and a controller models one env: "
+                "build one controller per env"
+            )
+        return values[0]
+
+    return read
 
 
 class OriginalObservations:

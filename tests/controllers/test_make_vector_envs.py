@@ -125,3 +125,11 @@ def test_vec_env_without_a_robot_is_refused_with_its_name():
     venv = DummyVecEnv([lambda: gym.make("CartPole-v1")])
     with pytest.raises(ValueError, match="has no robot description"):
         controllers.make("hybrid", venv)
+
+
+@pytest.mark.parametrize("vectorize", [DummyVecEnv, gym.vector.SyncVectorEnv], ids=["sb3", "gymnasium"])
+def test_vector_env_whose_envs_differ_in_what_is_modelled_is_refused(vectorize):
+    venv = vectorize([kinematic_env, lambda: make_env(rho=4.0)])
+    with pytest.raises(ValueError, match="differ in 'rho'"):
+        controllers.make("hybrid", venv)
+    assert controllers.make("pinv", vectorize([kinematic_env, kinematic_env])).dt == kinematic_env().unwrapped.dt
