@@ -41,13 +41,14 @@ from mobman.envs.arguments import parse_assignments, parse_value
 COST_KEY = "cost"
 
 
-def parse_budget(text: str) -> Any:
+def parse_budget(text: str) -> float | dict[str, float]:
     """``--lagrangian-budget`` text: ``0.05`` (for ``info["cost"]``) or ``key=budget,...`` (one per ``info`` key).
 
     Values are read as every mobman option reads them
     (:func:`~mobman.envs.arguments.parse_value`) and checked by
     :func:`budgets_of`; e.g. ``"cost_singularity=0.01,cost_joint_limit=0"``
-    gives ``{"cost_singularity": 0.01, "cost_joint_limit": 0}``.
+    gives ``{"cost_singularity": 0.01, "cost_joint_limit": 0.0}`` and ``"0.05"``
+    gives ``0.05``: what :class:`LagrangianPenalty` takes as ``budget``.
 
     Raises
     ------
@@ -66,8 +67,8 @@ def parse_budget(text: str) -> Any:
             keys = [item.partition("=")[0].strip() for item in items]
             twice = next(key for key in keys if keys.count(key) > 1)
             raise ValueError(f"lagrangian budget: {twice!r} is given more than once in {text!r}")
-    budgets_of(value)
-    return value
+    budgets = budgets_of(value)
+    return budgets if isinstance(value, Mapping) else budgets[COST_KEY]
 
 
 def budgets_of(budget: Any) -> dict[str, float]:
