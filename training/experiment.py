@@ -101,10 +101,9 @@ class RunSettings:
     vec_env:
         ``"dummy"`` (every env in this process, SB3's and rl-zoo3's default)
         or ``"subproc"`` (one process per env, for envs that cost more than
-        the inter-process round trip or machines with many cores).  On 2
-        cores PPO with 8 envs measured 3,628 steps/s with ``"dummy"`` against
-        2,201 with ``"subproc"`` on the kinematic backend, 3,469 against
-        2,000 on the pymunk one; the algorithm is the same either way.
+        the inter-process round trip or machines with many cores; on few
+        cores ``"dummy"`` is faster for these envs, see ``python -m
+        mobman.training.benchmark``); the algorithm is the same either way.
     """
 
     algo: str
@@ -129,9 +128,9 @@ class Options:
 
     progress_bar: bool = True
     verbose: int = 1
-    #: Torch threads; 0 means every available core.  The default of one
-    #: thread is measured: SAC with 256x256 networks ran 69 steps/s with one
-    #: thread and 27 with two on a 2-core machine.
+    #: Torch threads; 0 means every available core.  One thread by default:
+    #: the small networks of these runs train faster on one thread than on
+    #: several competing with the envs for few cores.
     torch_threads: int = 1
     log_interval: int | None = None
     command: str = ""
