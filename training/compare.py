@@ -27,7 +27,8 @@ actions that SB3 evaluates by default; the tables then show both.  TD3 runs
 are scored once: their policy is deterministic.  ``--no-report`` and
 ``--no-animation`` are handed to ``mobman-eval``: the figures and animations
 of ``OUT/eval/report.md`` take most of its time when the suite is small, and
-``mobman-eval report OUT/eval`` draws them later from the stored results.
+``mobman-eval report OUT/eval`` draws the figures later from the stored results (animations come
+only from ``mobman-eval run``: a report builds no policy from a results folder).
 
 Every child (each ``mobman-train``, the ``mobman-eval`` call) ends with this
 script: Ctrl-C reaches them as it reaches the script, SIGTERM is handed on to
