@@ -716,6 +716,9 @@ def prepare_run(settings: RunSettings, options: Options | None = None) -> Experi
         return experiment
     run_dir.mkdir(parents=True, exist_ok=True)
     lock = _lock_run(run_dir)
+    if runs.is_run_dir(run_dir):
+        lock.close()
+        raise ValueError(f"another process created a run in {str(run_dir)!r} meanwhile; choose another --out")
     experiment = None
     try:
         atomic_write_text(run_dir / "config.yml", yaml.safe_dump(_yaml_ready(config), sort_keys=True))
