@@ -598,15 +598,27 @@ def _env_spaces(env: Any) -> tuple[Any, Any]:
     return getattr(env, "observation_space", None), getattr(env, "action_space", None)
 
 
+def _no_schedule(progress_remaining: float) -> float:
+    """The schedule a model loaded for prediction gets in place of its training schedules."""
+    return 0.0
+
+
 def _load_model_and_normalizer(
     algorithm, model_path: Path, vecnormalize_path: Path | None, source: str, env: Any, env_id: str
 ):
     """Load an SB3 model (and its VecNormalize statistics) and check its spaces against ``env``'s."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    # Prediction needs no replay buffer; HER's cannot even be built without an env.
-    prediction_only = {"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1}
-    custom_objects = prediction_only if algorithm.off_policy else None
+    # Prediction needs no schedules (rl-zoo3 pickles its own, which would need rl_zoo3 installed) and no
+    # replay buffer (HER's cannot even be built without an env).
+    custom_objects: dict[str, Any] = {
+        "learning_rate": 0.0,
+        "lr_schedule": _no_schedule,
+        "clip_range": _no_schedule,
+        "clip_range_vf": None,
+    }
+    if algorithm.off_policy:
+        custom_objects.update({"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
     model = algorithm.cls.load(model_path, device="cpu", custom_objects=custom_objects)
     observation_space, action_space = _env_spaces(env)
     trained = {"observation_space": space_summary(model.observation_space)}

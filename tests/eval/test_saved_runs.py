@@ -246,3 +246,27 @@ def test_a_zip_of_other_spaces_is_refused_from_its_json_data(tmp_path, monkeypat
     with pytest.raises(ValueError, match=rf"trained with observations Box\(3,\), but .* has Box\({observation},\)"):
         load_zip_policy(tmp_path / "pendulum.zip", ENV, env=env)
     env.close()
+
+
+def test_a_zip_whose_schedules_need_an_absent_package_loads_for_prediction(tmp_path, monkeypatch, trained_run):
+    """rl-zoo3 pickles its own schedule functions: scoring its zips must not need rl_zoo3 installed."""
+    import sys
+
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+
+    from mobman.training.runs import load_zip_policy
+
+    (tmp_path / "schedules_only_here.py").write_text("def linear(progress):\n    return 3e-4 * progress\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import schedules_only_here
+
+    env = gym.make(ENV, backend="kinematic")
+    model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, learning_rate=schedules_only_here.linear, device="cpu")
+    model.save(tmp_path / "zoo_like.zip")
+    monkeypatch.delitem(sys.modules, "schedules_only_here")
+    (tmp_path / "schedules_only_here.py").unlink()
+    policy = load_zip_policy(tmp_path / "zoo_like.zip", ENV, env=env)
+    action, _ = policy.predict(env.reset(seed=0)[0])
+    assert env.action_space.shape == action.shape
+    env.close()
