@@ -132,3 +132,23 @@ def test_a_checkpoint_without_manifest_is_incomplete_unless_the_run_predates_man
     info = json.loads((run_dir / runs.RUN_FILE).read_text())
     (run_dir / runs.RUN_FILE).write_text(json.dumps({**info, "format_version": 1}))
     assert runs.latest_checkpoint(run_dir).name == NEWER
+
+
+def test_run_files_get_the_mode_the_umask_gives(tmp_path):
+    import os
+
+    previous = os.umask(0o027)
+    try:
+        run_dir = tmp_path / "run"
+        train_fast(fast_settings("ppo", ENV, run_dir, timesteps=64))
+    finally:
+        os.umask(previous)
+    folder = runs.latest_checkpoint(run_dir)
+    for path in (
+        run_dir / runs.RUN_FILE,
+        run_dir / "config.yml",
+        folder / runs.MODEL_FILE,
+        folder / runs.MANIFEST_FILE,
+        run_dir / runs.FINAL / runs.MODEL_FILE,
+    ):
+        assert path.stat().st_mode & 0o777 == 0o640, path
