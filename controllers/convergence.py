@@ -5,8 +5,9 @@ per env id and controller: the share of starts that reach the set-point within
 the time limit (with a 95 % Wilson interval), the constraint violations
 (steps with ``d(q, F^c) < eps^e``; steps under task-space control with
 ``||J^dagger|| > rho``), the failures by kind (the last 10 s alternate
-between m and p without returning to e; the last 10 s are all p; other), and
-the time to goal.
+between m and p without returning to e; the last 10 s are all p; other), the
+largest end-effector drift within one m- and one p-interval
+(:func:`hold_drifts`; equations 15 and 19 ask for none), and the time to goal.
 
 Initial conditions are the env's own sampling (platform pose, ``q`` anywhere
 in ``{q in F : d(q, F^c) >= eps^e}`` -- near-singular configurations
@@ -41,6 +42,35 @@ from mobman.envs.arguments import non_negative_int, positive_int
 DEFAULT_ENVS = ("mobman/Reach3R-v0", "mobman/ReachRPR-v0", "mobman/ReachDualArm-v0")
 
 
+def hold_drifts(modes, ee_positions) -> dict[str, float]:
+    """Largest end-effector displacement within one interval of each of the modes m and p [m].
+
+    Parameters
+    ----------
+    modes:
+        ``sigma`` under which action ``k`` was taken, length ``K``.
+    ee_positions:
+        ``p_e`` before action ``k`` and after the last, shape ``(K + 1, 2)``.
+
+    An interval is a maximal run of steps in one mode; its drift is the
+    largest ``||p_e(k) - p_e(first)||`` up to the state after its last
+    action, so it counts motion that accumulates over the interval, not only
+    per step.  Modes never visited report 0.
+    """
+    ee = np.asarray(ee_positions, dtype=float)
+    worst = {"m": 0.0, "p": 0.0}
+    first = 0
+    for k in range(1, len(modes) + 1):
+        if k < len(modes) and modes[k] == modes[first]:
+            continue
+        mode = modes[first]
+        if mode in worst:
+            segment = ee[first : k + 1]
+            worst[mode] = max(worst[mode], float(np.max(np.linalg.norm(segment - segment[0], axis=1))))
+        first = k
+    return worst
+
+
 @dataclass
 class StudyResult:
     """Outcome of one (env id, controller) study."""
@@ -58,6 +88,8 @@ class StudyResult:
     backend: str = "kinematic"
     cycling_failures: int = 0  # failures whose last 10 s alternate m and p without e
     stuck_in_p_failures: int = 0  # failures whose last 10 s are all p
+    max_m_drift: float = 0.0  # largest end-effector drift within one m-interval [m]
+    max_p_drift: float = 0.0  # the same within one p-interval [m]
 
     @property
     def success_rate(self) -> float:
@@ -83,6 +115,7 @@ def study(env_id: str, controller: str, starts: int, seed: int = 0, **env_kwargs
     successes = margin_violations = jpinv_violations = cycling = stuck = 0
     window = max(1, round(10.0 / env.unwrapped.dt))
     min_margin, max_jpinv = math.inf, 0.0
+    drifts = {"m": 0.0, "p": 0.0}
     times: list[float] = []
     began = time.perf_counter()
     for episode in range(starts):
@@ -90,16 +123,20 @@ def study(env_id: str, controller: str, starts: int, seed: int = 0, **env_kwargs
         state, start = None, np.array([True])
         steps = 0
         recent: list[str | None] = []
+        modes: list[str | None] = []
+        ee = [info["ee_pos"]]
         while True:
             action, state = policy.predict(observation, state, start)
             start = np.array([False])
             description = policy.describe(state)[0]
             task_space = description["task_space"]
             recent.append(description["mode"])
+            modes.append(description["mode"])
             if len(recent) > window:
                 del recent[0]
             observation, _, terminated, truncated, info = env.step(action)
             steps += 1
+            ee.append(info["ee_pos"])
             margin_violations += info["joint_margin"] < eps_e
             jpinv_violations += task_space and info["jpinv_norm"] > rho
             min_margin = min(min_margin, info["joint_margin"])
@@ -107,6 +144,8 @@ def study(env_id: str, controller: str, starts: int, seed: int = 0, **env_kwargs
                 max_jpinv = max(max_jpinv, info["jpinv_norm"])
             if terminated or truncated:
                 break
+        for mode, drift in hold_drifts(modes, ee).items():
+            drifts[mode] = max(drifts[mode], drift)
         if info["is_success"]:
             successes += 1
             times.append(steps * dt)
@@ -128,6 +167,8 @@ def study(env_id: str, controller: str, starts: int, seed: int = 0, **env_kwargs
         env_kwargs["backend"],
         cycling,
         stuck,
+        drifts["m"],
+        drifts["p"],
     )
 
 
@@ -140,15 +181,16 @@ def format_result(result: StudyResult) -> str:
         f"{result.margin_violations} | {result.min_margin:.3f} | {result.jpinv_violations} | "
         f"{result.max_task_space_jpinv:.2f} | {result.cycling_failures} / {result.stuck_in_p_failures} / "
         f"{result.starts - result.successes - result.cycling_failures - result.stuck_in_p_failures} | "
-        f"{np.median(times):.1f} / {np.percentile(times, 99):.1f} / {np.max(times):.1f} | {result.seconds:.0f} |"
+        f"{np.median(times):.1f} / {np.percentile(times, 99):.1f} / {np.max(times):.1f} | "
+        f"{1e3 * result.max_m_drift:.2g} / {1e3 * result.max_p_drift:.2g} | {result.seconds:.0f} |"
     )
 
 
 HEADER = (
     "| env | backend | controller | reached | steps d < eps^e | min d(q, F^c) | task-space steps ‖J†‖ > rho | "
     "max task-space ‖J†‖ | failures: m-p cycling / stuck in p / other | "
-    "time to goal median / p99 / max [s] | wall [s] |\n"
-    "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+    "time to goal median / p99 / max [s] | max p_e drift per m- / p-interval [mm] | wall [s] |\n"
+    "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
 )
 
 

@@ -14,6 +14,11 @@ m (manipulator)
     (18) -- with the sign that makes ``p_e' = 0``:
     ``u_v = -<p_em, J u_q> / <R e1, p_em>``, ``u_omega = -<R e2, J u_q> / <R e1, p_em>``
     (the printed (18) lacks the minus sign; a test checks ``p_e' = 0``).
+    Under the zero-order hold the inputs are the sampled-data form of (18)
+    (:func:`~mobman.controllers.laws.held_platform_inputs`): solved on the
+    exact unicycle arc so that ``p_e`` is back in place at the end of every
+    period, to round-off on the kinematic backend, rather than ``p_e' = 0``
+    only at the sample instants (which drifts by ``O(dt)`` per step).
 p (platform)
     the arm frozen in the inertial frame while the platform turns:
     ``u_v = d u_omega``, ``u_q = -u_omega e1``, ``q2..qn`` still (19-22).
@@ -76,7 +81,13 @@ from typing import Any
 import numpy as np
 
 from mobman.controllers.base import ScriptedPolicy, scale_to_bounds
-from mobman.controllers.laws import body_offset, geometry, resolved_rate, task_space_command
+from mobman.controllers.laws import (
+    body_offset,
+    geometry,
+    held_platform_inputs,
+    resolved_rate,
+    task_space_command,
+)
 from mobman.controllers.parameters import HybridParameters, derive_parameters, estimate_rates
 from mobman.envs.robot import RobotDescription, wrap_angle_scalar
 
@@ -136,6 +147,7 @@ class HybridController(ScriptedPolicy):
         self.beta_star = math.atan2(self.b_star[1], self.b_star[0])
         # only free revolute joints wrap: the short way round a limited joint leaves F
         self._wraps = tuple(j.is_revolute and not j.is_limited for j in robot.joints)
+        self._m_bearings = ((0.0, 0.0), (0.0, 0.0))  # (b(q), b(q + u_q dt)) of the last m-law, for guard (17)
 
     # ------------------------------------------------------------ protocol
     def initial_state(self) -> np.ndarray:
@@ -167,11 +179,11 @@ class HybridController(ScriptedPolicy):
             else:
                 law = source if steps < self.half_steps else target
                 gain = abs(1.0 - steps / self.half_steps)
-                u = self._law(law, geo, q, goal, obs.reference_velocity)
+                u = self._law(law, geo, q, goal, obs.reference_velocity, gain)
                 if self.path_following and law == target:
                     u[-1] = 0.0  # Remark 3: the path parameter moves only in e and the first half of e -> t -> m
                 row[_STEPS] = steps + 1
-                return [gain * value for value in u]
+                return u
         u = self._law(mode, geo, q, goal, obs.reference_velocity)
         target = self._guard(mode, geo, q, goal, u)
         if target is not None:
@@ -192,8 +204,9 @@ class HybridController(ScriptedPolicy):
         if mode == M:
             if self._distance_to_q_star(q) <= self.params.delta_m_prime:  # (16)
                 return E
-            predicted = self._predict(q, u)
-            if self._p_region(q, self.params.eps_m_prime) or self._p_region(predicted, self.params.eps_m_prime):
+            b, b_next = self._m_bearings  # b(q) and b(q + u_q dt), left by the m-law of this step
+            eps = self.params.eps_m_prime
+            if self._offset_in_p_region(b, eps) or self._offset_in_p_region(b_next, eps):
                 return P  # (17)
             return None
         if mode == P and not self._p_region(q, self.params.delta_p):  # (21)
@@ -215,7 +228,10 @@ class HybridController(ScriptedPolicy):
 
     def _p_region(self, q, threshold: float) -> bool:
         """``|<R e1, p_em>| <= threshold`` (paper) or ``|cos beta| <= threshold`` (designed)."""
-        bx, by = body_offset(self.kinematics, q)
+        return self._offset_in_p_region(body_offset(self.kinematics, q), threshold)
+
+    def _offset_in_p_region(self, b, threshold: float) -> bool:
+        bx, by = b
         value = abs(bx) / math.hypot(bx, by) if self.params.relative_thresholds else abs(bx)
         return value <= threshold
 
@@ -232,10 +248,22 @@ class HybridController(ScriptedPolicy):
         return [value + dt * rate for value, rate in zip(q, u[2:])]
 
     # ----------------------------------------------------------------- laws
-    def _law(self, mode: int, geo, q, goal, reference_velocity) -> list[float]:
+    def _law(self, mode: int, geo, q, goal, reference_velocity, gain: float = 1.0) -> list[float]:
+        """The inputs of ``mode``'s law scaled by the ramp ``gain`` of (23).
+
+        The e- and p-laws scale as a whole (they are linear in their inputs);
+        the m-law scales its joint rates and solves for the platform inputs
+        that hold the end effector over the period at that scale.
+        """
         if mode == E:
-            return self._law_e(geo, q, goal, reference_velocity)
-        u = self._law_m(geo, q) if mode == M else self._law_p(geo, q)
+            u = self._law_e(geo, q, goal, reference_velocity)
+            return u if gain == 1.0 else [gain * value for value in u]
+        if mode == M:
+            u = self._law_m(geo, q, gain)
+        else:
+            u = self._law_p(geo, q)
+            if gain != 1.0:
+                u = [gain * value for value in u]
         return u + [0.0] if self.path_following else u  # the path parameter holds in m and p
 
     def _law_e(self, geo, q, goal, reference_velocity) -> list[float]:
@@ -259,7 +287,16 @@ class HybridController(ScriptedPolicy):
             return [0.0] * (2 + self.n + len(extra))
         return scale_to_bounds([u_v, u_omega, *u_q, *extra], self.bounds)
 
-    def _law_m(self, geo, q) -> list[float]:
+    def _law_m(self, geo, q, gain: float = 1.0) -> list[float]:
+        """Mode m: ``q -> q*`` with the platform inputs that hold ``p_e`` over the period (15, 18).
+
+        ``u_q`` is the linear law (designed: ``q1`` steers the bearing);
+        ``(u_v, u_omega)`` come from :func:`held_platform_inputs`, so the end
+        effector returns to where it was at the end of every period.  An input
+        over its bound shrinks ``u_q`` until the largest reaches its bound
+        (:meth:`_hold_end_effector`); the ramp ``gain`` of t then scales the
+        bounded ``u_q`` and the platform inputs are solved again.
+        """
         params = self.params
         u_q = [0.0] * self.n
         for i in range(self.n):
@@ -268,34 +305,82 @@ class HybridController(ScriptedPolicy):
                 delta = wrap_angle_scalar(delta)
             u_q[i] = -params.joint_gain * delta
         if params.variant == "designed":
-            u_q[0] = self._bearing_rate_q1(q, u_q)
-        st = geo.state
-        vx = sum(a * b for a, b in zip(st.jx, u_q))  # J u_q
-        vy = sum(a * b for a, b in zip(st.jy, u_q))
-        c, s = geo.heading
-        p_x, p_y = geo.p_em
-        along = c * p_x + s * p_y  # <R e1, p_em>, bounded away from 0 in m
-        if along == 0.0:
-            return [0.0] * (2 + self.n)
-        u_v = -(p_x * vx + p_y * vy) / along
-        u_omega = -(-s * vx + c * vy) / along
-        return scale_to_bounds([u_v, u_omega, *u_q], self.bounds)
+            u_q[0], b = self._bearing_rate_q1(q, u_q)
+        else:
+            b = body_offset(self.kinematics, q)
+        u = self._hold_end_effector(q, b, u_q)
+        if gain == 1.0:
+            return u
+        # the ramp of (23) scales the saturated joint rates, so t starts from and ends at the full m-law
+        u, ratio = self._held_inputs(q, b, [gain * rate for rate in u[2:]])
+        return u if ratio <= 1.0 else self._hold_end_effector(q, b, u[2:])
 
-    def _bearing_rate_q1(self, q, u_q: list[float]) -> float:
-        """``u_q1`` that makes ``beta' = -min(k |beta - beta*|, rate) sgn(beta - beta*)`` given ``u_q2..``."""
+    def _hold_end_effector(self, q, b, u_q: list[float]) -> list[float]:
+        """``[u_v, u_omega, *u_q]`` within the bounds, with ``p_e`` back in place after ``dt``.
+
+        When an input would exceed its bound, ``u_q`` is scaled by the ``lam``
+        in ``(0, 1)`` at which the largest ratio ``|u_i| / U_i`` is 1 (a secant
+        search: the ratio is nearly linear in ``lam``), so saturation keeps the
+        hold exact.
+        """
+        u, ratio = self._held_inputs(q, b, u_q)
+        if ratio <= 1.0:
+            return u
+        best, best_scale, best_bearings = None, 0.0, self._m_bearings  # the largest scale within the bounds
+        previous_scale, previous_ratio = 0.0, 0.0
+        scale = 1.0
+        for _ in range(6):
+            # secant through the last two (scale, ratio) pairs toward ratio = 1
+            scale, previous_scale, previous_ratio = (
+                scale + (1.0 - ratio) * (scale - previous_scale) / (ratio - previous_ratio),
+                scale,
+                ratio,
+            )
+            scale = min(max(scale, 0.0), 1.0)
+            u, ratio = self._held_inputs(q, b, [scale * rate for rate in u_q])
+            if ratio <= 1.0 and scale > best_scale:
+                best, best_scale, best_bearings = u, scale, self._m_bearings
+                if ratio >= 0.999:
+                    break
+            if ratio == previous_ratio:
+                break
+        if best is None:
+            return scale_to_bounds(u, self.bounds)  # not met on the presets: the hold is then approximate
+        self._m_bearings = best_bearings
+        return best
+
+    def _held_inputs(self, q, b, u_q: list[float]) -> tuple[list[float], float]:
+        """``[u_v, u_omega, *u_q]`` from :func:`held_platform_inputs` and the largest ``|u_i| / U_i``."""
+        dt = self.dt
+        b_next = body_offset(self.kinematics, [value + dt * rate for value, rate in zip(q, u_q)])
+        held = held_platform_inputs(b, b_next, dt)
+        if held is None:  # abeam of the platform: only reachable from a start in the p region
+            self._m_bearings = (b, b)
+            return [0.0] * (2 + self.n), 0.0
+        self._m_bearings = (b, b_next)
+        u = [held[0], held[1], *u_q]
+        ratio = 0.0
+        for value, bound in zip(u, self.bounds):
+            magnitude = abs(value) / bound
+            if magnitude > ratio:
+                ratio = magnitude
+        return u, ratio
+
+    def _bearing_rate_q1(self, q, u_q: list[float]) -> tuple[float, tuple[float, float]]:
+        """``(u_q1, b(q))``: ``u_q1`` gives ``beta' = -min(k |beta - beta*|, rate) sgn(beta - beta*)``."""
         params = self.params
         st0 = self.kinematics.evaluate(q, 0.0)  # db/dq = J at theta = 0
         bx, by = st0.fx, st0.fy + self.robot.axle_offset
         squared = bx * bx + by * by
         if squared == 0.0:
-            return 0.0
+            return 0.0, (bx, by)
         gradient = [(bx * jy - by * jx) / squared for jx, jy in zip(st0.jx, st0.jy)]
         error = wrap_angle_scalar(math.atan2(by, bx) - self.beta_star)
         target = -math.copysign(min(params.bearing_gain * abs(error), params.bearing_rate), error)
         rest = sum(g * u for g, u in zip(gradient[1:], u_q[1:]))
         if abs(gradient[0]) < 1e-9:
-            return 0.0
-        return (target - rest) / gradient[0]
+            return 0.0, (bx, by)
+        return (target - rest) / gradient[0], (bx, by)
 
     def _law_p(self, geo, q) -> list[float]:
         params = self.params

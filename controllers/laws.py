@@ -10,6 +10,9 @@
   the path rate, capped together.
 * :func:`resolved_rate` -- ``u_q^e`` of equation (13) for any right inverse
   of ``J`` (pseudo-inverse, damped, weighted).
+* :func:`held_platform_inputs` -- ``(u_v^m, u_omega^m)`` of mode m for a
+  zero-order hold: equation (15) over a whole control period, not only at
+  the sample.
 * :class:`Geometry` -- the vectors every law needs at one state, computed
   once from the shared kinematic model.
 """
@@ -143,6 +146,40 @@ def resolved_rate(jx, jy, gram_xx: float, gram_xy: float, gram_yy: float, w) -> 
     ax = (gram_yy * w[0] - gram_xy * w[1]) / det
     ay = (-gram_xy * w[0] + gram_xx * w[1]) / det
     return [jx_i * ax + jy_i * ay for jx_i, jy_i in zip(jx, jy)]
+
+
+def held_platform_inputs(b, b_next, dt: float) -> tuple[float, float] | None:
+    """Held ``(u_v, u_omega)`` that return ``p_e`` to where it was after one period ``dt`` [m/s, rad/s].
+
+    Sampled-data form of equation (15): the joints step from ``q`` to
+    ``q + u_q dt`` while the platform follows the exact arc that
+    :func:`mobman.envs.kinematic_simulator.integrate_unicycle` integrates.
+    In the platform frame at the start of the period the arc moves ``p_m`` by
+    ``u_v dt sinc(phi / 2) (cos(phi / 2), sin(phi / 2))`` and turns the frame
+    by ``phi = u_omega dt``, so ``p_e`` returns exactly when
+
+        b = u_v dt sinc(phi / 2) e(phi / 2) + Rot(phi) b_next,
+
+    with ``b = b(q)`` and ``b_next = b(q + u_q dt)`` the end effector in the
+    platform frame (:func:`body_offset`).  The component normal to
+    ``e(phi / 2)`` fixes the turn and the tangential one the speed:
+
+        tan(phi / 2) = (b_y - b'_y) / (b_x + b'_x),
+        u_v = ((b_x - b'_x) cos(phi / 2) + (b_y + b'_y) sin(phi / 2)) / (dt sinc(phi / 2)).
+
+    As ``dt -> 0`` this is equation (18) with the sign that makes ``p_e' = 0``.
+    Returns ``None`` when ``b_x + b'_x = 0`` (the end effector abeam of the
+    platform: guard (17) keeps m away from it).
+    """
+    bx, by = b
+    nx, ny = b_next
+    along = bx + nx  # 2 <R e1, p_em> to first order, bounded away from 0 in m
+    if along == 0.0:
+        return None
+    half = math.atan((by - ny) / along)  # phi / 2, (-pi/2, pi/2)
+    sinc = math.sin(half) / half if abs(half) > 1e-8 else 1.0 - half * half / 6.0
+    u_v = ((bx - nx) * math.cos(half) + (by + ny) * math.sin(half)) / (dt * sinc)
+    return u_v, 2.0 * half / dt
 
 
 def task_space_command(

@@ -7,9 +7,11 @@ import pytest
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import mobman.controllers as controllers
+from mobman.controllers.convergence import hold_drifts
 from mobman.controllers.hybrid import E, HybridController, M, P
-from mobman.controllers.laws import body_offset, geometry
+from mobman.controllers.laws import body_offset, geometry, held_platform_inputs
 from mobman.envs import observation as layout
+from mobman.envs.kinematic_simulator import integrate_unicycle
 from tests.controllers.rollouts import make_env, make_policy, run, visits
 
 PRESET_IDS = ["mobman/Reach3R-v0", "mobman/ReachRPR-v0", "mobman/ReachDualArm-v0"]
@@ -115,22 +117,33 @@ def test_dwell_time_in_e_after_manipulator_mode():
     assert dwell and min(dwell) >= 3
 
 
-def test_end_effector_drift_in_m_is_second_order_in_dt():
-    """Halving dt quarters the per-step drift: u_e = 0 holds exactly at every sample."""
-    drifts = {}
-    for dt in (0.02, 0.01):
-        env = make_env(dt=dt)
-        policy = make_policy("hybrid", env, delta_tau_t=0.1)
-        record = run(policy, env, options={"base_pose": (0, 0, 0.3), "q": (0.0, 0.2, 0.2), "goal": (3.0, 1.0)})
-        ee = record.array("ee")
-        steps = [k for k, mode in enumerate(record.modes) if mode == "m"]
-        assert steps
-        drifts[dt] = max(np.linalg.norm(ee[k + 1] - ee[k]) for k in steps)
-    assert drifts[0.01] < 0.4 * drifts[0.02]
+def test_end_effector_moves_at_most_a_millimetre_per_m_interval(episodes):
+    """Equations (15) and (19) at the sampled-data level: p_e holds over whole m- and p-intervals."""
+    _, _, records = episodes
+    for record in records:
+        drifts = hold_drifts(record.modes, record.array("ee"))
+        assert drifts["m"] <= 1e-3 and drifts["p"] <= 1e-3
 
 
-def test_control_law_of_m_and_p_gives_zero_end_effector_velocity():
-    """Equation (9) with the m law (18, signs as derived) and the p law: u_e = 0 exactly."""
+@pytest.mark.parametrize("dt", [0.05, 0.02])
+def test_end_effector_holds_in_m_whatever_dt(dt):
+    """The hold is exact for the held inputs, so the drift does not scale with dt (it did as O(dt) before)."""
+    env = make_env(dt=dt)
+    policy = make_policy("hybrid", env, delta_tau_t=0.1)
+    record = run(policy, env, options={"base_pose": (0, 0, 0.3), "q": (0.0, 0.2, 0.2), "goal": (3.0, 1.0)})
+    assert "m" in record.modes
+    assert hold_drifts(record.modes, record.array("ee"))["m"] <= 1e-6
+
+
+def end_effector_after_one_period(policy, pose, q, law):
+    """``p_e`` after holding ``law`` for ``dt`` with the simulator's closed-form unicycle step."""
+    u_v, u_omega, u_q = law[0], law[1], np.array(law[2 : 2 + policy.n])
+    pose_next = integrate_unicycle(*pose, u_v, u_omega, policy.dt)
+    return policy.kinematics.end_effector(pose_next, np.asarray(q) + policy.dt * u_q)
+
+
+def test_m_and_p_laws_return_the_end_effector_after_one_period():
+    """Sampled-data (15) and (19): under the held m- and p-inputs p_e is back in place after dt, saturated or not."""
     for env_id in PRESET_IDS:
         env = make_env(env_id)
         for variant in ("designed", "paper"):
@@ -139,14 +152,41 @@ def test_control_law_of_m_and_p_gives_zero_end_effector_velocity():
             for _ in range(50):
                 q = policy.feasible_set.sample(rng)
                 pose = (rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-math.pi, math.pi))
+                if policy._p_region(q, policy.params.eps_m_prime):
+                    continue
+                geo = geometry(policy.kinematics, pose, q)
+                for law in (policy._law_m(geo, q), policy._law_m(geo, q, 0.5), policy._law_p(geo, q)):
+                    assert np.all(np.abs(law) <= np.array(policy.bounds[: len(law)]) + 1e-12)
+                    after = end_effector_after_one_period(policy, pose, q, law)
+                    np.testing.assert_allclose(after, geo.p_e, atol=1e-12)
+
+
+def test_control_law_of_m_and_p_gives_zero_end_effector_velocity():
+    """Equation (9): u_e = 0 for the p law, and the held m law tends to (18) (signs as derived) as dt -> 0."""
+    rng = np.random.default_rng(0)
+    for env_id in PRESET_IDS:
+        env = make_env(env_id)
+        for variant in ("designed", "paper"):
+            policy = make_policy("hybrid", env, variant=variant)
+            for _ in range(50):
+                q = policy.feasible_set.sample(rng)
+                pose = (rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-math.pi, math.pi))
                 geo = geometry(policy.kinematics, pose, q)
                 c, s = geo.heading
                 if abs(c * geo.p_em[0] + s * geo.p_em[1]) < 0.05:
                     continue
-                for law in (policy._law_m(geo, q), policy._law_p(geo, q)):
-                    u_v, u_omega, u_q = law[0], law[1], np.array(law[2:])
-                    u_e = u_v * np.array((c, s)) + u_omega * np.array((-geo.p_em[1], geo.p_em[0])) + geo.state.J @ u_q
-                    np.testing.assert_allclose(u_e, 0.0, atol=1e-9)
+                along, normal = np.array((c, s)), np.array((-geo.p_em[1], geo.p_em[0]))
+                law = policy._law_p(geo, q)
+                u_e = law[0] * along + law[1] * normal + geo.state.J @ np.array(law[2:])
+                np.testing.assert_allclose(u_e, 0.0, atol=1e-9)
+                # the m hold over a tiny period, with the joint rates of the m-law
+                u_q = np.array(policy._law_m(geo, q)[2:])
+                tiny = 1e-7
+                b = body_offset(policy.kinematics, q)
+                b_next = body_offset(policy.kinematics, np.asarray(q) + tiny * u_q)
+                u_v, u_omega = held_platform_inputs(b, b_next, tiny)
+                u_e = u_v * along + u_omega * normal + geo.state.J @ u_q
+                np.testing.assert_allclose(u_e, 0.0, atol=1e-5)
 
 
 def test_mode_m_law_moves_the_bearing_toward_its_value_at_q_star():
