@@ -44,8 +44,9 @@ def _run_parser() -> argparse.ArgumentParser:
         "--policy",
         action="append",
         default=[],
-        metavar="NAME|RUN_DIR",
-        help=f"policy to score (repeatable): one of {', '.join(CONTROLLER_NAMES)} or a saved SB3 run directory",
+        metavar="NAME|RUN_DIR|MODEL.zip",
+        help=f"policy to score (repeatable): one of {', '.join(CONTROLLER_NAMES)}, a mobman-train or rl-zoo3 run "
+        "directory, or an SB3 .zip (saved policies are code: only score ones you trust)",
     )
     parser.add_argument(
         "--stochastic",

@@ -72,9 +72,8 @@ class ConstraintStatsCallback(BaseCallback):
                     self.logger.record(f"mobman/{key}", float(np.mean(self.history[key])))
         lagrangian = find_lagrangian(self.training_env)
         if lagrangian is not None:
-            self.logger.record("lagrangian/multiplier", lagrangian.multiplier)
-            if not math.isnan(lagrangian.last_episode_cost):
-                self.logger.record("lagrangian/episode_cost_rate", lagrangian.last_episode_cost)
+            for name, value in lagrangian.log_values().items():
+                self.logger.record(f"lagrangian/{name}", value)
         return True
 
     def _finish(self, index: int, info: dict[str, Any]) -> None:

@@ -89,7 +89,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-episodes", type=positive_int, help="episodes per evaluation (10)")
     parser.add_argument("--save-freq", type=non_negative_int, help="steps between checkpoints, 0 = end only (10000)")
     lagrangian = parser.add_argument_group("Lagrangian cost penalty (PPO-Lagrangian style, on info['cost'])")
-    lagrangian.add_argument("--lagrangian-budget", type=finite_float, help="target mean per-step cost in [0, 1]")
+    lagrangian.add_argument(
+        "--lagrangian-budget",
+        type=_budget,
+        metavar="BUDGET",
+        help="target mean per-step info['cost'] in [0, 1], or KEY=BUDGET,... with one multiplier per info key "
+        "(cost_singularity=0.01,cost_joint_limit=0)",
+    )
     lagrangian.add_argument("--lagrangian-lr", type=finite_float, help="multiplier step size (0.05)")
     lagrangian.add_argument("--lagrangian-init", type=finite_float, help="initial multiplier (0)")
     lagrangian.add_argument("--lagrangian-max", type=finite_float, help="largest multiplier (100)")
@@ -109,6 +115,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-progress-bar", action="store_true", help="do not draw a progress bar")
     parser.add_argument("-v", "--verbose", type=non_negative_int, default=1, help="SB3 verbosity (1)")
     return parser
+
+
+def _budget(text: str) -> float | dict[str, float]:
+    from mobman.training.lagrangian import parse_budget
+
+    try:
+        return parse_budget(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def _settings(args: argparse.Namespace, parser: argparse.ArgumentParser):

@@ -7,6 +7,7 @@ import sys
 
 import pytest
 
+from mobman.training import cli
 from mobman.training.cli import main
 from tests.training.helpers import fast_settings, train_fast
 
@@ -173,3 +174,25 @@ def test_a_run_that_fails_after_its_directory_exists_is_marked_failed_and_the_sa
 
     status, err = run_main(capsys, [*FAST_RUN, "--timesteps", "256", "--out", str(out)])
     assert status == 2 and "already holds a run" in err  # a finished run is not taken up by another command
+
+
+def test_lagrangian_budget_per_info_key_reaches_the_run_settings():
+    parser = cli.build_parser()
+    args = parser.parse_args(
+        [
+            "--algo",
+            "ppo",
+            "--env",
+            "mobman/Reach3R-v0",
+            "--lagrangian-budget",
+            "cost_singularity=0.01,cost_joint_limit=0",
+        ]
+    )
+    settings = cli._settings(args, parser)
+    assert settings.lagrangian.budget == {"cost_singularity": 0.01, "cost_joint_limit": 0.0}
+    assert (
+        cli._settings(
+            parser.parse_args(["--algo", "ppo", "--env", "mobman/Reach3R-v0", "--lagrangian-budget", "0.05"]), parser
+        ).lagrangian.budget
+        == 0.05
+    )

@@ -191,9 +191,6 @@ class RecordingModel:
         self.records[key] = value
 
 
-@pytest.mark.xfail(
-    strict=True, reason="training/callbacks.py records LagrangianPenalty.multiplier only, not log_values() per key"
-)
 def test_training_logs_each_multiplier_under_its_key():
     from mobman.training.callbacks import ConstraintStatsCallback
 
