@@ -38,8 +38,52 @@ import numpy as np
 import mobman.controllers as controllers
 import mobman.envs  # noqa: F401
 from mobman.envs.arguments import non_negative_int, positive_int
+from mobman.envs.robot import Joint, RobotDescription
 
 DEFAULT_ENVS = ("mobman/Reach3R-v0", "mobman/ReachRPR-v0", "mobman/ReachDualArm-v0")
+
+
+def random_robot(rng: np.random.Generator, max_joints: int = 5) -> RobotDescription:
+    """A random robot that passes :class:`RobotDescription` validation (the family of ``tests/envs/strategies.py``).
+
+    2 to ``max_joints`` joints: a free revolute first joint, then revolute
+    joints with symmetric limits in ``[0.5, pi]`` or prismatic joints on
+    ``[0, 0.2 .. 1]``, lengths in ``[0.1, 1.5]`` m, some mounted at an offset
+    on an earlier link (a tree whose leaves share the operational point),
+    an axle offset in ``[-0.3, 0.3]`` m and ``q*`` drawn from the middle half
+    of the joint box (redrawn while it is singular).
+    """
+    n = int(rng.integers(2, max_joints + 1))
+    joints = [Joint("revolute", float(rng.uniform(0.1, 1.5)))]
+    for i in range(1, n):
+        parent = mount = None
+        if i >= 2 and rng.random() < 0.5:
+            parent = int(rng.integers(0, i))
+            mount = (float(rng.uniform(-0.5, 0.5)), float(rng.uniform(-0.5, 0.5)))
+        length = float(rng.uniform(0.1, 1.5))
+        if rng.random() < 0.5:
+            limit = float(rng.uniform(0.5, math.pi))
+            joints.append(Joint("revolute", length, lower=-limit, upper=limit, parent=parent, mount=mount))
+        else:
+            upper = float(rng.uniform(0.2, 1.0))
+            joints.append(Joint("prismatic", length, lower=0.0, upper=upper, parent=parent, mount=mount))
+    parents = {(j.parent if j.parent is not None else k - 1) for k, j in enumerate(joints) if k > 0}
+    leaves = [i for i in range(n) if i not in parents]
+    tips = tuple((i, 1.0 / len(leaves)) for i in leaves)
+    axle_offset = float(rng.uniform(-0.3, 0.3))
+    lower = np.array([-math.pi if j.lower is None else j.lower for j in joints])
+    upper = np.array([math.pi if j.upper is None else j.upper for j in joints])
+    middle, half = 0.5 * (lower + upper), 0.25 * (upper - lower)
+    while True:
+        q_star = rng.uniform(middle - half, middle + half)
+        try:
+            robot = RobotDescription(
+                joints=tuple(joints), q_star=tuple(q_star.tolist()), axle_offset=axle_offset, tips=tips, name="random"
+            )
+        except ValueError:
+            continue
+        if robot.kinematics.jpinv_norm(q_star) < 50.0:
+            return robot
 
 
 def hold_drifts(modes, ee_positions) -> dict[str, float]:

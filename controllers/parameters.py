@@ -57,6 +57,9 @@ VARIANTS = ("designed", "paper")
 #: Factor applied to sampled rate estimates before they are used [-].
 RATE_SAFETY = 1.25
 
+#: Smallest ``|cos beta(q*)|`` the designed variant accepts (see :func:`derive_parameters`) [-].
+MIN_COS_BETA_STAR = 0.15
+
 
 @dataclass(frozen=True)
 class HybridParameters:
@@ -184,20 +187,27 @@ class HybridParameters:
         kinematics = robot.kinematics
         norm_star = kinematics.jpinv_norm(q_star)
         if not norm_star < self.rho_prime:
-            raise ValueError(f"need ||J^dagger(q*)|| < rho', got {norm_star:.4g} >= rho'={self.rho_prime}")
+            raise ValueError(
+                f"q*={_format_q(robot.q_star)} is too close to a singular configuration: need ||J^dagger(q*)|| < "
+                f"rho', got {norm_star:.4g} >= rho'={self.rho_prime}; move q* away from the singularity (or raise "
+                "rho' and rho)"
+            )
         margin_star = robot.feasible_set.margin(q_star)
         if not margin_star > self.eps_e_prime + self.delta_m_prime:
             raise ValueError(
-                f"need d(q*, F^c) > eps^e' + delta^m', got {margin_star:.4g} <= "
-                f"{self.eps_e_prime + self.delta_m_prime:.4g}"
+                f"q*={_format_q(robot.q_star)} is too close to a joint limit: need d(q*, F^c) > eps^e' + delta^m', "
+                f"got {margin_star:.4g} <= {self.eps_e_prime + self.delta_m_prime:.4g}; move q* at least "
+                f"{self.eps_e_prime + self.delta_m_prime - margin_star:.4g} further from the nearest limit"
             )
+        _check_bearing_at_q_star(robot, self.variant)
         bx, by = body_offset(kinematics, q_star)
         length = math.hypot(bx, by)
         value = abs(bx) / length if self.relative_thresholds else abs(bx)
         label = "|<R e1, p_em>| / ||p_em||" if self.relative_thresholds else "|<R e1, p_em>|"
         if not value > self.delta_p:
             raise ValueError(
-                f"q* lies in the platform-mode region: need {label} at q* > delta^p, got {value:.4g} <= {self.delta_p}"
+                f"q*={_format_q(robot.q_star)} lies in the platform-mode region: need {label} at q* > delta^p, "
+                f"got {value:.4g} <= {self.delta_p}"
             )
         if not self.relative_thresholds:
             f_norm = math.hypot(*kinematics.forward(q_star))
@@ -225,6 +235,35 @@ class HybridParameters:
                 raise ValueError(
                     f"need bearing_rate (K+1) dt / 2 < eps^m' (so eps^m > 0), got {turn:.4g} >= {self.eps_m_prime}"
                 )
+
+
+def _format_q(q) -> str:
+    return "(" + ", ".join(f"{float(v):.4g}" for v in q) + ")"
+
+
+def cos_beta_at_q_star(robot: RobotDescription) -> float:
+    """``|cos beta(q*)| = |<R e1, p_em>| / ||p_em||`` at ``q*``: how far ahead of the axle ``q*`` puts ``p_e`` [-]."""
+    bx, by = body_offset(robot.kinematics, robot.q_star)
+    length = math.hypot(bx, by)
+    return abs(bx) / length if length > 0.0 else 0.0
+
+
+def _check_bearing_at_q_star(robot: RobotDescription, variant: str) -> None:
+    """Refuse a ``q*`` that puts the end effector (nearly) abeam of the platform (designed variant).
+
+    Mode m divides by ``<R e1, p_em>`` (18), and the designed thresholds and
+    bearing rate are fractions of ``|cos beta(q*)|``: below
+    :data:`MIN_COS_BETA_STAR` m turns the platform too slowly to end.
+    """
+    if variant != "designed":
+        return
+    value = cos_beta_at_q_star(robot)
+    if not value >= MIN_COS_BETA_STAR:
+        raise ValueError(
+            f"q*={_format_q(robot.q_star)} puts the end effector nearly abeam of the platform: |cos beta(q*)|="
+            f"{value:.4g}, needs at least {MIN_COS_BETA_STAR:g} (mode m divides by <R e1, p_em>, equation 18); "
+            "choose a q* whose end effector lies further ahead of or behind the wheel axle"
+        )
 
 
 @dataclass(frozen=True)
@@ -288,21 +327,39 @@ def derive_parameters(robot: RobotDescription, dt: float, **overrides) -> Hybrid
     1. take ``rho``, ``rho'``, ``eps^e``, ``delta_tau_t`` and the gains from
        ``overrides`` or the defaults; ``delta_tau_t`` is rounded to a whole
        number of periods (at least one);
-    2. estimate ``L_J`` by sampling;
-    3. put ``eps^e'`` between ``eps^e`` and ``d(q*, F^c) - delta^m'``: twice the
+    2. refuse a ``q*`` the controller cannot honour, naming ``q*``, the
+       quantity and the value it needs: ``d(q*, F^c)`` below
+       ``eps^e + delta^m' + 2 min_guard_speed rho (K + 1) dt / 2`` (no room for
+       the switch ``e -> t -> m`` between ``q*`` and the limits), and, designed
+       variant, ``|cos beta(q*)| < MIN_COS_BETA_STAR`` (the end effector nearly
+       abeam of the platform, where (18) is singular and the bearing rate of
+       step 5 collapses);
+    3. estimate ``L_J`` by sampling;
+    4. put ``eps^e'`` between ``eps^e`` and ``d(q*, F^c) - delta^m'``: twice the
        gap that leaves ``min_guard_speed`` at the guard, but no more than half the room;
-    4. designed variant: ``delta^p`` = the smaller of 0.3 and 0.6 x the
+    5. designed variant: ``delta^p`` = the smaller of 0.3 and 0.6 x the
        cosine at ``q*``, ``eps^m' = 0.4 delta^p``, and ``bearing_rate`` so that
        ``bearing_rate (K + 1) dt / 2 = 0.8 eps^m'``;  paper variant:
        ``delta^p = 0.3 ||f(q*)||`` and ``eps^m' = 0.4 delta^p`` [m];
-    5. validate the result for the robot.
+    6. validate the result for the robot (:meth:`HybridParameters.validate_for`).
     """
     base = HybridParameters(**overrides)
     steps = max(1, round(base.delta_tau_t / dt))
     base = replace(base, delta_tau_t=steps * dt)
     exposure = 0.5 * (steps + 1) * dt
-    rates = estimate_rates(robot, base)
     margin_star = robot.feasible_set.margin(robot.q_star)
+    # eps^e' - eps^e must leave min_guard_speed at the guard (validate_for), and derived it takes at most half the room
+    gap = base.min_guard_speed * base.rho * exposure
+    needed = base.eps_e + base.delta_m_prime + 2.0 * gap
+    if "eps_e_prime" not in overrides and not margin_star >= needed:
+        raise ValueError(
+            f"q*={_format_q(robot.q_star)} is too close to a joint limit: d(q*, F^c)={margin_star:.4g}, needs at "
+            f"least {needed:.4g} (eps^e={base.eps_e:g} + delta^m'={base.delta_m_prime:g} + twice the gap "
+            f"{gap:.4g} of the switch e -> t -> m); move q* at least {needed - margin_star:.4g} further from the "
+            "nearest limit"
+        )
+    _check_bearing_at_q_star(robot, base.variant)
+    rates = estimate_rates(robot, base)
     room = margin_star - base.delta_m_prime - base.eps_e
     eps_e_prime = overrides.get(
         "eps_e_prime", base.eps_e + min(0.5 * room, max(2.0 * base.min_guard_speed * base.rho * exposure, 0.1 * room))

@@ -3,9 +3,19 @@
 import math
 from dataclasses import replace
 
+import gymnasium as gym
+import numpy as np
 import pytest
 
-from mobman.controllers.parameters import HybridParameters, derive_parameters, estimate_rates
+import mobman.controllers as controllers
+from mobman.controllers.laws import body_offset
+from mobman.controllers.parameters import (
+    MIN_COS_BETA_STAR,
+    HybridParameters,
+    cos_beta_at_q_star,
+    derive_parameters,
+    estimate_rates,
+)
 from mobman.envs import presets
 
 ROBOT = presets.paper_3r()
@@ -78,3 +88,48 @@ def test_state_dependent_cap_shrinks_near_the_thresholds():
     exposure = params.exposure_time(DT)
     assert params.rho_prime + rates.jpinv_rate_per_w * near_rho * exposure <= params.rho + 1e-9
     assert params.eps_e_prime - params.rho * near_eps * exposure >= params.eps_e - 1e-9
+
+
+def with_q_star(robot, q_star):
+    return replace(robot, q_star=tuple(q_star))
+
+
+def q_star_at_cos_beta(robot, cosine):
+    """``robot.q_star`` with ``q1`` turned so that ``|cos beta(q*)| = cosine`` (joint 1 on the axle, d = 0)."""
+    shape = np.array([0.0, *robot.q_star[1:]])
+    bx, by = body_offset(robot.kinematics, shape)
+    return (math.acos(cosine) - math.atan2(by, bx), *robot.q_star[1:])
+
+
+@pytest.mark.parametrize("make", ["derive", "controllers.make"])
+def test_q_star_abeam_of_the_platform_is_refused_naming_q_star_and_cos_beta(make):
+    """|cos beta(q*)| = 0.006 passed before and then reached the set-point in 1 episode of 20."""
+    robot = with_q_star(ROBOT, q_star_at_cos_beta(ROBOT, 0.006))
+    assert cos_beta_at_q_star(robot) == pytest.approx(0.006)
+    pattern = r"q\*=\(.*\) .*\|cos beta\(q\*\)\|=0\.006, needs at least 0\.15"
+    with pytest.raises(ValueError, match=pattern):
+        if make == "derive":
+            derive_parameters(robot, DT)
+        else:
+            controllers.make("hybrid", gym.make("mobman/Reach3R-v0", robot=robot, backend="kinematic"))
+
+
+def test_q_star_just_above_the_cos_beta_floor_is_accepted():
+    robot = with_q_star(ROBOT, q_star_at_cos_beta(ROBOT, MIN_COS_BETA_STAR + 0.01))
+    derive_parameters(robot, DT).validate_for(robot, DT)
+
+
+def test_q_star_near_a_limit_is_refused_saying_how_far_to_move_it():
+    """It failed inside HybridParameters with a message about eps^e and eps^e' only."""
+    limit = ROBOT.joints[1].upper
+    robot = with_q_star(ROBOT, (ROBOT.q_star[0], limit - 0.12, ROBOT.q_star[2]))
+    with pytest.raises(ValueError, match=r"q\*=\(.*\) is too close to a joint limit: d\(q\*, F\^c\)=0\.12, needs at "
+                       r"least 0\.1875 .*move q\* at least 0\.0675 further from the nearest limit"):  # fmt: skip
+        derive_parameters(robot, DT)
+
+
+def test_singular_q_star_is_refused_naming_q_star():
+    robot = with_q_star(ROBOT, (0.8, 0.3, 0.2))
+    with pytest.raises(ValueError, match=r"q\*=\(0\.8, 0\.3, 0\.2\) is too close to a singular configuration: "
+                       r"need \|\|J\^dagger\(q\*\)\|\| < rho'"):  # fmt: skip
+        derive_parameters(robot, DT)
