@@ -63,6 +63,28 @@ start of m.  Back in e, ``q`` starts within ``delta^m'`` of ``q*``, whose
 neighbourhood is inside the e region: a dwell time follows, and the end
 effector advances by a fixed amount per cycle.
 
+Rate bound (designed variant)
+-----------------------------
+The normalised action ``a = u / U`` is Lipschitz in time with constant
+
+    L_a = 1 / Delta tau^t + L_law = 4 + 2 = 6 /s  (default Delta tau^t = 0.25 s),
+
+so ``|a(t + dt) - a(t)| <= L_a dt = 0.3`` per step at ``dt = 0.05 s``, in
+every mode and across switches.  The ramp (23) contributes
+``|g(s + dt) - g(s)| |a| <= dt / Delta tau^t``; ``L_law = 2 /s`` bounds the
+laws themselves: in e the saturated proportional law and the cap on ``w``
+(:mod:`.parameters`); in p a constant turn rate; in m the linear law toward
+``q*`` (gain ``joint_gain``) with two shapings of the joint rates that keep
+the platform inputs of (18), which divide by ``cos beta``, Lipschitz --
+``(cos beta / shaping_cosine)^2`` below ``shaping_cosine`` (so they vanish
+continuously where ``cos beta`` crosses 0: m begun inside the p region by
+``e -> t -> m`` hands over to p through (17) without a jump) and
+``max(min_stretch_factor, stretch_jpinv / ||J^dagger||)`` toward stretched
+shapes, where the radial speed of the end effector changes sign within a
+step.  ``L_law`` is a sampled bound (tests and
+``benchmarks/guarantee_sweep.py`` measure it), not a proof; a smaller ``dt``
+or a longer ``Delta tau^t`` lowers the per-step change.
+
 .. warning::
    The guarantees hold for the kinematic model at the env's ``dt``; the
    margin conditions use sampled (not proven) worst-case rates of
@@ -184,7 +206,9 @@ class HybridController(ScriptedPolicy):
                     u[-1] = 0.0  # Remark 3: the path parameter moves only in e and the first half of e -> t -> m
                 row[_STEPS] = steps + 1
                 return u
-        u = self._law(mode, geo, q, goal, obs.reference_velocity)
+        # the path parameter (Remark 3) ramps in over Delta tau^t once in e, as the other inputs do in t
+        ramp = min(1.0, (steps + 1) / self.half_steps) if self.path_following and mode == E else 1.0
+        u = self._law(mode, geo, q, goal, obs.reference_velocity, path_ramp=ramp)
         target = self._guard(mode, geo, q, goal, u)
         if target is not None:
             row[_MODE], row[_STEPS], row[_FROM], row[_TO] = T, 1, mode, target
@@ -248,15 +272,19 @@ class HybridController(ScriptedPolicy):
         return [value + dt * rate for value, rate in zip(q, u[2:])]
 
     # ----------------------------------------------------------------- laws
-    def _law(self, mode: int, geo, q, goal, reference_velocity, gain: float = 1.0) -> list[float]:
+    def _law(
+        self, mode: int, geo, q, goal, reference_velocity, gain: float = 1.0, path_ramp: float = 1.0
+    ) -> list[float]:
         """The inputs of ``mode``'s law scaled by the ramp ``gain`` of (23).
+
+        ``path_ramp`` in ``(0, 1]`` scales the path rate of e and its feed-forward.
 
         The e- and p-laws scale as a whole (they are linear in their inputs);
         the m-law scales its joint rates and solves for the platform inputs
         that hold the end effector over the period at that scale.
         """
         if mode == E:
-            u = self._law_e(geo, q, goal, reference_velocity)
+            u = self._law_e(geo, q, goal, reference_velocity, path_ramp)
             return u if gain == 1.0 else [gain * value for value in u]
         if mode == M:
             u = self._law_m(geo, q, gain)
@@ -266,13 +294,18 @@ class HybridController(ScriptedPolicy):
                 u = [gain * value for value in u]
         return u + [0.0] if self.path_following else u  # the path parameter holds in m and p
 
-    def _law_e(self, geo, q, goal, reference_velocity) -> list[float]:
+    def _law_e(self, geo, q, goal, reference_velocity, path_ramp: float = 1.0) -> list[float]:
         params = self.params
         st = geo.state
+        if not self.path_following:
+            reference_velocity = None
+        elif path_ramp != 1.0:
+            # the reference moves at path_ramp times its speed: feed forward that much (e' = -gain e still)
+            reference_velocity = (path_ramp * reference_velocity[0], path_ramp * reference_velocity[1])
         u_v, u_omega, w, rate = task_space_command(
             geo,
             goal,
-            reference_velocity if self.path_following else None,
+            reference_velocity,
             self.b_star,
             params.ee_gain,
             params.ee_speed,
@@ -281,7 +314,7 @@ class HybridController(ScriptedPolicy):
             params.platform_speed,
             params.w_cap(st.jpinv_norm, geo.margin, self._cap_coefficients),
         )
-        extra = [rate] if self.path_following else []
+        extra = [path_ramp * rate] if self.path_following else []
         u_q = resolved_rate(st.jx, st.jy, st.gram_xx, st.gram_xy, st.gram_yy, w)
         if u_q is None:  # singular: only reachable from a start outside the e region
             return [0.0] * (2 + self.n + len(extra))
@@ -306,6 +339,16 @@ class HybridController(ScriptedPolicy):
             u_q[i] = -params.joint_gain * delta
         if params.variant == "designed":
             u_q[0], b = self._bearing_rate_q1(q, u_q)
+            # shaping: (18) divides by cos beta, so the joints slow as (cos beta / c_s)^2 below c_s
+            bx, by = b
+            squared = bx * bx + by * by
+            factor = min(1.0, bx * bx / (squared * params.shaping_cosine**2)) if squared > 0.0 else 0.0
+            # and near stretched shapes, where the radial speed of p_e turns fast, as rho' / ||J^dagger||
+            jpinv_norm = geo.state.jpinv_norm
+            if jpinv_norm > params.stretch_jpinv:
+                factor *= max(params.min_stretch_factor, params.stretch_jpinv / jpinv_norm)
+            if factor < 1.0:
+                u_q = [factor * rate for rate in u_q]
         else:
             b = body_offset(self.kinematics, q)
         u = self._hold_end_effector(q, b, u_q)

@@ -93,6 +93,17 @@ class HybridParameters:
         value at ``q*`` at rate ``min(bearing_gain |error|, bearing_rate)`` [1/s, rad/s].
     platform_turn_rate:
         Designed p: ``|u_omega^p|`` [rad/s].  Paper p: gain on ``|<p_em, R e2>|`` [1/s].
+    shaping_cosine:
+        Designed m: below ``|cos beta| = shaping_cosine`` the joint rates of m
+        shrink by ``(cos beta / shaping_cosine)^2``, so the platform inputs of
+        (18), which divide by ``cos beta``, stay Lipschitz and vanish
+        continuously where ``cos beta`` crosses 0 [-].
+    stretch_jpinv, min_stretch_factor:
+        Designed m: above ``||J^dagger|| = stretch_jpinv`` (toward stretched
+        shapes, where the radial speed of the end effector changes sign fast)
+        the joint rates shrink by ``max(min_stretch_factor, stretch_jpinv /
+        ||J^dagger||)``; the floor lets m cross a singular shape on its way to
+        ``q*`` [1/m, -].
     platform_law, platform_gain, platform_speed:
         Platform inputs in e (see :func:`mobman.controllers.laws.platform_inputs`).
     variant:
@@ -106,7 +117,7 @@ class HybridParameters:
     delta_m_prime: float = 0.05
     eps_m_prime: float = 0.12
     delta_p: float = 0.3
-    delta_tau_t: float = 0.1
+    delta_tau_t: float = 0.25
     ee_gain: float = 1.0
     ee_speed: float = 0.8
     w_max: float = 1.0
@@ -115,6 +126,9 @@ class HybridParameters:
     bearing_gain: float = 2.0
     bearing_rate: float = 1.0
     platform_turn_rate: float = 1.0
+    shaping_cosine: float = 0.3
+    min_stretch_factor: float = 0.3
+    stretch_jpinv: float = 2.0
     platform_law: str = "track"
     platform_gain: float = 1.0
     platform_speed: float = 0.8
@@ -128,7 +142,8 @@ class HybridParameters:
         positive = (
             "rho", "rho_prime", "eps_e", "eps_e_prime", "delta_m_prime", "eps_m_prime", "delta_p",
             "delta_tau_t", "ee_gain", "ee_speed", "w_max", "min_guard_speed", "joint_gain", "bearing_gain",
-            "bearing_rate", "platform_turn_rate", "platform_gain", "platform_speed",
+            "bearing_rate", "platform_turn_rate", "shaping_cosine", "min_stretch_factor", "stretch_jpinv",
+            "platform_gain", "platform_speed",
         )  # fmt: skip
         for name in positive:
             check_number(name, getattr(self, name))

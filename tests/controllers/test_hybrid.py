@@ -46,6 +46,50 @@ def test_controls_are_continuous_across_switches(episodes):
         assert jumps.max() <= bound
 
 
+#: Largest one-step change of a normalised action at dt = 0.05 s: L_a dt with L_a = 6 /s (hybrid module docstring).
+ACTION_RATE_BOUND = 0.3
+
+
+def test_normalised_actions_change_at_most_the_rate_bound_per_step_in_every_mode(episodes):
+    """Assumption 2 at the sampled-data level: a Lipschitz bound in time, in e, m, p, t and across switches."""
+    env, _, records = episodes
+    assert env.unwrapped.dt == 0.05
+    for record in records:
+        jumps = np.abs(np.diff(record.array("actions"), axis=0)).max(axis=1)
+        assert jumps.max() <= ACTION_RATE_BOUND
+
+
+@pytest.mark.parametrize("seed", [86, 241, 276])
+def test_e_to_m_ending_inside_the_p_region_goes_on_to_p_without_a_jump(seed):
+    """Starts whose e -> t -> m ends with |cos beta| < eps^m' (cos beta crossed 0 under the m-law: u_v jumped)."""
+    env = make_env(init_margin=0.1)
+    policy = make_policy("hybrid", env)
+    record = run(policy, env, seed=seed)
+    runs = visits(record)
+    inside = []
+    for index, (_, transition, first, length) in enumerate(runs[:-1]):
+        if transition == ("e", "m") and policy._p_region(record.q[first + length], policy.params.eps_m_prime):
+            inside.append(index)
+            assert runs[index + 1][1] == ("m", "p")  # m is left at once through (17), as the paper allows
+    assert inside, "the start no longer leaves e inside the p region: pick another seed"
+    assert np.abs(np.diff(record.array("actions"), axis=0)).max() <= ACTION_RATE_BOUND
+    assert record.success
+
+
+def test_m_law_is_lipschitz_where_cos_beta_crosses_zero():
+    """(18) divides by cos beta; the shaped m-law changes in proportion to cos beta across 0 (it jumped by 2)."""
+    env = make_env()
+    policy = make_policy("hybrid", env)
+    bounds = np.array(policy.bounds)
+    for shape in ((0.4, 0.3), (1.5, 0.5), (-1.0, 1.2)):
+        for cosine in (0.002, 0.0002):
+            laws = []
+            for side in (cosine, -cosine):
+                q = in_p_region(policy, shape, side)
+                laws.append(np.array(policy._law_m(geometry(policy.kinematics, (0.0, 0.0, 0.2), q), q)) / bounds)
+            assert np.abs(laws[0] - laws[1]).max() <= 10.0 * (2.0 * cosine)
+
+
 def test_jpinv_norm_stays_below_rho_in_task_space_control(episodes):
     _, policy, records = episodes
     for record in records:

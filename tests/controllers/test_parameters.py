@@ -65,7 +65,7 @@ def test_derived_parameters_are_consistent_for_every_preset(factory, variant):
     robot = factory()
     params = derive_parameters(robot, DT, variant=variant)
     params.validate_for(robot, DT)
-    assert params.delta_tau_t == pytest.approx(2 * DT)
+    assert params.delta_tau_t == pytest.approx(5 * DT)  # 1 / K = 0.2 per step of the ramp (23)
     assert params.eps_e < params.eps_e_prime < robot.feasible_set.margin(robot.q_star)
 
 
@@ -124,7 +124,7 @@ def test_q_star_near_a_limit_is_refused_saying_how_far_to_move_it():
     limit = ROBOT.joints[1].upper
     robot = with_q_star(ROBOT, (ROBOT.q_star[0], limit - 0.12, ROBOT.q_star[2]))
     with pytest.raises(ValueError, match=r"q\*=\(.*\) is too close to a joint limit: d\(q\*, F\^c\)=0\.12, needs at "
-                       r"least 0\.1875 .*move q\* at least 0\.0675 further from the nearest limit"):  # fmt: skip
+                       r"least 0\.225 .*move q\* at least 0\.105 further from the nearest limit"):  # fmt: skip
         derive_parameters(robot, DT)
 
 

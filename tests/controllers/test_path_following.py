@@ -83,3 +83,11 @@ def test_baselines_run_the_path_task_unchanged():
         observation, _ = env.reset(seed=0)
         action, _ = make_policy(name, env).predict(observation)
         assert action.shape == (6,) and 0.0 <= action[-1] <= 1.0
+
+
+def test_normalised_actions_change_at_most_the_rate_bound_per_step(episodes):
+    """The rate bound of the hybrid controller holds while following a path (it reached 0.95-0.97 in m on u_v)."""
+    env, _, records = episodes
+    assert env.unwrapped.dt == 0.05
+    for record in records:
+        assert np.abs(np.diff(record.array("actions"), axis=0)).max() <= 0.3
