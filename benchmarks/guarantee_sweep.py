@@ -1,0 +1,185 @@
+"""Sweep the hybrid controller's guarantees over seeded starts, per preset and on random robots.
+
+For each reach preset (kinematic backend, starts from the env's own sampling
+with ``d(q, F^c) >= eps^e``) it prints: the share of starts that reach the
+set-point, the largest one-step change of a normalised action per mode (the
+mode of the later step; the bound of the hybrid module docstring is 0.3 at
+dt = 0.05 s), the largest end-effector drift within one m- and one
+p-interval, the smallest ``d(q, F^c)``, the largest ``||J^dagger||`` under
+task-space control, the number of each switch ``sigma -> t -> varsigma`` and
+the number of forbidden switches (a mode change that skips t, or a
+transition the paper does not allow).
+
+Then random robots (:func:`mobman.controllers.convergence.random_robot`,
+2-5 joints, revolute and prismatic, offset mounts): each is refused by
+``controllers.make`` with a message naming ``q*`` or driven from several
+starts; the check is that at least 99.5 % of the driven starts reach the
+set-point.
+
+Usage::
+
+    python benchmarks/guarantee_sweep.py                      # 200 starts per preset, 20 robots x 10 starts
+    python benchmarks/guarantee_sweep.py --starts 50 --robots 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections import Counter
+
+import gymnasium as gym
+import numpy as np
+
+import mobman.controllers as controllers
+import mobman.envs  # noqa: F401
+from mobman.controllers.convergence import DEFAULT_ENVS, hold_drifts, random_robot
+from mobman.envs.arguments import non_negative_int, positive_int
+
+ALLOWED = {("e", "m"), ("m", "e"), ("m", "p"), ("p", "m")}
+#: Share of driven random-robot starts that must reach the set-point.
+REQUIRED_SHARE = 0.995
+
+
+def episode(policy, env, seed: int, options=None) -> dict:
+    """One closed-loop episode: per-step modes, transitions, actions and the info the sweep reads."""
+    observation, info = env.reset(seed=seed, options=options)
+    state, start = None, np.array([True])
+    modes, transitions, actions, ee = [], [], [], [info["ee_pos"]]
+    margins, jpinv_task = [info["joint_margin"]], []
+    while True:
+        action, state = policy.predict(observation, state, start)
+        start = np.array([False])
+        description = policy.describe(state)[0]
+        modes.append(description["mode"])
+        transitions.append(description["transition"])
+        actions.append(np.asarray(action, dtype=float))
+        observation, _, terminated, truncated, info = env.step(action)
+        ee.append(info["ee_pos"])
+        margins.append(info["joint_margin"])
+        if description["task_space"]:
+            jpinv_task.append(info["jpinv_norm"])
+        if terminated or truncated:
+            break
+    return {
+        "modes": modes,
+        "transitions": transitions,
+        "actions": np.array(actions),
+        "ee": np.array(ee),
+        "min_margin": float(min(margins)),
+        "max_task_jpinv": float(max(jpinv_task, default=0.0)),
+        "success": bool(info["is_success"]),
+    }
+
+
+def switches(modes, transitions) -> tuple[Counter, int]:
+    """Counts of each ``sigma -> t -> varsigma`` and of forbidden switches in one episode."""
+    counts: Counter = Counter()
+    forbidden = 0
+    for k in range(1, len(modes)):
+        before, after = modes[k - 1], modes[k]
+        if after == "t" and (before != "t" or transitions[k] != transitions[k - 1]):
+            counts[transitions[k]] += 1
+            if transitions[k] not in ALLOWED or (before != "t" and before != transitions[k][0]):
+                forbidden += 1
+        elif before != after and "t" not in (before, after):
+            forbidden += 1  # a direct switch
+    return counts, forbidden
+
+
+def sweep_preset(env_id: str, starts: int, seed: int) -> str:
+    probe = gym.make(env_id, backend="kinematic")
+    policy = controllers.make("hybrid", probe)
+    env = gym.make(env_id, backend="kinematic", init_margin=policy.params.eps_e)
+    successes, forbidden = 0, 0
+    jumps = {"e": 0.0, "m": 0.0, "p": 0.0, "t": 0.0}
+    drifts = {"m": 0.0, "p": 0.0}
+    min_margin, max_jpinv = math.inf, 0.0
+    counts: Counter = Counter()
+    began = time.perf_counter()
+    for k in range(starts):
+        result = episode(policy, env, seed + k)
+        successes += result["success"]
+        steps = np.abs(np.diff(result["actions"], axis=0)).max(axis=1) if len(result["actions"]) > 1 else []
+        for index, jump in enumerate(steps):
+            mode = result["modes"][index + 1]
+            jumps[mode] = max(jumps[mode], float(jump))
+        for mode, drift in hold_drifts(result["modes"], result["ee"]).items():
+            drifts[mode] = max(drifts[mode], drift)
+        min_margin = min(min_margin, result["min_margin"])
+        max_jpinv = max(max_jpinv, result["max_task_jpinv"])
+        episode_counts, episode_forbidden = switches(result["modes"], result["transitions"])
+        counts += episode_counts
+        forbidden += episode_forbidden
+    switch_text = ", ".join(f"{a}->{b}: {counts[(a, b)]}" for a, b in sorted(ALLOWED))
+    return (
+        f"| {env_id} | {successes}/{starts} | "
+        + " / ".join(f"{jumps[m]:.3f}" for m in ("e", "m", "p", "t"))
+        + f" | {1e3 * drifts['m']:.2g} / {1e3 * drifts['p']:.2g} | {min_margin:.3f} (eps^e {policy.params.eps_e:g}) | "
+        f"{max_jpinv:.2f} (rho {policy.params.rho:g}) | {switch_text} | {forbidden} | "
+        f"{time.perf_counter() - began:.0f} |"
+    )
+
+
+def sweep_random_robots(robots: int, starts: int, seed: int) -> tuple[str, bool]:
+    refused, driven, reached = 0, 0, 0
+    lines = []
+    for k in range(robots):
+        robot = random_robot(np.random.default_rng(seed + k))
+        env = gym.make(
+            "mobman/Reach3R-v0",
+            robot=robot,
+            backend="kinematic",
+            init_margin=0.1,
+            goal_distance=(1.0, robot.reach + 4.0),
+            max_episode_steps=1200,
+        )
+        try:
+            policy = controllers.make("hybrid", env)
+        except ValueError as error:
+            refused += 1
+            lines.append(f"- robot {seed + k} ({robot.n} joints): refused: {error}")
+            continue
+        wins = sum(episode(policy, env, start)["success"] for start in range(starts))
+        driven += starts
+        reached += wins
+        lines.append(f"- robot {seed + k} ({robot.n} joints): {wins}/{starts}")
+    share = reached / driven if driven else 1.0
+    passed = share >= REQUIRED_SHARE
+    lines.append(
+        f"\nrandom robots: {refused} of {robots} refused; driven starts reaching the set-point {reached}/{driven} "
+        f"({100 * share:.1f} %, needs >= {100 * REQUIRED_SHARE:.1f} %): {'PASS' if passed else 'FAIL'}"
+    )
+    return "\n".join(lines), passed
+
+
+HEADER = (
+    "| env | reached | max one-step action change e / m / p / t | max p_e drift per m- / p-interval [mm] | "
+    "min d(q, F^c) | max ||J†|| under task-space control | switches | forbidden | wall [s] |\n"
+    "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python benchmarks/guarantee_sweep.py", description=__doc__.split("\n")[0])
+    parser.add_argument("--env", action="append", help="env id (repeatable); default: the three reach presets")
+    parser.add_argument("--starts", type=positive_int, default=200, help="seeded starts per preset")
+    parser.add_argument("--robots", type=non_negative_int, default=20, help="random robots")
+    parser.add_argument("--robot-starts", type=positive_int, default=10, help="starts per random robot")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="first seed")
+    args = parser.parse_args(argv)
+    print(HEADER)
+    for env_id in args.env or DEFAULT_ENVS:
+        print(sweep_preset(env_id, args.starts, args.seed), flush=True)
+    if args.robots:
+        text, passed = sweep_random_robots(args.robots, args.robot_starts, args.seed)
+        print()
+        print(text)
+        return 0 if passed else 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
