@@ -31,3 +31,19 @@ def test_section_v_example_reaches_out_repositions_and_repeats():
     assert sum(1 for mode, *_ in runs if mode == "e") >= 3
     assert record.array("margin").min() > 0.4
     assert record.success
+
+
+def test_searched_example_reproduces_the_papers_sequence():
+    """Lengths, heading and Delta tau^t chosen by the recorded search give Fig. 8's e m p m e m p m e."""
+    from mobman.eval.reproduce import SEARCHED, run_example
+
+    run = run_example(SEARCHED)
+    measured = {row["quantity"]: row["matches"] for row in run["comparison"]}
+    assert run["measured"]["sequence"] == list("empmempme")
+    assert abs(run["measured"]["first_switch_time"] - 1.2) <= 0.1
+    assert run["measured"]["jpinv_at_first_switch"] >= 3.5
+    assert run["measured"]["e_intervals"] == 3 and run["measured"]["p_intervals"] == 2
+    assert run["measured"]["min_joint_margin"] >= 0.5 * run["measured"]["initial_joint_margin"]
+    assert run["measured"]["success"]
+    assert measured["intervals with sigma = p"] == "yes"
+    assert measured["largest ||J†|| while sigma = m, and when"].startswith("not implied")
