@@ -362,7 +362,7 @@ class HybridController(ScriptedPolicy):
         """``[u_v, u_omega, *u_q]`` within the bounds, with ``p_e`` back in place after ``dt``.
 
         When an input would exceed its bound, ``u_q`` is scaled by the ``lam``
-        in ``(0, 1)`` at which the largest ratio ``|u_i| / U_i`` is 1 (a secant
+        in ``(0, 1)`` at which the largest ratio ``|u_i| / U_i`` is within 1 % below 1 (a secant
         search: the ratio is nearly linear in ``lam``), so saturation keeps the
         hold exact.
         """
@@ -383,7 +383,7 @@ class HybridController(ScriptedPolicy):
             u, ratio = self._held_inputs(q, b, [scale * rate for rate in u_q])
             if ratio <= 1.0 and scale > best_scale:
                 best, best_scale, best_bearings = u, scale, self._m_bearings
-                if ratio >= 0.999:
+                if ratio >= 0.99:
                     break
             if ratio == previous_ratio:
                 break
