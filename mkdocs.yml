@@ -12,6 +12,9 @@ theme:
     - navigation.sections
     - content.code.copy
 
+extra_css:
+  - stylesheets/extra.css
+
 markdown_extensions:
   - admonition
   - tables
@@ -50,6 +53,7 @@ exclude_docs: |
 nav:
   - Home: index.md
   - Results:
+      - Overview: results/index.md
       - Convergence and the guarantee sweep: results/convergence.md
       - The paper's Section V example: results/section-v.md
       - Controllers against the baselines: results/comparison.md
