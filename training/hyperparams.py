@@ -12,8 +12,12 @@ A file ``hyperparams/<algo>.yml`` maps env ids to entries such as::
 
 The same files work with ``rl_zoo3 train --gym-packages mobman.envs``; for an
 installed package they live in site-packages, and ``python -m
-mobman.training.hyperparams [--algo ALGO]`` prints where (the folder, or
-that algorithm's file, to pass to ``rl_zoo3.train -conf``).  Unlike
+mobman.training.hyperparams [--algo ALGO] [--framework jax]`` prints where (the folder, or
+that algorithm's file, to pass to ``rl_zoo3.train -conf``).  The ``jax``
+framework (SBX) has its own files in ``hyperparams/jax/``, in the same
+format: SBX's ``policy_kwargs`` differ from SB3's (flax activations such as
+``nn.relu`` instead of torch modules, CrossQ's batch normalisation), and
+``nn.<name>`` in them names a ``flax.linen`` function.  Unlike
 rl-zoo3, the strings in ``policy_kwargs``, ``normalize``, ``replay_buffer_class``
 and ``replay_buffer_kwargs`` are parsed by a small literal evaluator (dicts,
 lists, numbers, strings, ``nn.<Activation>``, ``HerReplayBuffer``), never by
@@ -37,7 +41,7 @@ from typing import Any
 
 import yaml
 
-from mobman.training.algorithms import UNSUPPORTED_ZOO_KEYS, Algorithm
+from mobman.training.algorithms import DEFAULT_FRAMEWORK, FRAMEWORKS, UNSUPPORTED_ZOO_KEYS, Algorithm
 
 #: Keys whose string values rl-zoo3 turns into schedules (``lin_<value>``).
 SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
@@ -76,9 +80,15 @@ class LinearDecay:
         return f"LinearDecay({self.initial_value!r})"
 
 
+def hyperparams_folder(framework: str = DEFAULT_FRAMEWORK) -> Path:
+    """The folder of the packaged YAML files of ``framework`` (``hyperparams/``, ``hyperparams/jax/``)."""
+    folder = resources.files("mobman.training") / "hyperparams"
+    return Path(str(folder if framework == DEFAULT_FRAMEWORK else folder / framework))
+
+
 def default_hyperparams_path(algorithm: Algorithm) -> Path:
-    """The YAML file shipped with the package for ``algorithm``."""
-    return Path(str(resources.files("mobman.training") / "hyperparams" / f"{algorithm.hyperparams_file}.yml"))
+    """The YAML file shipped with the package for ``algorithm`` (in its framework's folder)."""
+    return hyperparams_folder(algorithm.framework) / f"{algorithm.hyperparams_file}.yml"
 
 
 def read_hyperparams_file(path: str | Path) -> dict[str, dict[str, Any]]:
@@ -171,12 +181,13 @@ def load_hyperparams(
     return {key: entry[key] for key in sorted(entry)}
 
 
-def parse_literal(text: str, key: str) -> Any:
+def parse_literal(text: str, key: str, framework: str = DEFAULT_FRAMEWORK) -> Any:
     """Evaluate the restricted Python literal rl-zoo3 allows in ``policy_kwargs`` and friends.
 
     Accepted: numbers, strings, ``True``/``False``/``None``, lists, tuples,
-    ``{...}`` and ``dict(...)`` (also nested), ``nn.<Module>`` and the replay
-    buffer classes by name.
+    ``{...}`` and ``dict(...)`` (also nested), ``nn.<Module>`` (for
+    ``framework="jax"``: ``nn.<function>`` of ``flax.linen``, e.g.
+    ``nn.relu``) and the replay buffer classes by name.
 
     Raises
     ------
@@ -187,28 +198,37 @@ def parse_literal(text: str, key: str) -> Any:
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as error:
         raise ValueError(f"hyper-parameter {key!r}: cannot parse {text!r} ({error.msg})") from None
-    return _evaluate(tree.body, key, text)
+    return _evaluate(tree.body, key, text, framework)
 
 
-def _evaluate(node: ast.AST, key: str, text: str) -> Any:
+def _evaluate(node: ast.AST, key: str, text: str, framework: str = DEFAULT_FRAMEWORK) -> Any:
     if isinstance(node, ast.Constant):
         return node.value
     if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
-        value = _evaluate(node.operand, key, text)
+        value = _evaluate(node.operand, key, text, framework)
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             return -value if isinstance(node.op, ast.USub) else value
     elif isinstance(node, (ast.List, ast.Tuple)):
-        items = [_evaluate(item, key, text) for item in node.elts]
+        items = [_evaluate(item, key, text, framework) for item in node.elts]
         return items if isinstance(node, ast.List) else tuple(items)
     elif isinstance(node, ast.Dict):
         if all(k is not None for k in node.keys):
-            return {
-                _evaluate(k, key, text): _evaluate(v, key, text) for k, v in zip(node.keys, node.values, strict=True)
-            }
+            pairs = zip(node.keys, node.values, strict=True)
+            return {_evaluate(k, key, text, framework): _evaluate(v, key, text, framework) for k, v in pairs}
     elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict" and not node.args:
         if all(keyword.arg is not None for keyword in node.keywords):
-            return {keyword.arg: _evaluate(keyword.value, key, text) for keyword in node.keywords}
+            return {keyword.arg: _evaluate(keyword.value, key, text, framework) for keyword in node.keywords}
     elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "nn":
+        if framework == "jax":
+            from flax import linen
+
+            function = getattr(linen, node.attr, None)
+            if callable(function) and not isinstance(function, type) and not node.attr.startswith("_"):
+                return function
+            raise ValueError(
+                f"hyper-parameter {key!r}: {node.attr!r} in {text!r} is no flax.linen function (the jax framework's "
+                "activations are functions such as nn.relu or nn.tanh)"
+            )
         from torch import nn
 
         module = getattr(nn, node.attr, None)
@@ -404,9 +424,10 @@ def build_parser() -> argparse.ArgumentParser:
             "algorithm's file (e.g. for rl_zoo3.train -conf)."
         ),
     )
-    from mobman.training.algorithms import ALGORITHMS
+    from mobman.training.algorithms import ALGORITHM_NAMES as ALGORITHMS
 
     parser.add_argument("--algo", type=str.lower, choices=sorted(ALGORITHMS), help="print this algorithm's file")
+    parser.add_argument("--framework", choices=FRAMEWORKS, default=DEFAULT_FRAMEWORK, help="torch (default) or jax")
     return parser
 
 
@@ -414,11 +435,16 @@ def main(argv: list[str] | None = None) -> int:
     """Print the folder of the packaged YAML files, or one algorithm's file; returns the exit status."""
     from mobman.training.algorithms import get_algorithm
 
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if args.algo is None:
-        print(Path(str(resources.files("mobman.training") / "hyperparams")))
+        print(hyperparams_folder(args.framework))
     else:
-        print(default_hyperparams_path(get_algorithm(args.algo)))
+        try:
+            algorithm = get_algorithm(args.algo, args.framework)
+        except ValueError as error:
+            parser.error(str(error))
+        print(default_hyperparams_path(algorithm))
     sys.stdout.flush()
     return 0
 
