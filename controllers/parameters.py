@@ -128,7 +128,7 @@ class HybridParameters:
     platform_turn_rate: float = 1.0
     shaping_cosine: float = 0.3
     min_stretch_factor: float = 0.3
-    stretch_jpinv: float = 2.0
+    stretch_jpinv: float = 1.5
     platform_law: str = "track"
     platform_gain: float = 1.0
     platform_speed: float = 0.8
