@@ -9,8 +9,15 @@ the whole ``learn`` call (env steps and gradient updates); warm-up
 Usage::
 
     python -m mobman.training.benchmark [--timesteps 3000] [--algos ppo sac td3 tqc]
+                                        [--frameworks torch jax]
                                         [--env mobman/Reach3R-v0] [--env-kwargs backend=kinematic]
                                         [--hyperparams KEY=VALUE ...]
+
+``--frameworks torch jax`` measures each algorithm with SB3 and with SBX in
+the same process, one after the other, so the two rates are comparable
+(rows ``sac`` and ``sac-jax``); a
+JAX rate includes compiling the update (once per run), which longer runs
+amortise.
 
 ``--hyperparams`` overrides the YAML for every algorithm measured, as in
 ``mobman-train``, so that the cost of a setting can be measured before training with it,
@@ -29,7 +36,7 @@ from pathlib import Path
 import yaml
 
 from mobman.envs.arguments import non_negative_int, parse_assignments, positive_int
-from mobman.training.algorithms import get_algorithm
+from mobman.training.algorithms import DEFAULT_FRAMEWORK, FRAMEWORKS, get_algorithm
 from mobman.training.experiment import Options, RunSettings, available_cores, start_run
 from mobman.training.hyperparams import load_hyperparams
 from mobman.training.runs import read_run_info
@@ -46,9 +53,10 @@ def measure(
     workdir: Path,
     n_envs: int | None,
     torch_threads: int,
+    framework: str = DEFAULT_FRAMEWORK,
 ) -> tuple[int, float]:
     """Train once; returns ``(steps trained, steps per second of learn)``."""
-    conf = workdir / f"{algo}-{env_id.replace('/', '-')}.yml"
+    conf = workdir / f"{algo}-{framework}-{env_id.replace('/', '-')}.yml"
     conf.write_text(yaml.safe_dump({env_id: entry}))
     run_dir = workdir / conf.stem
     start_run(
@@ -62,6 +70,7 @@ def measure(
             hyperparams_file=str(conf),
             eval_freq=0,
             save_freq=0,
+            framework=framework,
         ),
         Options(progress_bar=False, verbose=0, torch_threads=torch_threads),
     )
@@ -72,6 +81,9 @@ def measure(
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m mobman.training.benchmark", description=__doc__.split("\n\n")[0])
     parser.add_argument("--algos", nargs="+", default=["ppo", "sac", "td3", "tqc"])
+    parser.add_argument(
+        "--frameworks", nargs="+", choices=FRAMEWORKS, default=[DEFAULT_FRAMEWORK], help="torch (default), jax or both"
+    )
     parser.add_argument("--env", default="mobman/Reach3R-v0")
     parser.add_argument("--env-kwargs", nargs="+", metavar="KEY=VALUE", help="kwargs of the mobman env")
     parser.add_argument("--timesteps", type=positive_int, default=3000)
@@ -84,19 +96,24 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")
-        algorithms = [get_algorithm(name) for name in args.algos]
+        algorithms = [get_algorithm(name, framework) for name in args.algos for framework in args.frameworks]
         overrides = parse_assignments(args.hyperparams, "--hyperparams")
-        entries = {a.name: load_hyperparams(a, args.env, overrides) for a in algorithms}
+        entries = {(a.name, a.framework): load_hyperparams(a, args.env, overrides) for a in algorithms}
     except ValueError as error:
         print(f"{parser.prog}: error: {error}", file=sys.stderr)
         return 2
     print(f"{args.timesteps} steps per run, {available_cores()} cores, env kwargs {env_kwargs or 'default'}")
     if overrides:
         print(f"hyper-parameter overrides {overrides}")
-    print(f"{'algo':<6} {'n_envs':>6} {args.env + ' [steps/s]':>32} {REFERENCE_ENV + ' [steps/s]':>24} {'ratio':>6}")
+    if "jax" in args.frameworks:
+        from mobman.training.algorithms import jax_settings
+
+        print(f"jax settings {jax_settings()}")
+    header = f"{'algo':<10} {'n_envs':>6} {args.env + ' [steps/s]':>32}"
+    print(f"{header} {REFERENCE_ENV + ' [steps/s]':>24} {'ratio':>6}")
     with tempfile.TemporaryDirectory() as workdir:
         for algorithm in algorithms:
-            entry = dict(entries[algorithm.name])
+            entry = dict(entries[algorithm.name, algorithm.framework])
             if "learning_starts" in entry:
                 entry["learning_starts"] = min(int(entry["learning_starts"]), args.learning_starts)
             for key in ("replay_buffer_class", "replay_buffer_kwargs"):
@@ -106,11 +123,23 @@ def main(argv: list[str] | None = None) -> int:
                 workdir_path = Path(workdir)
                 threads = args.torch_threads
                 _, rate = measure(
-                    algorithm.name, env_id, entry, args.timesteps, kwargs, workdir_path, args.n_envs, threads
+                    algorithm.name,
+                    env_id,
+                    entry,
+                    args.timesteps,
+                    kwargs,
+                    workdir_path,
+                    args.n_envs,
+                    threads,
+                    algorithm.framework,
                 )
                 rates.append(rate)
             n_envs = args.n_envs or entry.get("n_envs", 1)
-            print(f"{algorithm.name:<6} {n_envs:>6} {rates[0]:>32.0f} {rates[1]:>24.0f} {rates[0] / rates[1]:>6.2f}")
+            label = algorithm.name
+            if algorithm.framework != DEFAULT_FRAMEWORK:
+                label = f"{algorithm.name}-{algorithm.framework}"
+            row = f"{label:<10} {n_envs:>6} {rates[0]:>32.0f}"
+            print(f"{row} {rates[1]:>24.0f} {rates[0] / rates[1]:>6.2f}", flush=True)
     return 0
 
 

@@ -13,6 +13,7 @@ import os
 import pickle
 import random
 import shutil
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -50,29 +51,85 @@ def save_model_files(folder: Path, model: BaseAlgorithm, manifest: bool = True) 
         runs.write_manifest(folder)
 
 
-def rng_states(venv: VecEnv) -> dict[str, Any]:
-    """The states of Python's, NumPy's and torch's global generators and of every env's ``np_random``.
+#: ``(owner, attribute)`` of the JAX PRNG keys an SBX model draws from: the algorithm's key (updates,
+#: target noise) and its policy's key and current noise key (actions in rollouts).
+JAX_KEYS = (("model", "key"), ("policy", "key"), ("policy", "noise_key"))
 
-    The model's action space (warm-up sampling) keeps its generator inside ``model.zip``.
+
+def jax_keys(model: BaseAlgorithm | None) -> dict[str, np.ndarray]:
+    """The JAX PRNG keys of an SBX ``model`` (see :data:`JAX_KEYS`) as NumPy arrays, by ``"owner.attribute"``.
+
+    Empty for a torch model; JAX is never imported here (a key can only exist if it was).
     """
-    return {
+    jax = sys.modules.get("jax")
+    if model is None or jax is None:
+        return {}
+    owners = {"model": model, "policy": getattr(model, "policy", None)}
+    keys = {}
+    for owner, attribute in JAX_KEYS:
+        value = getattr(owners[owner], attribute, None)
+        if isinstance(value, jax.Array):
+            if jax.dtypes.issubdtype(value.dtype, jax.dtypes.prng_key):
+                raise ValueError(f"{owner}.{attribute} is a typed JAX key; only raw uint32 keys are checkpointed")
+            keys[f"{owner}.{attribute}"] = np.asarray(value)
+    return keys
+
+
+def rng_states(venv: VecEnv, model: BaseAlgorithm | None = None) -> dict[str, Any]:
+    """The states of Python's, NumPy's and torch's global generators, of every env's ``np_random`` and,
+    for an SBX model, of its JAX PRNG keys (:func:`jax_keys`).
+
+    SB3's ``load`` seeds a model again from its seed, so a JAX key inside ``model.zip``
+    would restart its stream on resume: the keys are kept here instead.  The model's
+    action space (warm-up sampling) is reseeded by ``load`` as well.
+    """
+    states = {
         "python": random.getstate(),
         "numpy": np.random.get_state(),
         "torch": torch.get_rng_state(),
         "envs": venv.get_attr("np_random"),
     }
+    keys = jax_keys(model)
+    if keys:
+        states["jax_keys"] = keys
+    return states
 
 
-def restore_rng_states(states: dict[str, Any], venv: VecEnv) -> None:
-    """Inverse of :func:`rng_states` (the env list must have the same length)."""
-    random.setstate(states["python"])
-    np.random.set_state(states["numpy"])
-    torch.set_rng_state(states["torch"])
+def restore_rng_states(states: dict[str, Any], venv: VecEnv, model: BaseAlgorithm | None = None) -> None:
+    """Inverse of :func:`rng_states` (the env list must have the same length).
+
+    The env generators are kept through the envs' next reset: SB3's ``load``
+    has seeded the VecEnv again with the run's seed, which would otherwise
+    replace them at that reset (and replay the run's first episodes).
+
+    Raises
+    ------
+    ValueError
+        If the checkpoint holds another number of env generators, or JAX keys
+        for a model that has none of them (or none for an SBX model).
+    """
     envs = states["envs"]
     if len(envs) != venv.num_envs:
         raise ValueError(f"checkpoint holds {len(envs)} env generators, the run has {venv.num_envs} envs")
+    stored_keys = dict(states.get("jax_keys") or {})
+    current_keys = jax_keys(model)
+    if set(stored_keys) != set(current_keys):
+        raise ValueError(
+            f"checkpoint holds JAX keys {sorted(stored_keys) or 'none'}, the model has {sorted(current_keys) or 'none'}"
+        )
+    random.setstate(states["python"])
+    np.random.set_state(states["numpy"])
+    torch.set_rng_state(states["torch"])
     for index, generator in enumerate(envs):
         venv.set_attr("np_random", generator, indices=[index])
+    venv.unwrapped._reset_seeds()
+    if stored_keys:
+        import jax.numpy as jnp
+
+        owners = {"model": model, "policy": model.policy}
+        for name, value in stored_keys.items():
+            owner, _, attribute = name.partition(".")
+            setattr(owners[owner], attribute, jnp.asarray(value, dtype=jnp.uint32))
 
 
 def save_checkpoint(run_dir: Path, model: BaseAlgorithm, state: dict[str, Any]) -> Path:
@@ -103,7 +160,7 @@ def save_checkpoint(run_dir: Path, model: BaseAlgorithm, state: dict[str, Any]) 
     save_model_files(temporary, model, manifest=False)
     if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
         atomic_write(temporary / runs.REPLAY_BUFFER_FILE, lambda file: pickle.dump(model.replay_buffer, file))
-    atomic_write_pickle(temporary / runs.RNG_FILE, rng_states(model.get_env()))
+    atomic_write_pickle(temporary / runs.RNG_FILE, rng_states(model.get_env(), model))
     write_json(temporary / runs.STATE_FILE, {"num_timesteps": int(model.num_timesteps), **state})
     runs.write_manifest(temporary)
     _fsync_directory(temporary)

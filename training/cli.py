@@ -1,4 +1,4 @@
-"""``mobman-train``: train a Stable-Baselines3 agent on a mobman env (a thin layer over the experiment manager).
+"""``mobman-train``: train an SB3 (or SBX) agent on a mobman env (a thin layer over the experiment manager).
 
 Examples::
 
@@ -6,6 +6,7 @@ Examples::
     mobman-train --algo sac --env mobman/Reach3R-v0 --timesteps 300000 --seed 1 --out runs/sac_1
     mobman-train --algo her --env mobman/Reach3RGoal-v0 --hyperparams learning_starts=1000
     mobman-train --algo ppo --env mobman/Reach3R-v0 --lagrangian-budget 0.05
+    mobman-train --algo tqc --env mobman/Reach3R-v0 --framework jax   # SBX (pip install "mobman[jax]")
     mobman-train --resume runs/sac_1                      # after an interruption
     mobman-train --resume runs/sac_1 --timesteps 600000   # train a finished run further
     python -m mobman.training.hyperparams --algo ppo      # where the packaged YAML file is installed
@@ -26,6 +27,11 @@ loading them runs what they contain.  The format, manifest, env id and
 spaces are checked before anything is unpickled, which catches corruption
 and mix-ups, not malice: only resume or load runs you trust.
 
+--framework jax trains the same algorithms (and crossq) with SBX, JAX on the
+CPU, through the same run directories, checkpoints and evaluation; torch is
+the default, and JAX is imported only for a jax run.  A run keeps its
+framework: --resume takes it from run.json.
+
 Exit status: 0 done, 1 training failed, 2 bad input or run in use, 130 interrupted.
 """
 
@@ -38,7 +44,7 @@ import traceback
 from pathlib import Path
 
 from mobman.envs.arguments import finite_float, non_negative_int, parse_assignments, positive_int
-from mobman.training.algorithms import ALGORITHMS
+from mobman.training.algorithms import ALGORITHM_NAMES, DEFAULT_FRAMEWORK, FRAMEWORKS, JAX_INSTALL
 
 #: Options that define a run and therefore cannot change on --resume.
 RUN_DEFINING = (
@@ -67,7 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=__doc__.split("Examples::", 1)[1],
     )
-    parser.add_argument("--algo", type=str.lower, choices=sorted(ALGORITHMS), help="algorithm (her = SAC + HER)")
+    parser.add_argument("--algo", type=str.lower, choices=ALGORITHM_NAMES, help="algorithm (her = SAC + HER)")
+    parser.add_argument(
+        "--framework",
+        choices=FRAMEWORKS,
+        help=f"torch (default: SB3, sb3-contrib) or jax (SBX; install with: {JAX_INSTALL})",
+    )
     parser.add_argument("--env", help="env id, e.g. mobman/Reach3R-v0")
     parser.add_argument(
         "--env-kwargs",
@@ -149,7 +160,9 @@ def _settings(args: argparse.Namespace, parser: argparse.ArgumentParser):
         if given:
             parser.error(f"--{given[0].replace('_', '-')} needs --lagrangian-budget")
     seed = 0 if args.seed is None else args.seed
-    out = args.out or str(Path("runs") / args.algo / f"{args.env.replace('/', '-')}_seed{seed}")
+    framework = args.framework or DEFAULT_FRAMEWORK
+    folder = args.algo if framework == DEFAULT_FRAMEWORK else f"{args.algo}_{framework}"
+    out = args.out or str(Path("runs") / folder / f"{args.env.replace('/', '-')}_seed{seed}")
     settings = RunSettings(
         algo=args.algo,
         env_id=args.env,
@@ -161,6 +174,7 @@ def _settings(args: argparse.Namespace, parser: argparse.ArgumentParser):
         hyperparams=parse_assignments(args.hyperparams, "--hyperparams"),
         hyperparams_file=args.conf_file,
         lagrangian=lagrangian,
+        framework=framework,
     )
     for option in ("eval_freq", "eval_episodes", "save_freq", "vec_env"):
         if getattr(args, option) is not None:
@@ -195,9 +209,13 @@ def main(argv: list[str] | None = None, prog: str = "mobman-train") -> int:
             if given:
                 parser.error(f"--{given[0].replace('_', '-')} cannot be changed on --resume (only --timesteps can)")
             info = read_run_info(args.resume)
-            for option, key in (("algo", "algo"), ("env", "env_id")):
+            info.setdefault("framework", DEFAULT_FRAMEWORK)  # runs from before frameworks existed
+            for option, key in (("algo", "algo"), ("env", "env_id"), ("framework", "framework")):
                 if getattr(args, option) is not None and getattr(args, option) != info[key]:
-                    raise ValueError(f"run {args.resume!r} is {key}={info[key]!r}, not {getattr(args, option)!r}")
+                    raise ValueError(
+                        f"run {args.resume!r} is {key}={info[key]!r}, not {getattr(args, option)!r}; a run is "
+                        f"resumed with what it was trained with (leave --{option} out)"
+                    )
             experiment = open_run(args.resume, args.timesteps, options)
         else:
             settings = _settings(args, parser)

@@ -4,7 +4,10 @@
 files and trains; :func:`resume_run` continues a run from its newest
 checkpoint with the timestep counter, the schedules, the replay buffer, the
 RNG states and the TensorBoard run carried on.  The CLI in
-:mod:`mobman.training.cli` is a thin layer over these two.
+:mod:`mobman.training.cli` is a thin layer over these two.  A run's
+framework (``torch`` or ``jax``, see :mod:`mobman.training.algorithms`) only
+chooses the algorithm class: envs, callbacks, checkpoints and the run
+directory are the same for both.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from mobman.eval.storage import LOCK_FILE, atomic_write_text, exclusive_lock, write_json
 from mobman.training import checkpoint, runs
-from mobman.training.algorithms import Algorithm, get_algorithm
+from mobman.training.algorithms import DEFAULT_FRAMEWORK, Algorithm, check_framework, get_algorithm, jax_settings
 from mobman.training.callbacks import CheckpointEveryCallback, ConstraintStatsCallback, RunEvalCallback
 from mobman.training.environment import EVAL_SEED_OFFSET, check_env_id, check_env_kwargs, make_vec_env
 from mobman.training.hyperparams import (
@@ -54,6 +57,9 @@ from mobman.training.lagrangian import check_settings as check_lagrangian
 
 #: Packages whose versions every run records.
 RECORDED_PACKAGES = ("mobman", "stable-baselines3", "sb3-contrib", "torch", "gymnasium", "numpy", "pymunk", "pyyaml")
+
+#: Packages a ``jax`` run records as well.
+JAX_PACKAGES = ("sbx-rl", "jax", "jaxlib", "flax", "optax")
 
 #: HER settings used by ``--algo her`` when the YAML entry names none.
 DEFAULT_HER_KWARGS = {"goal_selection_strategy": "future", "n_sampled_goal": 4}
@@ -78,6 +84,8 @@ class RunSettings:
     ----------
     algo, env_id:
         ``--algo`` name and env id.
+    framework:
+        ``"torch"`` (SB3, the default) or ``"jax"`` (SBX); see :mod:`mobman.training.algorithms`.
     run_dir:
         The run directory to create (it must not exist or be empty).
     timesteps:
@@ -120,6 +128,7 @@ class RunSettings:
     save_freq: int = 10_000
     lagrangian: LagrangianSettings | None = None
     vec_env: str = "dummy"
+    framework: str = DEFAULT_FRAMEWORK
 
 
 @dataclass
@@ -145,10 +154,13 @@ def available_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def package_versions() -> dict[str, str]:
-    """Python, platform and :data:`RECORDED_PACKAGES` versions (``"not installed"`` where missing)."""
+def package_versions(framework: str = DEFAULT_FRAMEWORK) -> dict[str, str]:
+    """Python, platform and :data:`RECORDED_PACKAGES` versions (``"not installed"`` where missing).
+
+    A ``jax`` run adds :data:`JAX_PACKAGES`.
+    """
     versions = {"python": platform.python_version(), "platform": platform.platform()}
-    for name in RECORDED_PACKAGES:
+    for name in RECORDED_PACKAGES + (JAX_PACKAGES if framework == "jax" else ()):
         try:
             versions[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
@@ -200,7 +212,7 @@ def resolve_hyperparams(
             entry[key] = parse_schedule(entry[key], key)
     for key in LITERAL_KEYS:
         if key in entry and isinstance(entry[key], str):
-            entry[key] = parse_literal(entry[key], key)
+            entry[key] = parse_literal(entry[key], key, algorithm.framework)
     if "train_freq" in entry and isinstance(entry["train_freq"], list):
         entry["train_freq"] = tuple(entry["train_freq"])
     noise_type = entry.pop("noise_type", None)
@@ -287,7 +299,8 @@ class Experiment:
         self._pending_config = False
         self.model = None
         try:
-            self.algorithm = get_algorithm(info["algo"])
+            self.algorithm = get_algorithm(info["algo"], run_framework(info))
+            self.algorithm.cls  # noqa: B018 - a missing framework is refused here, before the run is touched
             self.resolved = resolve_hyperparams(self.algorithm, config, info["env_id"], info["env_kwargs"])
         except BaseException:
             self.close()
@@ -359,7 +372,7 @@ class Experiment:
             verbose=self.options.verbose,
         )
         checkpoint.load_replay_buffer(folder, model)
-        checkpoint.restore_rng_states(checkpoint.load_rng_states(folder), model.get_env())
+        checkpoint.restore_rng_states(checkpoint.load_rng_states(folder), model.get_env(), model)
         return model
 
     # ------------------------------------------------------------ training
@@ -559,8 +572,14 @@ def _close(model, callbacks) -> None:
         env.close()
 
 
+def run_framework(info: dict[str, Any]) -> str:
+    """The framework a run was trained with (runs from before frameworks existed are ``torch``)."""
+    return str(info.get("framework") or DEFAULT_FRAMEWORK)
+
+
 #: ``run.json`` keys that, with ``config.yml``, define a run: a failed run is taken up again only if they agree.
 IDENTITY_KEYS = (
+    "framework",
     "algo",
     "env_id",
     "env_kwargs",
@@ -608,6 +627,7 @@ def _check_output_dir(run_dir: Path, info: dict[str, Any], config: dict[str, Any
                 old_config = yaml.safe_load((run_dir / "config.yml").read_text())
             except (OSError, yaml.YAMLError):
                 old_config = None
+            old = {**old, "framework": run_framework(old)}  # runs from before frameworks existed are torch runs
             differing = [key for key in IDENTITY_KEYS if _jsonable(old.get(key)) != _jsonable(info.get(key))]
             if old_config != _yaml_ready(config):
                 differing.append("hyper-parameters (config.yml)")
@@ -662,7 +682,8 @@ def prepare_run(settings: RunSettings, options: Options | None = None) -> Experi
         If another process trains the run in the output directory.
     """
     options = options or Options()
-    algorithm = get_algorithm(settings.algo)
+    algorithm = get_algorithm(settings.algo, check_framework(settings.framework))
+    algorithm.cls  # noqa: B018 - refuse a framework that is not installed before anything else
     check_env_id(settings.env_id)
     if settings.timesteps is not None:
         _check_positive_int(settings.timesteps, "timesteps")
@@ -692,6 +713,7 @@ def prepare_run(settings: RunSettings, options: Options | None = None) -> Experi
     info = {
         "format": runs.RUN_FORMAT,
         "format_version": runs.RUN_FORMAT_VERSION,
+        "framework": algorithm.framework,
         "algo": algorithm.name,
         "env_id": settings.env_id,
         "env_kwargs": dict(settings.env_kwargs),
@@ -709,6 +731,8 @@ def prepare_run(settings: RunSettings, options: Options | None = None) -> Experi
         "num_timesteps": 0,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
+    if algorithm.framework == "jax":
+        info["jax_settings"] = jax_settings()
     if _check_output_dir(run_dir, info, config):
         error = runs.read_run_info(run_dir).get("error") or "see run.json"
         experiment = open_run(run_dir, None, options)
@@ -723,7 +747,8 @@ def prepare_run(settings: RunSettings, options: Options | None = None) -> Experi
     try:
         atomic_write_text(run_dir / "config.yml", yaml.safe_dump(_yaml_ready(config), sort_keys=True))
         atomic_write_text(run_dir / "args.yml", yaml.safe_dump(_yaml_ready(options.args), sort_keys=True))
-        atomic_write_text(run_dir / "versions.yml", yaml.safe_dump(package_versions(), sort_keys=False))
+        versions = package_versions(algorithm.framework)
+        atomic_write_text(run_dir / "versions.yml", yaml.safe_dump(versions, sort_keys=False))
         _append_command(run_dir, options.command)
         write_json(run_dir / runs.RUN_FILE, info)
         experiment = Experiment(run_dir, info, config, options, lock=lock)
@@ -786,6 +811,7 @@ def open_run(run_dir: str | Path, timesteps: int | None = None, options: Options
     options = options or Options()
     run_dir = Path(run_dir)
     info = runs.read_run_info(run_dir)
+    check_framework(run_framework(info))
     if timesteps is not None:
         _check_positive_int(timesteps, "timesteps")
     lock = _lock_run(run_dir)

@@ -30,7 +30,8 @@ Usage::
     python -m mobman.training.failures RUN_DIR [--episodes 200] [--seed 0]
                                        [--env-kwargs backend=kinematic] [--samples 4000] [--json PATH]
 
-``--env-kwargs`` default to the kwargs the run was trained with.
+``--env-kwargs`` default to the kwargs the run was trained with.  Runs of
+the ``jax`` framework (SBX) are refused: their critics are flax modules.
 """
 
 from __future__ import annotations
@@ -149,6 +150,13 @@ def failures(
     from mobman.eval.suite import generate_suite
 
     info = read_run_info(run_dir)
+    framework = str(info.get("framework") or "torch")
+    if framework != "torch":
+        raise ValueError(
+            f"run {str(run_dir)!r} was trained with framework {framework!r}: the failure probe reads SB3's torch "
+            "critics (and their gradients), which a jax (SBX) run does not have; train with --framework torch to "
+            "probe it"
+        )
     env_id = info["env_id"]
     kwargs = dict(info.get("env_kwargs") or {}) if env_kwargs is None else dict(env_kwargs)
     policy = load_policy(run_dir, env_id)

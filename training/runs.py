@@ -2,8 +2,8 @@
 
 A run directory holds::
 
-    run.json              identity and status: algo, env id, env kwargs, seed, timesteps,
-                          the observation and action spaces (plain JSON)
+    run.json              identity and status: framework (torch or jax), algo, env id, env kwargs,
+                          seed, timesteps, the observation and action spaces (plain JSON)
     config.yml            the resolved hyper-parameters (rl-zoo3 level, as in the YAML file)
     args.yml              the command-line arguments
     command.txt           every command that trained this run (the first, then each --resume)
@@ -432,12 +432,25 @@ def zip_algorithm(data: Mapping[str, Any]) -> str | None:
         "stable_baselines3.sac.policies": "sac",
         "stable_baselines3.td3.policies": "td3",
         "sb3_contrib.tqc.policies": "tqc",
+        "sb3_contrib.crossq.policies": "crossq",
+        "sbx.sac.policies": "sac",
+        "sbx.td3.policies": "td3",
+        "sbx.tqc.policies": "tqc",
+        "sbx.crossq.policies": "crossq",
+        "sbx.ppo.policies": "ppo",
     }
     if module in by_module:
         return by_module[module]
     if module == "stable_baselines3.common.policies" and "clip_range" in data and "n_epochs" in data:
         return "ppo"
     return None
+
+
+def zip_framework(data: Mapping[str, Any]) -> str:
+    """``"jax"`` for an SBX zip (its policy class comes from ``sbx``), else ``"torch"``."""
+    policy = data.get("policy_class")
+    module = str(policy.get("__module__", "")) if isinstance(policy, dict) else ""
+    return "jax" if module.split(".")[0] == "sbx" else "torch"
 
 
 # ------------------------------------------------------------------ rl-zoo3 run directories
@@ -513,7 +526,8 @@ class TrainedPolicy:
     so an episode replays identically in any worker and in any order.  The
     draws run under :func:`torch.random.fork_rng`, so the caller's torch
     random stream is left as it was, and two such policies stepped in turn
-    draw as they would alone.
+    draw as they would alone.  A ``jax`` run's policy draws from its JAX key
+    instead, which is seeded and kept per policy in the same way.
 
     Attributes
     ----------
@@ -523,7 +537,7 @@ class TrainedPolicy:
         The ``VecNormalize`` whose statistics are applied (``None`` if the run used none).
     sample_actions:
         Whether actions are sampled (seeded per episode) instead of the distribution's mode.
-    algo, env_id, env_kwargs, run_dir:
+    algo, env_id, env_kwargs, run_dir, framework:
         From the run's ``run.json``.
     """
 
@@ -536,10 +550,11 @@ class TrainedPolicy:
         self.algo = str(info["algo"])
         self.env_id = str(info["env_id"])
         self.env_kwargs = dict(info.get("env_kwargs") or {})
+        self.framework = str(info.get("framework") or "torch")
         self.run_dir = run_dir
         self.observation_space = model.observation_space
         self.action_space = model.action_space
-        self._rng_state = None  # torch CPU generator state of the sampled draws
+        self._rng_state = None  # torch CPU generator state (jax: the policy's key) of the sampled draws
 
     def normalize_obs(self, observation):
         """``observation`` as the model saw it in training."""
@@ -551,6 +566,8 @@ class TrainedPolicy:
         """Actions for one observation or a batch, as :meth:`BaseAlgorithm.predict`."""
         if not self.sample_actions:
             stream = contextlib.nullcontext()
+        elif self.framework == "jax":
+            stream, deterministic = self._own_jax_stream(observation, episode_start), False
         else:
             stream, deterministic = self._own_torch_stream(observation, episode_start), False
         with stream:
@@ -570,6 +587,23 @@ class TrainedPolicy:
                 torch.set_rng_state(self._rng_state)
             yield
             self._rng_state = torch.get_rng_state()
+
+    @contextlib.contextmanager
+    def _own_jax_stream(self, observation, episode_start):
+        """Draw from this policy's own JAX key (SBX policies split ``policy.key`` per sampled action)."""
+        import jax
+
+        policy = self.model.policy
+        previous = policy.key
+        if episode_start is None or np.any(episode_start) or self._rng_state is None:
+            policy.key = jax.random.PRNGKey(observation_seed(observation))
+        else:
+            policy.key = self._rng_state
+        try:
+            yield
+            self._rng_state = policy.key
+        finally:
+            policy.key = previous
 
     def __repr__(self) -> str:
         sampled = ", sample_actions=True" if self.sample_actions else ""
@@ -620,6 +654,8 @@ def _load_model_and_normalizer(
     if algorithm.off_policy:
         custom_objects.update({"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
     model = algorithm.cls.load(model_path, device="cpu", custom_objects=custom_objects)
+    if algorithm.framework == "jax" and not hasattr(model.policy, "actor_state"):
+        raise ValueError(f"{source!r} holds no SBX policy, yet it is recorded as a jax model")
     observation_space, action_space = _env_spaces(env)
     trained = {"observation_space": space_summary(model.observation_space)}
     trained["action_space"] = space_summary(model.action_space)
@@ -685,7 +721,7 @@ def load_policy(
     if info.get("env_id") != env_id:
         raise ValueError(f"run {str(run_dir)!r} was trained for {info.get('env_id')!r}, not for {env_id!r}")
     folder = model_folder(run_dir, which)
-    algorithm = get_algorithm(info["algo"])
+    algorithm = get_algorithm(info["algo"], str(info.get("framework") or "torch"))
     _check_sample_actions(algorithm, f"run {run_dir}", sample_actions)
     check_spaces(f"run {run_dir}", info, *_env_spaces(env), env_id)
     model, normalizer = _load_model_and_normalizer(
@@ -726,13 +762,14 @@ def load_zip_policy(
         raise ValueError(
             f"cannot tell which algorithm saved {str(path)!r} (its policy class is none of PPO, SAC, TD3, TQC)"
         )
-    algorithm = get_algorithm(name)
+    framework = zip_framework(data)
+    algorithm = get_algorithm(name, framework)
     source = f"model {path}"
     _check_sample_actions(algorithm, source, sample_actions)
     check_spaces(source, zip_spaces(data), *_env_spaces(env), env_id)
     vecnormalize_path = Path(vecnormalize) if vecnormalize is not None else None
     model, normalizer = _load_model_and_normalizer(algorithm, path, vecnormalize_path, source, env, env_id)
-    info = {"algo": algorithm.name, "env_id": env_id, "env_kwargs": {}}
+    info = {"algo": algorithm.name, "env_id": env_id, "env_kwargs": {}, "framework": framework}
     return TrainedPolicy(model, normalizer, info, path, sample_actions=sample_actions)
 
 
