@@ -463,51 +463,95 @@ def page_path_following(folder: Path) -> list[str]:
 
 
 # ----------------------------------------------------------------- section V
+#: The two examples of ``mobman-eval reproduce``: (key in ``reproduce.json``, heading, figure suffix).
+#: ``None`` is the searched one, whose entries are the file's top-level keys.
+SECTION_V_EXAMPLES = (
+    (None, "Searched lengths and heading (the reproduction)", ""),
+    ("equal_length", "Equal lengths (the `paper_3r` preset)", "_equal_length"),
+)
+#: The figures of each example that the page shows.
+SECTION_V_FIGURES = ("fig7", "fig8")
+
+
 def run_section_v(recorder: Recorder, out: Path, starts: int | None) -> None:
     with tempfile.TemporaryDirectory(prefix="mobman-docs-") as scratch:
         work = Path(scratch)
         recorder.timed(
             "mobman-eval reproduce --out results/paper",
-            "run as written (into a scratch folder); `reproduce.json` is kept without its per-step trace",
+            "run as written (into a scratch folder); `reproduce.json` is kept without its per-step trace, "
+            "with the Fig. 7 and Fig. 8 analogues of both examples",
             lambda: _run_child([*_mobman_eval(), "reproduce", "--out", "paper"], work),
         )
         result = stored_json(work / "paper" / "reproduce.json")
         result.pop("trace", None)
+        for key, _, _ in SECTION_V_EXAMPLES:
+            if key is not None and isinstance(result.get(key), dict):
+                result[key].pop("trace", None)
         write_json(out / "reproduce.json", result)
-        for name in ("fig7.png", "fig8.png"):
-            atomic_write_bytes(out / name, (work / "paper" / name).read_bytes())
+        for _, _, suffix in SECTION_V_EXAMPLES:
+            for figure in SECTION_V_FIGURES:
+                name = f"{figure}{suffix}.png"
+                atomic_write_bytes(out / name, (work / "paper" / name).read_bytes())
+
+
+def _section_v_example(folder: Path, example: dict[str, Any], title: str, suffix: str) -> list[str]:
+    """One example's part of the page: its setting, the paper-versus-measured table and its two figures."""
+    setting = example["setting"]
+    described = (
+        f"Robot `{setting['robot']}` (links {_tuple(setting['link_lengths'])} m) on the {setting['backend']} "
+        f"backend of `{setting['env_id']}`, p_e(0) = {_tuple(setting['p_e0'])}, q(0) = q* = "
+        f"{_tuple(setting['q0'])}, heading {setting['heading']:g} rad, platform at "
+        f"{_tuple(setting['base_pose'], 3)}, set-point {_tuple(setting['goal'])}; controller "
+        f"`{setting['controller']}` with `{setting['params']}`, time limit {setting['time_limit']} s."
+    )
+    lines = [f"## {title}", "", described, ""]
+    if "how_found" in setting:
+        lines += [f"How the lengths, heading and parameters were found: {setting['how_found']}.", ""]
+    lines += [
+        _row(["quantity", "paper", "measured", "matches the paper"]),
+        _row(["---"] * 4),
+        *[
+            _row([_escape(str(row[key])) for key in ("quantity", "paper", "measured", "matches")])
+            for row in example["comparison"]
+        ],
+        "",
+        "### Fig. 7 analogue",
+        "",
+        f"![The robot at four instants]({stored_figure(folder / f'fig7{suffix}.png', folder)})",
+        "",
+        "### Fig. 8 analogue",
+        "",
+        f"![sigma(t) and the norm of J-dagger]({stored_figure(folder / f'fig8{suffix}.png', folder)})",
+        "",
+    ]
+    return lines
+
+
+def _section_v_examples(data: dict[str, Any]) -> list[tuple[dict[str, Any], str, str]]:
+    """``(example, title, figure suffix)`` of both examples in a stored ``reproduce.json``."""
+    return [(data if key is None else data[key], title, suffix) for key, title, suffix in SECTION_V_EXAMPLES]
 
 
 def page_section_v(folder: Path) -> list[str]:
     path = folder / "reproduce.json"
     data = stored_json(path)
     with reading(path):
-        setting = data["setting"]
-        rows = [[str(row["quantity"]), str(row["paper"]), str(row["measured"])] for row in data["comparison"]]
-        described = (
-            f"Robot `{setting['robot']}` on the {setting['backend']} backend of `{setting['env_id']}`, "
-            f"p_e(0) = {_tuple(setting['p_e0'])}, q(0) = q* = {_tuple(setting['q0'])}, heading "
-            f"{setting['heading']} (not given by the paper), platform at {_tuple(setting['base_pose'], 3)}, "
-            f"set-point {_tuple(setting['goal'])}; controller `{setting['controller']}` with "
-            f"`{setting['params']}`, time limit {setting['time_limit']} s."
-        )
+        examples = [
+            line
+            for example, title, suffix in _section_v_examples(data)
+            for line in _section_v_example(folder, example, title, suffix)
+        ]
     return [
         "The paper's numerical example, measured: the quantities the paper reports beside what this "
-        "implementation gives from the same start.",
+        "implementation gives from the same start. The paper gives neither the link lengths nor the initial "
+        "heading nor the gains of its e-law, and they decide the mode sequence, so the setting runs twice: "
+        "with lengths, heading and Δτ^t found by a recorded search (the reproduction), and with the "
+        "equal-length preset, heading 0 and the default parameters beside it.",
         "",
-        described,
-        "",
-        _row(["quantity", "paper", "measured"]),
-        _row(["---"] * 3),
-        *[_row([_escape(cell) for cell in row]) for row in rows],
-        "",
-        "## Fig. 7 analogue",
-        "",
-        f"![The robot at four instants]({stored_figure(folder / 'fig7.png', folder)})",
-        "",
-        "## Fig. 8 analogue",
-        "",
-        f"![sigma(t) and the norm of J-dagger]({stored_figure(folder / 'fig8.png', folder)})",
+        *examples,
+        "||J†|| approaching 5 while sigma = m (the paper's Fig. 8) does not follow from an m-law that drives q "
+        "straight to q*: m begins near ||J†|| = rho' and moves q back toward q*, where ||J†|| is below rho', so "
+        "||J†|| falls in m; it exceeds rho' only by what the ramp-down of e -> t -> m adds.",
     ]
 
 
@@ -785,8 +829,14 @@ def headline_section_v(folder: Path) -> str:
     path = folder / "reproduce.json"
     data = stored_json(path)
     with reading(path):
-        row = data["comparison"][0]
-        return _escape(f"{row['quantity']}: paper {row['paper']}, measured {row['measured']}")
+        examples = [example for example, _, _ in _section_v_examples(data)]
+        counts = []
+        for example, name in zip(examples, ("searched example", "equal lengths")):
+            judged = [row["matches"] for row in example["comparison"] if row["matches"] in ("yes", "no")]
+            counts.append(f"{name} {judged.count('yes')} of {len(judged)}")
+        firsts = " and ".join(example["comparison"][0]["measured"] for example in examples)
+        paper = examples[0]["comparison"][0]["paper"]
+        return _escape(f"paper's statements matched: {', '.join(counts)}; first switch {paper} in the paper, {firsts}")
 
 
 def headline_comparison(folder: Path) -> str:

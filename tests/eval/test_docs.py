@@ -53,6 +53,7 @@ def test_a_missing_stored_file_is_named(copy: Path):
         ("comparison", "summary.json", b'{"policies": {}}'),  # keys missing
         ("section-v", "provenance.json", b'{"commit": 3}'),  # keys missing
         ("section-v", "fig7.png", b"not a png"),
+        ("section-v", "fig8_equal_length.png", b"not a png"),
         ("speed", "eval-benchmark.txt", b"\xff\xfe\x00"),  # not UTF-8
     ],
 )
@@ -60,6 +61,88 @@ def test_a_damaged_stored_file_is_named(copy: Path, study: str, name: str, conte
     (copy / "results" / study / name).write_bytes(content)
     with pytest.raises(site.StoredResultsError, match=rf"{study}/{name}: stored .*damaged"):
         site.render_page(copy, study)
+
+
+def test_section_v_without_its_equal_length_example_is_named_damaged(copy: Path):
+    path = copy / "results" / "section-v" / "reproduce.json"
+    data = json.loads(path.read_text(encoding="utf-8"))
+    del data["equal_length"]
+    path.write_text(json.dumps(data), encoding="utf-8")
+    with pytest.raises(site.StoredResultsError, match=r"section-v/reproduce\.json: stored .*damaged.*equal_length"):
+        site.render_page(copy, "section-v")
+
+
+def _table_rows(page: str, heading: str) -> list[str]:
+    """The rows of the first table under ``heading`` (header and divider left out)."""
+    section = page.split(f"\n{heading}\n", 1)[1]
+    rows = []
+    for line in section.splitlines():
+        if line.startswith("| "):
+            rows.append(line)
+        elif rows:
+            break
+    return rows[2:]
+
+
+def test_section_v_page_shows_both_examples_with_their_settings_tables_and_figures():
+    data = json.loads((DOCS / "results" / "section-v" / "reproduce.json").read_text(encoding="utf-8"))
+    page = site.page_path(DOCS, "section-v").read_text(encoding="utf-8")
+    examples = {
+        "## Searched lengths and heading (the reproduction)": (data, ""),
+        "## Equal lengths (the `paper_3r` preset)": (data["equal_length"], "_equal_length"),
+    }
+    assert "| quantity | paper | measured | matches the paper |" in page
+    for heading, (example, suffix) in examples.items():
+        setting = example["setting"]
+        section = page.split(heading, 1)[1]
+        assert f"Robot `{setting['robot']}` (links {site._tuple(setting['link_lengths'])} m)" in section
+        assert f"heading {setting['heading']:g} rad" in section
+        rows = _table_rows(page, heading)
+        assert len(rows) == len(example["comparison"])
+        for row, stored in zip(rows, example["comparison"]):
+            cells = [site._escape(stored[key]) for key in ("quantity", "paper", "measured", "matches")]
+            assert row == "| " + " | ".join(cells) + " |"
+        for figure in ("fig7", "fig8"):
+            assert f"(section-v/{figure}{suffix}.png)" in section
+    # only the searched example says how it was found, and the page says it
+    assert "how_found" not in data["equal_length"]["setting"]
+    assert f"were found: {data['setting']['how_found']}." in page
+    searched = page.split("## Equal lengths", 1)[0]
+    assert "| mode sequence (t left out) | e m p m e m p m e (Fig. 8) |" in searched
+
+
+def test_section_v_stores_no_per_step_trace():
+    path = DOCS / "results" / "section-v" / "reproduce.json"
+    data = json.loads(path.read_text(encoding="utf-8"))
+    assert "trace" not in data and "trace" not in data["equal_length"]
+    assert path.stat().st_size < 20_000
+
+
+def test_running_section_v_keeps_four_figures_and_drops_the_traces(tmp_path: Path, monkeypatch):
+    png = site.PNG_SIGNATURE + b"figure"
+    figures = ("fig7.png", "fig8.png", "fig7_equal_length.png", "fig8_equal_length.png")
+
+    def reproduce(argv, cwd):  # what `mobman-eval reproduce --out paper` writes, in miniature
+        assert argv[-3:] == ["reproduce", "--out", "paper"]
+        out = Path(cwd) / "paper"
+        out.mkdir()
+        example = {"setting": {"robot": "r"}, "measured": {}, "comparison": [], "trace": {"time": [0.0] * 1000}}
+        result = {**example, "equal_length": dict(example), "versions": {}}
+        (out / "reproduce.json").write_text(json.dumps(result), encoding="utf-8")
+        for name in figures:
+            (out / name).write_bytes(png)
+        (out / "reproduce.md").write_text("report", encoding="utf-8")
+        return ""
+
+    monkeypatch.setattr(site, "_run_child", reproduce)
+    recorder = site.Recorder(tmp_path)
+    site.run_section_v(recorder, tmp_path / "stored", None)
+    stored = json.loads((tmp_path / "stored" / "reproduce.json").read_text(encoding="utf-8"))
+    assert "trace" not in stored and "trace" not in stored["equal_length"]
+    assert stored["equal_length"]["setting"] == {"robot": "r"}
+    assert sorted(p.name for p in (tmp_path / "stored").iterdir()) == sorted([*figures, "reproduce.json"])
+    assert all((tmp_path / "stored" / name).read_bytes() == png for name in figures)
+    assert [c["command"] for c in recorder.commands] == ["mobman-eval reproduce --out results/paper"]
 
 
 def test_the_command_line_names_the_bad_file_and_fails(copy: Path, capsys):
