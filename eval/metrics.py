@@ -53,12 +53,21 @@ input of the robot and is left out)
     normalised by the bound, max over channels [1/s].  ``total_variation``:
     ``sum_k sum_c |u_c(k+1) - u_c(k)| / U_c``.  The jump from rest to
     ``u(0)`` is not counted.
+    ``max_action_change``: ``max_k ||a_{k+1} - a_k||_inf`` on the normalised
+    actions as the policy returned them (before clipping, every channel, the
+    path rate included), the quantity the hybrid controller's rate bound
+    limits; 0 for a one-step episode.
 Modes (``nan`` for a policy without modes)
     ``time_in_<mode>`` [s] for ``e``, ``m``, ``p``, ``t``; ``intervals_<mode>``
     (separate runs of that mode); ``switches`` (changes of ``sigma``
     between consecutive steps: ``e -> t -> m`` counts 2); ``illegal_switches``
     (changes that are not part of ``e -> t -> m``, ``m -> t -> e``,
-    ``m -> t -> p`` or ``p -> t -> m``).
+    ``m -> t -> p`` or ``p -> t -> m``).  ``max_hold_drift_m`` and
+    ``max_hold_drift_p`` [m]: the largest end-effector displacement within
+    one interval of ``m`` and of ``p``, from the first state of the interval
+    up to the state after its last step
+    (:func:`mobman.controllers.convergence.hold_drifts`; equations 15 and 19
+    ask for none); ``nan`` also when the mode never occurs.
 Compute
     ``us_per_action``: mean CPU time of one ``predict`` call [us]
     (:func:`time.process_time_ns`, so time descheduled does not count).
@@ -74,6 +83,7 @@ from typing import Any
 
 import numpy as np
 
+from mobman.controllers.convergence import hold_drifts
 from mobman.envs.robot import check_flag, check_number
 from mobman.eval.records import MODES, EpisodeRecord
 
@@ -168,10 +178,11 @@ def metric_names(context: MetricContext) -> tuple[str, ...]:
     names += [f"max_u_ratio_{c}" for c in context.channels]
     names += ["saturation_share", "lipschitz"]
     names += [f"max_du_dt_{c}" for c in context.channels]
-    names += ["total_variation"]
+    names += ["total_variation", "max_action_change"]
     names += [f"time_in_{m}" for m in MODES]
     names += [f"intervals_{m}" for m in MODES]
-    names += ["switches", "illegal_switches", "us_per_action", "steps", "episode_time", "truncated", "physics_error"]
+    names += ["switches", "illegal_switches", *HOLD_DRIFT_METRICS]
+    names += ["us_per_action", "steps", "episode_time", "truncated", "physics_error"]
     return tuple(names)
 
 
@@ -183,6 +194,9 @@ PATH_METRICS = (
     "time_to_complete",
     "final_path_progress",
 )
+
+#: Largest end-effector drift within one interval of each holding mode, in :data:`~mobman.eval.records.MODES` order.
+HOLD_DRIFT_METRICS = ("max_hold_drift_m", "max_hold_drift_p")
 
 #: Metrics that are 0/1 per episode: aggregated as rates with a Wilson interval.
 RATE_METRICS = frozenset({"success", "truncated", "physics_error"})
@@ -205,8 +219,10 @@ LOWER_IS_BETTER = frozenset(
         "cost",
         "lipschitz",
         "total_variation",
+        "max_action_change",
         "saturation_share",
         "illegal_switches",
+        *HOLD_DRIFT_METRICS,
         "us_per_action",
     }
 )
@@ -378,13 +394,15 @@ def episode_metrics(record: EpisodeRecord, context: MetricContext) -> dict[str, 
             for c, value, bound in zip(channels, rate, bounds):
                 out[f"max_du_dt_{c}"] = float(value * bound)
             out["total_variation"] = float(jumps.sum())
+            out["max_action_change"] = float(np.max(np.abs(np.diff(record.actions, axis=0))))
         else:
             out["lipschitz"] = 0.0
             for c in channels:
                 out[f"max_du_dt_{c}"] = 0.0
             out["total_variation"] = 0.0
+            out["max_action_change"] = 0.0
     else:
-        for key in ("max_u_ratio", "saturation_share", "lipschitz", "total_variation"):
+        for key in ("max_u_ratio", "saturation_share", "lipschitz", "total_variation", "max_action_change"):
             out[key] = nan
         for c in channels:
             out[f"max_u_ratio_{c}"] = nan
@@ -399,12 +417,18 @@ def episode_metrics(record: EpisodeRecord, context: MetricContext) -> dict[str, 
             out[f"intervals_{mode}"] = float(sum(1 for run in runs if run[0] == mode))
         out["switches"] = float(len(runs) - 1)
         out["illegal_switches"] = float(count_illegal_switches(runs))
+        drifts = hold_drifts(record.modes, record.ee_pos)  # {"m": .., "p": ..} [m]; 0 for a mode never visited
+        for name in HOLD_DRIFT_METRICS:
+            mode = name.rsplit("_", 1)[1]
+            out[name] = drifts[mode] if mode in record.modes else nan
     else:
         for mode in MODES:
             out[f"time_in_{mode}"] = nan
             out[f"intervals_{mode}"] = nan
         out["switches"] = nan
         out["illegal_switches"] = nan
+        for name in HOLD_DRIFT_METRICS:
+            out[name] = nan
 
     # compute and bookkeeping
     out["us_per_action"] = float(np.mean(record.compute_ns)) / 1000.0 if steps else nan

@@ -45,6 +45,14 @@ there) and ``final_path_progress`` (``s / L`` at the last state).  Their
 ``success`` is the env's: the end of the path reached with the tracking error
 below the tolerance.
 
+``max_hold_drift_m`` and ``max_hold_drift_p`` (in ``aggregates``) [m]: per
+episode, the largest end-effector drift within one interval of mode ``m`` /
+``p`` (:func:`mobman.controllers.convergence.hold_drifts`); ``n_missing``
+counts the episodes of a policy without modes or that never entered that
+mode.  ``max_action_change``: per episode, the largest one-step change of
+any normalised action component, ``max_k ||a_{k+1} - a_k||_inf``, on the
+actions as the policy returned them.
+
 ``us_per_action`` (in ``aggregates``) is the mean CPU time of one
 ``predict`` call [us], measured with :func:`time.process_time_ns` (every
 thread of the process, so a policy's helper threads count) rather than wall

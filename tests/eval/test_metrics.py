@@ -193,3 +193,51 @@ def test_path_and_reach_records_are_refused_by_the_other_context():
     with pytest.raises(ValueError, match="carries no path-following series"):
         episode_metrics(straight_episode(), PATH_CONTEXT)
     assert "rms_tracking_error" not in metric_names(CONTEXT)
+
+
+def test_hold_drift_is_the_largest_displacement_within_one_m_or_p_interval():
+    # two m intervals (steps 1-2 and 6) and one p interval (steps 4); e and t steps in between move freely
+    modes = ["e", "m", "m", "t", "p", "t", "m"]
+    ee = [(0, 0), (1, 0), (1.1, 0), (1.0, 0.3), (2, 0), (2, 0.05), (3, 0), (3.2, 0)]
+    record = records_from_sequences(
+        [1.0] * 8, ee, [(0, 0, 0)] * 7, CONTEXT.dt, modes=modes, transitions=[None] * 7, task_space=[True] * 7
+    )
+    m = episode_metrics(record, CONTEXT)
+    # first m interval: from (1, 0) through (1.1, 0) to (1.0, 0.3), the state after its last step
+    assert m["max_hold_drift_m"] == pytest.approx(0.3)
+    assert m["max_hold_drift_p"] == pytest.approx(0.05)
+    assert list(m) == list(metric_names(CONTEXT))
+
+
+def test_hold_drift_is_undefined_without_modes_or_for_a_mode_never_visited():
+    m = episode_metrics(straight_episode(), CONTEXT)
+    assert math.isnan(m["max_hold_drift_m"]) and math.isnan(m["max_hold_drift_p"])
+    only_e_and_m = straight_episode(modes=["e", "m", "m"], transitions=[None] * 3)
+    m = episode_metrics(only_e_and_m, CONTEXT)
+    assert m["max_hold_drift_m"] == pytest.approx(2.0)  # m from s_1 = (1, 0) up to s_3 = (3, 0)
+    assert math.isnan(m["max_hold_drift_p"])
+
+
+def test_max_action_change_is_the_largest_step_of_any_component_before_clipping():
+    actions = [(0.0, 0.0, 0.5), (0.2, -0.4, 1.5), (0.2, 0.3, 1.4)]
+    record = records_from_sequences([3, 2, 1, 0.5], [(0, 0)] * 4, actions, CONTEXT.dt)
+    m = episode_metrics(record, CONTEXT)
+    assert m["max_action_change"] == pytest.approx(1.0)  # q1: 0.5 -> 1.5, although both clip below 1 -> 1
+    single = records_from_sequences([3, 2], [(0, 0)] * 2, [(0.3, 0.0, 0.5)], CONTEXT.dt)
+    assert episode_metrics(single, CONTEXT)["max_action_change"] == 0.0
+    empty = records_from_sequences([3], [(0, 0)], np.zeros((0, 3)), CONTEXT.dt)
+    assert math.isnan(episode_metrics(empty, CONTEXT)["max_action_change"])
+
+
+def test_max_action_change_counts_the_path_rate_channel():
+    record = path_episode(path_rate=[0.0, 1.0, 1.0], path_progress=[0.0, 0.1, 0.2], distance=[0.1] * 3)
+    assert episode_metrics(record, PATH_CONTEXT)["max_action_change"] == 0.0
+    steps = records_from_sequences(
+        [0.1] * 3,
+        [(0.0, 0.0)] * 3,
+        [(0.0, 0.0, 0.5, 0.0), (0.0, 0.0, 0.5, 0.8)],
+        PATH_CONTEXT.dt,
+        path_progress=[0.0, 0.0, 0.1],
+        path_rate=[0.0, 0.0, 0.8],
+    )
+    assert episode_metrics(steps, PATH_CONTEXT)["max_action_change"] == pytest.approx(0.8)
