@@ -63,8 +63,8 @@ HEADLINE_GROUPS = (
     ("Outcome", ("time_to_goal", "final_error", "path_ratio")),
     ("Singularity", ("max_jpinv", "max_jpinv_task_space", "share_jpinv_above_rho")),
     ("Constraints", ("min_margin", "share_margin_below_epsilon", "cost")),
-    ("Effort and smoothness", ("max_u_ratio", "lipschitz", "total_variation")),
-    ("Modes and compute time", ("switches", "illegal_switches", "us_per_action")),
+    ("Effort and smoothness", ("max_u_ratio", "lipschitz", "total_variation", "max_action_change")),
+    ("Modes and compute time", ("switches", "illegal_switches", "max_hold_drift_m", "us_per_action")),
 )
 #: Metrics of the headline comparison, in table order.
 HEADLINE = tuple(name for _, names in HEADLINE_GROUPS for name in names)
@@ -92,8 +92,11 @@ METRIC_LABELS = {
     "saturation_share": "share of steps with a clipped action",
     "lipschitz": "max |Δu| / (U dt) [1/s]",
     "total_variation": "total variation Σ |Δu| / U",
+    "max_action_change": "max |Δa| per step (normalised)",
     "switches": "mode switches",
     "illegal_switches": "illegal mode switches",
+    "max_hold_drift_m": "max p_e drift in one m interval [m]",
+    "max_hold_drift_p": "max p_e drift in one p interval [m]",
     "us_per_action": "predict time [µs]",
     "steps": "steps",
     "episode_time": "episode time [s]",
