@@ -52,6 +52,10 @@ exclude_docs: |
 
 nav:
   - Home: index.md
+  - Guide:
+      - Environments: guide/environments.md
+      - Controllers: guide/controllers.md
+      - Training and evaluating agents: guide/training.md
   - Results:
       - Overview: results/index.md
       - Convergence and the guarantee sweep: results/convergence.md
