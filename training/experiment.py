@@ -836,6 +836,9 @@ def open_run(run_dir: str | Path, timesteps: int | None = None, options: Options
             except (OSError, ValueError, KeyError, TypeError) as error:
                 raise ValueError(f"checkpoint {str(choice.folder)!r} has no readable state: {error}") from None
         total = info["n_timesteps"] if timesteps is None else int(timesteps)
+        if timesteps is None:
+            # Rollouts end past the total when it is no multiple of their length: the run has reached it then.
+            total = max(total, done)
         if total < done:
             raise ValueError(
                 f"run {str(run_dir)!r} has trained {done} steps already (checkpoint {choice.folder.name}); "

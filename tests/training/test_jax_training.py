@@ -203,14 +203,20 @@ def test_the_failure_probe_refuses_a_jax_run_naming_the_framework(sac_run):
 
 
 @pytest.mark.parametrize("algo", ["ppo", "td3", "tqc", "crossq"])
-def test_each_sbx_algorithm_trains_into_a_run_directory(tmp_path, algo):
+def test_each_sbx_algorithm_trains_into_a_run_directory(capsys, tmp_path, algo):
     """One update each (compiling it is what costs): the class, its YAML and its SBX policy_kwargs fit together."""
+    from mobman.training.cli import main
+
     run_dir = tmp_path / algo
-    settings = jax_settings(algo, run_dir, 64)
+    settings = jax_settings(algo, run_dir, 60)  # rollouts of 32 (ppo) or 8 steps end at 64
     shorter = {"n_steps": 32, "batch_size": 32} if algo == "ppo" else {"learning_starts": 48, "batch_size": 16}
     settings.hyperparams.update(shorter)
     model = prepare_run(settings, QUIET).train()
     assert type(model).__module__.startswith("sbx.")
     info = json.loads((run_dir / runs.RUN_FILE).read_text())
-    assert info["framework"] == "jax" and info["status"] == "finished" and info["num_timesteps"] >= 64
+    assert info["framework"] == "jax" and info["status"] == "finished" and info["num_timesteps"] == 64
     assert runs.manifest_problem(runs.latest_checkpoint(run_dir), runs.CHECKPOINT_REQUIRED) is None
+    # Past its total by a part of a rollout, the run is finished, not "below" a --timesteps nobody gave.
+    assert main(["--resume", str(run_dir), "--no-progress-bar"]) == 2
+    err = capsys.readouterr().err
+    assert "has finished its 60 steps" in err and "below" not in err
