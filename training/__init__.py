@@ -2,8 +2,9 @@
 
 * ``mobman-train`` / ``python -m mobman.training`` (:mod:`mobman.training.cli`)
   is a thin layer over the experiment manager
-  (:mod:`mobman.training.experiment`): PPO, SAC, TD3, TQC and SAC + HER
-  (``--algo her`` on ``mobman/Reach3RGoal-v0``).
+  (:mod:`mobman.training.experiment`): PPO, SAC, TD3, TQC, CrossQ and SAC + HER
+  (``--algo her`` on ``mobman/Reach3RGoal-v0``), with torch (Stable-Baselines3,
+  the default) or ``--framework jax`` (SBX, ``pip install "mobman[jax]"``).
 * Hyper-parameters live in ``hyperparams/<algo>.yml``, keyed by env id, in
   rl-zoo3's format (:mod:`mobman.training.hyperparams`); unknown keys are refused.
 * A run directory (:mod:`mobman.training.runs`) stores the resolved config,

@@ -28,8 +28,8 @@ DEFAULT_FRAMEWORK = FRAMEWORKS[0]
 JAX_INSTALL = 'pip install "mobman[jax]"'
 
 #: Environment variables set before JAX is first imported, where the user has not set them: XLA on the CPU,
-#: each operation on one thread (the small networks of these runs gain nothing from splitting an operation
-#: over few cores that the envs also use; see ``python -m mobman.training.benchmark --frameworks jax``).
+#: each operation on one thread, so that a run takes one core and ``compare --parallel N`` runs side by side
+#: (measure a setting with ``python -m mobman.training.benchmark --frameworks jax``).
 JAX_ENVIRONMENT = {
     "JAX_PLATFORMS": "cpu",
     "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",

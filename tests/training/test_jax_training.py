@@ -202,7 +202,11 @@ def test_the_failure_probe_refuses_a_jax_run_naming_the_framework(sac_run):
         failures(run_dir, episodes=1)
 
 
-@pytest.mark.parametrize("algo", ["ppo", "td3", "tqc", "crossq"])
+#: TD3 and CrossQ share SAC's and TQC's off-policy path; their compile time runs only in the full suite.
+FULL_SUITE = os.environ.get("MOBMAN_FULL_SUITE") == "1"
+
+
+@pytest.mark.parametrize("algo", ["ppo", "tqc", *(["td3", "crossq"] if FULL_SUITE else [])])
 def test_each_sbx_algorithm_trains_into_a_run_directory(capsys, tmp_path, algo):
     """One update each (compiling it is what costs): the class, its YAML and its SBX policy_kwargs fit together."""
     from mobman.training.cli import main
