@@ -32,7 +32,8 @@ def parse_value(text: str) -> Any:
 
     Python literals come first (``None``, ``True``, ``(1.0, 2.0)``, ``'text'``),
     then YAML (``true``, ``null``, ``[0.2, 0.4]``), as rl-zoo3's YAML files
-    spell them.  An integer written with an exponent (``1e5``) is an ``int``;
+    spell them.  An integer written with an exponent (``1e5``) is an exact
+    ``int``, also beyond the float range (``1e400``);
     anything else that parses as neither (``kinematic``, ``lin_3e-4``,
     ``dict(net_arch=[64])``) stays text.  The empty value is ``""``.
     """
@@ -40,7 +41,7 @@ def parse_value(text: str) -> Any:
     if not stripped:
         return ""
     if _INTEGER_EXPONENT.fullmatch(stripped):
-        return int(float(stripped))
+        return _exponent_integer(stripped)
     try:
         return ast.literal_eval(stripped)
     except (ValueError, SyntaxError, TypeError, MemoryError, RecursionError):
@@ -52,6 +53,24 @@ def parse_value(text: str) -> Any:
     except yaml.YAMLError:
         return stripped
     return value
+
+
+#: Largest exponent read as an exact integer (``1e400`` is; Python prints no integer of more digits).
+_MAX_INTEGER_EXPONENT = 4000
+
+
+def _exponent_integer(text: str) -> int | str:
+    """``"2e5"`` as the exact integer 200000, also beyond the float range (``"1e400"`` is ``10**400``).
+
+    A number that large reaches the env or program it is meant for, whose
+    check refuses it by name (``dt must be a finite number, got 1e+400``)
+    instead of an ``OverflowError`` here.  Beyond :data:`_MAX_INTEGER_EXPONENT`
+    the text stays text, refused the same way.
+    """
+    mantissa, _, exponent = text.lower().partition("e")
+    if int(exponent) > _MAX_INTEGER_EXPONENT:
+        return text
+    return int(mantissa) * 10 ** int(exponent)
 
 
 def parse_assignments(items: Sequence[str] | None, what: str) -> dict[str, Any]:

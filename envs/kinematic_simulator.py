@@ -76,6 +76,15 @@ class KinematicSimulator:
         self._q = [self._limit(i, float(v)) for i, v in enumerate(q)]
         self.physics_error = None
 
+    def snapshot(self) -> tuple:
+        """The state :meth:`reset` and :meth:`step` change, for :meth:`restore`."""
+        return self._pose, tuple(self._q), self.physics_error
+
+    def restore(self, state: tuple) -> None:
+        """Go back to a :meth:`snapshot`."""
+        self._pose, q, self.physics_error = state
+        self._q = list(q)
+
     def _limit(self, i: int, value: float) -> float:
         stop = self._stops[i]
         if stop is not None:

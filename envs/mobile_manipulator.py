@@ -9,26 +9,39 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 
 from mobman.envs import observation as layout
 from mobman.envs.kinematic_simulator import KinematicSimulator
+from mobman.envs.observation import EXTENT_BOUND, MARGIN_CLIP, MAX_PATH_SPEED, WORKSPACE_BOUND
 from mobman.envs.presets import get_robot
-from mobman.envs.robot import RobotDescription, check_finite, check_flag, check_number
+from mobman.envs.rendering import DEFAULT_SIZE, check_size
+from mobman.envs.robot import RobotDescription, check_finite, check_flag, check_number, format_value
 from mobman.envs.tasks import PathTask, ReachTask
 
 TASKS = ("reach", "path")
 
 BACKENDS = ("kinematic", "pymunk")
 
+_WORKSPACE_LOW = -WORKSPACE_BOUND
+
+#: Shortest accepted control period [s].
+MIN_DT = 1.0e-4
+#: Longest accepted control period [s]: at 1 s the pymunk solver's sub-steps (dt / 4) no longer hold the
+#: rpr preset's prismatic servo (blow-ups in one step in eight under random actions); at 0.5 s none in 300.
+MAX_DT = 0.5
+
 
 def make_simulator(
     backend: str, robot: RobotDescription, stop_margin: float = 0.1, options: Mapping[str, Any] | None = None
 ):
     """Build a simulator backend by name (``"kinematic"`` or ``"pymunk"``)."""
+    if options is not None and not isinstance(options, Mapping):
+        raise ValueError(f"backend_options must be a dict of keyword arguments, got {format_value(options)}")
     options = dict(options or {})
     if backend == "kinematic":
         if options:
-            raise ValueError(f"the kinematic backend takes no backend_options, got {sorted(options)}")
+            raise ValueError(f"the kinematic backend takes no backend_options, got {sorted(map(str, options))}")
         return KinematicSimulator(robot, stop_margin=stop_margin)
     if backend == "pymunk":
         from mobman.envs.pymunk_simulator import PymunkSimulator
@@ -64,10 +77,18 @@ class MobileManipulatorEnv(gym.Env):
     :mod:`mobman.envs.observation`: platform position [m], heading as
     ``(cos, sin)``, ``q`` [rad or m], end effector [m], set-point [m], the
     error ``p* - p_e`` in the inertial and platform frames [m],
-    ``||J^dagger||`` (clipped to 100) [1/m] and ``d(q, F^c)``.  With
+    ``||J^dagger||`` (clipped to 100) [1/m] and ``d(q, F^c)`` (clipped to
+    ``+-1e4``: an arm without limits has ``d = inf``).  With
     ``goal_conditioned=True`` a ``Dict`` with ``observation`` (length
     ``8 + n``), ``achieved_goal = p_e`` and ``desired_goal = p*`` (for HER;
     :class:`GoalConditionedMobileManipulatorEnv`, which adds ``compute_reward``).
+
+    Every observation lies in ``observation_space``: positions stay in the
+    square workspace ``|x|, |y| <= 1000`` m (``observation.WORKSPACE_BOUND``)
+    and the arm within 100 m of ``p_m`` (``observation.EXTENT_BOUND``), so no
+    entry comes near the declared ``+-1e4``; arguments and reset options that
+    would leave it are refused with ``ValueError`` (see Arguments and
+    Starting State).
 
     ## Rewards
     $$ r_t = r^{task}_t - w_\rho \, 1[\|J^\dagger\| > \rho] - w_\varepsilon \, 1[d(q, F^c) < \varepsilon] $$
@@ -76,6 +97,15 @@ class MobileManipulatorEnv(gym.Env):
     Each term is also in ``info`` (``reward_task``, ``reward_singularity``,
     ``reward_constraint``).
 
+    ## Costs
+    Safety-Gymnasium's convention, one indicator per constraint and their union:
+    $$ c^{sing}_t = 1[\|J^\dagger\| > \rho], \quad c^{joint}_t = 1[d(q, F^c) < \varepsilon], \quad
+       c_t = \max(c^{sing}_t, c^{joint}_t) $$
+    in ``info["cost_singularity"]``, ``info["cost_joint_limit"]`` and
+    ``info["cost"]`` (so ``cost`` is 1 when either constraint is violated, not
+    their sum; ``cost <= cost_singularity + cost_joint_limit``), on every step
+    and after reset, in every variant (reach, path, goal-conditioned).
+
     ## Starting State
     Platform position uniform in ``[-1, 1]^2`` m, heading uniform in
     ``(-pi, pi]``; ``q`` uniform in ``{q in F : d(q, F^c) >= init_margin}``
@@ -83,7 +113,13 @@ class MobileManipulatorEnv(gym.Env):
     the set-point uniform by area in an annulus of radii ``goal_distance``
     around the initial end effector and at least ``reach + 0.1`` m from the
     first joint, so the platform must move.  ``reset(options=...)`` accepts
-    ``base_pose``, ``q`` and ``goal`` to set any of these exactly.
+    ``base_pose``, ``q`` and ``goal`` (``path_origin``, ``path_angle`` for path
+    following) to set any of these exactly: ``base_pose`` and ``goal`` within
+    the workspace ``|x|, |y| <= 1000`` m, the placed path too (``path_origin``
+    at least the path's radius inside it); a ``q`` beyond a hard stop starts on
+    the stop.  Options are checked before anything changes: a refused reset
+    (``ValueError``) leaves the env, its random generator included, exactly as
+    it was.
 
     Every reset's ``info["initial_condition"]`` holds the options that
     reproduce it exactly (``base_pose``, ``q`` and ``goal``, or
@@ -94,35 +130,66 @@ class MobileManipulatorEnv(gym.Env):
     ``terminate_on_success``) or, with ``terminate_on_violation``, when
     ``d(q, F^c) < 0``; truncated by the spec's ``max_episode_steps`` (600
     steps = 30 s at the default ``dt``: the hybrid controller reaches the
-    farthest sampled set-point well within it, see README) and when the
-    physics backend reports an error (``info["physics_error"]``).
+    farthest sampled set-point well within it, see README) and, with
+    ``info["physics_error"]`` saying why, when the physics backend reports an
+    error or the platform leaves the workspace (the observation then holds the
+    last state inside it).  Calling ``step`` after the env terminated or
+    truncated the episode, or before the first ``reset``, raises
+    ``gymnasium.error.ResetNeeded``.
 
     ## Arguments
-    - ``robot``: a preset name (``"paper_3r"``, ``"rpr"``, ``"dual_arm"``) or a
-      :class:`~mobman.envs.robot.RobotDescription`.
+    - ``robot``: a preset name (``"paper_3r"``, ``"rpr"``, ``"dual_arm"``), a
+      :class:`~mobman.envs.robot.RobotDescription`, its dict form
+      (:meth:`~mobman.envs.robot.RobotDescription.to_dict`, what
+      ``env.spec.to_json()`` writes, so ``gym.make(EnvSpec.from_json(...))``
+      rebuilds a custom robot), or the path of a ``.yml`` / ``.yaml`` /
+      ``.json`` file holding that dict (read as data only, see
+      :mod:`mobman.envs.robot_file`; on the command line ``--env-kwargs
+      robot=my_robot.yml``)::
+
+          # my_robot.yml
+          joints:
+            - {kind: revolute, length: 0.5}
+            - {kind: revolute, length: 0.5, lower: -2.0944, upper: 2.0944}
+            - {kind: prismatic, length: 0.3, lower: 0.0, upper: 0.4, max_velocity: 0.5}
+          q_star: [0.8, 1.5, 0.2]
+          platform: {max_speed: 0.8}
+
+      A missing file, bad syntax or a bad field raises ``ValueError`` naming
+      the file (and the field).  The arm must stay within 100 m of ``p_m``
+      (reach, ``|axle_offset|`` and the prismatic stops' overshoot).
     - ``task``: ``"reach"`` (a set-point) or ``"path"`` (follow ``path``: a shape
       name, a :class:`~mobman.envs.paths.Path` or way-points, at ``path_speed``
-      [m/s]; starts within ``start_offset`` [m] of the end effector; reward
+      [m/s], at most 100; starts within ``start_offset`` [m] (at most 100) of
+      the end effector; the path at most 100 m from its start; reward
       ``Delta s - tracking_weight * error * dt``; success: the end of the path
       reached within ``success_tolerance``; see :class:`~mobman.envs.tasks.PathTask`).
     - ``backend``: ``"pymunk"`` (default: rigid bodies, motors with bounded
       forces, hard stops) or ``"kinematic"`` (System 1 integrated exactly);
       ``backend_options``: the backend's keyword arguments
       (:class:`mobman.envs.pymunk_simulator.PymunkOptions`).
-    - ``dt``: control period [s], default 0.05 (same for every backend).
+    - ``dt``: control period [s], in ``[1e-4, 0.5]`` (``MIN_DT``, ``MAX_DT``),
+      default 0.05 (same for every backend).
     - ``goal_conditioned``: Dict observations for HER.
-    - ``reward_type``, ``success_tolerance``, ``goal_distance``: see :class:`~mobman.envs.tasks.ReachTask`;
-      ``goal_clearance``: how far beyond the arm's reach (from the first joint) a
+    - ``reward_type``, ``success_tolerance``, ``goal_distance``: see
+      :class:`~mobman.envs.tasks.ReachTask` (``goal_distance``'s ``r_max`` at
+      most 100 m); ``goal_clearance``: how far beyond the arm's reach (from the first joint) a
       sampled set-point lies [m] (``None`` allows set-points the arm alone can
       reach, for near-target curricula; a ``goal_distance`` annulus that leaves
       no point beyond ``reach + goal_clearance`` raises ``ValueError`` at reset).
-    - ``rho``, ``epsilon``: thresholds of ``cost`` and penalties
+    - ``rho``, ``epsilon``: thresholds of the costs and penalties
       (``||J^dagger|| > rho`` or ``d(q, F^c) < epsilon`` costs 1).
     - ``singularity_penalty``, ``constraint_penalty``: penalty weights.
     - ``init_margin``: smallest ``d(q, F^c)`` of a sampled initial ``q``.
     - ``stop_margin``: hard joint stops sit this far outside each box limit.
     - ``terminate_on_success``, ``terminate_on_violation``.
-    - ``render_mode``: ``"human"`` or ``"rgb_array"``.
+    - ``render_mode``: ``"human"`` or ``"rgb_array"``; ``width``, ``height``:
+      image size [px] of both, integers in ``[64, 4096]``, default 400 (as
+      Gymnasium's MuJoCo envs take them).
+
+    Numbers are Python or numpy numbers; ``bool``, text, NaN, infinities and
+    integers beyond the float range (``10**400``) raise ``ValueError`` naming
+    the argument and the value.
 
     ## Version History
     - v0: initial release (pymunk backend by default).
@@ -132,7 +199,7 @@ class MobileManipulatorEnv(gym.Env):
 
     def __init__(
         self,
-        robot: str | RobotDescription = "paper_3r",
+        robot: str | RobotDescription | Mapping[str, Any] = "paper_3r",
         task: str = "reach",
         backend: str = "pymunk",
         backend_options: Mapping[str, Any] | None = None,
@@ -155,15 +222,21 @@ class MobileManipulatorEnv(gym.Env):
         start_offset: float = 0.3,
         tracking_weight: float = 1.0,
         render_mode: str | None = None,
+        width: int = DEFAULT_SIZE,
+        height: int = DEFAULT_SIZE,
     ) -> None:
         super().__init__()
         self.robot = get_robot(robot)
         if task not in TASKS:
             raise ValueError(f"task must be one of {TASKS}, got {task!r}")
         dt = check_number("dt", dt)
+        if not MIN_DT <= dt <= MAX_DT:
+            raise ValueError(f"dt must lie in [{MIN_DT:g}, {MAX_DT:g}] s, got {format_value(dt)}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.width, self.height = check_size("width", width), check_size("height", height)
         init_margin = check_number("init_margin", init_margin, positive=False)
+        stop_margin = check_number("stop_margin", stop_margin, positive=False)
         if goal_clearance is not None:
             goal_clearance = check_number("goal_clearance", goal_clearance, positive=False)
         goal_conditioned = check_flag("goal_conditioned", goal_conditioned)
@@ -194,6 +267,12 @@ class MobileManipulatorEnv(gym.Env):
                 reward_type=reward_type, goal_distance=goal_distance, min_goal_clearance=goal_clearance, **shared
             )
         self.path_following = task == "path"
+        self._path_radius = (
+            float(np.max(np.hypot(self.task.path.points[:, 0], self.task.path.points[:, 1])))
+            if self.path_following
+            else 0.0
+        )
+        self._check_extents(stop_margin)
         self.backend = backend
         self.simulator = make_simulator(backend, self.robot, stop_margin, backend_options)
         self.dt = float(dt)
@@ -209,6 +288,8 @@ class MobileManipulatorEnv(gym.Env):
         n = self.robot.n
         self._n = n
         self._bounds = tuple(float(b) for b in self.robot.input_bounds)
+        # what each action entry is multiplied by: the input bounds, and 1 for the path rate
+        self._action_bounds = self._bounds + ((1.0,) if self.path_following else ())
         self._kinematics = self.robot.kinematics
         self._feasible = self.robot.feasible_set
         self._action_size = 2 + n + (1 if self.path_following else 0)
@@ -236,68 +317,121 @@ class MobileManipulatorEnv(gym.Env):
         self._arc = 0.0  # s [m]
         self._path_rate = 0.0
         self._initial_condition: dict[str, Any] = {}
+        # why step() needs a reset first (None while an episode runs)
+        self._ended: str | None = "reset() has not been called yet"
+
+    def _check_extents(self, stop_margin: float) -> None:
+        """Refuse a robot or task whose sampled starts or motion could leave what the observation space holds."""
+        robot = self.robot
+        prismatic = sum(1 for joint in robot.joints if not joint.is_revolute)
+        extent = robot.reach + abs(robot.axle_offset) + prismatic * stop_margin
+        if extent > EXTENT_BOUND:
+            raise ValueError(
+                f"robot {robot.name!r} reaches up to {extent:.6g} m from p_m (reach + |axle_offset| + the prismatic "
+                f"stops' overshoot), more than {EXTENT_BOUND:g} m"
+            )
+        task = self.task
+        if self.path_following:
+            if task.path_speed > MAX_PATH_SPEED:
+                raise ValueError(f"path_speed must be <= {MAX_PATH_SPEED:g} m/s, got {format_value(task.path_speed)}")
+            if task.start_offset > EXTENT_BOUND:
+                raise ValueError(f"start_offset must be <= {EXTENT_BOUND:g} m, got {format_value(task.start_offset)}")
+            if self._path_radius > EXTENT_BOUND:
+                raise ValueError(
+                    f"path must stay within {EXTENT_BOUND:g} m of its start, got a path reaching "
+                    f"{self._path_radius:.6g} m"
+                )
+        elif task.goal_distance[1] > EXTENT_BOUND:
+            raise ValueError(f"goal_distance must have r_max <= {EXTENT_BOUND:g} m, got {list(task.goal_distance)}")
 
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        request = self._reset_request(options)  # everything checked before anything changes
+        generator = self._np_random
+        saved = (generator, self._np_random_seed, None if generator is None else generator.bit_generator.state)
+        simulator = self.simulator.snapshot()
+        try:
+            observation, info = self._start(seed, request)
+        except Exception:
+            # a draw that finds no start (see goal_clearance): the robot was placed and the generator drawn from
+            self.simulator.restore(simulator)
+            self._np_random, self._np_random_seed, state = saved
+            if generator is not None:
+                generator.bit_generator.state = state
+            raise
+        if self.render_mode == "human":
+            self.render()
+        return observation, info
+
+    def _start(self, seed: int | None, request: dict[str, Any]):
+        """Seed, draw what ``request`` leaves open (in a fixed order) and place the robot.
+
+        The env's own attributes change only after the last step that can
+        fail, so :meth:`reset` undoes a failure by restoring the simulator and
+        the generator alone.
+        """
         super().reset(seed=seed)
-        options = dict(options or {})
-        allowed = {"base_pose", "q", "path_origin", "path_angle"} if self.path_following else {"base_pose", "q", "goal"}
-        unknown = set(options) - allowed
-        if unknown:
-            raise ValueError(f"reset options may hold {sorted(allowed)}, got unknown keys {sorted(unknown)}")
         rng = self.np_random
-        base_pose = self._option_vector(options, "base_pose", 3)
-        q = self._option_vector(options, "q", self._n)
+        base_pose, q = request.get("base_pose"), request.get("q")
         if base_pose is None:
             base_pose = np.array((rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), rng.uniform(-math.pi, math.pi)))
         if q is None:
             q = self._feasible.sample(rng, self.init_margin)
         self.simulator.reset(base_pose, q)
-        self._time = 0.0
-        self._measure = self._read_state()
-        ee = np.array(self._measure[2])
+        measure = self._read_state()
+        ee = np.array(measure[2])
+        path = None
         if self.path_following:
-            origin = self._option_vector(options, "path_origin", 2)
-            angle = options.get("path_angle")
-            if angle is not None:
-                angle = check_finite("reset option 'path_angle'", angle)
+            origin, angle = request.get("path_origin"), request.get("path_angle")
             if origin is None or angle is None:
                 sampled_origin, sampled_angle = self.task.sample_placement(rng, ee)
                 origin = sampled_origin if origin is None else origin
                 angle = sampled_angle if angle is None else angle
-            self._path = self.task.path.placed(origin, float(angle))
-            self._arc = 0.0
-            self._path_rate = 0.0
-            self._goal = self._path.point(0.0)
+            path = self.task.path.placed(origin, float(angle))
+            goal = path.point(0.0)
             extra = {"path_origin": [float(v) for v in origin], "path_angle": float(angle)}
         else:
-            goal = self._option_vector(options, "goal", 2)
+            goal = request.get("goal")
             if goal is None:
-                x, y, theta = self._measure[0]
+                x, y, theta = measure[0]
                 joint = np.array(self._kinematics.joint_position(x, y, theta))
                 goal = self.task.sample_goal(rng, ee, joint, self.robot.reach)
-            self._goal = (float(goal[0]), float(goal[1]))
-            extra = {"goal": list(self._goal)}
+            goal = (float(goal[0]), float(goal[1]))
+            extra = {"goal": list(goal)}
+        # nothing below fails: commit the episode's start
+        self._time = 0.0
+        self._measure = measure
+        self._goal = goal
+        self._path = path
+        self._arc = 0.0
+        self._path_rate = 0.0
         self._initial_condition = {
-            "base_pose": [float(v) for v in self._measure[0]],
-            "q": [float(v) for v in self._measure[1]],
+            "base_pose": [float(v) for v in measure[0]],
+            "q": [float(v) for v in measure[1]],
             **extra,
         }
         self._distance = self._goal_distance()
-        info = self._info(0.0, 0.0, 0.0, self._distance)
+        self._ended = None
+        jpinv, margin = measure[3:]
+        info = self._info(0.0, 0.0, 0.0, self._distance, jpinv > self.rho, margin < self.epsilon)
         info["initial_condition"] = {key: value for key, value in self._initial_condition.items()}
-        if self.render_mode == "human":
-            self.render()
         return self._observation(), info
 
     def step(self, action):
+        if self._ended is not None:
+            raise ResetNeeded(f"step() needs reset() first: {self._ended}")
         u = self._scaled_action(action)
         rate = u.pop() if self.path_following else 0.0
         self.simulator.step(u, self.dt)
         self._time += self.dt
         error = self.simulator.physics_error
         if error is None:
-            self._measure = self._read_state()
+            measure = self._read_state()
+            x, y, _ = measure[0]
+            if _WORKSPACE_LOW <= x <= WORKSPACE_BOUND and _WORKSPACE_LOW <= y <= WORKSPACE_BOUND:
+                self._measure = measure
+            else:  # the observation keeps the last state inside, as after a physics error
+                error = f"the platform left the workspace |x|, |y| <= {WORKSPACE_BOUND:g} m at p_m = ({x:.6g}, {y:.6g})"
         task = self.task
         if self.path_following:
             # s' = max(0, a) * path_speed: a <= 0 holds the reference (Remark 3)
@@ -313,10 +447,12 @@ class MobileManipulatorEnv(gym.Env):
             reward_task = task.task_reward(self._arc - previous_arc, distance, self.dt)
         else:
             reward_task = task.task_reward(distance, previous)
-        reward_singularity = -task.singularity_penalty if jpinv > task.rho else 0.0
-        reward_constraint = -task.constraint_penalty if margin < task.epsilon else 0.0
+        singular = jpinv > task.rho
+        close = margin < task.epsilon
+        reward_singularity = -task.singularity_penalty if singular else 0.0
+        reward_constraint = -task.constraint_penalty if close else 0.0
         reward = reward_task + reward_singularity + reward_constraint
-        info = self._info(reward_task, reward_singularity, reward_constraint, distance)
+        info = self._info(reward_task, reward_singularity, reward_constraint, distance, singular, close)
         terminated = (self.terminate_on_success and info["is_success"]) or (
             self.terminate_on_violation and margin < 0.0
         )
@@ -324,6 +460,9 @@ class MobileManipulatorEnv(gym.Env):
         if error is not None:
             info["physics_error"] = error
             truncated = True
+            self._ended = f"the env truncated the episode ({error})"
+        elif terminated:
+            self._ended = "the episode terminated (success)" if info["is_success"] else "the episode terminated"
         observation = self._observation()
         if self.goal_conditioned:
             # HER recomputes rewards from the float32 goals: use exactly those here too
@@ -337,14 +476,23 @@ class MobileManipulatorEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
+        state = self.render_state()
         if self._renderer is None:
             from mobman.envs.rendering import Renderer
 
-            self._renderer = Renderer(self.robot, mode=self.render_mode, fps=self.metadata["render_fps"])
-        return self._renderer.render(self.render_state())
+            self._renderer = Renderer(
+                self.robot,
+                mode=self.render_mode,
+                fps=self.metadata["render_fps"],
+                width=self.width,
+                height=self.height,
+            )
+        return self._renderer.render(state)
 
     def render_state(self) -> dict[str, Any]:
         """What a renderer draws: pose, ``q``, end effector, set-point, thresholds."""
+        if not self._measure:
+            raise ResetNeeded("render() and render_state() need reset() first: there is no state yet")
         base_pose, q, ee, jpinv, margin = self._measure
         return {
             "base_pose": base_pose,
@@ -366,13 +514,54 @@ class MobileManipulatorEnv(gym.Env):
         self.simulator.close()
 
     # ------------------------------------------------------------- helpers
+    def _reset_request(self, options) -> dict[str, Any]:
+        """The checked reset options (arrays, or ``None`` where the start is drawn); nothing is changed."""
+        if options is None:
+            options = {}
+        if not isinstance(options, Mapping):
+            raise ValueError(f"reset options must be a dict, got {format_value(options)}")
+        allowed = {"base_pose", "q", "path_origin", "path_angle"} if self.path_following else {"base_pose", "q", "goal"}
+        unknown = sorted(str(key) for key in options if key not in allowed)
+        if unknown:
+            raise ValueError(f"reset options may hold {sorted(allowed)}, got unknown keys {unknown}")
+        request = {
+            "base_pose": self._option_vector(options, "base_pose", 3),
+            "q": self._option_vector(options, "q", self._n),
+        }
+        if request["base_pose"] is not None:
+            self._check_in_workspace("base_pose", request["base_pose"][:2], request["base_pose"])
+        if self.path_following:
+            origin = self._option_vector(options, "path_origin", 2)
+            if origin is not None:
+                self._check_in_workspace("path_origin", origin, origin, margin=self._path_radius)
+            angle = options.get("path_angle")
+            request["path_origin"] = origin
+            request["path_angle"] = None if angle is None else check_finite("reset option 'path_angle'", angle)
+        else:
+            goal = self._option_vector(options, "goal", 2)
+            if goal is not None:
+                self._check_in_workspace("goal", goal, goal)
+            request["goal"] = goal
+        return request
+
+    @staticmethod
+    def _check_in_workspace(key: str, point: np.ndarray, value: np.ndarray, margin: float = 0.0) -> None:
+        if np.max(np.abs(point)) + margin > WORKSPACE_BOUND:
+            inside = f" at least {margin:.6g} m (the path's radius)" if margin else ""
+            raise ValueError(
+                f"reset option {key!r} must lie{inside} inside the workspace |x|, |y| <= {WORKSPACE_BOUND:g} m, "
+                f"got {value.tolist()}"
+            )
+
     def _option_vector(self, options, key: str, size: int):
         if key not in options or options[key] is None:
             return None
         try:
             value = np.asarray(options[key], dtype=float)
+        except OverflowError:  # an integer beyond the float range
+            raise ValueError(f"reset option {key!r} must be finite, got {format_value(options[key])}") from None
         except (TypeError, ValueError):
-            raise ValueError(f"reset option {key!r} must be {size} numbers, got {options[key]!r}") from None
+            raise ValueError(f"reset option {key!r} must be {size} numbers, got {format_value(options[key])}") from None
         if value.shape != (size,):
             raise ValueError(f"reset option {key!r} must have shape ({size},), got {value.shape}")
         if not np.all(np.isfinite(value)):
@@ -380,21 +569,24 @@ class MobileManipulatorEnv(gym.Env):
         return value
 
     def _scaled_action(self, action) -> list[float]:
+        """The action clipped to ``[-1, 1]`` and scaled by the input bounds; ``ValueError`` for a bad one."""
         size = self._action_size
         try:
             values = action.tolist() if isinstance(action, np.ndarray) else np.asarray(action, dtype=float).tolist()
-        except (TypeError, ValueError):
-            raise ValueError(f"action must be {size} numbers, got {action!r}") from None
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(f"action must be {size} numbers, got {format_value(action)}") from None
         if not isinstance(values, list) or len(values) != size or isinstance(values[0], list):
             raise ValueError(f"action must have shape ({size},), got {np.shape(action)}")
         u = []
-        for value, bound in zip(values, self._bounds + (1.0,) if self.path_following else self._bounds):
+        for value, bound in zip(values, self._action_bounds):
             try:
                 finite = math.isfinite(value)
             except TypeError:  # text or None in an object array
-                raise ValueError(f"action must be {size} numbers, got {action!r}") from None
+                raise ValueError(f"action must be {size} numbers, got {format_value(action)}") from None
+            except OverflowError:  # an integer beyond the float range in an object array
+                finite = False
             if not finite:
-                raise ValueError(f"action must be finite, got {values}")
+                raise ValueError(f"action must be finite, got {format_value(values)}")
             u.append((1.0 if value > 1.0 else -1.0 if value < -1.0 else value) * bound)
         return u
 
@@ -415,24 +607,35 @@ class MobileManipulatorEnv(gym.Env):
         gx, gy = self._goal
         c, s = math.cos(theta), math.sin(theta)
         jpinv = jpinv if jpinv < layout.JPINV_NORM_CLIP else layout.JPINV_NORM_CLIP
-        head = [x, y, c, s, *q, ex, ey]
-        tail = [jpinv, margin]
+        if not -MARGIN_CLIP <= margin <= MARGIN_CLIP:  # inf for an arm without limits
+            margin = MARGIN_CLIP if margin > 0.0 else -MARGIN_CLIP
         if self.path_following:
             tx, ty = self._path.tangent(self._arc)
             speed = self.task.path_speed
-            tail = tail + [tx * speed, ty * speed, self._arc / self._path.length]
+            dx, dy = gx - ex, gy - ey
+            values = [x, y, c, s, *q, ex, ey, gx, gy, dx, dy, c * dx + s * dy, -s * dx + c * dy, jpinv, margin]
+            return np.array(values + [tx * speed, ty * speed, self._arc / self._path.length], dtype=np.float32)
         if not self.goal_conditioned:
             dx, dy = gx - ex, gy - ey
-            return np.array(head + [gx, gy, dx, dy, c * dx + s * dy, -s * dx + c * dy] + tail, dtype=np.float32)
+            values = [x, y, c, s, *q, ex, ey, gx, gy, dx, dy, c * dx + s * dy, -s * dx + c * dy, jpinv, margin]
+            return np.array(values, dtype=np.float32)
         return {
-            "observation": np.array(head + tail, dtype=np.float32),
+            "observation": np.array([x, y, c, s, *q, ex, ey, jpinv, margin], dtype=np.float32),
             "achieved_goal": np.array((ex, ey), dtype=np.float32),
             "desired_goal": np.array((gx, gy), dtype=np.float32),
         }
 
-    def _info(self, reward_task: float, reward_singularity: float, reward_constraint: float, distance: float) -> dict:
+    def _info(
+        self,
+        reward_task: float,
+        reward_singularity: float,
+        reward_constraint: float,
+        distance: float,
+        singular: bool,
+        close: bool,
+    ) -> dict:
+        """The step's info; ``singular`` is ``||J^dagger|| > rho`` and ``close`` is ``d(q, F^c) < epsilon``."""
         base_pose, q, ee, jpinv, margin = self._measure
-        cost = 1.0 if (margin < self.epsilon or jpinv > self.rho) else 0.0
         success = distance < self.task.success_tolerance
         if self.path_following:
             success = success and self._arc >= self._path.length
@@ -445,7 +648,10 @@ class MobileManipulatorEnv(gym.Env):
             "jpinv_norm": jpinv,
             "joint_margin": margin,
             "is_success": success,
-            "cost": cost,
+            # Safety-Gymnasium costs: one indicator per constraint, and their union
+            "cost": 1.0 if singular or close else 0.0,
+            "cost_singularity": 1.0 if singular else 0.0,
+            "cost_joint_limit": 1.0 if close else 0.0,
             "time": self._time,
             "reward_task": reward_task,
             "reward_singularity": reward_singularity,

@@ -13,6 +13,9 @@ Flat ``Box`` observation (float32, length ``14 + n``)::
     12+n         ||J^dagger||, clipped to JPINV_NORM_CLIP         1/m
     13+n         d(q, F^c), signed                                rad or m
 
+Every entry lies inside the declared bounds (:func:`bounds`) for every input
+the env accepts: see :data:`WORKSPACE_BOUND` and :data:`EXTENT_BOUND`.
+
 Path following (``task="path"``) appends, after index ``13+n``::
 
     14+n, 15+n   nominal reference velocity r'(s) * path_speed    m/s
@@ -38,6 +41,27 @@ JPINV_NORM_CLIP = 100.0
 
 #: Bound declared for positions in the observation space [m] (30 s at 1 m/s stays far inside).
 POSITION_BOUND = 1.0e4
+
+#: Half side of the square workspace [m]: the platform's p_m, the set-point and every point of a placed
+#: path lie in ``|x|, |y| <= WORKSPACE_BOUND`` (reset options beyond are refused; a platform that drives
+#: out truncates the episode with ``info["physics_error"]``).
+WORKSPACE_BOUND = 1.0e3
+
+#: Largest distance the arm reaches from p_m (reach + |d| + the prismatic stops' overshoot), the largest
+#: sampled set-point distance (``goal_distance``), path start offset and path radius accepted [m].
+EXTENT_BOUND = 100.0
+
+#: Largest path speed accepted (the reference velocity entries hold up to it) [m/s].
+MAX_PATH_SPEED = 100.0
+
+#: d(q, F^c) is reported within +-MARGIN_CLIP (an arm without limits has d = inf) [rad or m].
+MARGIN_CLIP = POSITION_BOUND
+
+# With these, every entry of an observation lies well inside +-POSITION_BOUND: positions within
+# WORKSPACE_BOUND, the end effector within WORKSPACE_BOUND + EXTENT_BOUND, and the error p* - p_e in
+# either frame within sqrt(2) * (2 * WORKSPACE_BOUND + EXTENT_BOUND) = 2970 m.
+assert math.sqrt(2.0) * (2.0 * WORKSPACE_BOUND + EXTENT_BOUND) < POSITION_BOUND
+assert MAX_PATH_SPEED < POSITION_BOUND
 
 
 #: Entries the path-following task appends to the flat observation.

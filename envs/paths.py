@@ -16,12 +16,20 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from mobman.envs.robot import check_flag, check_number
+from mobman.envs.robot import check_flag, check_number, format_value
 
 SHAPES = ("line", "circle", "figure_eight")
 
 #: Polyline samples per path (tangent error ~ curvature x length / SAMPLES).
 SAMPLES = 2000
+
+
+def _as_points(value, label: str) -> np.ndarray:
+    """``value`` as a float array; ``ValueError`` naming ``label`` when it is not numbers (or beyond float range)."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{label} must be numbers of shape (m, 2), got {format_value(value)}") from None
 
 
 class Path:
@@ -39,7 +47,7 @@ class Path:
 
     def __init__(self, points: np.ndarray, name: str = "custom", closed: bool = False) -> None:
         closed = check_flag("closed", closed)
-        points = np.asarray(points, dtype=float)
+        points = _as_points(points, "path points")
         if points.ndim != 2 or points.shape[1] != 2 or points.shape[0] < 2:
             raise ValueError(f"path points must have shape (m >= 2, 2), got {points.shape}")
         if not np.all(np.isfinite(points)):
@@ -117,7 +125,7 @@ def figure_eight(size: float = 1.2) -> Path:
 
 def spline(waypoints: Sequence[Sequence[float]], closed: bool = False) -> Path:
     """A uniform Catmull-Rom spline through ``waypoints`` (shape ``(k >= 2, 2)``), moved to start at the origin."""
-    points = np.asarray(waypoints, dtype=float)
+    points = _as_points(waypoints, "waypoints")
     if points.ndim != 2 or points.shape[1] != 2 or points.shape[0] < 2:
         raise ValueError(f"waypoints must have shape (k >= 2, 2), got {points.shape}")
     if not np.all(np.isfinite(points)):

@@ -9,8 +9,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
-from mobman.envs.robot import Joint, Platform, RobotDescription
+from mobman.envs.robot import Joint, Platform, RobotDescription, format_value
 
 TWO_THIRDS_PI = 2.0 * math.pi / 3.0
 
@@ -94,10 +95,33 @@ def dual_arm(shoulder_half_width: float = 0.2) -> RobotDescription:
 PRESETS = {"paper_3r": paper_3r, "rpr": rpr, "dual_arm": dual_arm}
 
 
-def get_robot(robot: str | RobotDescription) -> RobotDescription:
-    """Return a description given a preset name or a description."""
+def get_robot(robot) -> RobotDescription:
+    """The description a ``robot=`` argument names.
+
+    Parameters
+    ----------
+    robot:
+        A preset name (:data:`PRESETS`), a :class:`RobotDescription`, its dict
+        form (:meth:`RobotDescription.to_dict`, what ``EnvSpec.to_json`` writes),
+        or the path of a ``.yml`` / ``.yaml`` / ``.json`` file holding that
+        dict (:func:`mobman.envs.robot_file.load_robot`).
+
+    Raises
+    ------
+    ValueError
+        For anything else, or a dict or file the description refuses, naming it.
+    """
     if isinstance(robot, RobotDescription):
         return robot
     if isinstance(robot, str) and robot in PRESETS:
         return PRESETS[robot]()
-    raise ValueError(f"robot must be a RobotDescription or one of {sorted(PRESETS)}, got {robot!r}")
+    if isinstance(robot, Mapping):
+        return RobotDescription.from_dict(robot)
+    from mobman.envs.robot_file import SUFFIXES, is_robot_file, load_robot
+
+    if is_robot_file(robot):
+        return load_robot(robot)
+    raise ValueError(
+        f"robot must be a RobotDescription, its dict form, a {'/'.join(SUFFIXES)} file or one of "
+        f"{sorted(PRESETS)}, got {format_value(robot)}"
+    )

@@ -48,11 +48,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import pymunk
 
-from mobman.envs.robot import RobotDescription, check_finite, check_number, wrap_angle_scalar
+from mobman.envs.robot import RobotDescription, check_finite, check_integer, check_number, wrap_angle_scalar
 
 
 @dataclass(frozen=True)
@@ -62,9 +62,9 @@ class PymunkOptions:
     Attributes
     ----------
     substeps:
-        Physics sub-steps per control step (``dt / substeps`` each); >= 1.
+        Physics sub-steps per control step (``dt / substeps`` each); 1 to :attr:`MAX_SUBSTEPS`.
     iterations:
-        Chipmunk solver iterations per sub-step; >= 1.
+        Chipmunk solver iterations per sub-step; 1 to :attr:`MAX_ITERATIONS`.
     drive_force:
         Largest force the wheels transmit to the ground [N]: traction along
         the heading and lateral friction against side slip.
@@ -83,11 +83,14 @@ class PymunkOptions:
     joint_torque: float = 500.0
     joint_force: float = 1000.0
 
+    #: Most sub-steps per control step accepted (each costs a Chipmunk step) [-].
+    MAX_SUBSTEPS: ClassVar[int] = 1000
+    #: Most solver iterations per sub-step accepted (Chipmunk stores them in a C int) [-].
+    MAX_ITERATIONS: ClassVar[int] = 10_000
+
     def __post_init__(self) -> None:
-        for name in ("substeps", "iterations"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        object.__setattr__(self, "substeps", check_integer("substeps", self.substeps, 1, self.MAX_SUBSTEPS))
+        object.__setattr__(self, "iterations", check_integer("iterations", self.iterations, 1, self.MAX_ITERATIONS))
         for name in ("drive_force", "drive_torque", "joint_torque", "joint_force"):
             object.__setattr__(self, name, check_number(name, getattr(self, name)))
 
@@ -95,7 +98,7 @@ class PymunkOptions:
     def from_kwargs(cls, options: dict) -> PymunkOptions:
         """Build from keyword options, naming unknown keys in a ``ValueError``."""
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(options) - known)
+        unknown = sorted(str(key) for key in options if key not in known)
         if unknown:
             raise ValueError(f"unknown pymunk backend options {unknown}; known: {sorted(known)}")
         return cls(**options)
@@ -443,6 +446,25 @@ class PymunkSimulator:
         self._raw, _ = self._read_raw(0.0)
         self._pose, self._q = self._to_model(self._raw)
         self._set_points = list(self._raw[3:])
+
+    #: What :meth:`reset` replaces (it builds a new Space rather than changing the old one).
+    _RESET_STATE = (
+        "_space", "_control", "_platform", "_drive", "_links", "_motors", "_handles",
+        "physics_error", "_raw", "_pose", "_q", "_set_points",
+    )  # fmt: skip
+
+    def snapshot(self) -> tuple:
+        """The objects :meth:`reset` replaces, for :meth:`restore` after a reset that must be undone.
+
+        Not a copy of the Space: :meth:`step` changes it in place, so a
+        snapshot restores the state before a :meth:`reset`, not before a step.
+        """
+        return tuple(getattr(self, name) for name in self._RESET_STATE)
+
+    def restore(self, state: tuple) -> None:
+        """Go back to the state of a :meth:`snapshot` taken before :meth:`reset`."""
+        for name, value in zip(self._RESET_STATE, state, strict=True):
+            setattr(self, name, value)
 
     def _clip_to_stop(self, i: int, value: float) -> float:
         stop = self._stops[i]

@@ -22,6 +22,10 @@ What is drawn:
 The view is a function of the state alone (so a replay renders the same
 frames): it frames the platform with the arm's reach and the set-point, never
 narrower than :attr:`Renderer.MIN_VIEW_SPAN`.
+
+Importing this module does not import pygame (about 0.3 s): the first
+:class:`Renderer` does, so an env can check its image size (:func:`check_size`)
+without it.
 """
 
 from __future__ import annotations
@@ -33,12 +37,33 @@ from typing import Any
 
 import numpy as np
 
-from mobman.envs.robot import RobotDescription, check_number
-
-os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
-import pygame  # noqa: E402
+from mobman.envs.robot import RobotDescription, check_integer, check_number
 
 RENDER_MODES = ("rgb_array", "human")
+
+#: Default image width and height [px].
+DEFAULT_SIZE = 400
+#: Smallest accepted image side [px] (the readout's font needs it).
+MIN_SIZE = 64
+#: Largest accepted image side [px] (an rgb_array frame of 4096 x 4096 is 48 MiB).
+MAX_SIZE = 4096
+
+pygame: Any = None  # the module, once the first Renderer has imported it
+
+
+def check_size(label: str, value) -> int:
+    """An image side [px]: an integer in ``[MIN_SIZE, MAX_SIZE]``; ``ValueError`` naming ``label`` otherwise."""
+    return check_integer(label, value, MIN_SIZE, MAX_SIZE)
+
+
+def _import_pygame() -> None:
+    global pygame
+    if pygame is None:
+        os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+        import pygame as module
+
+        pygame = module
+
 
 Color = tuple[int, int, int]
 
@@ -55,15 +80,17 @@ class Renderer:
     fps:
         Frame rate of the ``"human"`` window [1/s], > 0.
     width, height:
-        Image size [px], at least :attr:`MIN_SIZE`.
+        Image size [px], integers in ``[MIN_SIZE, MAX_SIZE]``.
     """
 
     #: Default image width [px].
-    WIDTH = 400
+    WIDTH = DEFAULT_SIZE
     #: Default image height [px].
-    HEIGHT = 400
+    HEIGHT = DEFAULT_SIZE
     #: Smallest accepted image side [px].
-    MIN_SIZE = 64
+    MIN_SIZE = MIN_SIZE
+    #: Largest accepted image side [px].
+    MAX_SIZE = MAX_SIZE
     #: Narrowest world span shown across the shorter image side [m].
     MIN_VIEW_SPAN = 3.0
     #: Margin added around the framed points [m].
@@ -104,9 +131,8 @@ class Renderer:
         if mode not in RENDER_MODES:
             raise ValueError(f"mode must be one of {RENDER_MODES}, got {mode!r}")
         check_number("fps", fps)
-        for label, value in (("width", width), ("height", height)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < self.MIN_SIZE:
-                raise ValueError(f"{label} must be an integer >= {self.MIN_SIZE}, got {value!r}")
+        width, height = check_size("width", width), check_size("height", height)
+        _import_pygame()
         self.robot = robot
         self.mode = mode
         self.fps = float(fps)

@@ -25,12 +25,13 @@ Conventions (see the paper's nomenclature):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -44,22 +45,78 @@ JointKind = Literal["revolute", "prismatic"]
 Q_STAR_MAX_JPINV_NORM = 1.0e3
 
 
+def format_value(value) -> str:
+    """``repr(value)`` for an error message, with integers beyond the float range written as ``1e+400``.
+
+    Python refuses to print an integer of more than 4300 digits, and one of
+    400 digits says less than its order of magnitude, so such integers (also
+    inside lists and tuples) are shown by their leading digits and exponent.
+    """
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        number = int(value)
+        try:
+            float(number)
+        except OverflowError:
+            exponent = math.floor(math.log10(abs(number)))
+            mantissa = 10.0 ** (math.log10(abs(number)) - exponent)
+            return f"{'-' if number < 0 else ''}{mantissa:.6g}e+{exponent}"
+        return repr(value)
+    if isinstance(value, (list, tuple)) and len(value) <= 64:
+        items = ", ".join(format_value(item) for item in value)
+        return f"[{items}]" if isinstance(value, list) else f"({items}{',' if len(value) == 1 else ''})"
+    try:
+        return repr(value)
+    except ValueError:  # a container holding an integer too long to print
+        return f"<{type(value).__name__} too large to print>"
+
+
 def check_finite(label: str, value) -> float:
     """``value`` as a float; ``ValueError`` naming ``label`` unless it is a finite real number.
 
     Python and numpy numbers are accepted (``numbers.Real``); ``bool``, strings
     and ``None`` are not, so a misplaced flag or text never passes as ``1.0``.
+    An integer beyond the float range (``10**400``) is refused like ``inf``,
+    with ``ValueError`` rather than Python's ``OverflowError``.
     """
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
-        raise ValueError(f"{label} must be a finite number, got {value!r}")
-    return float(value)
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{label} must be a finite number, got {format_value(value)}")
+    try:
+        number = float(value)
+    except OverflowError:
+        number = math.inf
+    if not math.isfinite(number):
+        raise ValueError(f"{label} must be a finite number, got {format_value(value)}")
+    return number
 
 
 def check_number(label: str, value, positive: bool = True) -> float:
     """:func:`check_finite`, and also > 0 (``positive``) or >= 0; the error names ``label`` and the value."""
     number = check_finite(label, value)
     if not (number > 0.0 if positive else number >= 0.0):
-        raise ValueError(f"{label} must be {'> 0' if positive else '>= 0'}, got {value!r}")
+        raise ValueError(f"{label} must be {'> 0' if positive else '>= 0'}, got {format_value(value)}")
+    return number
+
+
+def check_at_most(label: str, value, bound: float, unit: str = "") -> float:
+    """:func:`check_number` (>= 0) and also ``<= bound``; the error names ``label``, the bound and the value."""
+    number = check_number(label, value, positive=False)
+    if number > bound:
+        raise ValueError(f"{label} must be <= {bound:g}{' ' + unit if unit else ''}, got {format_value(value)}")
+    return number
+
+
+def check_integer(label: str, value, lower: int, upper: int | None = None) -> int:
+    """``value`` as an int in ``[lower, upper]``; ``ValueError`` naming ``label`` and the value otherwise.
+
+    Python and numpy integers are accepted (``numbers.Integral``); ``bool``,
+    floats (even ``2.0``), strings and ``None`` are not.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{label} must be an integer, got {format_value(value)}")
+    number = int(value)
+    if number < lower or (upper is not None and number > upper):
+        bounds = f">= {lower}" if upper is None else f"in [{lower}, {upper}]"
+        raise ValueError(f"{label} must be an integer {bounds}, got {format_value(value)}")
     return number
 
 
@@ -201,6 +258,8 @@ class RobotDescription:
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
+        if not _is_sequence(self.joints):
+            raise ValueError(f"joints must be a sequence of Joint, got {format_value(self.joints)}")
         joints = tuple(self.joints)
         if len(joints) < 2:
             raise ValueError(f"joints must hold at least 2 joints to place a point in the plane, got {len(joints)}")
@@ -209,12 +268,18 @@ class RobotDescription:
         self._validate_first_joint()
         set_(self, "tips", self._validated_tips())
         self._validate_linear()
+        if not _is_sequence(self.q_star):
+            raise ValueError(f"q_star must be a sequence of {self.n} numbers, got {format_value(self.q_star)}")
         if len(self.q_star) != self.n:
             raise ValueError(f"q_star must have {self.n} entries, got {len(self.q_star)}")
         q_star = tuple(check_finite(f"q_star[{i}]", v) for i, v in enumerate(self.q_star))
         set_(self, "q_star", q_star)
         if not isinstance(self.platform, Platform):
             raise ValueError(f"platform must be a Platform, got {self.platform!r}")
+        if not isinstance(self.name, str):
+            raise ValueError(f"name must be a string, got {format_value(self.name)}")
+        if self.constraint is not None and not callable(self.constraint):
+            raise ValueError(f"constraint must be a callable g(q) or None, got {format_value(self.constraint)}")
         self._validate_q_star()
 
     # ------------------------------------------------------------------ checks
@@ -228,15 +293,23 @@ class RobotDescription:
             check_number(f"{label}.length", joint.length)
             check_number(f"{label}.max_velocity", joint.max_velocity)
             check_number(f"{label}.mass", joint.mass)
+            if not isinstance(joint.name, str):
+                raise ValueError(f"{label}.name must be a string, got {format_value(joint.name)}")
             if i == 0:
                 if joint.parent is not None:
                     raise ValueError(f"{label}.parent must be None for the first joint, got {joint.parent!r}")
-            elif joint.parent is not None and not (0 <= joint.parent < i):
-                raise ValueError(f"{label}.parent must index an earlier joint (0..{i - 1}), got {joint.parent!r}")
+            elif joint.parent is not None and (
+                isinstance(joint.parent, bool)
+                or not isinstance(joint.parent, numbers.Integral)
+                or not (0 <= joint.parent < i)
+            ):
+                raise ValueError(
+                    f"{label}.parent must index an earlier joint (0..{i - 1}), got {format_value(joint.parent)}"
+                )
             if joint.mount is not None:
                 if i == 0:
                     raise ValueError(f"{label}.mount must be None for the first joint, got {joint.mount!r}")
-                if len(joint.mount) != 2:
+                if not _is_sequence(joint.mount) or len(joint.mount) != 2:
                     raise ValueError(f"{label}.mount must be a pair (x, y), got {joint.mount!r}")
                 for v in joint.mount:
                     check_finite(f"{label}.mount", v)
@@ -264,7 +337,7 @@ class RobotDescription:
             )
         check_finite("axle_offset", self.axle_offset)
         if self.first_joint_position is not None:
-            if len(self.first_joint_position) != 2:
+            if not _is_sequence(self.first_joint_position) or len(self.first_joint_position) != 2:
                 raise ValueError(f"first_joint_position must be a pair (x, y), got {self.first_joint_position!r}")
             raw_x, raw_y = self.first_joint_position
             x = check_finite("first_joint_position[0]", raw_x)
@@ -281,12 +354,19 @@ class RobotDescription:
     def _validated_tips(self) -> tuple[tuple[int, float], ...]:
         if self.tips is None:
             return ((self.n - 1, 1.0),)
-        tips = tuple((int(i), check_number(f"tips weight of joint {i}", w)) for i, w in self.tips)
+        if not _is_sequence(self.tips):
+            raise ValueError(f"tips must be a sequence of (joint_index, weight) pairs, got {format_value(self.tips)}")
+        tips = []
+        for tip in self.tips:
+            if not _is_sequence(tip) or len(tip) != 2:
+                raise ValueError(f"tips must hold (joint_index, weight) pairs, got {format_value(tip)}")
+            i, w = tip
+            if isinstance(i, bool) or not isinstance(i, numbers.Integral) or not 0 <= i < self.n:
+                raise ValueError(f"tips joint index must be in 0..{self.n - 1}, got {format_value(i)}")
+            tips.append((int(i), check_number(f"tips weight of joint {i}", w)))
+        tips = tuple(tips)
         if not tips:
             raise ValueError("tips must name at least one link end, got an empty sequence")
-        for i, _ in tips:
-            if not 0 <= i < self.n:
-                raise ValueError(f"tips joint index must be in 0..{self.n - 1}, got {i!r}")
         total = sum(w for _, w in tips)
         if abs(total - 1.0) > 1e-9:
             raise ValueError(f"tips weights must sum to 1, got {total!r}")
@@ -297,8 +377,14 @@ class RobotDescription:
             raise ValueError("linear_A and linear_b must be given together")
         if self.linear_A is None:
             return
-        A = np.asarray(self.linear_A, dtype=float)
-        b = np.asarray(self.linear_b, dtype=float)
+        try:
+            A = np.asarray(self.linear_A, dtype=float)
+            b = np.asarray(self.linear_b, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(
+                f"linear_A and linear_b must be finite numbers, got {format_value(self.linear_A)} and "
+                f"{format_value(self.linear_b)}"
+            ) from None
         if A.ndim != 2 or A.shape[1] != self.n or b.shape != (A.shape[0],):
             raise ValueError(
                 f"linear_A must have shape (m, {self.n}) and linear_b shape (m,), got {A.shape} and {b.shape}"
@@ -381,12 +467,94 @@ class RobotDescription:
             raise ValueError(f"{name} must be finite, got {array.tolist()}")
         return array
 
+    # ---------------------------------------------------------- dict form
+    def to_dict(self) -> dict[str, Any]:
+        """The description as plain JSON / YAML types, the form :meth:`from_dict` reads back.
+
+        It is what ``dataclasses.asdict`` (and so ``EnvSpec.to_json``) writes,
+        with lists for tuples: ``{"joints": [{"kind": ..., "length": ...}, ...],
+        "q_star": [...], "axle_offset": ..., "platform": {...}, "name": ...}``.
+
+        Raises
+        ------
+        ValueError
+            For a description with a ``constraint`` callable, which has no such form.
+        """
+        if self.constraint is not None:
+            raise ValueError(f"robot {self.name!r} has a constraint callable, which has no dict form")
+        return _lists(dataclasses.asdict(self))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> RobotDescription:
+        """Build a description from its dict form (:meth:`to_dict`, ``dataclasses.asdict``, a YAML or JSON file).
+
+        ``joints`` is a list of mappings of :class:`Joint` fields (``kind`` and
+        ``length`` required), ``platform`` an optional mapping of
+        :class:`Platform` fields; lists stand for tuples.  Every value is then
+        validated as for a description built in Python.
+
+        Raises
+        ------
+        ValueError
+            For something that is not a mapping, an unknown or missing field,
+            or any field the description refuses, naming it.
+        """
+        values = _fields_from(data, cls, "robot", ("joints", "q_star"))
+        joints = values["joints"]
+        if not isinstance(joints, tuple):
+            raise ValueError(f"robot joints must be a list of joint mappings, got {format_value(joints)}")
+        values["joints"] = tuple(
+            item if isinstance(item, Joint) else Joint(**_fields_from(item, Joint, f"joints[{i}]", ("kind", "length")))
+            for i, item in enumerate(joints)
+        )
+        platform = values.get("platform")
+        if platform is None:
+            values.pop("platform", None)
+        elif not isinstance(platform, Platform):
+            values["platform"] = Platform(**_fields_from(platform, Platform, "platform", ()))
+        return cls(**values)
+
     def wrap(self, q: np.ndarray) -> np.ndarray:
         """Wrap revolute coordinates of ``q`` to ``(-pi, pi]``; prismatic ones stay."""
         q = np.array(q, dtype=float)
         mask = self.revolute_mask
         q[mask] = wrap_angle(q[mask])
         return q
+
+
+def _is_sequence(value) -> bool:
+    """A list, tuple or array (what a field holding several numbers accepts); not text."""
+    return isinstance(value, (Sequence, np.ndarray)) and not isinstance(value, (str, bytes))
+
+
+def _tuples(value):
+    """Lists (from JSON or YAML) as tuples, recursively; anything else as it is, for validation to judge."""
+    if isinstance(value, (list, tuple)):
+        return tuple(_tuples(item) for item in value)
+    return value
+
+
+def _lists(value):
+    """Tuples as lists, recursively (through dicts too): the JSON / YAML form of a field."""
+    if isinstance(value, dict):
+        return {key: _lists(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_lists(item) for item in value]
+    return value
+
+
+def _fields_from(data, cls, label: str, required: tuple[str, ...]) -> dict[str, Any]:
+    """The keyword arguments of dataclass ``cls`` held by mapping ``data``; unknown or missing keys raise."""
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{label} must be a mapping of {cls.__name__} fields, got {format_value(data)}")
+    known = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(str(key) for key in data if key not in known)
+    if unknown:
+        raise ValueError(f"{label} has unknown fields {unknown}; known: {known}")
+    missing = [name for name in required if name not in data]
+    if missing:
+        raise ValueError(f"{label} misses the fields {missing}")
+    return {key: _tuples(value) for key, value in data.items()}
 
 
 def wrap_angle(angle):

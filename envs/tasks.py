@@ -11,7 +11,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from mobman.envs.robot import check_number
+from mobman.envs.robot import check_finite, check_number, format_value
 
 REWARD_TYPES = ("dense", "progress", "sparse")
 
@@ -101,9 +101,11 @@ class ReachTask(ConstrainedTask):
         if reward_type not in REWARD_TYPES:
             raise ValueError(f"reward_type must be one of {REWARD_TYPES}, got {reward_type!r}")
         super().__init__(success_tolerance, singularity_penalty, constraint_penalty, rho, epsilon)
-        r_min, r_max = (float(v) for v in goal_distance)
-        if not (math.isfinite(r_min) and math.isfinite(r_max) and 0.0 <= r_min < r_max):
-            raise ValueError(f"goal_distance must satisfy 0 <= r_min < r_max < inf, got {goal_distance!r}")
+        if not (isinstance(goal_distance, (Sequence, np.ndarray)) and len(goal_distance) == 2):
+            raise ValueError(f"goal_distance must be a pair (r_min, r_max), got {format_value(goal_distance)}")
+        r_min, r_max = (check_finite("goal_distance", v) for v in goal_distance)
+        if not 0.0 <= r_min < r_max:
+            raise ValueError(f"goal_distance must satisfy 0 <= r_min < r_max < inf, got {format_value(goal_distance)}")
         if min_goal_clearance is not None:
             min_goal_clearance = check_number("min_goal_clearance", min_goal_clearance, positive=False)
         self.reward_type = reward_type

@@ -44,6 +44,22 @@ def test_values_read_as_python_literals_then_yaml_then_text(text, value):
     assert parsed == value and type(parsed) is type(value)
 
 
+def test_integers_with_an_exponent_are_exact_even_beyond_the_float_range():
+    assert parse_value("1e23") == 10**23  # float("1e23") is 99999999999999991611392
+    assert parse_value("1e400") == 10**400 and parse_value("-2E+400") == -2 * 10**400
+    assert parse_value("1e999999") == "1e999999"  # more digits than Python prints stay text
+    settings = parse_assignments(["dt=1e400"], "--env-kwargs")
+    from mobman.envs import MobileManipulatorEnv
+
+    with pytest.raises(ValueError, match=r"^dt must be a finite number, got 1e\+400$"):
+        MobileManipulatorEnv(backend="kinematic", **settings)
+
+
+def test_a_robot_file_path_arrives_intact():
+    for path in ("my_robot.yml", "robots/arm-2.yaml", "../r_3.json", "/tmp/a b/robot.YML", "~/robot.json", "C:/r.yml"):
+        assert parse_assignments([f"robot={path}"], "--env-kwargs") == {"robot": path}
+
+
 def test_assignments_need_a_python_name_before_the_equals_sign():
     assert parse_assignments(None, "--env-kwargs") == {}
     assert parse_assignments(["a=1", "b = x"], "--env-kwargs") == {"a": 1, "b": "x"}

@@ -40,6 +40,10 @@ def wrapped_difference(a, b, robot) -> np.ndarray:
         {"joint_torque": math.inf},
         {"joint_force": "strong"},
         {"gravity": 9.81},
+        {"substeps": 10**400},
+        {"substeps": 1001},
+        {"iterations": 2**40},
+        {"joint_torque": 10**400},
     ],
 )
 def test_bad_option_raises_value_error_naming_it(options):

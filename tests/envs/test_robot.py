@@ -1,5 +1,7 @@
 """Robot descriptions are validated at construction, with errors naming field and value."""
 
+import dataclasses
+import json
 import math
 import re
 
@@ -118,3 +120,102 @@ def test_range_checks_name_the_bound_and_the_value():
     with pytest.raises(ValueError, match=r"^x must be >= 0, got -0.1$"):
         check_number("x", -0.1, positive=False)
     assert check_number("x", 0.0, positive=False) == 0.0
+
+
+HUGE = 10**400
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (dict(joints=(Joint("revolute", HUGE), Joint("revolute", 0.5))), r"joints\[0\].length .* got 1e\+400$"),
+        (dict(joints=(Joint("revolute", 0.5), Joint("revolute", 0.5, mass=HUGE))), r"joints\[1\].mass .*1e\+400"),
+        (dict(joints=(Joint("revolute", 0.5), Joint("revolute", 0.5, lower=-HUGE, upper=1.0))), r"lower .*-1e\+400"),
+        (dict(joints=(Joint("revolute", 0.5), Joint("revolute", 0.5, mount=(HUGE, 0.0)))), r"mount .*1e\+400"),
+        (dict(q_star=(0.8, HUGE, 0.5)), r"q_star\[1\] must be a finite number, got 1e\+400"),
+        (dict(axle_offset=-3 * HUGE), r"axle_offset must be a finite number, got -3e\+400"),
+        (dict(first_joint_position=(0, HUGE)), r"first_joint_position\[1\] .*1e\+400"),
+        (dict(tips=((2, HUGE),)), r"tips weight of joint 2 .*1e\+400"),
+        (dict(tips=((math.inf, 1.0),)), r"tips joint index must be in 0..2, got inf"),
+        (dict(tips=((HUGE, 1.0),)), r"tips joint index must be in 0..2, got 1e\+400"),
+        (dict(linear_A=((0.0, HUGE, 0.0),), linear_b=(1.0,)), r"linear_A and linear_b must be finite numbers"),
+    ],
+)
+def test_integers_beyond_the_float_range_are_value_errors_naming_the_value(change, message):
+    with pytest.raises(ValueError, match=message):
+        if "joints" in change and "q_star" not in change:
+            change = dict(change, q_star=(0.3,) * len(change["joints"]))
+        three_r(**change)
+
+
+def test_platform_and_number_checks_refuse_huge_integers_with_value_errors():
+    with pytest.raises(ValueError, match=r"^Platform.max_speed must be a finite number, got 1e\+400$"):
+        Platform(max_speed=HUGE)
+    with pytest.raises(ValueError, match=r"^x must be a finite number, got -1e\+4000$"):
+        check_finite("x", -(10**4000))  # more digits than Python prints
+    assert check_number("x", 10**300) == 1e300
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (dict(joints=5), "joints must be a sequence of Joint, got 5"),
+        (dict(q_star=0.8), "q_star must be a sequence of 3 numbers, got 0.8"),
+        (dict(tips=((2,),)), r"tips must hold \(joint_index, weight\) pairs, got \(2,\)"),
+        (dict(tips=(("2", 1.0),)), "tips joint index must be in 0..2, got '2'"),
+        (dict(tips=7), r"tips must be a sequence of \(joint_index, weight\) pairs, got 7"),
+        (dict(first_joint_position=0.0), "first_joint_position must be a pair"),
+        (dict(joints=(Joint("revolute", 0.5), Joint("revolute", 0.5, mount=3.0))), "mount must be a pair"),
+        (dict(joints=(Joint("revolute", 0.5), Joint("revolute", 0.5, parent="0"))), r"parent .* got '0'"),
+        (dict(joints=(Joint("revolute", 0.5), Joint("revolute", 0.5, parent=0.5))), r"parent .* got 0.5"),
+        (dict(joints=(Joint("revolute", 0.5), Joint("revolute", 0.5, name=3))), r"joints\[1\].name must be a string"),
+        (dict(name=None), "name must be a string, got None"),
+        (dict(constraint="q[1] < 2"), "constraint must be a callable"),
+    ],
+)
+def test_badly_shaped_fields_are_value_errors_not_type_errors(change, message):
+    with pytest.raises(ValueError, match=message):
+        if "joints" in change and "q_star" not in change and isinstance(change["joints"], tuple):
+            change = dict(change, q_star=(0.3,) * len(change["joints"]))
+        three_r(**change)
+
+
+@pytest.mark.parametrize("factory", sorted(presets.PRESETS))
+def test_the_dict_form_round_trips_every_preset_through_json(factory):
+    robot = presets.PRESETS[factory]()
+    data = json.loads(json.dumps(robot.to_dict()))
+    assert RobotDescription.from_dict(data) == robot
+    assert data == robot.to_dict()
+    assert set(data) == {f.name for f in dataclasses.fields(RobotDescription)}
+
+
+def test_the_dict_form_may_leave_out_defaults_and_refuses_unknown_or_missing_fields():
+    robot = RobotDescription.from_dict(
+        {"joints": [{"kind": "revolute", "length": 0.5}, {"kind": "revolute", "length": 0.4}], "q_star": [0.1, 0.8]}
+    )
+    assert robot.platform == Platform() and robot.name == "custom" and robot.joints[1].lower is None
+    bad = [
+        ([], "robot must be a mapping of RobotDescription fields, got \\[\\]"),
+        ({"joints": []}, r"robot misses the fields \['q_star'\]"),
+        ({"joints": [], "q_star": [], "colour": "red"}, r"robot has unknown fields \['colour'\]"),
+        ({"joints": "rr", "q_star": [0.1]}, "robot joints must be a list of joint mappings, got 'rr'"),
+        ({"joints": [{"kind": "revolute"}], "q_star": [0.1]}, r"joints\[0\] misses the fields \['length'\]"),
+        ({"joints": [5], "q_star": [0.1]}, r"joints\[0\] must be a mapping of Joint fields, got 5"),
+        (
+            {"joints": [{"kind": "revolute", "length": 0.5}] * 2, "q_star": [0.1, 0.8], "platform": {"mass": "heavy"}},
+            "Platform.mass must be a finite number, got 'heavy'",
+        ),
+        (
+            {"joints": [{"kind": "revolute", "length": 0.5}] * 2, "q_star": [0.1, 0.8], "platform": {"wheels": 4}},
+            r"platform has unknown fields \['wheels'\]",
+        ),
+    ]
+    for data, message in bad:
+        with pytest.raises(ValueError, match=message):
+            RobotDescription.from_dict(data)
+
+
+def test_a_description_with_a_constraint_callable_has_no_dict_form():
+    robot = three_r(constraint=lambda q: [q[1] ** 2 + q[2] ** 2 - 4.0])
+    with pytest.raises(ValueError, match="constraint callable"):
+        robot.to_dict()
