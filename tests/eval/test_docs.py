@@ -7,6 +7,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -152,11 +153,17 @@ def test_the_command_line_names_the_bad_file_and_fails(copy: Path, capsys):
     assert site.main(["--docs", str(copy), "check"]) == 1
 
 
+#: Folders of the machine that may not appear in stored results: the checkout's parent, home, temp.
+MACHINE_PATHS = tuple(
+    {str(Path(folder).resolve()) + os.sep for folder in (DOCS.parent.parent, Path.home(), tempfile.gettempdir())}
+)
+
+
 def test_stored_results_name_no_path_of_the_machine_that_ran_them():
     for path in (DOCS / "results").rglob("*"):
         if path.suffix in (".json", ".txt", ".md"):
             text = path.read_text(encoding="utf-8")
-            for prefix in ("/work/", "/tmp/", "/home/", "/root/"):
+            for prefix in MACHINE_PATHS:
                 assert prefix not in text, f"{path} names {prefix}"
 
 

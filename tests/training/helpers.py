@@ -30,3 +30,14 @@ def fast_settings(algo: str, env_id: str, run_dir: Path, timesteps: int = 300, *
 def train_fast(settings: RunSettings):
     experiment = prepare_run(settings, Options(progress_bar=False, verbose=0, torch_threads=1, command="test"))
     return experiment.train(resume=False)
+
+
+def run_main(capsys, argv):
+    """``mobman-train``'s exit status for ``argv`` and what it wrote to stderr."""
+    from mobman.training.cli import main
+
+    try:
+        status = main(argv)
+    except SystemExit as exit_:
+        status = exit_.code
+    return status, capsys.readouterr().err

@@ -9,10 +9,9 @@ import shutil
 import pytest
 
 from mobman.training import checkpoint, runs
-from mobman.training.cli import main
 from mobman.training.experiment import Options, open_run
 from tests.training.conftest import FAST_HYPERPARAMS
-from tests.training.helpers import fast_settings, train_fast
+from tests.training.helpers import fast_settings, run_main, train_fast
 
 ENV = "mobman/Reach3R-v0"
 OLDER, NEWER = "step_000000000128", "step_000000000192"
@@ -33,14 +32,6 @@ def run_dir(trained, tmp_path):
     copy = tmp_path / "run"
     shutil.copytree(trained, copy)
     return copy
-
-
-def run_main(capsys, argv):
-    try:
-        status = main(argv)
-    except SystemExit as exit_:
-        status = exit_.code
-    return status, capsys.readouterr().err
 
 
 def _resumed_from(run_dir) -> int:

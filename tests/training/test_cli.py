@@ -8,18 +8,9 @@ import sys
 import pytest
 
 from mobman.training import cli
-from mobman.training.cli import main
-from tests.training.helpers import fast_settings, train_fast
+from tests.training.helpers import fast_settings, run_main, train_fast
 
 BASE = ["--env", "mobman/Reach3R-v0", "--no-progress-bar", "-v", "0"]
-
-
-def run_main(capsys, argv):
-    try:
-        status = main(argv)
-    except SystemExit as exit_:
-        status = exit_.code
-    return status, capsys.readouterr().err
 
 
 @pytest.mark.parametrize("timesteps", ["0", "-5", "2.5", "many"])

@@ -9,22 +9,14 @@ import sys
 import pytest
 
 from mobman.training.algorithms import JAX_INSTALL, MissingFrameworkError, get_algorithm
-from mobman.training.cli import main
 from mobman.training.hyperparams import default_hyperparams_path, load_hyperparams, parse_literal
+from tests.training.helpers import run_main
 
 HAS_SBX = importlib.util.find_spec("sbx") is not None
 TINY = [
     "--algo", "sac", "--env", "mobman/Reach3R-v0", "--env-kwargs", "backend=kinematic", "max_episode_steps=50",
     "--timesteps", "64", "--eval-freq", "0", "--no-progress-bar", "-v", "0",
 ]  # fmt: skip
-
-
-def run_main(capsys, argv):
-    try:
-        status = main(argv)
-    except SystemExit as exit_:
-        status = exit_.code
-    return status, capsys.readouterr().err
 
 
 def test_framework_jax_without_the_extra_names_the_extra_and_the_install_command(capsys, tmp_path, monkeypatch):
