@@ -309,6 +309,7 @@ class MobileManipulatorEnv(gym.Env):
         else:
             self.observation_space = flat
         self._goal = (0.0, 0.0)
+        self._goal_array: np.ndarray | None = None  # p* of a reach episode, copied into every info
         self._time = 0.0
         self._distance = 0.0
         self._measure: tuple = ()
@@ -402,6 +403,7 @@ class MobileManipulatorEnv(gym.Env):
         self._time = 0.0
         self._measure = measure
         self._goal = goal
+        self._goal_array = None if self.path_following else np.array(goal)
         self._path = path
         self._arc = 0.0
         self._path_rate = 0.0
@@ -440,9 +442,9 @@ class MobileManipulatorEnv(gym.Env):
             self._arc = min(self._path.length, self._arc + self._path_rate * task.path_speed * self.dt)
             self._goal = self._path.point(self._arc)
         previous = self._distance
-        distance = self._goal_distance()
-        self._distance = distance
-        _, _, _, jpinv, margin = self._measure
+        _, _, (ex, ey), jpinv, margin = self._measure
+        gx, gy = self._goal
+        distance = self._distance = math.hypot(ex - gx, ey - gy)
         if self.path_following:
             reward_task = task.task_reward(self._arc - previous_arc, distance, self.dt)
         else:
@@ -636,6 +638,7 @@ class MobileManipulatorEnv(gym.Env):
     ) -> dict:
         """The step's info; ``singular`` is ``||J^dagger|| > rho`` and ``close`` is ``d(q, F^c) < epsilon``."""
         base_pose, q, ee, jpinv, margin = self._measure
+        goal = self._goal_array
         success = distance < self.task.success_tolerance
         if self.path_following:
             success = success and self._arc >= self._path.length
@@ -643,7 +646,7 @@ class MobileManipulatorEnv(gym.Env):
             "q": np.array(q),
             "base_pose": np.array(base_pose),
             "ee_pos": np.array(ee),
-            "goal": np.array(self._goal),
+            "goal": np.array(self._goal) if goal is None else goal.copy(),
             "distance": distance,
             "jpinv_norm": jpinv,
             "joint_margin": margin,
