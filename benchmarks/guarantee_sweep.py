@@ -35,7 +35,7 @@ import numpy as np
 
 import mobman.controllers as controllers
 import mobman.envs  # noqa: F401
-from mobman.controllers.convergence import DEFAULT_ENVS, hold_drifts, random_robot
+from mobman.controllers.convergence import DEFAULT_ENVS, hold_drifts, random_robot_env
 from mobman.envs.arguments import non_negative_int, positive_int
 
 ALLOWED = {("e", "m"), ("m", "e"), ("m", "p"), ("p", "m")}
@@ -127,15 +127,8 @@ def sweep_random_robots(robots: int, starts: int, seed: int) -> tuple[str, bool]
     refused, driven, reached = 0, 0, 0
     lines = []
     for k in range(robots):
-        robot = random_robot(np.random.default_rng(seed + k))
-        env = gym.make(
-            "mobman/Reach3R-v0",
-            robot=robot,
-            backend="kinematic",
-            init_margin=0.1,
-            goal_distance=(1.0, robot.reach + 4.0),
-            max_episode_steps=1200,
-        )
+        env = random_robot_env(seed + k)
+        robot = env.unwrapped.robot
         try:
             policy = controllers.make("hybrid", env)
         except ValueError as error:

@@ -86,6 +86,25 @@ def random_robot(rng: np.random.Generator, max_joints: int = 5) -> RobotDescript
             return robot
 
 
+def random_robot_env(seed: int, max_episode_steps: int = 1200):
+    """A kinematic reach env over :func:`random_robot` seeded with ``seed``.
+
+    Set-points lie 1 m to ``reach + 4`` m from the end effector, so a
+    far-reaching arm is not timed out by distance alone.
+    """
+    import gymnasium as gym
+
+    robot = random_robot(np.random.default_rng(seed))
+    return gym.make(
+        "mobman/Reach3R-v0",
+        robot=robot,
+        backend="kinematic",
+        init_margin=0.1,
+        goal_distance=(1.0, robot.reach + 4.0),
+        max_episode_steps=max_episode_steps,
+    )
+
+
 def hold_drifts(modes, ee_positions) -> dict[str, float]:
     """Largest end-effector displacement within one interval of each of the modes m and p [m].
 

@@ -2,30 +2,15 @@
 
 import re
 
-import gymnasium as gym
-import numpy as np
 import pytest
 
 import mobman.controllers as controllers
 import mobman.envs  # noqa: F401
-from mobman.controllers.convergence import random_robot
+from mobman.controllers.convergence import random_robot_env
 from tests.controllers.rollouts import run
 
 #: What a refusal must say: the q* it refuses, the quantity with its value, and what it needs.
 REFUSAL = re.compile(r"q\*=\(.*\).*(d\(q\*, F\^c\)|\|cos beta\(q\*\)\||\|\|J\^dagger\(q\*\)\|\|).*need")
-
-
-def random_robot_env(seed: int):
-    robot = random_robot(np.random.default_rng(seed))
-    # set-points within reach + 4 m of the end effector, so a far-reaching arm is not timed out by distance alone
-    return gym.make(
-        "mobman/Reach3R-v0",
-        robot=robot,
-        backend="kinematic",
-        init_margin=0.1,
-        goal_distance=(1.0, robot.reach + 4.0),
-        max_episode_steps=1200,
-    )
 
 
 @pytest.mark.parametrize("seed", range(10))

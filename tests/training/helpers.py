@@ -41,3 +41,25 @@ def run_main(capsys, argv):
     except SystemExit as exit_:
         status = exit_.code
     return status, capsys.readouterr().err
+
+
+def wait_for_checkpoint(run_dir, process, min_steps, timeout=300.0):
+    """Wait until the run of ``process`` has a checkpoint of at least ``min_steps``; its step count."""
+    import json
+    import time
+
+    from mobman.training import runs
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert process.poll() is None, (
+            process.stderr.read() if process.stderr else "training ended before it could be killed"
+        )
+        try:
+            steps = json.loads((run_dir / runs.CHECKPOINTS / runs.LATEST).read_text())["num_timesteps"]
+        except (OSError, ValueError, KeyError):
+            steps = 0
+        if steps >= min_steps:
+            return steps
+        time.sleep(0.05)
+    raise AssertionError(f"no checkpoint of {min_steps} steps within {timeout} s")

@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ import yaml
 from mobman.training import checkpoint, runs
 from mobman.training.experiment import Options, RunSettings, open_run, prepare_run
 from tests.training.conftest import FAST_ENV_KWARGS
+from tests.training.helpers import wait_for_checkpoint
 
 # Not imported here: the run applies its XLA settings before JAX's first import.
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("sbx") is None, reason="the jax extra is not installed")
@@ -60,20 +60,6 @@ def jax_settings(algo: str, run_dir: Path, timesteps: int, **changes) -> RunSett
     return settings
 
 
-def _wait_for_checkpoint(run_dir, process, min_steps, timeout=300.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        assert process.poll() is None, process.stderr.read()
-        try:
-            steps = json.loads((run_dir / runs.CHECKPOINTS / runs.LATEST).read_text())["num_timesteps"]
-        except (OSError, ValueError, KeyError):
-            steps = 0
-        if steps >= min_steps:
-            return steps
-        time.sleep(0.05)
-    raise AssertionError(f"no checkpoint of {min_steps} steps within {timeout} s")
-
-
 @pytest.fixture(scope="module")
 def sac_run(tmp_path_factory):
     """An SBX SAC run (checkpoints, periodic evaluation, Lagrangian penalty) killed with SIGKILL, then resumed."""
@@ -88,7 +74,7 @@ def sac_run(tmp_path_factory):
     ]  # fmt: skip
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        killed_at = _wait_for_checkpoint(run_dir, process, min_steps=200)
+        killed_at = wait_for_checkpoint(run_dir, process, min_steps=200)
         os.kill(process.pid, signal.SIGKILL)
     finally:
         process.kill()

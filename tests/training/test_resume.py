@@ -14,7 +14,7 @@ import numpy as np
 from mobman.training import checkpoint, runs
 from mobman.training.experiment import Options, open_run
 from mobman.training.runs import load_policy
-from tests.training.helpers import fast_settings, train_fast
+from tests.training.helpers import fast_settings, train_fast, wait_for_checkpoint
 
 TOTAL = 6144
 COMMAND = [
@@ -35,20 +35,6 @@ def _tensorboard_scalars(run_dir, tag):
     return [folder.name for folder in folders], accumulator.Scalars(tag)
 
 
-def _wait_for_checkpoint(run_dir, process, min_steps, timeout=180.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        assert process.poll() is None, "training ended before it could be killed"
-        try:
-            steps = json.loads((run_dir / runs.CHECKPOINTS / runs.LATEST).read_text())["num_timesteps"]
-        except (OSError, ValueError, KeyError):
-            steps = 0
-        if steps >= min_steps:
-            return steps
-        time.sleep(0.05)
-    raise AssertionError(f"no checkpoint of {min_steps} steps within {timeout} s")
-
-
 def test_sigkill_then_resume_continues_counter_schedule_and_tensorboard_run(tmp_path):
     run_dir = tmp_path / "run"
     process = subprocess.Popen(
@@ -58,7 +44,7 @@ def test_sigkill_then_resume_continues_counter_schedule_and_tensorboard_run(tmp_
         start_new_session=True,
     )
     try:
-        _wait_for_checkpoint(run_dir, process, min_steps=1024)
+        wait_for_checkpoint(run_dir, process, min_steps=1024)
         os.kill(process.pid, signal.SIGKILL)
         process.wait(timeout=30)
     finally:
