@@ -45,6 +45,7 @@ from pathlib import Path
 
 from mobman.envs.arguments import finite_float, non_negative_int, parse_assignments, positive_int
 from mobman.training.algorithms import ALGORITHM_NAMES, DEFAULT_FRAMEWORK, FRAMEWORKS, JAX_INSTALL
+from mobman.training.environment import VEC_ENVS
 
 #: Options that define a run and therefore cannot change on --resume.
 RUN_DEFINING = (
@@ -113,8 +114,9 @@ def build_parser() -> argparse.ArgumentParser:
     lagrangian.add_argument("--lagrangian-interval", type=positive_int, help="steps between multiplier updates (2048)")
     parser.add_argument(
         "--vec-env",
-        choices=("subproc", "dummy"),
-        help="vectorisation: dummy (default; one process, faster for these envs on few cores) or subproc",
+        choices=VEC_ENVS,
+        help="vectorisation: dummy (one process, faster for these envs on few cores), subproc, or native (one "
+        "Gymnasium vector env; the default for an id registered with a vector_entry_point, else dummy is)",
     )
     parser.add_argument(
         "--torch-threads",

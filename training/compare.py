@@ -62,7 +62,7 @@ from typing import Any
 
 from mobman.envs.arguments import non_negative_int, parse_assignments, positive_int
 from mobman.training.algorithms import get_algorithm
-from mobman.training.environment import check_env_id
+from mobman.training.environment import VEC_ENVS, check_env_id
 from mobman.training.runs import atomic_write_json, is_run_dir, read_run_info
 
 PROG = "python -m mobman.training.compare"
@@ -473,7 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--parallel", type=positive_int, default=1, help="runs trained at once, each with one torch thread (1)"
     )
     parser.add_argument("--eval-freq", type=non_negative_int, help="mobman-train --eval-freq")
-    parser.add_argument("--vec-env", choices=("subproc", "dummy"), help="mobman-train --vec-env")
+    parser.add_argument("--vec-env", choices=VEC_ENVS, help="mobman-train --vec-env")
     parser.add_argument("--controllers", nargs="*", default=["hybrid", "pinv"], help="controllers scored beside")
     parser.add_argument("--episodes", type=positive_int, default=100, help="evaluation episodes (100)")
     parser.add_argument("--eval-seed", type=non_negative_int, default=0, help="suite seed of mobman-eval (0)")

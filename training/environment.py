@@ -17,6 +17,9 @@ ENV_PACKAGES = ("mobman.envs",)
 #: Offset added to the run's seed for the evaluation env, so it never replays training episodes.
 EVAL_SEED_OFFSET = 1_000_000
 
+#: ``--vec-env`` choices: envs in this process, one process per env, or one Gymnasium vector env.
+VEC_ENVS = ("dummy", "subproc", "native")
+
 
 def import_env_packages() -> None:
     """Import the packages that register env ids (here and in every worker process)."""
@@ -91,28 +94,69 @@ def check_env_kwargs(env_id: str, env_kwargs: Mapping[str, Any]) -> None:
         env.close()
 
 
+def default_vec_env(env_id: str) -> str:
+    """``"native"`` for an id registered with a ``vector_entry_point``, else ``"dummy"``."""
+    return "native" if check_env_id(env_id).vector_entry_point is not None else "dummy"
+
+
+def make_native_vec_env(env_id: str, n_envs: int, env_kwargs: Mapping[str, Any] | None = None) -> VecEnv:
+    """One Gymnasium vector env of ``n_envs`` rows behind SB3's VecEnv API, monitored as :class:`EnvFactory`'s envs.
+
+    The id's ``vector_entry_point`` where it has one, else Gymnasium's
+    ``SyncVectorEnv``; both autoreset in the step that ends an episode (see
+    :class:`mobman.training.vector.GymnasiumVecEnv`).
+    """
+    from gymnasium.vector import AutoresetMode
+
+    from mobman.training.vector import GymnasiumVecEnv
+
+    spec = check_env_id(env_id)
+    kwargs = dict(env_kwargs or {})
+    if spec.vector_entry_point is not None:
+        vector = gym.make_vec(
+            spec,
+            num_envs=n_envs,
+            vectorization_mode="vector_entry_point",
+            autoreset_mode=AutoresetMode.SAME_STEP,
+            **kwargs,
+        )
+    else:
+        vector_kwargs = {"autoreset_mode": AutoresetMode.SAME_STEP}
+        vector = gym.make_vec(spec, num_envs=n_envs, vectorization_mode="sync", vector_kwargs=vector_kwargs, **kwargs)
+    envs = getattr(vector.unwrapped, "envs", None)
+    success = _has_success(envs[0] if envs else vector)
+    return GymnasiumVecEnv(vector, info_keywords=("is_success",) if success else ())
+
+
 def make_vec_env(
     env_id: str,
     n_envs: int,
     env_kwargs: Mapping[str, Any] | None = None,
     seed: int | None = None,
-    subprocess: bool = True,
+    vec_env: str = "subproc",
 ) -> VecEnv:
     """A vectorised env of ``n_envs`` monitored copies.
 
     Parameters
     ----------
-    subprocess:
-        Use :class:`~stable_baselines3.common.vec_env.SubprocVecEnv` when
-        ``n_envs > 1`` (one process per env), else ``DummyVecEnv``.
+    vec_env:
+        One of :data:`VEC_ENVS`: ``"subproc"`` uses
+        :class:`~stable_baselines3.common.vec_env.SubprocVecEnv` when
+        ``n_envs > 1`` (one process per env), else ``DummyVecEnv``;
+        ``"dummy"`` always ``DummyVecEnv``; ``"native"`` one Gymnasium vector
+        env (:func:`make_native_vec_env`).
     seed:
         Env ``i`` is seeded with ``seed + i`` at its first reset; ``None`` leaves the envs unseeded.
     """
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+    if vec_env not in VEC_ENVS:
+        raise ValueError(f"vec_env must be one of {', '.join(map(repr, VEC_ENVS))}, got {vec_env!r}")
     factories = [EnvFactory(env_id, env_kwargs) for _ in range(n_envs)]
-    if subprocess and n_envs > 1:
-        venv: VecEnv = SubprocVecEnv(factories)
+    if vec_env == "native":
+        venv: VecEnv = make_native_vec_env(env_id, n_envs, env_kwargs)
+    elif vec_env == "subproc" and n_envs > 1:
+        venv = SubprocVecEnv(factories)
     else:
         venv = DummyVecEnv(factories)
     if seed is not None:

@@ -41,7 +41,14 @@ from mobman.eval.storage import LOCK_FILE, atomic_write_text, exclusive_lock, wr
 from mobman.training import checkpoint, runs
 from mobman.training.algorithms import DEFAULT_FRAMEWORK, Algorithm, check_framework, get_algorithm, jax_settings
 from mobman.training.callbacks import CheckpointEveryCallback, ConstraintStatsCallback, RunEvalCallback
-from mobman.training.environment import EVAL_SEED_OFFSET, check_env_id, check_env_kwargs, make_vec_env
+from mobman.training.environment import (
+    EVAL_SEED_OFFSET,
+    VEC_ENVS,
+    check_env_id,
+    check_env_kwargs,
+    default_vec_env,
+    make_vec_env,
+)
 from mobman.training.hyperparams import (
     LITERAL_KEYS,
     NOISE_TYPES,
@@ -107,11 +114,15 @@ class RunSettings:
     lagrangian:
         Adapt a cost penalty toward a budget (``None``: off).
     vec_env:
-        ``"dummy"`` (every env in this process, SB3's and rl-zoo3's default)
-        or ``"subproc"`` (one process per env, for envs that cost more than
+        ``"dummy"`` (every env in this process, SB3's and rl-zoo3's default),
+        ``"subproc"`` (one process per env, for envs that cost more than
         the inter-process round trip or machines with many cores; on few
         cores ``"dummy"`` is faster for these envs, see ``python -m
-        mobman.training.benchmark``); the algorithm is the same either way.
+        mobman.training.benchmark``) or ``"native"`` (one Gymnasium vector
+        env, the id's ``vector_entry_point`` where it has one, see
+        :mod:`mobman.training.vector`); the algorithm is the same either way.
+        ``None`` takes ``"native"`` for an id with a ``vector_entry_point``,
+        else ``"dummy"``.  The evaluation env is a ``DummyVecEnv`` always.
     """
 
     algo: str
@@ -127,7 +138,7 @@ class RunSettings:
     eval_episodes: int = 10
     save_freq: int = 10_000
     lagrangian: LagrangianSettings | None = None
-    vec_env: str = "dummy"
+    vec_env: str | None = None
     framework: str = DEFAULT_FRAMEWORK
 
 
@@ -319,7 +330,7 @@ class Experiment:
         info = self.info
         subprocess = info["vec_env"] == "subproc"
         with _sigint_ignored() if subprocess else contextlib.nullcontext():
-            venv = make_vec_env(info["env_id"], self.resolved.n_envs, info["env_kwargs"], seed, subprocess=subprocess)
+            venv = make_vec_env(info["env_id"], self.resolved.n_envs, info["env_kwargs"], seed, vec_env=info["vec_env"])
         settings = self._lagrangian_settings()
         if settings is not None:
             venv = LagrangianPenalty(venv, **asdict(settings))
@@ -327,7 +338,7 @@ class Experiment:
 
     def _eval_env(self) -> VecEnv:
         info = self.info
-        venv = make_vec_env(info["env_id"], 1, info["env_kwargs"], info["seed"] + EVAL_SEED_OFFSET, subprocess=False)
+        venv = make_vec_env(info["env_id"], 1, info["env_kwargs"], info["seed"] + EVAL_SEED_OFFSET, vec_env="dummy")
         if self.resolved.normalize is not None:
             venv = VecNormalize(venv, **{**self.resolved.normalize, "training": False, "norm_reward": False})
         return venv
@@ -693,8 +704,9 @@ def prepare_run(settings: RunSettings, options: Options | None = None) -> Experi
     _check_positive_int(settings.eval_freq, "eval_freq", minimum=0)
     _check_positive_int(settings.eval_episodes, "eval_episodes")
     _check_positive_int(settings.save_freq, "save_freq", minimum=0)
-    if settings.vec_env not in ("subproc", "dummy"):
-        raise ValueError(f"vec_env must be 'subproc' or 'dummy', got {settings.vec_env!r}")
+    vec_env = default_vec_env(settings.env_id) if settings.vec_env is None else settings.vec_env
+    if vec_env not in VEC_ENVS:
+        raise ValueError(f"vec_env must be one of {', '.join(map(repr, VEC_ENVS))}, got {vec_env!r}")
     run_dir = Path(settings.run_dir)
     if run_dir.exists() and not runs.is_run_dir(run_dir):
         _check_output_dir(run_dir, {}, {})
@@ -720,7 +732,7 @@ def prepare_run(settings: RunSettings, options: Options | None = None) -> Experi
         "seed": int(settings.seed),
         "n_timesteps": resolved.n_timesteps,
         "n_envs": resolved.n_envs,
-        "vec_env": settings.vec_env,
+        "vec_env": vec_env,
         "eval_freq": int(settings.eval_freq),
         "eval_episodes": int(settings.eval_episodes),
         "save_freq": int(settings.save_freq),
