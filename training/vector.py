@@ -52,8 +52,12 @@ class GymnasiumVecEnv(VecEnv):
 
     Attributes and methods reach the rows' own envs where the vector env has
     them (Gymnasium's ``SyncVectorEnv``, under any vector wrappers: its
-    ``envs``), exactly as ``DummyVecEnv`` reaches its envs.  A native vector
-    env is one object holding every row, so there :meth:`get_attr` returns its
+    ``envs``), exactly as ``DummyVecEnv`` reaches its envs.  Otherwise a
+    vector env with Gymnasium's per-row ``get_attr(name)`` and
+    ``set_attr(name, values)`` (one value per row, as ``AsyncVectorEnv`` has
+    them) is asked through those by :meth:`get_attr` and :meth:`set_attr`;
+    that is how a native vector env lets checkpoints hold each row's
+    ``np_random``.  Any other vector env is one object holding every row, so there :meth:`get_attr` returns its
     attribute once per requested index, :meth:`set_attr` sets it on the object
     (for every row, whatever the indices), :meth:`env_method` calls the method
     once and gives its result for each requested index, and
@@ -78,9 +82,9 @@ class GymnasiumVecEnv(VecEnv):
         If its ``metadata["autoreset_mode"]`` is not ``AutoresetMode.SAME_STEP``.
 
     .. warning::
-        A native vector env that draws every row from one generator
-        (``np_random``) is checkpointed as that one generator; resuming is
-        exact only if the rows' randomness lives there.
+        A native vector env without per-row ``get_attr``/``set_attr`` is
+        checkpointed with its one ``np_random``; resuming replays its rows'
+        randomness exactly only if the rows draw from that generator.
     """
 
     def __init__(self, env: VectorEnv, info_keywords: Sequence[str] = ()) -> None:
@@ -223,6 +227,9 @@ class GymnasiumVecEnv(VecEnv):
         envs = self._row_envs(indices)
         if envs is not None:
             return [env.get_wrapper_attr(attr_name) for env in envs]
+        if _has_row_attributes(self.env):
+            values = self.env.get_attr(attr_name)
+            return [values[index] for index in self._get_indices(indices)]
         value = self._vector_attr(attr_name)
         return [value for _ in self._get_indices(indices)]
 
@@ -231,6 +238,13 @@ class GymnasiumVecEnv(VecEnv):
         if envs is not None:
             for env in envs:
                 setattr(env, attr_name, value)
+            return
+        if _has_row_attributes(self.env):
+            rows = list(self._get_indices(indices))
+            values = [value] * self.num_envs if len(set(rows)) == self.num_envs else list(self.env.get_attr(attr_name))
+            for index in rows:
+                values[index] = value
+            self.env.set_attr(attr_name, values)
             return
         owner = next((level for level in self._vector_levels() if hasattr(level, attr_name)), self.env)
         setattr(owner, attr_name, value)
@@ -266,6 +280,11 @@ class GymnasiumVecEnv(VecEnv):
 
     def close(self) -> None:
         self.env.close()
+
+
+def _has_row_attributes(env: VectorEnv) -> bool:
+    """Whether ``env`` has Gymnasium's per-row ``get_attr(name)`` and ``set_attr(name, values)``."""
+    return callable(getattr(env, "get_attr", None)) and callable(getattr(env, "set_attr", None))
 
 
 def _present(info: dict[str, Any], key: str, index: int) -> bool:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pickle
 
 import gymnasium as gym
 import numpy as np
@@ -114,9 +115,93 @@ def test_attributes_reach_each_row_env():
     venv.close()
 
 
-def test_ppo_learns_the_same_parameters_as_on_dummy_vec_env():
+class OneObjectVectorEnv(gym.vector.VectorEnv):
+    """A vector env holding its rows out of reach (no ``envs``), as a native one does; it steps a sync one."""
+
+    def __init__(self, num_envs=2, **kwargs):
+        self._rows = _sync_vector_env("mobman/Reach3R-v0", num_envs=num_envs, **kwargs)
+        self.num_envs = num_envs
+        self.metadata = self._rows.metadata
+        self.single_observation_space = self._rows.single_observation_space
+        self.single_action_space = self._rows.single_action_space
+        self.observation_space = self._rows.observation_space
+        self.action_space = self._rows.action_space
+        self.resets = 0
+
+    def reset(self, *, seed=None, options=None):
+        self.resets += 1
+        return self._rows.reset(seed=seed, options=options)
+
+    def step(self, actions):
+        return self._rows.step(actions)
+
+    def close_extras(self, **kwargs):
+        self._rows.close()
+
+
+class RowAttributesVectorEnv(OneObjectVectorEnv):
+    """The same, with Gymnasium's per-row ``get_attr`` and ``set_attr``."""
+
+    def get_attr(self, name):
+        return self._rows.get_attr(name)
+
+    def set_attr(self, name, values):
+        self._rows.set_attr(name, values)
+
+
+def test_a_vector_env_without_row_envs_is_addressed_as_one_object():
+    venv = GymnasiumVecEnv(OneObjectVectorEnv(num_envs=2, **SHORT_EPISODES))
+    generators = venv.get_attr("np_random")
+    assert len(generators) == 2 and generators[0] is generators[1]
+    replacement = np.random.default_rng(3)
+    venv.set_attr("np_random", replacement, indices=[1])
+    assert venv.env.np_random is replacement
+    assert venv.env_method("reset", indices=[0, 1])[0][0].shape == (2, 17) and venv.env.resets == 1
+    assert venv.env_is_wrapped(Monitor) == [True, True]
+    assert venv.env_is_wrapped(gym.wrappers.TimeLimit, indices=[0]) == [False]
+    states = checkpoint.rng_states(venv)
+    checkpoint.restore_rng_states(states, venv)
+    venv.close()
+
+
+#: Vector envs whose rows' generators a checkpoint holds one by one.
+ROW_GENERATOR_ENVS = {
+    "sync": lambda: _sync_vector_env("mobman/Reach3R-v0", num_envs=2, **SHORT_EPISODES),
+    "per-row get_attr and set_attr": lambda: RowAttributesVectorEnv(num_envs=2, **SHORT_EPISODES),
+}
+
+
+@pytest.mark.parametrize("kind", ROW_GENERATOR_ENVS)
+def test_checkpointed_row_generators_are_restored_into_a_new_vec_env(kind):
+    def make(seed):
+        venv = GymnasiumVecEnv(ROW_GENERATOR_ENVS[kind]())
+        venv.seed(seed)
+        return venv
+
+    venv = make(SEED)
+    venv.reset()
+    venv.step(_random_actions(venv, 1)[0])
+    states = pickle.loads(pickle.dumps(checkpoint.rng_states(venv)))  # as a checkpoint stores them
+    restored = make(0)
+    checkpoint.restore_rng_states(states, restored)
+    assert [g.bit_generator.state for g in restored.get_attr("np_random")] == [
+        g.bit_generator.state for g in states["envs"]
+    ]
+    np.testing.assert_array_equal(restored.reset(), venv.reset())  # the seed of make_vec_env is not replayed
+    venv.close()
+    restored.close()
+
+
+@pytest.mark.parametrize("vector", ["sync", "registered"])
+def test_ppo_learns_the_same_parameters_as_on_dummy_vec_env(vector):
+    """``registered``: what ``--vec-env native`` builds (the id's vector_entry_point once it has one)."""
+
     def learn(vec_env):
-        venv = make_vec_env("mobman/Reach3R-v0", 2, SHORT_EPISODES, seed=SEED, vec_env=vec_env)
+        if vec_env == "sync":
+            venv = GymnasiumVecEnv(_sync_vector_env("mobman/Reach3R-v0", 2, **SHORT_EPISODES), ("is_success",))
+            venv.seed(SEED)
+        else:
+            venv = make_vec_env("mobman/Reach3R-v0", 2, SHORT_EPISODES, seed=SEED, vec_env=vec_env)
         venv = VecNormalize(venv)
         policy_kwargs = {"net_arch": [16, 16]}
         model = PPO("MlpPolicy", venv, n_steps=16, batch_size=16, n_epochs=2, policy_kwargs=policy_kwargs, seed=SEED)
@@ -125,7 +210,7 @@ def test_ppo_learns_the_same_parameters_as_on_dummy_vec_env():
         return model.policy.state_dict(), venv.obs_rms.mean, model.ep_info_buffer
 
     expected_parameters, expected_mean, expected_episodes = learn("dummy")
-    parameters, mean, episodes = learn("native")
+    parameters, mean, episodes = learn("sync" if vector == "sync" else "native")
     for name, tensor in expected_parameters.items():
         assert parameters[name].equal(tensor), name
     np.testing.assert_array_equal(mean, expected_mean)
