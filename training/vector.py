@@ -57,8 +57,9 @@ class GymnasiumVecEnv(VecEnv):
     ``set_attr(name, values)`` (one value per row, as ``AsyncVectorEnv`` has
     them) is asked through those by :meth:`get_attr` and :meth:`set_attr`;
     that is how a native vector env lets checkpoints hold each row's
-    ``np_random``.  Any other vector env is one object holding every row, so there :meth:`get_attr` returns its
-    attribute once per requested index, :meth:`set_attr` sets it on the object
+    ``np_random``.  Any other vector env is one object holding every row, so
+    there :meth:`get_attr` returns its attribute once per requested index,
+    :meth:`set_attr` sets it on the object
     (for every row, whatever the indices), :meth:`env_method` calls the method
     once and gives its result for each requested index, and
     :meth:`env_is_wrapped` says whether the vector wrappers around it include
