@@ -31,6 +31,27 @@ _DYKSTRA_ITERATIONS = 2000
 _DYKSTRA_TOLERANCE = 1e-13
 
 
+def box_margin(q, lower, upper) -> float:
+    """Signed ``d(q, F^c)`` of the box ``lower <= q <= upper`` (``-inf``/``inf`` where a joint is free).
+
+    A kernel: the vector env (:mod:`mobman.envs.batched`) compiles this same function.
+    """
+    slack = math.inf
+    outside = 0.0
+    for i in range(len(lower)):
+        below, above = q[i] - lower[i], upper[i] - q[i]
+        s = below if below < above else above
+        if s < slack:
+            slack = s
+        if below < 0.0:
+            outside += below * below
+        elif above < 0.0:
+            outside += above * above
+    if slack >= 0.0:
+        return slack
+    return -math.sqrt(outside)
+
+
 class FeasibleSet:
     """``F`` for one robot: box ``lower <= q <= upper``, ``A q <= b`` and ``g(q) <= 0``.
 
@@ -65,6 +86,7 @@ class FeasibleSet:
             if math.isfinite(lo) or math.isfinite(hi)
         )
         self._box_only = self.A.shape[0] == 0 and g is None
+        self._lower_list, self._upper_list = tuple(self.lower.tolist()), tuple(self.upper.tolist())
 
     @classmethod
     def from_robot(cls, robot: RobotDescription) -> FeasibleSet:
@@ -88,21 +110,14 @@ class FeasibleSet:
         return value
 
     def _box_margin(self, q) -> float:
-        slack = math.inf
-        outside = 0.0
-        for i, lo, hi in self._limited:
-            qi = float(q[i])
-            below, above = qi - lo, hi - qi
-            s = below if below < above else above
-            if s < slack:
-                slack = s
-            if below < 0.0:
-                outside += below * below
-            elif above < 0.0:
-                outside += above * above
-        if slack >= 0.0:
-            return slack
-        return -math.sqrt(outside)
+        if isinstance(q, np.ndarray):
+            q = q.tolist()
+        return box_margin(q, self._lower_list, self._upper_list)
+
+    @property
+    def box_only(self) -> bool:
+        """``F`` is a box (no linear rows, no ``g``): :func:`box_margin` is its whole margin."""
+        return self._box_only
 
     def _polytope_slack(self, q: np.ndarray) -> float:
         slack = math.inf

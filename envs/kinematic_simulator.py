@@ -13,6 +13,8 @@ Box-limited joints meet a hard stop ``stop_margin`` outside ``F`` (the same
 stops as the physics backend), so a policy can leave ``F`` and be measured
 doing so, but no joint runs away without bound.
 Pure Python floats and ``math``: no numpy in the step, no pymunk import.
+:func:`integrate_unicycle` and :func:`advance` are kernels: the vector env
+(:mod:`mobman.envs.batched`) compiles the same functions for a batch.
 """
 
 from __future__ import annotations
@@ -45,6 +47,27 @@ def integrate_unicycle(x: float, y: float, theta: float, u_v: float, u_omega: fl
     return x + distance * (c - half * s), y + distance * (s + half * c), theta + turn
 
 
+def limit_joint(value: float, stop_lower: float, stop_upper: float, revolute: bool) -> float:
+    """``value`` held between the hard stops (``-inf``/``inf`` for none), revolute joints wrapped to ``(-pi, pi]``."""
+    value = stop_lower if value < stop_lower else stop_upper if value > stop_upper else value
+    return wrap_angle_scalar(value) if revolute else value
+
+
+def advance(pose, q, u, dt: float, stop_lower, stop_upper, revolute) -> None:
+    """One step of System 1 in place: ``pose = [x, y, theta]`` and ``q`` under ``u = [u_v, u_omega, u_q..]``."""
+    x, y, theta = integrate_unicycle(pose[0], pose[1], pose[2], u[0], u[1], dt)
+    pose[0], pose[1], pose[2] = x, y, wrap_angle_scalar(theta)
+    for i in range(len(q)):
+        q[i] = limit_joint(q[i] + u[2 + i] * dt, stop_lower[i], stop_upper[i], revolute[i])
+
+
+def stops(robot: RobotDescription, stop_margin: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """``(lower, upper)`` hard stops per joint, ``stop_margin`` outside each box limit (``-inf``/``inf``: none)."""
+    lower = tuple(j.lower - stop_margin if j.lower is not None and j.is_limited else -math.inf for j in robot.joints)
+    upper = tuple(j.upper + stop_margin if j.upper is not None and j.is_limited else math.inf for j in robot.joints)
+    return lower, upper
+
+
 class KinematicSimulator:
     """Integrates System 1 exactly for one robot.
 
@@ -62,47 +85,36 @@ class KinematicSimulator:
         self.robot = robot
         self.stop_margin = check_number("stop_margin", stop_margin, positive=False)
         self._revolute = tuple(j.is_revolute for j in robot.joints)
-        self._stops = tuple(
-            (j.lower - stop_margin, j.upper + stop_margin) if j.is_limited else None for j in robot.joints
-        )
-        self._pose = (0.0, 0.0, 0.0)
+        self._stop_lower, self._stop_upper = stops(robot, self.stop_margin)
+        self._pose = [0.0, 0.0, 0.0]
         self._q = [0.0] * robot.n
         self.physics_error: str | None = None
 
     def reset(self, base_pose: Sequence[float], q: Sequence[float]) -> None:
         """Place the platform at ``base_pose = (x, y, theta)`` and the arm at ``q``."""
         x, y, theta = (float(v) for v in base_pose)
-        self._pose = (x, y, wrap_angle_scalar(theta))
-        self._q = [self._limit(i, float(v)) for i, v in enumerate(q)]
+        self._pose = [x, y, wrap_angle_scalar(theta)]
+        lower, upper, revolute = self._stop_lower, self._stop_upper, self._revolute
+        self._q = [limit_joint(float(v), lower[i], upper[i], revolute[i]) for i, v in enumerate(q)]
         self.physics_error = None
 
     def snapshot(self) -> tuple:
         """The state :meth:`reset` and :meth:`step` change, for :meth:`restore`."""
-        return self._pose, tuple(self._q), self.physics_error
+        return tuple(self._pose), tuple(self._q), self.physics_error
 
     def restore(self, state: tuple) -> None:
         """Go back to a :meth:`snapshot`."""
-        self._pose, q, self.physics_error = state
-        self._q = list(q)
-
-    def _limit(self, i: int, value: float) -> float:
-        stop = self._stops[i]
-        if stop is not None:
-            value = stop[0] if value < stop[0] else stop[1] if value > stop[1] else value
-        return wrap_angle_scalar(value) if self._revolute[i] else value
+        pose, q, self.physics_error = state
+        self._pose, self._q = list(pose), list(q)
 
     def step(self, u: Sequence[float], dt: float) -> None:
         """Advance by ``dt`` [s] with ``u = [u_v, u_omega, u_q1 .. u_qn]`` held constant."""
-        x, y, theta = integrate_unicycle(*self._pose, u[0], u[1], dt)
-        self._pose = (x, y, wrap_angle_scalar(theta))
-        q = self._q
-        for i in range(len(q)):
-            q[i] = self._limit(i, q[i] + u[2 + i] * dt)
+        advance(self._pose, self._q, u, dt, self._stop_lower, self._stop_upper, self._revolute)
 
     @property
     def base_pose(self) -> tuple[float, float, float]:
         """``(x, y, theta)`` of the axle midpoint ``p_m`` [m, m, rad]."""
-        return self._pose
+        return tuple(self._pose)
 
     @property
     def q(self) -> tuple[float, ...]:

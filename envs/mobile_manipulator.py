@@ -13,7 +13,8 @@ from gymnasium.error import ResetNeeded
 
 from mobman.envs import observation as layout
 from mobman.envs.kinematic_simulator import KinematicSimulator
-from mobman.envs.observation import EXTENT_BOUND, MARGIN_CLIP, MAX_PATH_SPEED, WORKSPACE_BOUND
+from mobman.envs.observation import EXTENT_BOUND, MAX_PATH_SPEED, WORKSPACE_BOUND
+from mobman.envs.paths import PlacedPath
 from mobman.envs.presets import get_robot
 from mobman.envs.rendering import DEFAULT_SIZE, check_size
 from mobman.envs.robot import RobotDescription, check_finite, check_flag, check_number, format_value
@@ -295,6 +296,8 @@ class MobileManipulatorEnv(gym.Env):
         self._action_size = 2 + n + (1 if self.path_following else 0)
         self.action_space = spaces.Box(-1.0, 1.0, (self._action_size,), dtype=np.float32)
         low, high = layout.bounds(self.robot, stop_margin, self.path_following)
+        self._observation_size = layout.flat_size(n, self.path_following)
+        self._goal_conditioned_indices = layout.goal_conditioned_indices(n)
         flat = spaces.Box(low, high, dtype=np.float32)
         if self.goal_conditioned:
             keep = layout.goal_conditioned_indices(n)
@@ -388,7 +391,7 @@ class MobileManipulatorEnv(gym.Env):
                 sampled_origin, sampled_angle = self.task.sample_placement(rng, ee)
                 origin = sampled_origin if origin is None else origin
                 angle = sampled_angle if angle is None else angle
-            path = self.task.path.placed(origin, float(angle))
+            path = PlacedPath(self.task.path, origin, float(angle))
             goal = path.point(0.0)
             extra = {"path_origin": [float(v) for v in origin], "path_angle": float(angle)}
         else:
@@ -607,24 +610,19 @@ class MobileManipulatorEnv(gym.Env):
     def _observation(self):
         (x, y, theta), q, (ex, ey), jpinv, margin = self._measure
         gx, gy = self._goal
-        c, s = math.cos(theta), math.sin(theta)
-        jpinv = jpinv if jpinv < layout.JPINV_NORM_CLIP else layout.JPINV_NORM_CLIP
-        if not -MARGIN_CLIP <= margin <= MARGIN_CLIP:  # inf for an arm without limits
-            margin = MARGIN_CLIP if margin > 0.0 else -MARGIN_CLIP
+        out = [0.0] * self._observation_size
+        layout.write_observation(out, x, y, theta, q, ex, ey, gx, gy, jpinv, margin)
         if self.path_following:
             tx, ty = self._path.tangent(self._arc)
-            speed = self.task.path_speed
-            dx, dy = gx - ex, gy - ey
-            values = [x, y, c, s, *q, ex, ey, gx, gy, dx, dy, c * dx + s * dy, -s * dx + c * dy, jpinv, margin]
-            return np.array(values + [tx * speed, ty * speed, self._arc / self._path.length], dtype=np.float32)
+            layout.write_path_entries(out, self._n, tx, ty, self.task.path_speed, self._arc / self._path.length)
+        flat = np.array(out, dtype=np.float32)
         if not self.goal_conditioned:
-            dx, dy = gx - ex, gy - ey
-            values = [x, y, c, s, *q, ex, ey, gx, gy, dx, dy, c * dx + s * dy, -s * dx + c * dy, jpinv, margin]
-            return np.array(values, dtype=np.float32)
+            return flat
+        n = self._n
         return {
-            "observation": np.array([x, y, c, s, *q, ex, ey, jpinv, margin], dtype=np.float32),
-            "achieved_goal": np.array((ex, ey), dtype=np.float32),
-            "desired_goal": np.array((gx, gy), dtype=np.float32),
+            "observation": flat[self._goal_conditioned_indices],
+            "achieved_goal": flat[4 + n : 6 + n].copy(),
+            "desired_goal": flat[6 + n : 8 + n].copy(),
         }
 
     def _info(

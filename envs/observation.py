@@ -100,6 +100,33 @@ def bounds(robot, stop_margin: float, path: bool = False) -> tuple[np.ndarray, n
     return low.astype(np.float32), high.astype(np.float32)
 
 
+def write_observation(out, x, y, theta, q, ex, ey, gx, gy, jpinv, margin) -> None:
+    """Write the flat observation's first ``14 + n`` entries into ``out`` (a list or an array row).
+
+    The one place the layout above is computed: the single env writes a
+    list, the vector env (:mod:`mobman.envs.batched`) compiles this same
+    function and writes each row of its batch.
+    """
+    n = len(q)
+    c, s = math.cos(theta), math.sin(theta)
+    out[0], out[1], out[2], out[3] = x, y, c, s
+    for i in range(n):
+        out[4 + i] = q[i]
+    dx, dy = gx - ex, gy - ey
+    out[4 + n], out[5 + n], out[6 + n], out[7 + n] = ex, ey, gx, gy
+    out[8 + n], out[9 + n] = dx, dy
+    out[10 + n], out[11 + n] = c * dx + s * dy, -s * dx + c * dy
+    out[12 + n] = jpinv if jpinv < JPINV_NORM_CLIP else JPINV_NORM_CLIP
+    if not -MARGIN_CLIP <= margin <= MARGIN_CLIP:  # inf for an arm without limits
+        margin = MARGIN_CLIP if margin > 0.0 else -MARGIN_CLIP
+    out[13 + n] = margin
+
+
+def write_path_entries(out, n: int, tangent_x, tangent_y, path_speed, progress) -> None:
+    """Write the path-following entries (``14 + n`` on) into ``out``: ``r'(s) * path_speed`` and ``s / L``."""
+    out[14 + n], out[15 + n], out[16 + n] = tangent_x * path_speed, tangent_y * path_speed, progress
+
+
 class DecodedObservation(NamedTuple):
     """The state a model-based policy recovers from one observation (tuples of floats)."""
 

@@ -84,11 +84,72 @@ class Path:
         norm = math.hypot(bx - ax, by - ay)
         return (bx - ax) / norm, (by - ay) / norm
 
+    def point_batch(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`point` at every entry of ``s`` at once: ``(x, y)`` arrays of ``s``'s shape [m]."""
+        index, fraction = self._locate_batch(s)
+        xy = self.points
+        a, b = xy[index], xy[index + 1]
+        return a[..., 0] + fraction * (b[..., 0] - a[..., 0]), a[..., 1] + fraction * (b[..., 1] - a[..., 1])
+
+    def tangent_batch(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`tangent` at every entry of ``s`` at once: ``(x, y)`` arrays of ``s``'s shape."""
+        index, _ = self._locate_batch(s)
+        xy = self.points
+        dx, dy = xy[index + 1, 0] - xy[index, 0], xy[index + 1, 1] - xy[index, 1]
+        norm = np.hypot(dx, dy)
+        return dx / norm, dy / norm
+
+    def _locate_batch(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cumulative = np.asarray(self._cumulative)
+        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        index = np.minimum(np.searchsorted(cumulative, s, side="right") - 1, len(self._xy) - 2)
+        start, end = cumulative[index], cumulative[index + 1]
+        return index, (s - start) / (end - start)
+
     def placed(self, origin: Sequence[float], angle: float) -> Path:
         """This path rotated by ``angle`` [rad] and moved to start at ``origin`` [m]."""
         c, s = math.cos(angle), math.sin(angle)
         rotation = np.array(((c, -s), (s, c)))
         return Path(self.points @ rotation.T + np.asarray(origin, dtype=float), self.name, self.closed)
+
+
+def place(px, py, ox, oy, c, s):
+    """A path's own point ``(px, py)`` in the world: rotated by ``(c, s) = (cos, sin)`` of the angle, moved by ``o``.
+
+    Numbers or arrays alike (the vector env places a batch of paths with it).
+    """
+    return ox + c * px - s * py, oy + s * px + c * py
+
+
+class PlacedPath:
+    """A :class:`Path` rotated by ``angle`` [rad] and moved to start at ``origin`` [m], without copying it.
+
+    ``point``, ``tangent`` and ``length`` are the shape's, placed with :func:`place`.
+    """
+
+    def __init__(self, shape: Path, origin: Sequence[float], angle: float) -> None:
+        self.shape = shape
+        self.origin = (float(origin[0]), float(origin[1]))
+        self.angle = float(angle)
+        self.cos, self.sin = math.cos(self.angle), math.sin(self.angle)
+        self.length = shape.length
+        self.name, self.closed = shape.name, shape.closed
+
+    def point(self, s: float) -> tuple[float, float]:
+        """Point at arc length ``s`` (clamped to ``[0, length]``) [m]."""
+        px, py = self.shape.point(s)
+        return place(px, py, self.origin[0], self.origin[1], self.cos, self.sin)
+
+    def tangent(self, s: float) -> tuple[float, float]:
+        """Unit tangent at arc length ``s``."""
+        tx, ty = self.shape.tangent(s)
+        return place(tx, ty, 0.0, 0.0, self.cos, self.sin)
+
+    @property
+    def points(self) -> np.ndarray:
+        """The placed polyline, shape ``(m, 2)`` [m]."""
+        x, y = place(self.shape.points[:, 0], self.shape.points[:, 1], *self.origin, self.cos, self.sin)
+        return np.stack((x, y), axis=1)
 
 
 def _resample(points: np.ndarray, name: str, closed: bool) -> Path:

@@ -570,7 +570,7 @@ def wrap_angle_scalar(angle: float) -> float:
     """Fast scalar :func:`wrap_angle` for Python floats [rad]."""
     if -math.pi < angle <= math.pi:
         return angle
-    wrapped = math.fmod(angle + math.pi, 2.0 * math.pi)
+    wrapped = (angle + math.pi) % (2.0 * math.pi)  # in [0, 2 pi) (numba compiles % but not math.fmod)
     if wrapped <= 0.0:
         wrapped += 2.0 * math.pi
     return wrapped - math.pi

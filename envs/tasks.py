@@ -14,6 +14,28 @@ import numpy as np
 from mobman.envs.robot import check_finite, check_number, format_value
 
 REWARD_TYPES = ("dense", "progress", "sparse")
+#: The integer a kernel reads for each reward type.
+REWARD_CODES = {name: code for code, name in enumerate(REWARD_TYPES)}
+_DENSE, _PROGRESS = REWARD_CODES["dense"], REWARD_CODES["progress"]
+
+
+def reach_task_reward(reward_code: int, distance: float, previous_distance: float, tolerance: float) -> float:
+    """The reach task's term of one step's reward (a kernel, compiled for the vector env as well).
+
+    ``reward_code`` is :data:`REWARD_CODES` of ``dense`` (``-distance``),
+    ``progress`` (``previous_distance - distance``) or ``sparse`` (``-1``
+    until within ``tolerance``, then 0).
+    """
+    if reward_code == _DENSE:
+        return -distance
+    if reward_code == _PROGRESS:
+        return previous_distance - distance
+    return 0.0 if distance < tolerance else -1.0
+
+
+def path_task_reward(advance: float, error: float, dt: float, tracking_weight: float) -> float:
+    """The path task's term: ``advance - tracking_weight * error * dt`` [m] (a kernel)."""
+    return advance - tracking_weight * error * dt
 
 
 def _penalty_terms(info, n_goals: int, rho: float, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
@@ -22,7 +44,10 @@ def _penalty_terms(info, n_goals: int, rho: float, epsilon: float) -> tuple[np.n
         zeros = np.zeros(n_goals)
         return zeros, zeros
     if isinstance(info, Mapping):
-        infos: Sequence[Mapping] = [info]
+        # one env's info, or a vector env's dict of arrays
+        jpinv = np.asarray(info.get("jpinv_norm", 0.0), dtype=float).reshape(-1)
+        margin = np.asarray(info.get("joint_margin", math.inf), dtype=float).reshape(-1)
+        return (jpinv > rho).astype(float), (margin < epsilon).astype(float)
     else:
         infos = list(np.asarray(info, dtype=object).reshape(-1))
     jpinv = np.array([float(i.get("jpinv_norm", 0.0)) for i in infos])
@@ -109,6 +134,7 @@ class ReachTask(ConstrainedTask):
         if min_goal_clearance is not None:
             min_goal_clearance = check_number("min_goal_clearance", min_goal_clearance, positive=False)
         self.reward_type = reward_type
+        self.reward_code = REWARD_CODES[reward_type]
         self.goal_distance = (r_min, r_max)
         self.min_goal_clearance = min_goal_clearance
 
@@ -137,12 +163,8 @@ class ReachTask(ConstrainedTask):
         return distance < self.success_tolerance
 
     def task_reward(self, distance: float, previous_distance: float) -> float:
-        """The task term of the reward for one step."""
-        if self.reward_type == "dense":
-            return -distance
-        if self.reward_type == "progress":
-            return previous_distance - distance
-        return 0.0 if distance < self.success_tolerance else -1.0
+        """The task term of the reward for one step (:func:`reach_task_reward`)."""
+        return reach_task_reward(self.reward_code, distance, previous_distance, self.success_tolerance)
 
     def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
         """Vectorised reward for HER relabelling (``dense`` and ``sparse`` only).
@@ -236,5 +258,5 @@ class PathTask(ConstrainedTask):
         return origin, float(rng.uniform(-math.pi, math.pi))
 
     def task_reward(self, advance: float, error: float, dt: float) -> float:
-        """``advance - tracking_weight * error * dt`` [m]."""
-        return advance - self.tracking_weight * error * dt
+        """``advance - tracking_weight * error * dt`` [m] (:func:`path_task_reward`)."""
+        return path_task_reward(advance, error, dt, self.tracking_weight)
