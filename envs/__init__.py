@@ -23,6 +23,11 @@ MAX_EPISODE_STEPS = 600
 
 _FLAT = "mobman.envs.mobile_manipulator:MobileManipulatorEnv"
 _GOAL = "mobman.envs.mobile_manipulator:GoalConditionedMobileManipulatorEnv"
+#: The native vector env of each entry point (``gym.make_vec``'s ``vector_entry_point``).
+VECTOR_ENTRY_POINTS = {
+    _FLAT: "mobman.envs.vector:MobileManipulatorVectorEnv",
+    _GOAL: "mobman.envs.vector:GoalConditionedMobileManipulatorVectorEnv",
+}
 
 #: Registered ids: (entry point, keyword arguments).
 ENV_IDS = {
@@ -45,6 +50,7 @@ def _register() -> None:
         register(
             id=env_id,
             entry_point=entry_point,
+            vector_entry_point=VECTOR_ENTRY_POINTS[entry_point],
             max_episode_steps=PATH_MAX_EPISODE_STEPS if kwargs.get("task") == "path" else MAX_EPISODE_STEPS,
             kwargs=dict(kwargs),
         )

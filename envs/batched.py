@@ -1,0 +1,216 @@
+"""The model's kernels compiled with numba and looped over a batch of robots, for the vector env.
+
+Nothing here restates a formula: the kernels are the plain functions of
+:mod:`mobman.envs.kinematics`, :mod:`mobman.envs.kinematic_simulator`,
+:mod:`mobman.envs.feasible_set`, :mod:`mobman.envs.observation` and
+:mod:`mobman.envs.tasks` that the single env calls on Python floats.  They are
+registered with :func:`numba.extending.register_jitable`, which leaves each
+one a plain Python function and lets compiled code call it; the loops below
+only walk the rows.
+
+Robot parameters enter as arrays (:meth:`KinematicGeometry.arrays`), so one
+compiled signature serves every robot.  Compiled code is cached on disk
+(numba's ``cache=True``) keyed by :data:`KERNEL_DIGEST`, the SHA-256 of the
+kernels' source: an edited kernel is compiled afresh, never read stale.
+:func:`compile_time` reports what the first use in a process costs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import math
+import os
+import time
+
+import numba
+import numpy as np
+from numba.extending import register_jitable
+
+from mobman.envs.feasible_set import box_margin
+from mobman.envs.kinematic_simulator import advance, integrate_unicycle, limit_joint
+from mobman.envs.kinematics import (
+    chain_measure,
+    frames_into,
+    gram_eigenvalues,
+    gram_of,
+    joint_position,
+    jpinv_norm_from_gram,
+    measure,
+    tree_jacobian_into,
+    tree_measure,
+)
+from mobman.envs.observation import write_observation, write_path_entries
+from mobman.envs.robot import wrap_angle_scalar
+from mobman.envs.tasks import path_task_reward, reach_task_reward
+
+#: Every kernel compiled code may call (each stays a plain Python function).
+KERNELS = (
+    wrap_angle_scalar,
+    integrate_unicycle,
+    limit_joint,
+    advance,
+    box_margin,
+    gram_eigenvalues,
+    jpinv_norm_from_gram,
+    joint_position,
+    gram_of,
+    chain_measure,
+    frames_into,
+    tree_jacobian_into,
+    tree_measure,
+    measure,
+    write_observation,
+    write_path_entries,
+    reach_task_reward,
+    path_task_reward,
+)
+
+
+def _digest() -> str:
+    sources = [inspect.getsource(kernel) for kernel in KERNELS]
+    sources.append(inspect.getsource(inspect.getmodule(_digest)))
+    return hashlib.sha256("\n".join(sources).encode()).hexdigest()
+
+
+#: SHA-256 of the kernels' source and of this module: the key of the on-disk cache.
+KERNEL_DIGEST = _digest()
+
+for _kernel in KERNELS:
+    register_jitable(_kernel)
+
+
+def _cache_dir() -> str:
+    # numba keys its cache by this file's path and time stamp only; a folder per digest keeps an
+    # edited kernel (in another file) from being served stale
+    base = os.environ.get("MOBMAN_NUMBA_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "mobman", "numba"
+    )
+    return os.path.join(base, KERNEL_DIGEST[:16])
+
+
+if "NUMBA_CACHE_DIR" not in os.environ:
+    numba.config.CACHE_DIR = _cache_dir()
+
+_jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def advance_rows(rows, pose, q, u, dt, stop_lower, stop_upper, revolute):
+    """:func:`~mobman.envs.kinematic_simulator.advance` on every row where ``rows`` is true."""
+    for i in range(pose.shape[0]):
+        if rows[i]:
+            advance(pose[i], q[i], u[i], dt, stop_lower, stop_upper, revolute)
+
+
+@_jit
+def measure_rows(
+    rows, pose, q, bound, measured_pose, measured_q, geometry, axle_offset, lower, upper, box, ee, jpinv, margin, inside
+):
+    """Measure every row where ``rows`` is true and the platform is in the workspace ``|x|, |y| <= bound``.
+
+    Such rows copy ``pose``, ``q`` into ``measured_pose``, ``measured_q`` and
+    get their end effector, ``||J^dagger||`` and (for a box ``F``)
+    ``d(q, F^c)``; ``inside`` says which rows did.
+    """
+    scratch = np.empty((7, q.shape[1]))
+    for i in range(pose.shape[0]):
+        x, y, theta = pose[i, 0], pose[i, 1], pose[i, 2]
+        inside[i] = rows[i] and abs(x) <= bound and abs(y) <= bound
+        if inside[i]:
+            measured_pose[i, 0], measured_pose[i, 1], measured_pose[i, 2] = x, y, theta
+            for k in range(q.shape[1]):
+                measured_q[i, k] = q[i, k]
+            fx, fy, norm = measure(q[i], theta, geometry, scratch)
+            jx, jy = joint_position(x, y, theta, axle_offset)
+            ee[i, 0] = jx + fx
+            ee[i, 1] = jy + fy
+            jpinv[i] = norm
+            if box:
+                margin[i] = box_margin(q[i], lower, upper)
+
+
+@_jit
+def observe_rows(out, pose, q, ee, goal, jpinv, margin):
+    """The flat observation of every row (:func:`~mobman.envs.observation.write_observation`) into ``out``."""
+    for i in range(out.shape[0]):
+        write_observation(
+            out[i],
+            pose[i, 0],
+            pose[i, 1],
+            pose[i, 2],
+            q[i],
+            ee[i, 0],
+            ee[i, 1],
+            goal[i, 0],
+            goal[i, 1],
+            jpinv[i],
+            margin[i],
+        )
+
+
+@_jit
+def path_entries_rows(out, n, tangent_x, tangent_y, path_speed, progress):
+    """The path-following entries of every row."""
+    for i in range(out.shape[0]):
+        write_path_entries(out[i], n, tangent_x[i], tangent_y[i], path_speed, progress[i])
+
+
+@_jit
+def distance_rows(ee, goal, distance):
+    """``||p_e - p*||`` of every row [m]."""
+    for i in range(ee.shape[0]):
+        distance[i] = math.hypot(ee[i, 0] - goal[i, 0], ee[i, 1] - goal[i, 1])
+
+
+@_jit
+def reach_reward_rows(reward_code, distance, previous, tolerance, reward):
+    """:func:`~mobman.envs.tasks.reach_task_reward` of every row."""
+    for i in range(distance.shape[0]):
+        reward[i] = reach_task_reward(reward_code, distance[i], previous[i], tolerance)
+
+
+@_jit
+def path_reward_rows(advance_s, error, dt, tracking_weight, reward):
+    """:func:`~mobman.envs.tasks.path_task_reward` of every row."""
+    for i in range(error.shape[0]):
+        reward[i] = path_task_reward(advance_s[i], error[i], dt, tracking_weight)
+
+
+def compile_time() -> float:
+    """Seconds the first call of every loop takes in this process (compiling, or reading numba's cache)."""
+    from mobman.envs.kinematics import KinematicGeometry
+    from mobman.envs.presets import paper_3r
+
+    start = time.perf_counter()
+    geometry = KinematicGeometry.of(paper_3r()).arrays()
+    n = len(geometry.length)
+    rows = np.ones(1, dtype=np.bool_)
+    pose, q, u = np.zeros((1, 3)), np.zeros((1, n)), np.zeros((1, n + 2))
+    limits = np.full(n, math.inf)
+    advance_rows(rows, pose, q, u, 0.05, -limits, limits, geometry.revolute)
+    ee, jpinv, margin, goal = np.zeros((1, 2)), np.zeros(1), np.zeros(1), np.zeros((1, 2))
+    measure_rows(
+        rows,
+        pose,
+        q,
+        1.0e3,
+        pose.copy(),
+        q.copy(),
+        geometry,
+        0.1,
+        -limits,
+        limits,
+        True,
+        ee,
+        jpinv,
+        margin,
+        rows.copy(),
+    )
+    out = np.zeros((1, 17 + n), dtype=np.float32)
+    observe_rows(out, pose, q, ee, goal, jpinv, margin)
+    path_entries_rows(out, n, jpinv, jpinv, 1.0, jpinv)
+    distance_rows(ee, goal, jpinv)
+    reach_reward_rows(0, jpinv, jpinv, 0.05, margin)
+    path_reward_rows(jpinv, jpinv, 0.05, 1.0, margin)
+    return time.perf_counter() - start

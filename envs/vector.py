@@ -1,0 +1,624 @@
+"""The native vector env: N robots of one id stepped as one batch (Gymnasium's ``vector_entry_point``)."""
+
+from __future__ import annotations
+
+import inspect
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.error import ResetNeeded
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from mobman.envs.mobile_manipulator import GoalConditionedMobileManipulatorEnv, MobileManipulatorEnv, make_simulator
+from mobman.envs.observation import WORKSPACE_BOUND
+from mobman.envs.robot import format_value
+
+#: Keyword arguments of the vector env itself (the rest are the single env's).
+VECTOR_KWARGS = ("num_envs", "max_episode_steps", "autoreset_mode", "render_envs")
+
+
+class MobileManipulatorVectorEnv(VectorEnv):
+    r"""``num_envs`` copies of :class:`~mobman.envs.mobile_manipulator.MobileManipulatorEnv` stepped as one batch.
+
+    ## Description
+    The same robot, task and backend as the single env, for ``num_envs``
+    robots at once: ``gym.make_vec(id, num_envs=N)`` (the default
+    vectorisation of every mobman id, ``vectorization_mode="vector_entry_point"``).
+    On the ``"kinematic"`` backend the model's kernels
+    (:mod:`mobman.envs.batched`, the same functions the single env calls)
+    run compiled over all rows; on ``"pymunk"`` each robot has its own
+    Chipmunk space in this process and the measurement, reward and
+    observation are batched.  For the same seeds and actions every row
+    equals a single env stepped alone (the tests compare whole episodes).
+
+    ## Spaces
+    ``single_observation_space`` and ``single_action_space`` are the single
+    env's; ``observation_space`` and ``action_space`` batch them (leading
+    axis ``num_envs``).
+
+    ## Episodes
+    Truncated after ``max_episode_steps`` (the spec's, given by
+    ``gym.make_vec``), as ``TimeLimit`` does.  ``autoreset_mode``:
+    ``NEXT_STEP`` (default; the step after an episode ends resets that row
+    and ignores its action, reward 0) or ``SAME_STEP`` (the row is reset in
+    the step that ends it; the last observation and info are in
+    ``info["final_obs"]`` and ``info["final_info"]``), as in Gymnasium's own
+    vector envs.
+
+    ## Reset
+    ``reset(seed=s)`` seeds env ``i`` with ``s + i``, a list seeds each env;
+    ``options`` holds the single env's reset options with a leading batch
+    axis (``base_pose`` ``(N, 3)``, ``q`` ``(N, n)``, ``goal`` ``(N, 2)``,
+    ``path_origin`` ``(N, 2)``, ``path_angle`` ``(N,)``) and ``reset_mask``
+    ``(N,)`` to reset only some envs.  Every option is checked before any
+    env changes.
+
+    ## Info
+    A dict of arrays with the ``_key`` masks of Gymnasium's vector envs;
+    the keys are the single env's.
+
+    ## Arguments
+    ``num_envs`` (a positive integer), ``max_episode_steps``,
+    ``autoreset_mode``, ``render_envs`` (indices of the envs ``render()``
+    draws, default all) and every keyword of the single env
+    (``render_mode`` ``"rgb_array"`` only).
+
+    Bad input: a batch of actions of the wrong shape, or with NaN or
+    infinite entries, raises ``ValueError`` naming the rows, and nothing is
+    stepped.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    single_env_class: type[MobileManipulatorEnv] = MobileManipulatorEnv
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        max_episode_steps: int | None = None,
+        autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+        render_envs: Sequence[int] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {format_value(num_envs)}")
+        if max_episode_steps is not None and (
+            isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, (int, np.integer))
+        ):
+            raise ValueError(
+                f"max_episode_steps must be a positive integer or None, got {format_value(max_episode_steps)}"
+            )
+        if max_episode_steps is not None and max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be a positive integer or None, got {max_episode_steps}")
+        try:
+            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            modes = [mode.value for mode in AutoresetMode]
+            raise ValueError(f"autoreset_mode must be one of {modes}, got {autoreset_mode!r}") from None
+        accepted = set(inspect.signature(MobileManipulatorEnv.__init__).parameters) - {"self"}
+        unknown = sorted(str(key) for key in kwargs if key not in accepted)
+        if unknown:
+            raise ValueError(f"unknown keyword arguments {unknown} (accepted: {sorted(accepted | set(VECTOR_KWARGS))})")
+        render_mode = kwargs.get("render_mode")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"the vector env renders render_mode='rgb_array' only, got {render_mode!r}")
+        # the single env checks every argument; it also draws each start and renders a row
+        self._template = self.single_env_class(**kwargs)
+        template = self._template
+        self.num_envs = int(num_envs)
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        self.render_mode = render_mode
+        self.render_envs = self._check_render_envs(render_envs)
+        self.metadata = {**self.metadata, "render_fps": template.metadata["render_fps"]}
+        self.metadata["autoreset_mode"] = self.autoreset_mode
+        self.single_observation_space = template.observation_space
+        self.single_action_space = template.action_space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.robot = template.robot
+        self.task = template.task
+        self.backend = template.backend
+        self.dt = template.dt
+        self.path_following = template.path_following
+        self.goal_conditioned = template.goal_conditioned
+
+        from mobman.envs import batched  # numba: imported by the vector env only
+
+        self._batched = batched
+        robot, N, n = self.robot, self.num_envs, self.robot.n
+        self._n = n
+        self._geometry = robot.kinematics.geometry.arrays()
+        self._axle_offset = float(robot.axle_offset)
+        feasible = robot.feasible_set
+        self._feasible = feasible
+        self._lower, self._upper = feasible.lower.copy(), feasible.upper.copy()
+        simulator = template.simulator
+        if self.backend == "kinematic":
+            self._stop_lower = np.array(simulator._stop_lower)
+            self._stop_upper = np.array(simulator._stop_upper)
+            self._revolute = np.array(simulator._revolute, dtype=np.bool_)
+            self._simulators = None
+        else:
+            options = kwargs.get("backend_options")
+            self._simulators = [simulator] + [
+                make_simulator(self.backend, robot, simulator.stop_margin, options) for _ in range(N - 1)
+            ]
+        self._action_bounds = np.array(template._action_bounds)
+        # the simulated state, and the state measured last inside the workspace
+        self._pose = np.zeros((N, 3))
+        self._q = np.zeros((N, n))
+        self._measured_pose = np.zeros((N, 3))
+        self._measured_q = np.zeros((N, n))
+        self._ee = np.zeros((N, 2))
+        self._jpinv = np.zeros(N)
+        self._margin = np.zeros(N)
+        self._goal = np.zeros((N, 2))
+        self._distance = np.zeros(N)
+        self._time = np.zeros(N)
+        self._elapsed = np.zeros(N, dtype=np.int64)
+        self._arc = np.zeros(N)
+        self._path_rate = np.zeros(N)
+        self._path_origin = np.zeros((N, 2))
+        self._path_cos = np.ones(N)
+        self._path_sin = np.zeros(N)
+        self._flat = np.zeros((N, self._template._observation_size), dtype=np.float32)
+        self._generators: list[np.random.Generator | None] = [None] * N
+        self._seeds: list[int | None] = [None] * N
+        self._autoreset = np.zeros(N, dtype=np.bool_)
+        self._started = False
+        # scratch arrays of a step
+        self._inside = np.zeros(N, dtype=np.bool_)
+        self._stepped = np.zeros(N, dtype=np.bool_)
+        self._reward_task = np.zeros(N)
+
+    # ------------------------------------------------------------------ API
+    def reset(self, *, seed: int | Sequence[int] | None = None, options: Mapping[str, Any] | None = None):
+        """Reset every env, or those of ``options["reset_mask"]``; see the class docstring."""
+        N = self.num_envs
+        options = {} if options is None else options
+        if not isinstance(options, Mapping):
+            raise ValueError(f"reset options must be a dict, got {format_value(options)}")
+        options = dict(options)
+        mask = options.pop("reset_mask", None)
+        if mask is None:
+            mask = np.ones(N, dtype=np.bool_)
+        else:
+            mask = np.asarray(mask)
+            if mask.shape != (N,) or mask.dtype != np.bool_ or not mask.any():
+                raise ValueError(
+                    f"options['reset_mask'] must be a bool array of shape ({N},) with a true entry, "
+                    f"got {format_value(mask)}"
+                )
+            if not self._started and not mask.all():
+                raise ValueError("the first reset must reset every env (reset_mask all true)")
+        seeds = self._row_seeds(seed)
+        rows = np.flatnonzero(mask).tolist()
+        requests = {row: self._template._reset_request(self._row_options(options, row)) for row in rows}
+        infos = self._reset_rows(rows, seeds, requests, {})
+        self._started = True
+        self._autoreset[mask] = False
+        observations = self._observations()
+        return observations, infos
+
+    def step(self, actions):
+        """Step every env one control period; see the class docstring for autoreset and the info."""
+        if not self._started:
+            raise ResetNeeded("step() needs reset() first: there is no state yet")
+        u = self._scaled_actions(actions)  # checked before anything changes
+        N = self.num_envs
+        resetting = self._autoreset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(N, np.bool_)
+        if self.autoreset_mode == AutoresetMode.DISABLED and self._autoreset.any():
+            rows = np.flatnonzero(self._autoreset).tolist()
+            raise ResetNeeded(f"envs {rows} ended their episodes: reset them (options['reset_mask']) before step()")
+        stepped = self._stepped
+        np.logical_not(resetting, out=stepped)
+        rate = u[:, -1] if self.path_following else None
+        errors = self._advance(stepped, u)
+        self._time[stepped] += self.dt
+        previous_distance = self._distance.copy()
+        previous_arc = self._arc.copy()
+        if self.path_following:
+            self._path_rate[stepped] = np.maximum(rate[stepped], 0.0)
+            self._arc[stepped] = np.minimum(
+                self.task.path.length, self._arc[stepped] + self._path_rate[stepped] * self.task.path_speed * self.dt
+            )
+            self._update_path_goal(stepped)
+        self._batched.distance_rows(self._ee, self._goal, self._distance)
+        distance = self._distance
+        task = self.task
+        reward_task = self._reward_task
+        if self.path_following:
+            self._batched.path_reward_rows(
+                self._arc - previous_arc, distance, self.dt, task.tracking_weight, reward_task
+            )
+        else:
+            self._batched.reach_reward_rows(
+                task.reward_code, distance, previous_distance, task.success_tolerance, reward_task
+            )
+        singular = self._jpinv > task.rho
+        close = self._margin < task.epsilon
+        reward_singularity = np.where(singular, -task.singularity_penalty, 0.0)
+        reward_constraint = np.where(close, -task.constraint_penalty, 0.0)
+        success = self._success(distance)
+        template = self._template
+        terminated = np.zeros(N, dtype=np.bool_)
+        if template.terminate_on_success:
+            terminated |= success
+        if template.terminate_on_violation:
+            terminated |= self._margin < 0.0
+        truncated = np.zeros(N, dtype=np.bool_)
+        for row in errors:
+            truncated[row] = True
+        observations = self._observations()
+        if self.goal_conditioned:
+            reward_task = task.compute_reward(observations["achieved_goal"], observations["desired_goal"], None)
+            reward = reward_task - task.singularity_penalty * singular - task.constraint_penalty * close
+            reward_task = reward - reward_singularity - reward_constraint
+        else:
+            reward = reward_task + reward_singularity + reward_constraint
+            reward_task = reward_task.copy()
+        self._elapsed[stepped] += 1
+        if self.max_episode_steps is not None:
+            truncated |= stepped & (self._elapsed >= self.max_episode_steps)
+        terminated &= stepped
+        truncated &= stepped
+        reward = np.where(stepped, reward, 0.0)
+        infos = self._step_infos(stepped, reward_task, reward_singularity, reward_constraint, singular, close, success)
+        for row, error in errors.items():
+            infos = self._add_info(infos, {"physics_error": error}, row)
+        ended = terminated | truncated
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
+            rows = np.flatnonzero(ended).tolist()
+            for row in rows:
+                final = {"final_obs": self._row_of(observations, row), "final_info": self._row_info(infos, row)}
+                infos = self._add_info(infos, final, row)
+            seeds = [None] * N
+            requests = {row: self._template._reset_request({}) for row in rows}
+            infos = self._reset_rows(rows, seeds, requests, infos)
+            observations = self._observations()
+        if resetting.any():
+            rows = np.flatnonzero(resetting).tolist()
+            requests = {row: self._template._reset_request({}) for row in rows}
+            infos = self._reset_rows(rows, [None] * N, requests, infos)
+            observations = self._observations()
+        self._autoreset = ended if self.autoreset_mode != AutoresetMode.SAME_STEP else np.zeros(N, np.bool_)
+        return observations, reward.astype(np.float64), terminated, truncated, infos
+
+    def render(self):
+        """Frames (``rgb_array``) of the envs in ``render_envs``, a tuple in that order."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        if not self._started:
+            raise ResetNeeded("render() needs reset() first: there is no state yet")
+        frames = []
+        for row in self.render_envs:
+            self._load_template(row)
+            frames.append(self._template.render())
+        return tuple(frames)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self._template.close()
+        for simulator in self._simulators or []:
+            simulator.close()
+
+    def get_attr(self, name: str) -> tuple[Any, ...]:
+        """Each env's attribute ``name``, as Gymnasium's ``SyncVectorEnv.get_attr``.
+
+        ``np_random`` is each env's own generator (drawn where an env has none
+        yet); any other name is the single env's attribute, the same for
+        every env.
+        """
+        if name == "np_random":
+            for row, generator in enumerate(self._generators):
+                if generator is None:
+                    self._generators[row], self._seeds[row] = seeding.np_random()
+            return tuple(self._generators)
+        return tuple(getattr(self._template, name) for _ in range(self.num_envs))
+
+    def set_attr(self, name: str, values: Any) -> None:
+        """Set each env's ``np_random`` (one generator per env, or one for all); other attributes are refused."""
+        if name != "np_random":
+            raise ValueError(f"the vector env sets np_random only (the envs share their settings), got {name!r}")
+        if isinstance(values, np.random.Generator):
+            values = [values] * self.num_envs
+        values = list(values)
+        if len(values) != self.num_envs or not all(isinstance(v, np.random.Generator) for v in values):
+            raise ValueError(f"np_random must be {self.num_envs} numpy Generators, got {format_value(values)}")
+        self._generators = values
+        self._seeds = [None] * self.num_envs
+
+    def compute_reward(self, achieved_goal, desired_goal, info):
+        """The task's vectorised reward (goal-conditioned ids): :meth:`mobman.envs.tasks.ReachTask.compute_reward`."""
+        return self.task.compute_reward(achieved_goal, desired_goal, info)
+
+    # ------------------------------------------------------------ helpers
+    def _check_render_envs(self, render_envs) -> tuple[int, ...]:
+        if render_envs is None:
+            return tuple(range(self.num_envs))
+        try:
+            indices = tuple(int(i) for i in render_envs)
+        except (TypeError, ValueError):
+            raise ValueError(f"render_envs must be env indices, got {format_value(render_envs)}") from None
+        bad = [i for i in indices if not 0 <= i < self.num_envs]
+        if bad or not indices:
+            raise ValueError(f"render_envs must be indices in [0, {self.num_envs}), got {list(indices)}")
+        return indices
+
+    def _row_seeds(self, seed) -> list[int | None]:
+        N = self.num_envs
+        if seed is None:
+            return [None] * N
+        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            return [int(seed) + i for i in range(N)]
+        if isinstance(seed, Sequence) and len(seed) == N:
+            seeds = list(seed)
+            if all(s is None or (isinstance(s, (int, np.integer)) and not isinstance(s, bool)) for s in seeds):
+                return [None if s is None else int(s) for s in seeds]
+        raise ValueError(f"seed must be None, an integer or {N} integers, got {format_value(seed)}")
+
+    def _row_options(self, options: Mapping[str, Any], row: int) -> dict[str, Any]:
+        picked = {}
+        for key, value in options.items():
+            if value is None:
+                picked[key] = None
+                continue
+            array = np.asarray(value, dtype=object)
+            if array.ndim == 0 or array.shape[0] != self.num_envs:
+                raise ValueError(
+                    f"reset option {key!r} must have a leading axis of num_envs={self.num_envs}, "
+                    f"got shape {np.shape(value)}"
+                )
+            picked[key] = value[row]
+        return picked
+
+    def _reset_rows(self, rows, seeds, requests, infos):
+        """Draw and place each row's start through the single env's own reset; commit only when all succeed."""
+        template = self._template
+        saved = [(self._generators[row], self._seeds[row]) for row in rows]
+        states = [None if g is None else g.bit_generator.state for g, _ in saved]
+        simulators = None if self._simulators is None else [self._simulators[row].snapshot() for row in rows]
+        starts = []
+        try:
+            for row in rows:
+                if self._simulators is not None:
+                    template.simulator = self._simulators[row]
+                template._np_random, template._np_random_seed = self._generators[row], self._seeds[row]
+                if template._np_random is None and seeds[row] is None:
+                    template._np_random, template._np_random_seed = seeding.np_random()
+                _, info = template._start(seeds[row], requests[row])
+                self._generators[row], self._seeds[row] = template._np_random, template._np_random_seed
+                starts.append((row, self._save_template(), info))
+        except Exception:
+            for row, (generator, seed_value), state in zip(rows, saved, states):
+                self._generators[row], self._seeds[row] = generator, seed_value
+                if generator is not None:
+                    generator.bit_generator.state = state
+            for row, snapshot in zip(rows, simulators or []):
+                self._simulators[row].restore(snapshot)
+            raise
+        for row, state, info in starts:
+            self._commit_row(row, state)
+            infos = self._add_info(infos, info, row)
+        return infos
+
+    def _save_template(self) -> tuple:
+        template = self._template
+        simulator = template.simulator
+        return (
+            tuple(simulator.base_pose),
+            tuple(simulator.q),
+            template._measure,
+            template._goal,
+            template._path,
+            template._distance,
+        )
+
+    def _commit_row(self, row: int, state: tuple) -> None:
+        pose, q, measure, goal, path, distance = state
+        self._pose[row], self._q[row] = pose, q
+        (mx, my, mtheta), mq, ee, jpinv, margin = measure
+        self._measured_pose[row] = (mx, my, mtheta)
+        self._measured_q[row] = mq
+        self._ee[row], self._jpinv[row], self._margin[row] = ee, jpinv, margin
+        self._goal[row] = goal
+        self._distance[row] = distance
+        self._time[row] = 0.0
+        self._elapsed[row] = 0
+        if path is not None:
+            self._path_origin[row] = path.origin
+            self._path_cos[row], self._path_sin[row] = path.cos, path.sin
+            self._arc[row] = 0.0
+            self._path_rate[row] = 0.0
+
+    def _load_template(self, row: int) -> None:
+        """Put row ``row``'s state into the single env (to render it)."""
+        from mobman.envs.paths import PlacedPath
+
+        template = self._template
+        template._measure = (
+            tuple(self._measured_pose[row].tolist()),
+            tuple(self._measured_q[row].tolist()),
+            tuple(self._ee[row].tolist()),
+            float(self._jpinv[row]),
+            float(self._margin[row]),
+        )
+        template._goal = tuple(self._goal[row].tolist())
+        template._time = float(self._time[row])
+        if self.path_following:
+            angle = math.atan2(self._path_sin[row], self._path_cos[row])
+            template._path = PlacedPath(self.task.path, self._path_origin[row], angle)
+            template._arc = float(self._arc[row])
+
+    def _scaled_actions(self, actions) -> np.ndarray:
+        size = self.single_action_space.shape[0]
+        try:
+            array = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(
+                f"actions must be numbers of shape ({self.num_envs}, {size}), got {format_value(actions)}"
+            ) from None
+        if array.shape != (self.num_envs, size):
+            raise ValueError(f"actions must have shape ({self.num_envs}, {size}), got {array.shape}")
+        finite = np.isfinite(array).all(axis=1)
+        if not finite.all():
+            rows = np.flatnonzero(~finite).tolist()
+            raise ValueError(f"actions must be finite; rows {rows} are not: {array[rows].tolist()}")
+        return np.clip(array, -1.0, 1.0) * self._action_bounds
+
+    def _advance(self, stepped: np.ndarray, u: np.ndarray) -> dict[int, str]:
+        """Step the simulators and measure the rows that stayed in the workspace; the rows' errors by index."""
+        errors: dict[int, str] = {}
+        if self._simulators is None:
+            self._batched.advance_rows(
+                stepped, self._pose, self._q, u, self.dt, self._stop_lower, self._stop_upper, self._revolute
+            )
+        else:
+            for row in np.flatnonzero(stepped).tolist():
+                simulator = self._simulators[row]
+                simulator.step(u[row, : 2 + self._n].tolist(), self.dt)
+                if simulator.physics_error is not None:
+                    errors[row] = simulator.physics_error
+                else:
+                    self._pose[row] = simulator.base_pose
+                    self._q[row] = simulator.q
+        measurable = stepped
+        if errors:
+            measurable = stepped.copy()
+            measurable[list(errors)] = False
+        inside = self._inside
+        box = self._feasible.box_only
+        self._batched.measure_rows(
+            measurable,
+            self._pose,
+            self._q,
+            WORKSPACE_BOUND,
+            self._measured_pose,
+            self._measured_q,
+            self._geometry,
+            self._axle_offset,
+            self._lower,
+            self._upper,
+            box,
+            self._ee,
+            self._jpinv,
+            self._margin,
+            inside,
+        )
+        if not inside[measurable].all():
+            for row in np.flatnonzero(measurable & ~inside).tolist():
+                x, y = self._pose[row, 0], self._pose[row, 1]
+                errors[row] = (
+                    f"the platform left the workspace |x|, |y| <= {WORKSPACE_BOUND:g} m at p_m = ({x:.6g}, {y:.6g})"
+                )
+        if not box:
+            for row in np.flatnonzero(inside).tolist():
+                self._margin[row] = self._feasible.margin(self._measured_q[row])
+        return dict(sorted(errors.items()))
+
+    def _update_path_goal(self, rows: np.ndarray) -> None:
+        from mobman.envs.paths import place
+
+        px, py = self.task.path.point_batch(self._arc[rows])
+        gx, gy = place(
+            px, py, self._path_origin[rows, 0], self._path_origin[rows, 1], self._path_cos[rows], self._path_sin[rows]
+        )
+        self._goal[rows, 0], self._goal[rows, 1] = gx, gy
+
+    def _success(self, distance: np.ndarray) -> np.ndarray:
+        success = distance < self.task.success_tolerance
+        if self.path_following:
+            success &= self._arc >= self.task.path.length
+        return success
+
+    def _observations(self):
+        flat = self._flat
+        self._batched.observe_rows(
+            flat, self._measured_pose, self._measured_q, self._ee, self._goal, self._jpinv, self._margin
+        )
+        if self.path_following:
+            from mobman.envs.paths import place
+
+            tx, ty = self.task.path.tangent_batch(self._arc)
+            tx, ty = place(tx, ty, 0.0, 0.0, self._path_cos, self._path_sin)
+            self._batched.path_entries_rows(
+                flat, self._n, tx, ty, self.task.path_speed, self._arc / self.task.path.length
+            )
+        if not self.goal_conditioned:
+            return flat.copy()  # the caller keeps it; the next step writes self._flat
+        n = self._n
+        return {
+            "observation": flat[:, self._template._goal_conditioned_indices],
+            "achieved_goal": flat[:, 4 + n : 6 + n].copy(),
+            "desired_goal": flat[:, 6 + n : 8 + n].copy(),
+        }
+
+    def _step_infos(self, stepped, reward_task, reward_singularity, reward_constraint, singular, close, success):
+        mask = stepped.copy()
+        infos: dict[str, Any] = {}
+
+        def put(key: str, value: np.ndarray) -> None:
+            infos[key], infos[f"_{key}"] = value, mask.copy()
+
+        put("q", self._measured_q.copy())
+        put("base_pose", self._measured_pose.copy())
+        put("ee_pos", self._ee.copy())
+        put("goal", self._goal.copy())
+        put("distance", self._distance.copy())
+        put("jpinv_norm", self._jpinv.copy())
+        put("joint_margin", self._margin.copy())
+        put("is_success", success.copy())
+        put("cost", (singular | close).astype(np.float64))
+        put("cost_singularity", singular.astype(np.float64))
+        put("cost_joint_limit", close.astype(np.float64))
+        put("time", self._time.copy())
+        put("reward_task", np.asarray(reward_task, dtype=np.float64).copy())
+        put("reward_singularity", reward_singularity)
+        put("reward_constraint", reward_constraint)
+        if self.path_following:
+            put("tracking_error", self._distance.copy())
+            put("path_progress", self._arc / self.task.path.length)
+            put("path_rate", self._path_rate.copy())
+        if not mask.all():
+            for key, value in list(infos.items()):
+                if not key.startswith("_") and value.dtype != np.bool_:
+                    value[~mask] = 0
+        return infos
+
+    def _row_info(self, infos: Mapping[str, Any], row: int) -> dict[str, Any]:
+        """One env's info from the batch (what the single env's step returned)."""
+        single: dict[str, Any] = {}
+        for key, value in infos.items():
+            if key.startswith("_") or key in ("final_obs", "final_info"):
+                continue
+            if not infos[f"_{key}"][row]:
+                continue
+            if isinstance(value, dict):
+                single[key] = self._row_info(value, row)
+                continue
+            item = value[row]
+            if isinstance(item, np.ndarray):
+                single[key] = item.copy()
+            elif isinstance(item, np.bool_):
+                single[key] = bool(item)
+            elif isinstance(item, np.floating):
+                single[key] = float(item)
+            else:
+                single[key] = item
+        return single
+
+    @staticmethod
+    def _row_of(observations, row: int):
+        if isinstance(observations, dict):
+            return {key: value[row].copy() for key, value in observations.items()}
+        return observations[row].copy()
+
+
+class GoalConditionedMobileManipulatorVectorEnv(MobileManipulatorVectorEnv):
+    """The vector env of the goal-conditioned ids (``Dict`` observations, vectorised ``compute_reward``)."""
+
+    single_env_class = GoalConditionedMobileManipulatorEnv
