@@ -105,7 +105,22 @@ def advance_rows(rows, pose, q, u, dt, stop_lower, stop_upper, revolute):
 
 @_jit
 def measure_rows(
-    rows, pose, q, bound, measured_pose, measured_q, geometry, axle_offset, lower, upper, box, ee, jpinv, margin, inside
+    rows,
+    pose,
+    q,
+    bound,
+    measured_pose,
+    measured_q,
+    geometry,
+    axle_offset,
+    index,
+    lower,
+    upper,
+    box,
+    ee,
+    jpinv,
+    margin,
+    inside,
 ):
     """Measure every row where ``rows`` is true and the platform is in the workspace ``|x|, |y| <= bound``.
 
@@ -127,7 +142,7 @@ def measure_rows(
             ee[i, 1] = jy + fy
             jpinv[i] = norm
             if box:
-                margin[i] = box_margin(q[i], lower, upper)
+                margin[i] = box_margin(q[i], index, lower, upper)
 
 
 @_jit
@@ -199,6 +214,7 @@ def compile_time() -> float:
         q.copy(),
         geometry,
         0.1,
+        np.arange(n),
         -limits,
         limits,
         True,

@@ -31,15 +31,17 @@ _DYKSTRA_ITERATIONS = 2000
 _DYKSTRA_TOLERANCE = 1e-13
 
 
-def box_margin(q, lower, upper) -> float:
-    """Signed ``d(q, F^c)`` of the box ``lower <= q <= upper`` (``-inf``/``inf`` where a joint is free).
+def box_margin(q, index, lower, upper) -> float:
+    """Signed ``d(q, F^c)`` of a box: joint ``index[k]`` within ``[lower[k], upper[k]]`` (``-inf``/``inf``: open).
 
-    A kernel: the vector env (:mod:`mobman.envs.batched`) compiles this same function.
+    Only the limited joints are listed.  A kernel: the vector env
+    (:mod:`mobman.envs.batched`) compiles this same function.
     """
     slack = math.inf
     outside = 0.0
-    for i in range(len(lower)):
-        below, above = q[i] - lower[i], upper[i] - q[i]
+    for k in range(len(index)):
+        qi = q[index[k]]
+        below, above = qi - lower[k], upper[k] - qi
         s = below if below < above else above
         if s < slack:
             slack = s
@@ -86,7 +88,11 @@ class FeasibleSet:
             if math.isfinite(lo) or math.isfinite(hi)
         )
         self._box_only = self.A.shape[0] == 0 and g is None
-        self._lower_list, self._upper_list = tuple(self.lower.tolist()), tuple(self.upper.tolist())
+        self._sampling_boxes: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        #: the limited joints and their limits, what :func:`box_margin` reads
+        self.box_index = tuple(i for i, _, _ in self._limited)
+        self.box_lower = tuple(lo for _, lo, _ in self._limited)
+        self.box_upper = tuple(hi for _, _, hi in self._limited)
 
     @classmethod
     def from_robot(cls, robot: RobotDescription) -> FeasibleSet:
@@ -112,7 +118,7 @@ class FeasibleSet:
     def _box_margin(self, q) -> float:
         if isinstance(q, np.ndarray):
             q = q.tolist()
-        return box_margin(q, self._lower_list, self._upper_list)
+        return box_margin(q, self.box_index, self.box_lower, self.box_upper)
 
     @property
     def box_only(self) -> bool:
@@ -179,16 +185,24 @@ class FeasibleSet:
             return False
         return self.g is None or bool(np.all(np.asarray(self.g(q), dtype=float) <= 0.0))
 
+    def _sampling_box(self, min_margin: float) -> tuple[np.ndarray, np.ndarray]:
+        """The box :meth:`sample` draws from (computed once per ``min_margin``)."""
+        box = self._sampling_boxes.get(min_margin)
+        if box is None:
+            lower = np.where(np.isfinite(self.lower), self.lower + min_margin, -math.pi)
+            upper = np.where(np.isfinite(self.upper), self.upper - min_margin, math.pi)
+            if np.any(lower > upper):
+                raise ValueError(f"min_margin={min_margin} leaves no feasible configuration")
+            box = self._sampling_boxes[min_margin] = (lower, upper)
+        return box
+
     def sample(self, rng: np.random.Generator, min_margin: float = 0.0, max_tries: int = 10_000) -> np.ndarray:
         """Draw ``q`` uniformly from ``{q in F : d(q, F^c) >= min_margin}``; shape ``(n,)``.
 
         Free revolute joints are drawn from ``(-pi, pi]``; box-limited joints
         from their shrunk box; linear and general constraints by rejection.
         """
-        lower = np.where(np.isfinite(self.lower), self.lower + min_margin, -math.pi)
-        upper = np.where(np.isfinite(self.upper), self.upper - min_margin, math.pi)
-        if np.any(lower > upper):
-            raise ValueError(f"min_margin={min_margin} leaves no feasible configuration")
+        lower, upper = self._sampling_box(min_margin)
         for _ in range(max_tries):
             q = rng.uniform(lower, upper)
             if self._box_only or self.margin(q) >= min_margin:

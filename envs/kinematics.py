@@ -172,10 +172,10 @@ def chain_measure(q, theta: float, revolute, length) -> tuple[float, float, floa
     angle = theta
     ox = oy = 0.0
     count = sx = sy = sxx = sxy = syy = pxx = pxy = pyy = 0.0
-    for i in range(len(length)):
-        if revolute[i]:
-            angle += q[i]
-            extent = length[i]
+    for qi, is_revolute, link in zip(q, revolute, length):
+        if is_revolute:
+            angle += qi
+            extent = link
             count += 1.0
             sx += ox
             sy += oy
@@ -183,10 +183,10 @@ def chain_measure(q, theta: float, revolute, length) -> tuple[float, float, floa
             sxy += ox * oy
             syy += oy * oy
         else:
-            extent = length[i] + q[i]
+            extent = link + qi
         c = math.cos(angle)
         s = math.sin(angle)
-        if not revolute[i]:
+        if not is_revolute:
             pxx += c * c
             pxy += c * s
             pyy += s * s

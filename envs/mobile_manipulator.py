@@ -12,7 +12,9 @@ from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 
 from mobman.envs import observation as layout
+from mobman.envs.feasible_set import box_margin
 from mobman.envs.kinematic_simulator import KinematicSimulator
+from mobman.envs.kinematics import joint_position, measure
 from mobman.envs.observation import EXTENT_BOUND, MAX_PATH_SPEED, WORKSPACE_BOUND
 from mobman.envs.paths import PlacedPath
 from mobman.envs.presets import get_robot
@@ -293,6 +295,10 @@ class MobileManipulatorEnv(gym.Env):
         self._action_bounds = self._bounds + ((1.0,) if self.path_following else ())
         self._kinematics = self.robot.kinematics
         self._feasible = self.robot.feasible_set
+        self._box_only = self._feasible.box_only
+        self._geometry = self._kinematics.geometry
+        self._scratch = [[0.0] * n for _ in range(7)]
+        self._axle_offset = float(self.robot.axle_offset)
         self._action_size = 2 + n + (1 if self.path_following else 0)
         self.action_space = spaces.Box(-1.0, 1.0, (self._action_size,), dtype=np.float32)
         low, high = layout.bounds(self.robot, stop_margin, self.path_following)
@@ -599,9 +605,14 @@ class MobileManipulatorEnv(gym.Env):
         """Measure everything reported from the simulator's state, in model coordinates."""
         x, y, theta = self.simulator.base_pose
         q = self.simulator.q
-        fx, fy, jpinv = self._kinematics.measure(q, theta)
-        jx, jy = self._kinematics.joint_position(x, y, theta)
-        return (x, y, theta), q, (jx + fx, jy + fy), jpinv, self._feasible.margin(q)
+        fx, fy, jpinv = measure(q, theta, self._geometry, self._scratch)
+        jx, jy = joint_position(x, y, theta, self._axle_offset)
+        feasible = self._feasible
+        if self._box_only:
+            margin = box_margin(q, feasible.box_index, feasible.box_lower, feasible.box_upper)
+        else:
+            margin = feasible.margin(q)
+        return (x, y, theta), q, (jx + fx, jy + fy), jpinv, margin
 
     def _goal_distance(self) -> float:
         ee = self._measure[2]

@@ -135,7 +135,9 @@ class MobileManipulatorVectorEnv(VectorEnv):
         self._axle_offset = float(robot.axle_offset)
         feasible = robot.feasible_set
         self._feasible = feasible
-        self._lower, self._upper = feasible.lower.copy(), feasible.upper.copy()
+        self._box_index = np.array(feasible.box_index, dtype=np.int64)
+        self._lower = np.array(feasible.box_lower, dtype=np.float64)
+        self._upper = np.array(feasible.box_upper, dtype=np.float64)
         simulator = template.simulator
         if self.backend == "kinematic":
             self._stop_lower = np.array(simulator._stop_lower)
@@ -277,13 +279,13 @@ class MobileManipulatorVectorEnv(VectorEnv):
                 final = {"final_obs": self._row_of(observations, row), "final_info": self._row_info(infos, row)}
                 infos = self._add_info(infos, final, row)
             seeds = [None] * N
-            requests = {row: self._template._reset_request({}) for row in rows}
-            infos = self._reset_rows(rows, seeds, requests, infos)
+            request = self._template._reset_request({})
+            infos = self._reset_rows(rows, seeds, dict.fromkeys(rows, request), infos)
             observations = self._observations()
         if resetting.any():
             rows = np.flatnonzero(resetting).tolist()
-            requests = {row: self._template._reset_request({}) for row in rows}
-            infos = self._reset_rows(rows, [None] * N, requests, infos)
+            request = self._template._reset_request({})
+            infos = self._reset_rows(rows, [None] * N, dict.fromkeys(rows, request), infos)
             observations = self._observations()
         self._autoreset = ended if self.autoreset_mode != AutoresetMode.SAME_STEP else np.zeros(N, np.bool_)
         return observations, reward.astype(np.float64), terminated, truncated, infos
@@ -401,9 +403,35 @@ class MobileManipulatorVectorEnv(VectorEnv):
             for row, snapshot in zip(rows, simulators or []):
                 self._simulators[row].restore(snapshot)
             raise
-        for row, state, info in starts:
+        for row, state, _ in starts:
             self._commit_row(row, state)
-            infos = self._add_info(infos, info, row)
+        return self._merge_infos(infos, rows, [info for _, _, info in starts])
+
+    def _merge_infos(self, infos: dict[str, Any], rows: list[int], row_infos: list[dict]) -> dict[str, Any]:
+        """What ``VectorEnv._add_info`` makes of each row's info, for many rows at once (same keys in each)."""
+        for key, first in row_infos[0].items():
+            values = [info[key] for info in row_infos]
+            if isinstance(first, dict):
+                array: Any = self._merge_infos(infos.get(key, {}), rows, values)
+            else:
+                array = infos.get(key)
+                if array is None:
+                    if type(first) in (int, float, bool) or issubclass(type(first), np.number):
+                        array = np.zeros(self.num_envs, dtype=type(first))
+                    elif isinstance(first, np.ndarray):
+                        array = np.zeros((self.num_envs, *first.shape), dtype=first.dtype)
+                    else:
+                        array = np.full(self.num_envs, fill_value=None, dtype=object)
+                if array.dtype == object:
+                    for row, value in zip(rows, values):
+                        array[row] = value
+                else:
+                    array[rows] = values
+            mask = infos.get(f"_{key}")
+            if mask is None:
+                mask = np.zeros(self.num_envs, dtype=np.bool_)
+            mask[rows] = True
+            infos[key], infos[f"_{key}"] = array, mask
         return infos
 
     def _save_template(self) -> tuple:
@@ -501,6 +529,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
             self._measured_q,
             self._geometry,
             self._axle_offset,
+            self._box_index,
             self._lower,
             self._upper,
             box,
