@@ -28,7 +28,7 @@ import numpy as np
 from numba.extending import register_jitable
 
 from mobman.envs.feasible_set import box_margin
-from mobman.envs.kinematic_simulator import advance, integrate_unicycle, limit_joint
+from mobman.envs.kinematic_simulator import advance, integrate_unicycle, limit_joint, place
 from mobman.envs.kinematics import (
     chain_measure,
     frames_into,
@@ -41,15 +41,17 @@ from mobman.envs.kinematics import (
     tree_measure,
 )
 from mobman.envs.observation import write_observation, write_path_entries
-from mobman.envs.robot import wrap_angle_scalar
+from mobman.envs.robot import clip_scale, wrap_angle_scalar
 from mobman.envs.tasks import path_task_reward, reach_task_reward
 
 #: Every kernel compiled code may call (each stays a plain Python function).
 KERNELS = (
+    clip_scale,
     wrap_angle_scalar,
     integrate_unicycle,
     limit_joint,
     advance,
+    place,
     box_margin,
     gram_eigenvalues,
     jpinv_norm_from_gram,
@@ -96,11 +98,34 @@ _jit = numba.njit(cache=True, nogil=True)
 
 
 @_jit
+def scale_rows(actions, bounds, out) -> int:
+    """:func:`~mobman.envs.robot.clip_scale` of every entry into ``out``; the count of rows with a non-finite entry."""
+    bad = 0
+    for i in range(actions.shape[0]):
+        finite = True
+        for k in range(actions.shape[1]):
+            value = actions[i, k]
+            if not math.isfinite(value):
+                finite = False
+            out[i, k] = clip_scale(value, bounds[k])
+        if not finite:
+            bad += 1
+    return bad
+
+
+@_jit
 def advance_rows(rows, pose, q, u, dt, stop_lower, stop_upper, revolute):
     """:func:`~mobman.envs.kinematic_simulator.advance` on every row where ``rows`` is true."""
     for i in range(pose.shape[0]):
         if rows[i]:
             advance(pose[i], q[i], u[i], dt, stop_lower, stop_upper, revolute)
+
+
+@_jit
+def place_rows(pose, q, stop_lower, stop_upper, revolute):
+    """:func:`~mobman.envs.kinematic_simulator.place` on every row."""
+    for i in range(pose.shape[0]):
+        place(pose[i], q[i], stop_lower, stop_upper, revolute)
 
 
 @_jit
@@ -202,8 +227,10 @@ def compile_time() -> float:
     n = len(geometry.length)
     rows = np.ones(1, dtype=np.bool_)
     pose, q, u = np.zeros((1, 3)), np.zeros((1, n)), np.zeros((1, n + 2))
+    scale_rows(u, np.ones(n + 2), u.copy())
     limits = np.full(n, math.inf)
     advance_rows(rows, pose, q, u, 0.05, -limits, limits, geometry.revolute)
+    place_rows(pose, q, -limits, limits, geometry.revolute)
     ee, jpinv, margin, goal = np.zeros((1, 2)), np.zeros(1), np.zeros(1), np.zeros((1, 2))
     measure_rows(
         rows,

@@ -61,6 +61,13 @@ def advance(pose, q, u, dt: float, stop_lower, stop_upper, revolute) -> None:
         q[i] = limit_joint(q[i] + u[2 + i] * dt, stop_lower[i], stop_upper[i], revolute[i])
 
 
+def place(pose, q, stop_lower, stop_upper, revolute) -> None:
+    """A start in place: the heading wrapped, each joint held by its stops and wrapped (a kernel)."""
+    pose[2] = wrap_angle_scalar(pose[2])
+    for i in range(len(q)):
+        q[i] = limit_joint(q[i], stop_lower[i], stop_upper[i], revolute[i])
+
+
 def stops(robot: RobotDescription, stop_margin: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """``(lower, upper)`` hard stops per joint, ``stop_margin`` outside each box limit (``-inf``/``inf``: none)."""
     lower = tuple(j.lower - stop_margin if j.lower is not None and j.is_limited else -math.inf for j in robot.joints)
@@ -92,10 +99,9 @@ class KinematicSimulator:
 
     def reset(self, base_pose: Sequence[float], q: Sequence[float]) -> None:
         """Place the platform at ``base_pose = (x, y, theta)`` and the arm at ``q``."""
-        x, y, theta = (float(v) for v in base_pose)
-        self._pose = [x, y, wrap_angle_scalar(theta)]
-        lower, upper, revolute = self._stop_lower, self._stop_upper, self._revolute
-        self._q = [limit_joint(float(v), lower[i], upper[i], revolute[i]) for i, v in enumerate(q)]
+        self._pose = [float(v) for v in base_pose]
+        self._q = [float(v) for v in q]
+        place(self._pose, self._q, self._stop_lower, self._stop_upper, self._revolute)
         self.physics_error = None
 
     def snapshot(self) -> tuple:

@@ -19,7 +19,7 @@ from mobman.envs.observation import EXTENT_BOUND, MAX_PATH_SPEED, WORKSPACE_BOUN
 from mobman.envs.paths import PlacedPath
 from mobman.envs.presets import get_robot
 from mobman.envs.rendering import DEFAULT_SIZE, check_size
-from mobman.envs.robot import RobotDescription, check_finite, check_flag, check_number, format_value
+from mobman.envs.robot import RobotDescription, check_finite, check_flag, check_number, clip_scale, format_value
 from mobman.envs.tasks import PathTask, ReachTask
 
 TASKS = ("reach", "path")
@@ -373,6 +373,34 @@ class MobileManipulatorEnv(gym.Env):
             self.render()
         return observation, info
 
+    # The start's draws, in their fixed order; the vector env draws each row's start with these too.
+    def draw_placement(self, rng: np.random.Generator, request: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        """``(base_pose, q)`` of a new episode: the request's, else drawn (pose first, then ``q``)."""
+        base_pose, q = request.get("base_pose"), request.get("q")
+        if base_pose is None:
+            base_pose = np.array((rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), rng.uniform(-math.pi, math.pi)))
+        if q is None:
+            q = self._feasible.sample(rng, self.init_margin)
+        return base_pose, q
+
+    def draw_goal(self, rng: np.random.Generator, request: Mapping[str, Any], measure: tuple) -> tuple[float, float]:
+        """The set-point of a reach episode from the placed robot's ``measure`` (see :meth:`_read_state`)."""
+        goal = request.get("goal")
+        if goal is None:
+            x, y, theta = measure[0]
+            joint = np.array(self._kinematics.joint_position(x, y, theta))
+            goal = self.task.sample_goal(rng, np.array(measure[2]), joint, self.robot.reach)
+        return float(goal[0]), float(goal[1])
+
+    def draw_path_placement(self, rng: np.random.Generator, request: Mapping[str, Any], ee) -> tuple[np.ndarray, float]:
+        """Origin and angle of a path-following episode's path."""
+        origin, angle = request.get("path_origin"), request.get("path_angle")
+        if origin is None or angle is None:
+            sampled_origin, sampled_angle = self.task.sample_placement(rng, ee)
+            origin = sampled_origin if origin is None else origin
+            angle = sampled_angle if angle is None else angle
+        return origin, float(angle)
+
     def _start(self, seed: int | None, request: dict[str, Any]):
         """Seed, draw what ``request`` leaves open (in a fixed order) and place the robot.
 
@@ -382,31 +410,18 @@ class MobileManipulatorEnv(gym.Env):
         """
         super().reset(seed=seed)
         rng = self.np_random
-        base_pose, q = request.get("base_pose"), request.get("q")
-        if base_pose is None:
-            base_pose = np.array((rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), rng.uniform(-math.pi, math.pi)))
-        if q is None:
-            q = self._feasible.sample(rng, self.init_margin)
+        base_pose, q = self.draw_placement(rng, request)
         self.simulator.reset(base_pose, q)
         measure = self._read_state()
         ee = np.array(measure[2])
         path = None
         if self.path_following:
-            origin, angle = request.get("path_origin"), request.get("path_angle")
-            if origin is None or angle is None:
-                sampled_origin, sampled_angle = self.task.sample_placement(rng, ee)
-                origin = sampled_origin if origin is None else origin
-                angle = sampled_angle if angle is None else angle
-            path = PlacedPath(self.task.path, origin, float(angle))
+            origin, angle = self.draw_path_placement(rng, request, ee)
+            path = PlacedPath(self.task.path, origin, angle)
             goal = path.point(0.0)
             extra = {"path_origin": [float(v) for v in origin], "path_angle": float(angle)}
         else:
-            goal = request.get("goal")
-            if goal is None:
-                x, y, theta = measure[0]
-                joint = np.array(self._kinematics.joint_position(x, y, theta))
-                goal = self.task.sample_goal(rng, ee, joint, self.robot.reach)
-            goal = (float(goal[0]), float(goal[1]))
+            goal = self.draw_goal(rng, request, measure)
             extra = {"goal": list(goal)}
         # nothing below fails: commit the episode's start
         self._time = 0.0
@@ -598,7 +613,7 @@ class MobileManipulatorEnv(gym.Env):
                 finite = False
             if not finite:
                 raise ValueError(f"action must be finite, got {format_value(values)}")
-            u.append((1.0 if value > 1.0 else -1.0 if value < -1.0 else value) * bound)
+            u.append(clip_scale(value, bound))
         return u
 
     def _read_state(self) -> tuple:

@@ -566,6 +566,11 @@ def wrap_angle(angle):
     return wrapped
 
 
+def clip_scale(value: float, bound: float) -> float:
+    """A normalised action entry clipped to ``[-1, 1]`` and scaled by its input bound (a kernel)."""
+    return (1.0 if value > 1.0 else -1.0 if value < -1.0 else value) * bound
+
+
 def wrap_angle_scalar(angle: float) -> float:
     """Fast scalar :func:`wrap_angle` for Python floats [rad]."""
     if -math.pi < angle <= math.pi:

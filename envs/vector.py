@@ -16,6 +16,7 @@ from gymnasium.vector.utils import batch_space
 
 from mobman.envs.mobile_manipulator import GoalConditionedMobileManipulatorEnv, MobileManipulatorEnv, make_simulator
 from mobman.envs.observation import WORKSPACE_BOUND
+from mobman.envs.paths import PlacedPath
 from mobman.envs.robot import format_value
 
 #: Keyword arguments of the vector env itself (the rest are the single env's).
@@ -288,7 +289,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
             infos = self._reset_rows(rows, [None] * N, dict.fromkeys(rows, request), infos)
             observations = self._observations()
         self._autoreset = ended if self.autoreset_mode != AutoresetMode.SAME_STEP else np.zeros(N, np.bool_)
-        return observations, reward.astype(np.float64), terminated, truncated, infos
+        return observations, reward, terminated, truncated, infos
 
     def render(self):
         """Frames (``rgb_array``) of the envs in ``render_envs``, a tuple in that order."""
@@ -379,16 +380,128 @@ class MobileManipulatorVectorEnv(VectorEnv):
         return picked
 
     def _reset_rows(self, rows, seeds, requests, infos):
-        """Draw and place each row's start through the single env's own reset; commit only when all succeed."""
-        template = self._template
+        """Draw and place each row's start; commit only when all succeed (a failure restores the generators)."""
         saved = [(self._generators[row], self._seeds[row]) for row in rows]
         states = [None if g is None else g.bit_generator.state for g, _ in saved]
-        simulators = None if self._simulators is None else [self._simulators[row].snapshot() for row in rows]
+        try:
+            if self._simulators is None:
+                return self._reset_kinematic_rows(rows, seeds, requests, infos)
+            return self._reset_simulated_rows(rows, seeds, requests, infos)
+        except Exception:
+            for row, (generator, seed_value), state in zip(rows, saved, states):
+                self._generators[row], self._seeds[row] = generator, seed_value
+                if generator is not None:
+                    generator.bit_generator.state = state
+            raise
+
+    def _row_generator(self, row: int, seed: int | None) -> np.random.Generator:
+        """Row ``row``'s generator, seeded as ``gym.Env.reset(seed=seed)`` seeds a single env."""
+        if seed is not None or self._generators[row] is None:
+            self._generators[row], self._seeds[row] = seeding.np_random(seed)
+        return self._generators[row]
+
+    def _reset_kinematic_rows(self, rows, seeds, requests, infos):
+        """The single env's draws per row (its own ``draw_*`` methods, same order), placed and measured as a batch."""
+        template, task, n, count = self._template, self.task, self._n, len(rows)
+        generators = [self._row_generator(row, seeds[row]) for row in rows]
+        pose, q = np.empty((count, 3)), np.empty((count, n))
+        for k, row in enumerate(rows):
+            pose[k], q[k] = template.draw_placement(generators[k], requests[row])
+        self._batched.place_rows(pose, q, self._stop_lower, self._stop_upper, self._revolute)
+        ee, jpinv, margin, inside = np.empty((count, 2)), np.empty(count), np.empty(count), np.empty(count, np.bool_)
+        self._batched.measure_rows(
+            np.ones(count, dtype=np.bool_), pose, q, math.inf, pose.copy(), q.copy(), self._geometry,
+            self._axle_offset, self._box_index, self._lower, self._upper, self._feasible.box_only, ee, jpinv, margin,
+            inside,
+        )  # fmt: skip
+        if not self._feasible.box_only:
+            margin[:] = [self._feasible.margin(row_q) for row_q in q]
+        goal = np.empty((count, 2))
+        placed: list[PlacedPath] = []
+        conditions: list[dict[str, Any]] = []
+        for k, row in enumerate(rows):
+            condition = {"base_pose": pose[k].tolist(), "q": q[k].tolist()}
+            if self.path_following:
+                origin, angle = template.draw_path_placement(generators[k], requests[row], ee[k])
+                path = PlacedPath(task.path, origin, angle)
+                goal[k] = path.point(0.0)
+                placed.append(path)
+                condition["path_origin"], condition["path_angle"] = list(path.origin), path.angle
+            else:
+                measure = (tuple(pose[k].tolist()), None, tuple(ee[k].tolist()))
+                goal[k] = template.draw_goal(generators[k], requests[row], measure)
+                condition["goal"] = goal[k].tolist()
+            conditions.append(condition)
+        # nothing below fails: commit the rows' starts
+        self._pose[rows], self._q[rows] = pose, q
+        self._measured_pose[rows], self._measured_q[rows] = pose, q
+        self._ee[rows], self._jpinv[rows], self._margin[rows], self._goal[rows] = ee, jpinv, margin, goal
+        distance = np.hypot(ee[:, 0] - goal[:, 0], ee[:, 1] - goal[:, 1])
+        self._distance[rows] = distance
+        self._time[rows] = 0.0
+        self._elapsed[rows] = 0
+        if self.path_following:
+            self._path_origin[rows] = [path.origin for path in placed]
+            self._path_cos[rows] = [path.cos for path in placed]
+            self._path_sin[rows] = [path.sin for path in placed]
+            self._arc[rows] = 0.0
+            self._path_rate[rows] = 0.0
+        return self._reset_infos(infos, rows, conditions)
+
+    def _reset_infos(self, infos: dict[str, Any], rows: list[int], conditions: list[dict]) -> dict[str, Any]:
+        """What the single env's reset info is for each row, written into the batch's info at ``rows``."""
+        task = self.task
+        singular, close = self._jpinv[rows] > task.rho, self._margin[rows] < task.epsilon
+        zeros = np.zeros(len(rows))
+        values = {
+            "q": self._measured_q[rows],
+            "base_pose": self._measured_pose[rows],
+            "ee_pos": self._ee[rows],
+            "goal": self._goal[rows],
+            "distance": self._distance[rows],
+            "jpinv_norm": self._jpinv[rows],
+            "joint_margin": self._margin[rows],
+            "is_success": self._success(self._distance)[rows],
+            "cost": (singular | close).astype(np.float64),
+            "cost_singularity": singular.astype(np.float64),
+            "cost_joint_limit": close.astype(np.float64),
+            "time": zeros,
+            "reward_task": zeros,
+            "reward_singularity": zeros,
+            "reward_constraint": zeros,
+        }
+        if self.path_following:
+            values.update(tracking_error=self._distance[rows], path_progress=zeros, path_rate=zeros)
+        for key, value in values.items():
+            array = infos.get(key)
+            if array is None:
+                array = infos[key] = np.zeros((self.num_envs, *value.shape[1:]), dtype=value.dtype)
+            array[rows] = value
+            mask = infos.get(f"_{key}")
+            if mask is None:
+                mask = infos[f"_{key}"] = np.zeros(self.num_envs, dtype=np.bool_)
+            mask[rows] = True
+        nested = infos.setdefault("initial_condition", {})
+        for key in conditions[0]:
+            if key == "path_angle":
+                array = nested.setdefault(key, np.zeros(self.num_envs))
+                array[rows] = [condition[key] for condition in conditions]
+            else:
+                array = nested.setdefault(key, np.full(self.num_envs, None, dtype=object))
+                for row, condition in zip(rows, conditions):
+                    array[row] = condition[key]
+            nested.setdefault(f"_{key}", np.zeros(self.num_envs, dtype=np.bool_))[rows] = True
+        infos.setdefault("_initial_condition", np.zeros(self.num_envs, dtype=np.bool_))[rows] = True
+        return infos
+
+    def _reset_simulated_rows(self, rows, seeds, requests, infos):
+        """Each row's start through the single env's own reset on that row's simulator."""
+        template = self._template
+        snapshots = [self._simulators[row].snapshot() for row in rows]
         starts = []
         try:
             for row in rows:
-                if self._simulators is not None:
-                    template.simulator = self._simulators[row]
+                template.simulator = self._simulators[row]
                 template._np_random, template._np_random_seed = self._generators[row], self._seeds[row]
                 if template._np_random is None and seeds[row] is None:
                     template._np_random, template._np_random_seed = seeding.np_random()
@@ -396,15 +509,10 @@ class MobileManipulatorVectorEnv(VectorEnv):
                 self._generators[row], self._seeds[row] = template._np_random, template._np_random_seed
                 starts.append((row, self._save_template(), info))
         except Exception:
-            for row, (generator, seed_value), state in zip(rows, saved, states):
-                self._generators[row], self._seeds[row] = generator, seed_value
-                if generator is not None:
-                    generator.bit_generator.state = state
-            for row, snapshot in zip(rows, simulators or []):
+            for row, snapshot in zip(rows, snapshots):
                 self._simulators[row].restore(snapshot)
             raise
-        for row, state, _ in starts:
-            self._commit_row(row, state)
+        self._commit_rows(rows, [state for _, state, _ in starts])
         return self._merge_infos(infos, rows, [info for _, _, info in starts])
 
     def _merge_infos(self, infos: dict[str, Any], rows: list[int], row_infos: list[dict]) -> dict[str, Any]:
@@ -446,27 +554,25 @@ class MobileManipulatorVectorEnv(VectorEnv):
             template._distance,
         )
 
-    def _commit_row(self, row: int, state: tuple) -> None:
-        pose, q, measure, goal, path, distance = state
-        self._pose[row], self._q[row] = pose, q
-        (mx, my, mtheta), mq, ee, jpinv, margin = measure
-        self._measured_pose[row] = (mx, my, mtheta)
-        self._measured_q[row] = mq
-        self._ee[row], self._jpinv[row], self._margin[row] = ee, jpinv, margin
-        self._goal[row] = goal
-        self._distance[row] = distance
-        self._time[row] = 0.0
-        self._elapsed[row] = 0
-        if path is not None:
-            self._path_origin[row] = path.origin
-            self._path_cos[row], self._path_sin[row] = path.cos, path.sin
-            self._arc[row] = 0.0
-            self._path_rate[row] = 0.0
+    def _commit_rows(self, rows: list[int], states: list[tuple]) -> None:
+        """Write the rows' new starts into the batch arrays, one assignment per array."""
+        poses, qs, measures, goals, paths, distances = zip(*states)
+        self._pose[rows], self._q[rows] = poses, qs
+        measured_poses, measured_qs, ees, jpinvs, margins = zip(*measures)
+        self._measured_pose[rows], self._measured_q[rows] = measured_poses, measured_qs
+        self._ee[rows], self._jpinv[rows], self._margin[rows] = ees, jpinvs, margins
+        self._goal[rows], self._distance[rows] = goals, distances
+        self._time[rows] = 0.0
+        self._elapsed[rows] = 0
+        if self.path_following:
+            self._path_origin[rows] = [path.origin for path in paths]
+            self._path_cos[rows] = [path.cos for path in paths]
+            self._path_sin[rows] = [path.sin for path in paths]
+            self._arc[rows] = 0.0
+            self._path_rate[rows] = 0.0
 
     def _load_template(self, row: int) -> None:
         """Put row ``row``'s state into the single env (to render it)."""
-        from mobman.envs.paths import PlacedPath
-
         template = self._template
         template._measure = (
             tuple(self._measured_pose[row].tolist()),
@@ -492,11 +598,11 @@ class MobileManipulatorVectorEnv(VectorEnv):
             ) from None
         if array.shape != (self.num_envs, size):
             raise ValueError(f"actions must have shape ({self.num_envs}, {size}), got {array.shape}")
-        finite = np.isfinite(array).all(axis=1)
-        if not finite.all():
-            rows = np.flatnonzero(~finite).tolist()
+        u = np.empty_like(array)
+        if self._batched.scale_rows(array, self._action_bounds, u):
+            rows = np.flatnonzero(~np.isfinite(array).all(axis=1)).tolist()
             raise ValueError(f"actions must be finite; rows {rows} are not: {array[rows].tolist()}")
-        return np.clip(array, -1.0, 1.0) * self._action_bounds
+        return u
 
     def _advance(self, stepped: np.ndarray, u: np.ndarray) -> dict[int, str]:
         """Step the simulators and measure the rows that stayed in the workspace; the rows' errors by index."""
@@ -565,7 +671,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
         return success
 
     def _observations(self):
-        flat = self._flat
+        flat = np.empty_like(self._flat)  # the caller keeps it
         self._batched.observe_rows(
             flat, self._measured_pose, self._measured_q, self._ee, self._goal, self._jpinv, self._margin
         )
@@ -578,7 +684,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
                 flat, self._n, tx, ty, self.task.path_speed, self._arc / self.task.path.length
             )
         if not self.goal_conditioned:
-            return flat.copy()  # the caller keeps it; the next step writes self._flat
+            return flat
         n = self._n
         return {
             "observation": flat[:, self._template._goal_conditioned_indices],
@@ -591,7 +697,8 @@ class MobileManipulatorVectorEnv(VectorEnv):
         infos: dict[str, Any] = {}
 
         def put(key: str, value: np.ndarray) -> None:
-            infos[key], infos[f"_{key}"] = value, mask.copy()
+            # every step key is present in the same rows: one mask array serves them all
+            infos[key], infos[f"_{key}"] = value, mask
 
         put("q", self._measured_q.copy())
         put("base_pose", self._measured_pose.copy())

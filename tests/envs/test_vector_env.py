@@ -249,3 +249,18 @@ def test_goal_conditioned_vector_env_relabels_as_the_single_env():
     obs, info = native.reset(seed=0)
     reward = native.unwrapped.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
     np.testing.assert_allclose(reward, -np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"], axis=1), rtol=1e-6)
+
+
+def test_a_reset_that_finds_no_start_changes_nothing():
+    # an annulus entirely within the arm's reach leaves no set-point beyond reach + clearance
+    native = gym.make_vec("mobman/Reach3R-v0", num_envs=3, vectorization_mode="vector_entry_point", backend="kinematic")
+    obs, _ = native.reset(seed=0)
+    template = native.unwrapped._template
+    before = [g.bit_generator.state for g in native.unwrapped._generators]
+    template.task.goal_distance = (0.0, 0.01)
+    with pytest.raises(ValueError, match="leaves no set-point"):
+        native.reset()
+    assert [g.bit_generator.state for g in native.unwrapped._generators] == before
+    template.task.goal_distance = (1.0, 4.0)
+    after, *_ = native.step(np.zeros((3, 5)))
+    np.testing.assert_allclose(after[:, :4], obs[:, :4], atol=1e-6)
