@@ -4,7 +4,7 @@ Usage::
 
     mobman-eval --policy hybrid --policy pinv [--policy RUN_DIR ...] [--stochastic RUN_DIR ...] [--env ID]
                 [--env-kwargs backend=kinematic dt=0.05 ...] [--episodes N] [--seed S]
-                [--workers W] [--out DIR] [--reference NAME] [--no-report] [--no-animation]
+                [--workers W] [--batch-size B] [--out DIR] [--reference NAME] [--no-report] [--no-animation]
     mobman-eval report DIR [--reference NAME] [--no-animation]
     mobman-eval repair DIR
     mobman-eval reproduce [--out DIR]
@@ -34,6 +34,8 @@ SUBCOMMANDS = ("run", "report", "repair", "reproduce")
 
 
 def _run_parser() -> argparse.ArgumentParser:
+    from mobman.eval.runner import DEFAULT_BATCH_SIZE
+
     parser = argparse.ArgumentParser(
         prog=PROG,
         description="Score policies on the same seeded initial conditions with the same metrics.",
@@ -68,6 +70,15 @@ def _run_parser() -> argparse.ArgumentParser:
     parser.add_argument("--episodes", type=positive_int, default=100, metavar="N", help="episodes (default 100)")
     parser.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="suite seed (default 0)")
     parser.add_argument("--workers", type=positive_int, default=None, metavar="W", help="processes (default: cores)")
+    parser.add_argument(
+        "--batch-size",
+        type=positive_int,
+        default=None,
+        metavar="B",
+        help=f"episodes of one policy a process steps as one batch on the env's vector env (default "
+        f"{DEFAULT_BATCH_SIZE}; 1: one episode at a time); ids without a vector env and policies that take no "
+        "batches run one at a time",
+    )
     parser.add_argument("--out", default=None, metavar="DIR", help="results folder (default results/<env>-seed<S>)")
     parser.add_argument("--reference", default=None, metavar="NAME", help="reference policy of paired differences")
     parser.add_argument("--no-report", action="store_true", help="skip report.md / report.html")
@@ -154,6 +165,7 @@ def _evaluate_and_report(args: argparse.Namespace, argv: list[str], specs: list,
         seed=args.seed,
         env_kwargs=env_kwargs,
         workers=args.workers,
+        batch_size=args.batch_size,
         reference=args.reference,
         progress=not args.no_progress,
         command=[PROG, *argv],

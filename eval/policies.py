@@ -27,6 +27,13 @@ differ.
 Every policy follows SB3's ``predict(observation, state, episode_start,
 deterministic)`` contract; one with a ``describe(state)`` method also reports
 its mode per step, the others count as policies without modes.
+
+:func:`predicts_batches` says which policies the harness steps as a batch
+(:mod:`mobman.eval.batched`): the scripted controllers, and any other policy
+that sets the attribute ``predicts_batches = True`` (its ``predict`` then
+takes a batch of observations with one row of ``state`` per env and gives
+each row exactly what it gives that row alone).  Saved SB3 models run one
+episode at a time: see :func:`predicts_batches`.
 """
 
 from __future__ import annotations
@@ -189,6 +196,44 @@ def build_policy(spec: PolicySpec, env: Any) -> Any:
     except (ImportError, AttributeError, ValueError):
         raise PolicyError(f"policy factory {spec.source!r} cannot be imported") from None
     return factory(env, **spec.params)
+
+
+def spec_predicts_batches(spec: PolicySpec) -> bool | None:
+    """Whether the policy of ``spec`` is stepped as a batch, as far as the recipe tells (``None``: build it to see).
+
+    Controllers are, saved policies are not (:func:`predicts_batches`); a
+    factory's policy decides by its attribute.
+    """
+    if spec.kind == "controller":
+        return True
+    if spec.kind in SAVED_KINDS:
+        return False
+    return None
+
+
+def predicts_batches(policy: Any) -> bool:
+    """Whether ``policy`` can be stepped as a batch with records equal to one episode at a time.
+
+    True for the scripted controllers (each row computed alone, per-row
+    state reset by ``episode_start``) and for any policy whose attribute
+    ``predicts_batches`` is ``True``.
+
+    Saved SB3 models are not batched: torch computes a batch of
+    observations with a matrix product whose sums round differently from
+    those of one observation (measured with torch 2.13 on CPU: actions
+    differ by about one float32 ulp, 1e-9 to 1e-7), so a batch's records
+    would not equal those of one episode at a time.  Sampled actions could
+    not be batched anyway: one random stream per policy, reseeded at every
+    episode start, would draw other actions in a batch.
+    """
+    declared = getattr(policy, "predicts_batches", None)
+    if isinstance(declared, bool):
+        return declared
+    try:
+        base = importlib.import_module("mobman.controllers.base")
+    except ImportError:
+        return False
+    return isinstance(policy, base.ScriptedPolicy)
 
 
 def describer(policy: Any):

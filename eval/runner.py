@@ -7,6 +7,14 @@
 line per finished episode to ``episodes.jsonl`` and finally writes
 ``summary.json``.
 
+Where the env id registers a native vector env and the policy takes batches
+(:func:`~mobman.eval.policies.predicts_batches`), each process steps up to
+``batch_size`` episodes of one policy as one batch
+(:func:`mobman.eval.batched.run_batch`); the records are those of
+:func:`run_episode` but for ``us_per_action``, which is then a batch's CPU
+time per action.  Traced episodes, other policies and other ids run one
+episode at a time, as does ``batch_size=1``.
+
 Results folder (every file but the log written atomically, see
 :mod:`mobman.eval.storage`)::
 
@@ -56,7 +64,7 @@ from typing import Any
 import numpy as np
 
 from mobman.eval.metrics import MetricContext, episode_metrics
-from mobman.eval.policies import PolicySpec, build_policy, describer
+from mobman.eval.policies import PolicySpec, build_policy, describer, predicts_batches, spec_predicts_batches
 from mobman.eval.records import EpisodeRecord, EpisodeRecorder
 from mobman.eval.storage import DamagedLogError, JsonLines, exclusive_lock, read_json, write_json
 from mobman.eval.suite import InitialCondition, Suite, canonical_env_kwargs, generate_suite
@@ -80,6 +88,10 @@ VERSIONED_PACKAGES = (
     "torch",
     "matplotlib",
 )
+
+
+#: Episodes of one policy that one process steps as one batch, unless told otherwise.
+DEFAULT_BATCH_SIZE = 256
 
 
 class ResultsConflictError(ValueError):
@@ -186,6 +198,7 @@ def _init_worker(
     conditions: list[dict],
     ignore_interrupt: bool,
     parent: int | None = None,
+    batch_size: int = 1,
 ) -> None:
     if parent is not None:
         _end_with_parent(parent)
@@ -196,6 +209,10 @@ def _init_worker(
     _WORKER.clear()
     _WORKER.update(
         env=env,
+        env_id=env_id,
+        env_kwargs=env_kwargs,
+        batch_size=int(batch_size),
+        vector_envs={},
         context=MetricContext.from_env(env),
         specs={s["label"]: PolicySpec.from_json(s) for s in specs},
         policies={},
@@ -251,20 +268,103 @@ def _worker_policy(label: str):
 
 
 def _run_chunk(tasks: list[tuple[str, int, bool]]) -> list[tuple[str, int, dict, dict | None]]:
-    env, context = _WORKER["env"], _WORKER["context"]
-    results = []
+    return list(_iter_chunk(tasks))
+
+
+def _iter_chunk(tasks: list[tuple[str, int, bool]]) -> Iterable[tuple[str, int, dict, dict | None]]:
+    """``(label, episode, metrics, trace)`` of every task, in the order of ``tasks``.
+
+    The untraced episodes of a policy that takes batches run as one batch on
+    the id's vector env (when the worker has a batch size above 1); the rest
+    run one at a time, in turn with the batch.  A batch's episodes that end
+    before an earlier one are held until it ends, so the results come in
+    the order of ``tasks`` whichever way they run.
+    """
+    env, context, conditions = _WORKER["env"], _WORKER["context"], _WORKER["conditions"]
+    by_label: dict[str, list[tuple[int, bool]]] = {}
     for label, index, traced in tasks:
+        by_label.setdefault(label, []).append((index, traced))
+    for label, episodes in by_label.items():
         policy = _worker_policy(label)
-        condition = _WORKER["conditions"][index]
-        record = run_episode(env, policy, condition, trace=traced)
-        metrics = episode_metrics(record, context)
-        results.append((label, index, metrics, record.trace() if traced else None))
-    return results
+        batch = [index for index, traced in episodes if not traced] if _batches(policy) else []
+        if len(batch) < 2:
+            batch = []
+        stream = None
+        if batch:
+            from mobman.eval import batched
+
+            vector_env = _worker_vector_env(min(_WORKER["batch_size"], len(batch)))
+            starts = [conditions[index] for index in batch]
+            stream = batched.in_order(batched.run_batch(vector_env, policy, starts, describer(policy)), starts)
+        for index, traced in episodes:
+            if stream is not None and not traced:
+                _, record = next(stream)
+            else:
+                record = run_episode(env, policy, conditions[index], trace=traced)
+            yield label, index, episode_metrics(record, context), record.trace() if traced else None
 
 
-def _chunks(tasks: list[tuple[str, int, bool]], workers: int) -> list[list[tuple[str, int, bool]]]:
-    size = max(1, min(64, math.ceil(len(tasks) / (8 * max(1, workers)))))
-    return [tasks[i : i + size] for i in range(0, len(tasks), size)]
+def _batches(policy: Any) -> bool:
+    """Whether this worker steps ``policy`` as a batch: a batch size above 1, a vector env and a batched policy."""
+    if _WORKER["batch_size"] <= 1:
+        return False
+    if "has_vector_env" not in _WORKER:
+        from mobman.eval.batched import vector_entry_point
+
+        _WORKER["has_vector_env"] = vector_entry_point(_WORKER["env_id"]) is not None
+    return _WORKER["has_vector_env"] and predicts_batches(policy)
+
+
+def _worker_vector_env(num_envs: int):
+    """The worker's vector env with ``num_envs`` rows (built once per size)."""
+    from mobman.eval.batched import make_vector_env
+
+    vector_envs = _WORKER["vector_envs"]
+    if num_envs not in vector_envs:
+        vector_envs[num_envs] = make_vector_env(_WORKER["env_id"], _WORKER["env_kwargs"], num_envs)
+    return vector_envs[num_envs]
+
+
+def _close_worker() -> None:
+    if not _WORKER:
+        return
+    _WORKER["env"].close()
+    for vector_env in _WORKER["vector_envs"].values():
+        vector_env.close()
+    _WORKER.clear()
+
+
+def _chunks(
+    tasks: list[tuple[str, int, bool]],
+    workers: int,
+    batch_size: int = 1,
+    batched_labels: frozenset[str] = frozenset(),
+) -> list[list[tuple[str, int, bool]]]:
+    """Split ``tasks`` into the work units of ``workers`` processes.
+
+    The untraced tasks of ``batched_labels`` go into chunks of one policy of
+    at most ``batch_size`` episodes, split so that every worker gets one;
+    the other tasks into chunks of at most 64, about eight per worker.
+    With one worker every task is in one chunk: a policy's batch then takes
+    the next start as each episode ends.
+    """
+    workers = max(1, workers)
+    if workers == 1:
+        return [tasks] if tasks else []
+    batched: dict[str, list[tuple[str, int, bool]]] = {}
+    single = []
+    for task in tasks:
+        if batch_size > 1 and task[0] in batched_labels and not task[2]:
+            batched.setdefault(task[0], []).append(task)
+        else:
+            single.append(task)
+    chunks = []
+    for group in batched.values():
+        size = max(1, min(batch_size, math.ceil(len(group) / workers)))
+        chunks += [group[i : i + size] for i in range(0, len(group), size)]
+    size = max(1, min(64, math.ceil(len(single) / (8 * workers))))
+    chunks += [single[i : i + size] for i in range(0, len(single), size)]
+    return chunks
 
 
 def default_workers() -> int:
@@ -283,11 +383,14 @@ def execute(
     tasks: Sequence[tuple[str, int, bool]],
     workers: int,
     progress: bool = True,
+    batch_size: int = 1,
 ) -> Iterable[tuple[str, int, dict, dict | None]]:
     """Yield ``(label, episode, metrics, trace)`` for every task, as workers finish them.
 
-    ``workers == 1`` runs in this process (no start-up cost); more use a
-    ``spawn`` pool.
+    ``workers == 1`` runs in this process (no start-up cost), in the order
+    of ``tasks``; more use a ``spawn`` pool, whose workers return a chunk at
+    a time.  ``batch_size`` is the most
+    episodes of one policy a process steps as one batch (1: one at a time).
     """
     from tqdm.auto import tqdm
 
@@ -299,19 +402,20 @@ def execute(
         [c.to_json() for c in conditions],
         workers > 1,
         os.getpid(),
+        int(batch_size),
     )
+    batched_labels = frozenset(spec.label for spec in specs if spec_predicts_batches(spec) is not False)
     bar = tqdm(total=len(tasks), unit="ep", disable=not progress or not tasks, desc="episodes", dynamic_ncols=True)
     try:
         if workers <= 1 or len(tasks) <= 1:
-            _init_worker(*args[:4], ignore_interrupt=False, parent=None)
+            _init_worker(*args[:4], ignore_interrupt=False, parent=None, batch_size=batch_size)
             try:
-                for chunk in _chunks(tasks, 1):
-                    for result in _run_chunk(chunk):
+                for chunk in _chunks(tasks, 1, batch_size, batched_labels):
+                    for result in _iter_chunk(chunk):
                         bar.update(1)
                         yield result
             finally:
-                _WORKER["env"].close()
-                _WORKER.clear()
+                _close_worker()
             return
         import multiprocessing
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -326,7 +430,8 @@ def execute(
             initargs=args,
         )
         try:
-            pending = {executor.submit(_run_chunk, chunk) for chunk in _chunks(tasks, workers)}
+            chunks = _chunks(tasks, workers, batch_size, batched_labels)
+            pending = {executor.submit(_run_chunk, chunk) for chunk in chunks}
             while pending:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for future in finished:
@@ -573,6 +678,7 @@ def evaluate(
     progress: bool = True,
     command: Sequence[str] | None = None,
     policies_checked: bool = False,
+    batch_size: int | None = None,
 ) -> dict[str, Any]:
     """Score ``policies`` on the first ``episodes`` conditions of the suite ``(env_id, seed)``.
 
@@ -610,6 +716,12 @@ def evaluate(
         The caller has already run :func:`check_policies` on these inputs
         (``mobman-eval`` does, before it locks the folder), so the policies
         are not built a second time here.
+    batch_size:
+        The most episodes of one policy a process steps as one batch on the
+        id's native vector env (``None``: :data:`DEFAULT_BATCH_SIZE`; 1: one
+        episode at a time).  Ids without a vector env, policies that do not
+        take batches and traced episodes run one at a time whatever it is.
+        The records do not depend on it, but for ``us_per_action``.
 
     Returns
     -------
@@ -632,6 +744,9 @@ def evaluate(
     workers = default_workers() if workers is None else workers
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    batch_size = DEFAULT_BATCH_SIZE if batch_size is None else batch_size
+    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+        raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
     specs = list(policies)
     if not specs:
         raise ValueError("policies must name at least one policy")
@@ -660,6 +775,7 @@ def evaluate(
             trace_episodes,
             progress,
             command,
+            int(batch_size),
         )
 
 
@@ -675,6 +791,7 @@ def _evaluate_locked(
     trace_episodes: Sequence[int],
     progress: bool,
     command: Sequence[str] | None,
+    batch_size: int = 1,
 ) -> dict[str, Any]:
     from mobman.eval.summary import write_summary
 
@@ -688,6 +805,7 @@ def _evaluate_locked(
             "argv": list(sys.argv if command is None else command),
             "episodes": episodes,
             "workers": workers,
+            "batch_size": batch_size,
             "policies": labels,
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "versions": package_versions(),
@@ -709,7 +827,7 @@ def _evaluate_locked(
     log.open_for_append()
     try:
         for label, index, metrics, trace in execute(
-            env_id, env_kwargs, specs, conditions, tasks, workers, progress=progress
+            env_id, env_kwargs, specs, conditions, tasks, workers, progress=progress, batch_size=batch_size
         ):
             if (label, index) not in done:
                 line = {"policy": label, "episode": index, "seed": state.suite.conditions[index].seed, **metrics}

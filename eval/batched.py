@@ -1,0 +1,272 @@
+"""Many episodes of one policy stepped as one batch through the env id's native vector env.
+
+:func:`run_batch` is :func:`mobman.eval.runner.run_episode` for a list of
+initial conditions at once.  One :class:`~mobman.envs.vector.MobileManipulatorVectorEnv`
+with ``num_envs`` rows holds up to ``num_envs`` episodes; the policy's
+``predict`` is called once per step on the rows that are running, with each
+row's ``episode_start``, and every row is recorded by its own
+:class:`~mobman.eval.records.EpisodeRecorder` from its row of the batched
+``info``, exactly as ``run_episode`` records a single env.  When a row's
+episode ends, its record is finished and the row takes the next condition
+(a reset of that row alone, ``options["reset_mask"]``, with the condition's
+seed and reset options), so the batch stays full until the conditions run
+out.  The records equal those of ``run_episode`` field by field: each row of
+the vector env equals a single env for the same seed, options and actions,
+and the policies batched here compute each row alone.
+
+Rows whose episode ended and that have no condition left are not recorded
+any more; the vector env (``AutoresetMode.NEXT_STEP``) resets them by itself
+at the next step and they are then stepped with zero actions, and left out
+of ``predict`` where the policy's state allows (``None``, or an array with
+one row per env).
+
+``compute_ns`` of every action is the CPU time of the ``predict`` call that
+chose it divided by the number of rows that call served, so
+``us_per_action`` is a batch's cost per action, not the latency of one call.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from mobman.eval.records import EpisodeRecord, EpisodeRecorder
+from mobman.eval.suite import InitialCondition
+
+#: The per-state entries of a vector env's ``info`` that :class:`EpisodeRecorder` reads.
+RECORDED_KEYS = ("time", "distance", "jpinv_norm", "joint_margin", "cost", "is_success", "ee_pos")
+#: Path-following entries, read where the ``info`` has them.
+PATH_KEYS = ("path_progress", "path_rate")
+
+
+def vector_entry_point(env_id: str) -> Any:
+    """The ``vector_entry_point`` registered for ``env_id`` (a registered id or ``module:id``), else ``None``."""
+    from mobman.envs.ids import resolve_env_id
+
+    return resolve_env_id(env_id).vector_entry_point
+
+
+def make_vector_env(env_id: str, env_kwargs: Mapping[str, Any] | None, num_envs: int):
+    """The native vector env of ``env_id`` with ``num_envs`` rows and ``NEXT_STEP`` autoreset.
+
+    ``env_kwargs`` are those of ``gym.make`` (``max_episode_steps`` included).
+
+    Raises
+    ------
+    ValueError
+        If ``env_id`` registers no ``vector_entry_point`` or the vector env
+        refuses the keyword arguments.
+    """
+    import gymnasium as gym
+    from gymnasium.vector import AutoresetMode
+
+    from mobman.envs.ids import resolve_env_id
+
+    spec = resolve_env_id(env_id)
+    if spec.vector_entry_point is None:
+        raise ValueError(f"env {env_id} registers no vector_entry_point; run it one episode at a time")
+    try:
+        return gym.make_vec(
+            spec.id,
+            num_envs=int(num_envs),
+            vectorization_mode="vector_entry_point",
+            autoreset_mode=AutoresetMode.NEXT_STEP,
+            **dict(env_kwargs or {}),
+        )
+    except (TypeError, gym.error.Error) as error:
+        raise ValueError(f"the vector env of {env_id} cannot be built: {error}") from None
+
+
+def _reset_rows(vector_env, rows: Sequence[int], conditions: Sequence[InitialCondition], first: bool):
+    """Reset ``rows`` of ``vector_env`` to ``conditions`` (one each): their seeds and reset options.
+
+    Rows are reset in groups with the same option names (the conditions of
+    one suite share them).  Returns the observations and the ``info`` of the
+    last group; every row's ``info`` entries are those of its own reset.
+    """
+    N = vector_env.num_envs
+    groups: dict[tuple[str, ...], list[tuple[int, dict[str, Any]]]] = {}
+    for row, condition in zip(rows, conditions):
+        options = condition.reset_options()
+        groups.setdefault(tuple(sorted(options)), []).append((row, options, condition.seed))
+    if first and len(groups) > 1:
+        raise ValueError("the first conditions of a batch need the same reset option names")
+    infos_by_row: dict[int, dict[str, Any]] = {}
+    observation = None
+    for names, members in groups.items():
+        mask = np.zeros(N, dtype=np.bool_)
+        seeds: list[int | None] = [None] * N
+        # rows outside the mask are not read; they repeat the first member's values
+        filler = members[0][1]
+        values = {name: [filler[name]] * N for name in names}
+        for row, options, seed in members:
+            mask[row] = True
+            seeds[row] = seed
+            for name in names:
+                values[name][row] = options[name]
+        options = {**values} if first else {**values, "reset_mask": mask}
+        observation, info = vector_env.reset(seed=seeds, options=options)
+        for row, _, _ in members:
+            infos_by_row[row] = row_info(info, row)
+    return observation, infos_by_row
+
+
+def row_info(info: Mapping[str, Any], row: int) -> dict[str, Any]:
+    """Row ``row`` of a vector env's batched ``info``: the entries :class:`EpisodeRecorder` reads.
+
+    ``physics_error`` is included where the row reports one.
+    """
+    single = {key: info[key][row] for key in RECORDED_KEYS}
+    if "path_rate" in info:
+        for key in PATH_KEYS:
+            single[key] = info[key][row]
+    error = info.get("physics_error")
+    if error is not None and info["_physics_error"][row]:
+        single["physics_error"] = error[row]
+    return single
+
+
+def _row_infos(info: Mapping[str, Any], rows: Sequence[int]) -> list[dict[str, Any]]:
+    """:func:`row_info` of many rows, reading each batched entry once."""
+    columns = {key: info[key].tolist() for key in RECORDED_KEYS if key != "ee_pos"}
+    ee_pos = info["ee_pos"]
+    path = "path_rate" in info
+    if path:
+        columns.update({key: info[key].tolist() for key in PATH_KEYS})
+    error = info.get("physics_error")
+    error_mask = info.get("_physics_error")
+    out = []
+    for row in rows:
+        single = {key: values[row] for key, values in columns.items()}
+        single["ee_pos"] = ee_pos[row]
+        if error is not None and error_mask[row]:
+            single["physics_error"] = error[row]
+        out.append(single)
+    return out
+
+
+def in_order(
+    results: Iterator[tuple[InitialCondition, EpisodeRecord]], conditions: Sequence[InitialCondition]
+) -> Iterator[tuple[InitialCondition, EpisodeRecord]]:
+    """``results`` of :func:`run_batch` in the order of ``conditions``, each as soon as those before it are in.
+
+    The conditions' indices must be distinct.
+    """
+    waiting: dict[int, tuple[InitialCondition, EpisodeRecord]] = {}
+    position = 0
+    for condition, record in results:
+        waiting[condition.index] = (condition, record)
+        while position < len(conditions) and conditions[position].index in waiting:
+            yield waiting.pop(conditions[position].index)
+            position += 1
+    if waiting or position != len(conditions):
+        raise RuntimeError(f"the batch ended {len(conditions) - position} episodes short")
+
+
+def _rows_of_state(state: Any, num_envs: int) -> bool:
+    """Whether ``state`` can be cut to a subset of rows: ``None``, or an array with one row per env."""
+    return state is None or (isinstance(state, np.ndarray) and state.ndim >= 1 and state.shape[0] == num_envs)
+
+
+def run_batch(
+    vector_env: Any,
+    policy: Any,
+    conditions: Sequence[InitialCondition],
+    describe: Callable | None = None,
+) -> Iterator[tuple[InitialCondition, EpisodeRecord]]:
+    """Play ``policy`` from every condition in ``vector_env``; yield ``(condition, record)`` as episodes end.
+
+    Parameters
+    ----------
+    vector_env:
+        A native vector env of the id (:func:`make_vector_env`, ``NEXT_STEP``
+        autoreset); its ``max_episode_steps`` ends episodes as ``TimeLimit``
+        does.  At most ``num_envs`` episodes run at once.
+    policy:
+        A policy whose ``predict`` takes a batch ``(rows, obs_dim)`` with
+        one row of ``state`` per env and per-row ``episode_start``, and
+        computes each row alone (see :func:`mobman.eval.policies.predicts_batches`).
+    conditions:
+        The starts, in the order they are taken; records come back in the
+        order their episodes end.
+    describe:
+        ``policy.describe`` (per-row mode reports), or ``None`` for a policy without modes.
+    """
+    N = vector_env.num_envs
+    pending = deque(conditions)
+    if not pending:
+        return
+    if len(pending) < N:
+        raise ValueError(f"a batch of {N} rows needs at least {N} conditions, got {len(pending)}")
+    action_dim = vector_env.single_action_space.shape[0]
+    running: list[tuple[InitialCondition, EpisodeRecorder] | None] = [None] * N
+    first = [pending.popleft() for _ in range(N)]
+    observation, infos = _reset_rows(vector_env, range(N), first, first=True)
+    for row, condition in enumerate(first):
+        recorder = EpisodeRecorder()
+        recorder.observe(infos[row])
+        running[row] = (condition, recorder)
+    episode_start = np.ones(N, dtype=np.bool_)
+    state = None
+    actions = np.zeros((N, action_dim), dtype=np.float32)
+    # CPU time, as run_episode measures it
+    clock = time.process_time_ns
+    predict, step = policy.predict, vector_env.step
+    live = list(range(N))
+    while live:
+        whole = len(live) == N or not _rows_of_state(state, N)
+        if whole:
+            began = clock()
+            action, state = predict(observation, state=state, episode_start=episode_start, deterministic=True)
+            elapsed = clock() - began
+            served = N
+            chosen = np.array(action)
+            descriptions = describe(state) if describe is not None else None
+            picks = live
+        else:
+            index = np.asarray(live)
+            part = None if state is None else state[index]
+            began = clock()
+            action, part = predict(
+                observation[index], state=part, episode_start=episode_start[index], deterministic=True
+            )
+            elapsed = clock() - began
+            served = len(live)
+            chosen = np.array(action)
+            if part is not None:
+                if state is None:
+                    state = np.zeros((N, *np.shape(part)[1:]), dtype=np.asarray(part).dtype)
+                state[index] = part
+            descriptions = describe(part) if describe is not None else None
+            picks = range(len(live))
+        per_action = elapsed / served
+        actions[:] = 0.0
+        for row, pick in zip(live, picks):
+            actions[row] = chosen[pick]
+            _, recorder = running[row]
+            recorder.act(chosen[pick], descriptions[pick] if descriptions is not None else None, per_action)
+        episode_start[:] = False
+        observation, _, terminated, truncated, info = step(actions)
+        ended = []
+        for row, single in zip(live, _row_infos(info, live)):
+            condition, recorder = running[row]
+            recorder.observe(single)
+            if terminated[row] or truncated[row]:
+                yield condition, recorder.finish(bool(terminated[row]), bool(truncated[row]))
+                running[row] = None
+                ended.append(row)
+        if ended and pending:
+            rows = ended[: len(pending)]
+            taken = [pending.popleft() for _ in rows]
+            observation, infos = _reset_rows(vector_env, rows, taken, first=False)
+            for row, condition in zip(rows, taken):
+                recorder = EpisodeRecorder()
+                recorder.observe(infos[row])
+                running[row] = (condition, recorder)
+                episode_start[row] = True
+        if ended:
+            live = [row for row in range(N) if running[row] is not None]
