@@ -203,8 +203,10 @@ class FeasibleSet:
         from their shrunk box; linear and general constraints by rejection.
         """
         lower, upper = self._sampling_box(min_margin)
+        bounds = tuple(zip(lower.tolist(), upper.tolist()))
         for _ in range(max_tries):
-            q = rng.uniform(lower, upper)
+            # one scalar draw per joint: the same numbers as rng.uniform(lower, upper), without its array checks
+            q = np.array([rng.uniform(lo, hi) for lo, hi in bounds])
             if self._box_only or self.margin(q) >= min_margin:
                 return q
         raise ValueError(f"could not sample q with d(q, F^c) >= {min_margin} in {max_tries} tries")

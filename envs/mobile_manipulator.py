@@ -388,8 +388,8 @@ class MobileManipulatorEnv(gym.Env):
         goal = request.get("goal")
         if goal is None:
             x, y, theta = measure[0]
-            joint = np.array(self._kinematics.joint_position(x, y, theta))
-            goal = self.task.sample_goal(rng, np.array(measure[2]), joint, self.robot.reach)
+            joint = self._kinematics.joint_position(x, y, theta)
+            goal = self.task.sample_goal(rng, measure[2], joint, self.robot.reach)
         return float(goal[0]), float(goal[1])
 
     def draw_path_placement(self, rng: np.random.Generator, request: Mapping[str, Any], ee) -> tuple[np.ndarray, float]:

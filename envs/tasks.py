@@ -143,12 +143,15 @@ class ReachTask(ConstrainedTask):
     ) -> np.ndarray:
         """Draw a set-point, shape ``(2,)`` [m] (see the class docstring for the law)."""
         r_min, r_max = self.goal_distance
+        ex, ey = float(ee_pos[0]), float(ee_pos[1])
+        jx, jy = float(joint_pos[0]), float(joint_pos[1])
+        clearance = self.min_goal_clearance
         for _ in range(max_tries):
             radius = math.sqrt(rng.uniform(r_min * r_min, r_max * r_max))
             angle = rng.uniform(-math.pi, math.pi)
-            goal = ee_pos + radius * np.array((math.cos(angle), math.sin(angle)))
-            if self.min_goal_clearance is None or np.hypot(*(goal - joint_pos)) >= reach + self.min_goal_clearance:
-                return goal
+            gx, gy = ex + radius * math.cos(angle), ey + radius * math.sin(angle)
+            if clearance is None or math.hypot(gx - jx, gy - jy) >= reach + clearance:
+                return np.array((gx, gy))
         raise ValueError(
             f"goal_distance={self.goal_distance} leaves no set-point farther than reach + clearance "
             f"({reach + self.min_goal_clearance:.3g} m) from the first joint"

@@ -200,7 +200,10 @@ class MobileManipulatorVectorEnv(VectorEnv):
                 raise ValueError("the first reset must reset every env (reset_mask all true)")
         seeds = self._row_seeds(seed)
         rows = np.flatnonzero(mask).tolist()
-        requests = {row: self._template._reset_request(self._row_options(options, row)) for row in rows}
+        if options:
+            requests = {row: self._template._reset_request(self._row_options(options, row)) for row in rows}
+        else:
+            requests = dict.fromkeys(rows, self._template._reset_request({}))
         infos = self._reset_rows(rows, seeds, requests, {})
         self._started = True
         self._autoreset[mask] = False
