@@ -32,13 +32,35 @@ from mobman.envs import observation as layout
 from mobman.envs.robot import RobotDescription, check_flag, check_number
 
 
+def bound_factor(u, count: int, bounds) -> float:
+    """``min(1, min_i U_i / |u_i|)`` over the first ``count`` inputs [-]."""
+    factor = 1.0
+    for i in range(count):
+        magnitude = abs(u[i])
+        if magnitude * factor > bounds[i]:
+            factor = bounds[i] / magnitude
+    return factor
+
+
+def scale_into(u, count: int, bounds) -> None:
+    """Scale the first ``count`` inputs of ``u`` in place by :func:`bound_factor`."""
+    factor = bound_factor(u, count, bounds)
+    if factor < 1.0:
+        for i in range(count):
+            u[i] = u[i] * factor
+
+
+def normalise_into(action, u, bounds) -> None:
+    """``action_i = clip(u_i / U_i, -1, 1)`` for every bounded input."""
+    for i in range(len(bounds)):
+        ratio = u[i] / bounds[i]
+        ratio = ratio if ratio > -1.0 else -1.0
+        action[i] = ratio if ratio < 1.0 else 1.0
+
+
 def scale_to_bounds(u: list[float], bounds: tuple[float, ...]) -> list[float]:
     """Scale the whole input vector by ``min(1, min_i U_i / |u_i|)`` [same units as ``u``]."""
-    factor = 1.0
-    for value, bound in zip(u, bounds):
-        magnitude = abs(value)
-        if magnitude * factor > bound:
-            factor = bound / magnitude
+    factor = bound_factor(u, min(len(u), len(bounds)), bounds)
     if factor < 1.0:
         return [value * factor for value in u]
     return u
@@ -136,17 +158,21 @@ class ScriptedPolicy:
             if len(starts) != count:
                 raise ValueError(f"episode_start must have {count} entries, got {len(starts)}")
             fresh = [a or b for a, b in zip(fresh, starts)]
-        bounds = self.bounds
-        rows = []
-        for k, obs in enumerate(observations):
-            decoded = layout.decode(obs, self.n)
-            row = state[k]
-            if fresh[k]:
-                row[:] = self.initial_state()
-            u = scale_to_bounds(self.control(decoded, row, fresh[k]), bounds)
-            rows.append([min(1.0, max(-1.0, value / bound)) for value, bound in zip(u, bounds)])
+        rows = [self._act(obs, state[k], fresh[k]) for k, obs in enumerate(observations)]
         actions = np.array(rows, dtype=np.float32)
         return (actions[0] if single else actions), state
+
+    def _act(self, observation, row: np.ndarray, fresh: bool) -> list[float]:
+        """The normalised action for one observation; updates its state ``row``."""
+        bounds = self.bounds
+        decoded = layout.decode(observation, self.n)
+        if fresh:
+            row[:] = self.initial_state()
+        u = self.control(decoded, row, fresh)
+        scale_into(u, len(bounds), bounds)
+        action = [0.0] * len(bounds)
+        normalise_into(action, u, bounds)
+        return action
 
     def describe(self, state: np.ndarray | None) -> list[dict[str, Any]]:
         """Per-env mode report: ``mode`` (str or None), ``task_space`` (bool), ``transition`` ((from, to) or None)."""

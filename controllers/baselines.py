@@ -17,13 +17,171 @@ the right side of equation (13) -- for a different right inverse ``J^#``:
 The end-effector law ``u_e``, the cap on ``||w||`` and the platform inputs are
 those of the hybrid controller (:mod:`mobman.controllers.laws`) with the same
 parameters, so a comparison isolates what the switching buys.
+
+The laws are kernels over plain numbers and a :class:`ResolvedRateLaws` tuple
+(:func:`resolved_rate_control`), which :mod:`mobman.controllers.batched`
+compiles for batches of observations.
 """
 
 from __future__ import annotations
 
-from mobman.controllers.base import ScriptedPolicy, scale_to_bounds
-from mobman.controllers.laws import PLATFORM_LAWS, body_offset, geometry, resolved_rate, task_space_command
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from mobman.controllers.base import ScriptedPolicy, scale_into
+from mobman.controllers.laws import PLATFORM_LAWS, body_offset, frame_into, resolved_rate_into, task_space_kernel
 from mobman.envs.robot import RobotDescription, check_flag, check_number
+
+#: Right inverses of ``J``: the codes of :attr:`ResolvedRateLaws.inverse`.
+PSEUDO_INVERSE, DAMPED_LEAST_SQUARES, WEIGHTED_LEAST_NORM = range(3)
+
+#: Rows of ``n`` numbers :func:`resolved_rate_control` works in.
+WORK_ROWS = 10
+
+
+class ResolvedRateLaws(NamedTuple):
+    """Everything a baseline's kernels read, built once per controller.
+
+    Attributes
+    ----------
+    bounds:
+        ``U``, one per input (the path rate last, bound 1, when following a path).
+    path_following:
+        The inputs end with the path rate.
+    axle_offset:
+        ``d`` [m].
+    b_star:
+        ``b(q*)`` [m] (:func:`~mobman.controllers.laws.body_offset`).
+    ee_gain, ee_speed, w_max, track, platform_gain, platform_speed:
+        The mode-e command (``track``: ``platform_law == "track"``).
+    inverse:
+        :data:`PSEUDO_INVERSE`, :data:`DAMPED_LEAST_SQUARES` or :data:`WEIGHTED_LEAST_NORM`.
+    damping, adaptive, manipulability_threshold:
+        Damped least squares: ``lambda`` or ``lambda_0`` [m], adaptive, ``w_0`` [m^2].
+    limit_index, limit_lower, limit_upper:
+        Weighted least norm: the box-limited joints and their limits.
+    """
+
+    bounds: tuple
+    path_following: bool
+    axle_offset: float
+    b_star: tuple
+    ee_gain: float
+    ee_speed: float
+    w_max: float
+    track: bool
+    platform_gain: float
+    platform_speed: float
+    inverse: int
+    damping: float
+    adaptive: bool
+    manipulability_threshold: float
+    limit_index: tuple
+    limit_lower: tuple
+    limit_upper: tuple
+
+    def arrays(self) -> ResolvedRateLaws:
+        """The same laws with numpy arrays for the sequences (one compiled signature for every robot)."""
+        return self._replace(
+            bounds=np.array(self.bounds, dtype=np.float64),
+            limit_index=np.array(self.limit_index, dtype=np.int64),
+            limit_lower=np.array(self.limit_lower, dtype=np.float64),
+            limit_upper=np.array(self.limit_upper, dtype=np.float64),
+        )
+
+
+# ------------------------------------------------------------------ kernels
+
+
+def adaptive_damping_squared(manipulability: float, damping: float, adaptive: bool, threshold: float) -> float:
+    """``lambda^2``: ``damping^2``, or Nakamura's ``damping^2 (1 - w / w_0)^2`` below ``w_0`` if ``adaptive`` [m^2]."""
+    if not adaptive:
+        return damping * damping
+    if manipulability >= threshold:
+        return 0.0
+    ratio = 1.0 - manipulability / threshold
+    return damping * damping * ratio * ratio
+
+
+def limit_gradient_into(gradient, q, index, lower, upper) -> None:
+    """``dH/dq`` into ``gradient`` (one entry per joint); outside the limits it is taken just inside them."""
+    for i in range(len(gradient)):
+        gradient[i] = 0.0
+    for k in range(len(index)):
+        i, low, high = index[k], lower[k], upper[k]
+        span = high - low
+        value = float(q[i])
+        edge = low + 1e-6 * span
+        value = edge if edge > value else value
+        edge = high - 1e-6 * span
+        value = edge if edge < value else value
+        above, below = high - value, value - low
+        gradient[i] = span * span * (2.0 * value - high - low) / (4.0 * (above * above) * (below * below))
+
+
+def joint_rates_into(
+    out, offset: int, q, jx, jy, gram_xx, gram_xy, gram_yy, gram_det, w_x, w_y, laws: ResolvedRateLaws, work
+) -> bool:
+    """``out[offset + i] = (J^# w)_i`` for the right inverse ``laws.inverse``; false when it is singular.
+
+    ``work``: at least ten rows of ``n`` numbers (rows 7 to 9 are used here).
+    """
+    if laws.inverse == DAMPED_LEAST_SQUARES:
+        damping = adaptive_damping_squared(
+            math.sqrt(gram_det), laws.damping, laws.adaptive, laws.manipulability_threshold
+        )
+        return resolved_rate_into(out, offset, jx, jy, gram_xx + damping, gram_xy, gram_yy + damping, w_x, w_y)
+    if not resolved_rate_into(out, offset, jx, jy, gram_xx, gram_xy, gram_yy, w_x, w_y):
+        return False
+    if laws.inverse != WEIGHTED_LEAST_NORM:
+        return True
+    gradient, weighted_x, weighted_y = work[7], work[8], work[9]
+    limit_gradient_into(gradient, q, laws.limit_index, laws.limit_lower, laws.limit_upper)
+    # weight joints whose |dH/dq| grows under the unweighted motion (moving toward a limit)
+    weighted_xx = weighted_xy = weighted_yy = 0.0
+    for i in range(len(jx)):
+        g = gradient[i]
+        inverse_weight = 1.0 / (1.0 + abs(g)) if g * out[offset + i] > 0.0 else 1.0
+        weighted_x[i] = jx[i] * inverse_weight  # J W^{-1}
+        weighted_y[i] = jy[i] * inverse_weight
+        weighted_xx += weighted_x[i] * jx[i]  # J W^{-1} J^T
+        weighted_xy += weighted_x[i] * jy[i]
+        weighted_yy += weighted_y[i] * jy[i]
+    return resolved_rate_into(out, offset, weighted_x, weighted_y, weighted_xx, weighted_xy, weighted_yy, w_x, w_y)
+
+
+def resolved_rate_control(
+    x, y, theta, q, goal, feedforward: bool, velocity, geometry, laws: ResolvedRateLaws, u, work
+) -> None:
+    """A baseline's physical inputs ``[u_v, u_omega, u_q1 .. u_qn(, path rate)]`` into ``u``, within the bounds.
+
+    ``goal``, ``velocity``: the set-point (or reference point) and, when
+    ``feedforward``, the path velocity fed forward.  ``work``: :data:`WORK_ROWS`
+    rows of ``n`` numbers.
+    """
+    n = len(q)
+    jx, jy = work[5], work[6]
+    _, _, c, s, p_em_x, p_em_y, p_e_x, p_e_y, gram_xx, gram_xy, gram_yy, gram_det = frame_into(
+        x, y, theta, q, geometry, laws.axle_offset, jx, jy, work
+    )
+    u_v, u_omega, w_x, w_y, rate = task_space_kernel(
+        c, s, p_em_x, p_em_y, (p_e_x, p_e_y), (x, y), goal, feedforward, velocity, laws.b_star,
+        laws.ee_gain, laws.ee_speed, laws.track, laws.platform_gain, laws.platform_speed, laws.w_max,
+    )  # fmt: skip
+    count = len(laws.bounds)
+    if not joint_rates_into(u, 2, q, jx, jy, gram_xx, gram_xy, gram_yy, gram_det, w_x, w_y, laws, work):
+        for i in range(count):
+            u[i] = 0.0
+        return
+    u[0], u[1] = u_v, u_omega
+    if laws.path_following:
+        u[2 + n] = rate
+    scale_into(u, count, laws.bounds)
+
+
+# ----------------------------------------------------------------- policies
 
 
 class ResolvedRateController(ScriptedPolicy):
@@ -42,6 +200,8 @@ class ResolvedRateController(ScriptedPolicy):
     """
 
     name = "resolved-rate"
+    #: The right inverse of ``J`` (a code of :attr:`ResolvedRateLaws.inverse`).
+    INVERSE = PSEUDO_INVERSE
 
     def __init__(
         self,
@@ -65,39 +225,60 @@ class ResolvedRateController(ScriptedPolicy):
             raise ValueError(f"platform_law must be one of {PLATFORM_LAWS}, got {platform_law!r}")
         self.platform_law = platform_law
         self.b_star = body_offset(self.kinematics, robot.q_star)
+        self.damping, self.adaptive, self.manipulability_threshold = 0.0, False, 1.0
+        self._work = [[0.0] * self.n for _ in range(WORK_ROWS)]
+
+    @property
+    def laws(self) -> ResolvedRateLaws:
+        """The :class:`ResolvedRateLaws` of this controller (built once)."""
+        laws = self.__dict__.get("_laws")
+        if laws is None:
+            limited = [(i, float(j.lower), float(j.upper)) for i, j in enumerate(self.robot.joints) if j.is_limited]
+            laws = self._laws = ResolvedRateLaws(
+                bounds=self.bounds,
+                path_following=self.path_following,
+                axle_offset=float(self.robot.axle_offset),
+                b_star=(float(self.b_star[0]), float(self.b_star[1])),
+                ee_gain=self.ee_gain,
+                ee_speed=self.ee_speed,
+                w_max=self.w_max,
+                track=self.platform_law == "track",
+                platform_gain=self.platform_gain,
+                platform_speed=self.platform_speed,
+                inverse=self.INVERSE,
+                damping=self.damping,
+                adaptive=self.adaptive,
+                manipulability_threshold=self.manipulability_threshold,
+                limit_index=tuple(i for i, _, _ in limited),
+                limit_lower=tuple(lower for _, lower, _ in limited),
+                limit_upper=tuple(upper for _, _, upper in limited),
+            )
+        return laws
 
     def control(self, obs, row, episode_start: bool) -> list[float]:
-        geo = geometry(self.kinematics, obs.base_pose, obs.q)
-        u_v, u_omega, w, rate = task_space_command(
-            geo,
-            obs.goal,
-            obs.reference_velocity if self.path_following else None,
-            self.b_star,
-            self.ee_gain,
-            self.ee_speed,
-            self.platform_law,
-            self.platform_gain,
-            self.platform_speed,
-            self.w_max,
-        )
-        u_q = self.joint_rates(geo, obs.q, w)
-        extra = [rate] if self.path_following else []
-        if u_q is None:
-            return [0.0] * (2 + self.n + len(extra))
-        return scale_to_bounds([u_v, u_omega, *u_q, *extra], self.bounds)
+        x, y, theta = obs.base_pose
+        feedforward = self.path_following and obs.reference_velocity is not None
+        velocity = obs.reference_velocity if feedforward else (0.0, 0.0)
+        u = [0.0] * len(self.bounds)
+        resolved_rate_control(x, y, theta, obs.q, obs.goal, feedforward, velocity, self.kinematics.geometry,
+                              self.laws, u, self._work)  # fmt: skip
+        return u
 
     def joint_rates(self, geo, q, w) -> list[float] | None:
-        raise NotImplementedError
+        """``J^# w`` at the state of ``geo`` (a :class:`~mobman.controllers.laws.Geometry`), or ``None`` if singular."""
+        st = geo.state
+        out = [0.0] * self.n
+        q = [float(value) for value in q]
+        found = joint_rates_into(out, 0, q, st.jx, st.jy, st.gram_xx, st.gram_xy, st.gram_yy, st.gram_det,
+                                 float(w[0]), float(w[1]), self.laws, self._work)  # fmt: skip
+        return out if found else None
 
 
 class PseudoInverseController(ResolvedRateController):
     """Plain pseudo-inverse resolved-rate control (equation 13, never switching)."""
 
     name = "pinv"
-
-    def joint_rates(self, geo, q, w):
-        st = geo.state
-        return resolved_rate(st.jx, st.jy, st.gram_xx, st.gram_xy, st.gram_yy, w)
+    INVERSE = PSEUDO_INVERSE
 
 
 class DampedLeastSquaresController(ResolvedRateController):
@@ -114,6 +295,7 @@ class DampedLeastSquaresController(ResolvedRateController):
     """
 
     name = "dls"
+    INVERSE = DAMPED_LEAST_SQUARES
 
     def __init__(
         self,
@@ -131,50 +313,18 @@ class DampedLeastSquaresController(ResolvedRateController):
 
     def damping_squared(self, manipulability: float) -> float:
         """``lambda^2`` at manipulability ``w`` [m^2]."""
-        if not self.adaptive:
-            return self.damping * self.damping
-        if manipulability >= self.manipulability_threshold:
-            return 0.0
-        ratio = 1.0 - manipulability / self.manipulability_threshold
-        return self.damping * self.damping * ratio * ratio
-
-    def joint_rates(self, geo, q, w):
-        st = geo.state
-        damping = self.damping_squared(st.manipulability)
-        return resolved_rate(st.jx, st.jy, st.gram_xx + damping, st.gram_xy, st.gram_yy + damping, w)
+        return adaptive_damping_squared(manipulability, self.damping, self.adaptive, self.manipulability_threshold)
 
 
 class WeightedLeastNormController(ResolvedRateController):
     """Chan & Dubey's weighted least-norm joint-limit avoidance."""
 
     name = "wln"
-
-    def __init__(self, robot: RobotDescription, dt: float, **kwargs) -> None:
-        super().__init__(robot, dt, **kwargs)
-        self._limits = tuple((i, float(j.lower), float(j.upper)) for i, j in enumerate(robot.joints) if j.is_limited)
+    INVERSE = WEIGHTED_LEAST_NORM
 
     def limit_gradient(self, q) -> list[float]:
         """``dH/dq``, shape ``(n,)``; infinite outside the limits is avoided by clamping inside."""
         gradient = [0.0] * self.n
-        for i, lower, upper in self._limits:
-            span = upper - lower
-            value = min(max(float(q[i]), lower + 1e-6 * span), upper - 1e-6 * span)
-            gradient[i] = (
-                span * span * (2.0 * value - upper - lower) / (4.0 * (upper - value) ** 2 * (value - lower) ** 2)
-            )
+        laws = self.laws
+        limit_gradient_into(gradient, q, laws.limit_index, laws.limit_lower, laws.limit_upper)
         return gradient
-
-    def joint_rates(self, geo, q, w):
-        st = geo.state
-        plain = resolved_rate(st.jx, st.jy, st.gram_xx, st.gram_xy, st.gram_yy, w)
-        if plain is None:
-            return None
-        gradient = self.limit_gradient(q)
-        # weight joints whose |dH/dq| grows under the unweighted motion (moving toward a limit)
-        inverse_weight = [1.0 / (1.0 + abs(g)) if g * rate > 0.0 else 1.0 for g, rate in zip(gradient, plain)]
-        jx = [a * v for a, v in zip(st.jx, inverse_weight)]  # J W^{-1}
-        jy = [a * v for a, v in zip(st.jy, inverse_weight)]
-        gram_xx = sum(a * b for a, b in zip(jx, st.jx))  # J W^{-1} J^T
-        gram_xy = sum(a * b for a, b in zip(jx, st.jy))
-        gram_yy = sum(a * b for a, b in zip(jy, st.jy))
-        return resolved_rate(jx, jy, gram_xx, gram_xy, gram_yy, w)

@@ -93,24 +93,31 @@ or a longer ``Delta tau^t`` lowers the per-step change.
 
 What the controller reads: the observation (platform pose, ``q``, set-point)
 and the robot description (kinematics, ``F``, ``q*``, input bounds).
+
+The laws and guards are kernels over plain numbers and a :class:`HybridLaws`
+tuple (:func:`hybrid_control` is one env's step), which
+:mod:`mobman.controllers.batched` compiles for batches of observations.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from mobman.controllers.base import ScriptedPolicy, scale_to_bounds
+from mobman.controllers.base import ScriptedPolicy, scale_into
 from mobman.controllers.laws import (
     body_offset,
-    geometry,
-    held_platform_inputs,
-    resolved_rate,
-    task_space_command,
+    body_offset_into,
+    frame_into,
+    held_inputs,
+    joint_margin,
+    resolved_rate_into,
+    task_space_kernel,
 )
-from mobman.controllers.parameters import HybridParameters, derive_parameters, estimate_rates
+from mobman.controllers.parameters import HybridParameters, derive_parameters, estimate_rates, residual_cap
+from mobman.envs.kinematics import jpinv_norm_from_gram, measure, tree_jacobian_into
 from mobman.envs.robot import RobotDescription, wrap_angle_scalar
 
 MODES = ("e", "m", "p", "t")
@@ -120,6 +127,404 @@ ALLOWED_SWITCHES = frozenset({(E, M), (M, E), (M, P), (P, M)})
 
 # columns of one env's state row
 _MODE, _STEPS, _FROM, _TO, _TIME = range(5)
+
+#: Rows of ``n`` numbers the kernels work in: 0-4 the kinematic scratch, 5-6 its Jacobian rows, 7-8 ``J`` at
+#: ``theta``, 9-10 ``J`` at ``theta = 0``, 11 ``u_q`` of m, 12 ``q + u_q dt``, 13 scaled ``u_q``.
+WORK_ROWS = 14
+#: Rows of one input vector the kernels work in: 0 the best hold of m, 1 the e-law of the initial mode.
+INPUT_ROWS = 2
+
+
+class HybridLaws(NamedTuple):
+    """Everything the hybrid kernels read, built once per controller from its parameters.
+
+    Attributes
+    ----------
+    bounds:
+        ``U``, one per input (the path rate last, bound 1, when following a path).
+    path_following:
+        The inputs end with the path rate.
+    axle_offset, dt, half_steps:
+        ``d`` [m], the control period [s] and ``K = Delta tau^t / dt``.
+    q_star, wraps:
+        ``q*`` and, per joint, whether its error wraps (free revolute joints).
+    b_star, beta_star:
+        ``b(q*)`` [m] and its bearing ``beta*`` [rad].
+    designed, relative_thresholds:
+        The designed variant; guards (17) and (21) on the cosine.
+    shaping_cosine_squared:
+        ``shaping_cosine^2``.
+    track:
+        ``platform_law == "track"``.
+    per_jpinv, per_margin:
+        :meth:`HybridParameters.cap_coefficients`.
+
+    The other fields are those of :class:`HybridParameters`.
+    """
+
+    bounds: tuple
+    path_following: bool
+    axle_offset: float
+    dt: float
+    half_steps: int
+    q_star: tuple
+    wraps: tuple
+    b_star: tuple
+    beta_star: float
+    designed: bool
+    relative_thresholds: bool
+    rho: float
+    rho_prime: float
+    eps_e: float
+    eps_e_prime: float
+    delta_m_prime: float
+    eps_m_prime: float
+    delta_p: float
+    ee_gain: float
+    ee_speed: float
+    w_max: float
+    joint_gain: float
+    bearing_gain: float
+    bearing_rate: float
+    platform_turn_rate: float
+    shaping_cosine_squared: float
+    min_stretch_factor: float
+    stretch_jpinv: float
+    track: bool
+    platform_gain: float
+    platform_speed: float
+    per_jpinv: float
+    per_margin: float
+
+    def arrays(self) -> HybridLaws:
+        """The same laws with numpy arrays for the sequences (one compiled signature for every robot)."""
+        return self._replace(
+            bounds=np.array(self.bounds, dtype=np.float64),
+            q_star=np.array(self.q_star, dtype=np.float64),
+            wraps=np.array(self.wraps, dtype=np.bool_),
+        )
+
+
+# ------------------------------------------------------------------ kernels
+
+
+def offset_in_p_region(bx: float, by: float, threshold: float, relative: bool) -> bool:
+    """``|b_x| / ||b|| <= threshold`` (``relative``, designed) or ``|b_x| <= threshold`` (paper)."""
+    value = abs(bx) / math.hypot(bx, by) if relative else abs(bx)
+    return value <= threshold
+
+
+def distance_to_q_star(q, q_star, wraps) -> float:
+    """``||q - q*||`` with the free revolute joints' errors wrapped [rad or m]."""
+    total = 0.0
+    for i in range(len(q_star)):
+        delta = q[i] - q_star[i]
+        if wraps[i]:
+            delta = wrap_angle_scalar(delta)
+        total += delta * delta
+    return math.sqrt(total)
+
+
+def hybrid_law_e(u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, path_ramp, laws, jx, jy) -> None:
+    """Mode e (13, 14) into ``u``: the task-space command under the state-dependent cap, within the bounds.
+
+    ``path_ramp`` in ``(0, 1]`` scales the path rate and its feed-forward.
+    """
+    _, _, c, s, p_em_x, p_em_y, p_e_x, p_e_y, gram_xx, gram_xy, gram_yy, _ = frame
+    if feedforward and path_ramp != 1.0:
+        # the reference moves at path_ramp times its speed: feed forward that much (e' = -gain e still)
+        velocity = (path_ramp * velocity[0], path_ramp * velocity[1])
+    cap = residual_cap(jpinv_norm, margin, laws.w_max, laws.rho, laws.eps_e, laws.per_jpinv, laws.per_margin)
+    u_v, u_omega, w_x, w_y, rate = task_space_kernel(
+        c, s, p_em_x, p_em_y, (p_e_x, p_e_y), (x, y), goal, feedforward, velocity, laws.b_star,
+        laws.ee_gain, laws.ee_speed, laws.track, laws.platform_gain, laws.platform_speed, cap,
+    )  # fmt: skip
+    count = len(laws.bounds)
+    if not resolved_rate_into(u, 2, jx, jy, gram_xx, gram_xy, gram_yy, w_x, w_y):
+        for i in range(count):  # singular: only reachable from a start outside the e region
+            u[i] = 0.0
+        return
+    u[0], u[1] = u_v, u_omega
+    if laws.path_following:
+        u[2 + len(q)] = path_ramp * rate
+    scale_into(u, count, laws.bounds)
+
+
+def bearing_rate_q1(q, u_q, laws, geometry, work) -> tuple[float, float, float]:
+    """``(u_q1, b_x, b_y)``: ``u_q1`` gives ``beta' = -min(k |beta - beta*|, rate) sgn(beta - beta*)``."""
+    jx0, jy0 = work[9], work[10]  # db/dq = J at theta = 0
+    bx, by = body_offset_into(q, geometry, laws.axle_offset, jx0, jy0, work)
+    squared = bx * bx + by * by
+    if squared == 0.0:
+        return 0.0, bx, by
+    error = wrap_angle_scalar(math.atan2(by, bx) - laws.beta_star)
+    turn = laws.bearing_gain * abs(error)
+    target = -math.copysign(laws.bearing_rate if laws.bearing_rate < turn else turn, error)
+    rest = 0.0
+    for i in range(1, len(laws.q_star)):
+        rest += (bx * jy0[i] - by * jx0[i]) / squared * u_q[i]
+    gradient = (bx * jy0[0] - by * jx0[0]) / squared
+    if abs(gradient) < 1e-9:
+        return 0.0, bx, by
+    return (target - rest) / gradient, bx, by
+
+
+def held_into(u, q, bx, by, u_q, laws, geometry, work) -> tuple[float, float, float]:
+    """``u = [u_v, u_omega, *u_q]`` from :func:`~mobman.controllers.laws.held_inputs`.
+
+    Returns ``(largest |u_i| / U_i, b(q + u_q dt))``.
+    """
+    n = len(laws.q_star)
+    q_next = work[12]
+    for i in range(n):
+        q_next[i] = q[i] + laws.dt * u_q[i]
+    nx, ny = body_offset_into(q_next, geometry, laws.axle_offset, work[9], work[10], work)
+    found, u_v, u_omega = held_inputs(bx, by, nx, ny, laws.dt)
+    if not found:  # abeam of the platform: only reachable from a start in the p region
+        for i in range(2 + n):
+            u[i] = 0.0
+        return 0.0, bx, by
+    u[0], u[1] = u_v, u_omega
+    for i in range(n):
+        u[2 + i] = u_q[i]
+    ratio = 0.0
+    for i in range(2 + n):
+        magnitude = abs(u[i]) / laws.bounds[i]
+        if magnitude > ratio:
+            ratio = magnitude
+    return ratio, nx, ny
+
+
+def hold_end_effector(u, q, bx, by, u_q, laws, geometry, work, inputs) -> tuple[float, float, float, float]:
+    """``u = [u_v, u_omega, *u_q]`` within the bounds, with ``p_e`` back in place after ``dt``; ``(b, b_next)``.
+
+    When an input would exceed its bound, ``u_q`` is scaled by the ``lam``
+    in ``(0, 1)`` at which the largest ratio ``|u_i| / U_i`` is within 1 % below 1 (a secant
+    search: the ratio is nearly linear in ``lam``), so saturation keeps the
+    hold exact.
+    """
+    ratio, nx, ny = held_into(u, q, bx, by, u_q, laws, geometry, work)
+    if ratio <= 1.0:
+        return bx, by, nx, ny
+    n = len(laws.q_star)
+    scaled, best = work[13], inputs[0]
+    found, best_scale, best_x, best_y = False, 0.0, nx, ny  # the largest scale within the bounds
+    previous_scale, previous_ratio = 0.0, 0.0
+    scale = 1.0
+    for _ in range(6):
+        # secant through the last two (scale, ratio) pairs toward ratio = 1
+        scale, previous_scale, previous_ratio = (
+            scale + (1.0 - ratio) * (scale - previous_scale) / (ratio - previous_ratio),
+            scale,
+            ratio,
+        )
+        scale = 0.0 if 0.0 > scale else scale
+        scale = 1.0 if 1.0 < scale else scale
+        for i in range(n):
+            scaled[i] = scale * u_q[i]
+        ratio, nx, ny = held_into(u, q, bx, by, scaled, laws, geometry, work)
+        if ratio <= 1.0 and scale > best_scale:
+            found, best_scale, best_x, best_y = True, scale, nx, ny
+            for i in range(2 + n):
+                best[i] = u[i]
+            if ratio >= 0.99:
+                break
+        if ratio == previous_ratio:
+            break
+    if not found:
+        scale_into(u, 2 + n, laws.bounds)  # not met on the presets: the hold is then approximate
+        return bx, by, nx, ny
+    for i in range(2 + n):
+        u[i] = best[i]
+    return bx, by, best_x, best_y
+
+
+def hybrid_law_m(u, q, jpinv_norm, gain, laws, geometry, work, inputs) -> tuple[float, float, float, float]:
+    """Mode m into ``u[:2 + n]``: ``q -> q*`` with the platform inputs that hold ``p_e`` over the period (15, 18).
+
+    ``u_q`` is the linear law (designed: ``q1`` steers the bearing);
+    ``(u_v, u_omega)`` come from :func:`~mobman.controllers.laws.held_inputs`, so the end
+    effector returns to where it was at the end of every period.  An input
+    over its bound shrinks ``u_q`` until the largest reaches its bound
+    (:func:`hold_end_effector`); the ramp ``gain`` of t then scales the
+    bounded ``u_q`` and the platform inputs are solved again.  Returns
+    ``(b(q), b(q + u_q dt))`` for guard (17).
+    """
+    n = len(laws.q_star)
+    u_q = work[11]
+    for i in range(n):
+        delta = q[i] - laws.q_star[i]
+        if laws.wraps[i]:
+            delta = wrap_angle_scalar(delta)
+        u_q[i] = -laws.joint_gain * delta
+    if laws.designed:
+        u_q[0], bx, by = bearing_rate_q1(q, u_q, laws, geometry, work)
+        # shaping: (18) divides by cos beta, so the joints slow as (cos beta / c_s)^2 below c_s
+        squared = bx * bx + by * by
+        factor = 0.0
+        if squared > 0.0:
+            factor = bx * bx / (squared * laws.shaping_cosine_squared)
+            factor = factor if factor < 1.0 else 1.0
+        # and near stretched shapes, where the radial speed of p_e turns fast, as rho' / ||J^dagger||
+        if jpinv_norm > laws.stretch_jpinv:
+            stretch = laws.stretch_jpinv / jpinv_norm
+            factor *= stretch if stretch > laws.min_stretch_factor else laws.min_stretch_factor
+        if factor < 1.0:
+            for i in range(n):
+                u_q[i] = factor * u_q[i]
+    else:
+        bx, by = body_offset_into(q, geometry, laws.axle_offset, work[9], work[10], work)
+    bearings = hold_end_effector(u, q, bx, by, u_q, laws, geometry, work, inputs)
+    if gain == 1.0:
+        return bearings
+    # the ramp of (23) scales the saturated joint rates, so t starts from and ends at the full m-law
+    for i in range(n):
+        u_q[i] = gain * u[2 + i]
+    ratio, nx, ny = held_into(u, q, bx, by, u_q, laws, geometry, work)
+    if ratio <= 1.0:
+        return bx, by, nx, ny
+    return hold_end_effector(u, q, bx, by, u_q, laws, geometry, work, inputs)
+
+
+def hybrid_law_p(u, q, c, s, p_em_x, p_em_y, laws, geometry, work) -> None:
+    """Mode p (19-22) into ``u[:2 + n]``: the platform turns under the arm, frozen in the inertial frame."""
+    n = len(laws.q_star)
+    if laws.designed:
+        fx, fy = tree_jacobian_into(q, 0.0, geometry, work[9], work[10], work)  # f in the platform frame
+        bx, by = fx, laws.axle_offset + fy
+        # dbeta/dq1 = <b, f> / ||b||^2 ; beta' = -dbeta/dq1 * u_omega
+        slope = bx * fx + by * fy
+        error = wrap_angle_scalar(math.atan2(by, bx) - laws.beta_star)
+        u_omega = laws.platform_turn_rate * math.copysign(1.0, error) * math.copysign(1.0, slope)
+    else:
+        lateral = -s * p_em_x + c * p_em_y  # <p_em, R e2>
+        u_omega = laws.platform_turn_rate * abs(lateral)
+    u[0] = laws.axle_offset * u_omega  # sgn(<p_jm, R e2>) ||p_jm|| = d
+    u[1] = u_omega
+    for i in range(n):
+        u[2 + i] = 0.0
+    u[2] = -u_omega
+    scale_into(u, 2 + n, laws.bounds)
+
+
+def hybrid_law(
+    mode, u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, gain, path_ramp,
+    laws, geometry, work, inputs,
+) -> tuple[float, float, float, float]:  # fmt: skip
+    """The inputs of ``mode``'s law into ``u``, scaled by the ramp ``gain`` of (23); ``(b, b_next)`` of m.
+
+    The e- and p-laws scale as a whole (they are linear in their inputs);
+    the m-law scales its joint rates and solves for the platform inputs
+    that hold the end effector over the period at that scale.
+    """
+    if mode == E:
+        hybrid_law_e(u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, path_ramp, laws,
+                     work[7], work[8])  # fmt: skip
+        if gain != 1.0:
+            for i in range(len(laws.bounds)):
+                u[i] = gain * u[i]
+        return 0.0, 0.0, 0.0, 0.0
+    bearings = (0.0, 0.0, 0.0, 0.0)
+    if mode == M:
+        bearings = hybrid_law_m(u, q, jpinv_norm, gain, laws, geometry, work, inputs)
+    else:
+        hybrid_law_p(u, q, frame[2], frame[3], frame[4], frame[5], laws, geometry, work)
+        if gain != 1.0:
+            for i in range(2 + len(laws.q_star)):
+                u[i] = gain * u[i]
+    if laws.path_following:
+        u[2 + len(laws.q_star)] = 0.0  # the path parameter holds in m and p
+    return bearings
+
+
+def leave_e(q, jpinv_norm, margin, u, laws, geometry, feasible_set, work) -> bool:
+    """Guard (12), tested now and one step ahead under the e-law ``u`` (already within the bounds)."""
+    if jpinv_norm >= laws.rho_prime or margin <= laws.eps_e_prime:
+        return True
+    predicted = work[12]
+    for i in range(len(laws.q_star)):
+        predicted[i] = q[i] + laws.dt * u[2 + i]
+    _, _, predicted_norm = measure(predicted, 0.0, geometry, work)
+    return predicted_norm >= laws.rho_prime or joint_margin(predicted, feasible_set) <= laws.eps_e_prime
+
+
+def hybrid_guard(mode, q, jpinv_norm, margin, u, bearings, laws, geometry, feasible_set, work) -> int:
+    """The mode ``mode`` hands over to (through t), or ``-1``: guards (12), (16), (17), (21)."""
+    if mode == E:
+        return M if leave_e(q, jpinv_norm, margin, u, laws, geometry, feasible_set, work) else -1
+    if mode == M:
+        if distance_to_q_star(q, laws.q_star, laws.wraps) <= laws.delta_m_prime:  # (16)
+            return E
+        bx, by, nx, ny = bearings  # b(q) and b(q + u_q dt), left by the m-law of this step
+        eps = laws.eps_m_prime
+        relative = laws.relative_thresholds
+        if offset_in_p_region(bx, by, eps, relative) or offset_in_p_region(nx, ny, eps, relative):
+            return P  # (17)
+        return -1
+    if mode == P:
+        bx, by = body_offset_into(q, geometry, laws.axle_offset, work[9], work[10], work)
+        if not offset_in_p_region(bx, by, laws.delta_p, laws.relative_thresholds):  # (21)
+            return M
+    return -1
+
+
+def hybrid_control(
+    row, fresh, x, y, theta, q, goal, feedforward, velocity, geometry, feasible_set, laws, u, work, inputs
+) -> None:
+    """One env's step: the inputs into ``u`` (physical units, within the bounds); updates the state ``row``.
+
+    ``row`` is ``[mode, steps in mode, from, to, time]``; ``fresh`` starts an
+    episode.  ``goal``: the set-point (or reference point); ``velocity``: the
+    path velocity, fed forward when ``feedforward``.  ``work``:
+    :data:`WORK_ROWS` rows of ``n`` numbers; ``inputs``: :data:`INPUT_ROWS`
+    rows of one input vector.
+    """
+    frame = frame_into(x, y, theta, q, geometry, laws.axle_offset, work[7], work[8], work)
+    jpinv_norm = jpinv_norm_from_gram(frame[8], frame[9], frame[10], frame[11])
+    margin = joint_margin(q, feasible_set)
+    half = laws.half_steps
+    if fresh:
+        row[_MODE], row[_STEPS], row[_FROM], row[_TO], row[_TIME] = E, 0.0, -1.0, -1.0, 0.0
+        initial = inputs[1]
+        hybrid_law_e(initial, x, y, q, frame, jpinv_norm, margin, goal, False, (0.0, 0.0), 1.0, laws,
+                     work[7], work[8])  # fmt: skip
+        if leave_e(q, jpinv_norm, margin, initial, laws, geometry, feasible_set, work):
+            bx, by = body_offset_into(q, geometry, laws.axle_offset, work[9], work[10], work)
+            row[_MODE] = P if offset_in_p_region(bx, by, laws.eps_m_prime, laws.relative_thresholds) else M
+    else:
+        row[_TIME] += laws.dt
+    mode = int(row[_MODE])
+    steps = int(row[_STEPS])
+    if mode == T:
+        source, target = int(row[_FROM]), int(row[_TO])
+        if steps >= 2 * half:
+            mode, steps = target, 0
+            row[_MODE], row[_STEPS], row[_FROM], row[_TO] = target, 0, -1, -1
+        else:
+            law = source if steps < half else target
+            gain = abs(1.0 - steps / half)
+            hybrid_law(law, u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, gain, 1.0,
+                       laws, geometry, work, inputs)  # fmt: skip
+            if laws.path_following and law == target:
+                # Remark 3: the path parameter moves only in e and the first half of e -> t -> m
+                u[len(laws.bounds) - 1] = 0.0
+            row[_STEPS] = steps + 1
+            return
+    # the path parameter (Remark 3) ramps in over Delta tau^t once in e, as the other inputs do in t
+    ramp = 1.0
+    if laws.path_following and mode == E:
+        ramp = (steps + 1) / half
+        ramp = ramp if ramp < 1.0 else 1.0
+    bearings = hybrid_law(mode, u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, 1.0, ramp,
+                          laws, geometry, work, inputs)  # fmt: skip
+    target = hybrid_guard(mode, q, jpinv_norm, margin, u, bearings, laws, geometry, feasible_set, work)
+    if target >= 0:
+        row[_MODE], row[_STEPS], row[_FROM], row[_TO] = T, 1, mode, target
+        return  # g(0) = 1: the outgoing law still acts in full at the switch
+    row[_STEPS] = steps + 1
+
+
+# ----------------------------------------------------------------- policy
 
 
 class HybridController(ScriptedPolicy):
@@ -164,12 +569,49 @@ class HybridController(ScriptedPolicy):
         self._cap_coefficients = params.cap_coefficients(self.rates, dt)
         self.name = "hybrid" if params.variant == "designed" else "hybrid-paper"
         self.half_steps = params.steps_in_half_transition(dt)
-        self.q_star = tuple(robot.q_star)
+        self.q_star = tuple(float(value) for value in robot.q_star)
         self.b_star = body_offset(self.kinematics, robot.q_star)
         self.beta_star = math.atan2(self.b_star[1], self.b_star[0])
         # only free revolute joints wrap: the short way round a limited joint leaves F
         self._wraps = tuple(j.is_revolute and not j.is_limited for j in robot.joints)
-        self._m_bearings = ((0.0, 0.0), (0.0, 0.0))  # (b(q), b(q + u_q dt)) of the last m-law, for guard (17)
+        per_jpinv, per_margin = self._cap_coefficients
+        self.laws = HybridLaws(
+            bounds=self.bounds,
+            path_following=self.path_following,
+            axle_offset=float(robot.axle_offset),
+            dt=self.dt,
+            half_steps=self.half_steps,
+            q_star=self.q_star,
+            wraps=self._wraps,
+            b_star=(float(self.b_star[0]), float(self.b_star[1])),
+            beta_star=self.beta_star,
+            designed=params.variant == "designed",
+            relative_thresholds=params.relative_thresholds,
+            rho=params.rho,
+            rho_prime=params.rho_prime,
+            eps_e=params.eps_e,
+            eps_e_prime=params.eps_e_prime,
+            delta_m_prime=params.delta_m_prime,
+            eps_m_prime=params.eps_m_prime,
+            delta_p=params.delta_p,
+            ee_gain=params.ee_gain,
+            ee_speed=params.ee_speed,
+            w_max=params.w_max,
+            joint_gain=params.joint_gain,
+            bearing_gain=params.bearing_gain,
+            bearing_rate=params.bearing_rate,
+            platform_turn_rate=params.platform_turn_rate,
+            shaping_cosine_squared=params.shaping_cosine**2,
+            min_stretch_factor=params.min_stretch_factor,
+            stretch_jpinv=params.stretch_jpinv,
+            track=params.platform_law == "track",
+            platform_gain=params.platform_gain,
+            platform_speed=params.platform_speed,
+            per_jpinv=float(per_jpinv),
+            per_margin=float(per_margin),
+        )
+        self._work = [[0.0] * self.n for _ in range(WORK_ROWS)]
+        self._inputs = [[0.0] * len(self.bounds) for _ in range(INPUT_ROWS)]
 
     # ------------------------------------------------------------ protocol
     def initial_state(self) -> np.ndarray:
@@ -184,261 +626,31 @@ class HybridController(ScriptedPolicy):
         return {"mode": MODES[mode], "task_space": mode == E, "transition": None}
 
     def control(self, obs, row: np.ndarray, episode_start: bool) -> list[float]:
-        base_pose, q, goal = obs.base_pose, obs.q, obs.goal
-        geo = geometry(self.kinematics, base_pose, q)
-        if episode_start:
-            row[:] = self.initial_state()
-            row[_MODE] = self._initial_mode(geo, q, goal)
-        else:
-            row[_TIME] += self.dt
-        mode = int(row[_MODE])
-        steps = int(row[_STEPS])
-        if mode == T:
-            source, target = int(row[_FROM]), int(row[_TO])
-            if steps >= 2 * self.half_steps:
-                mode, steps = target, 0
-                row[_MODE], row[_STEPS], row[_FROM], row[_TO] = target, 0, -1, -1
-            else:
-                law = source if steps < self.half_steps else target
-                gain = abs(1.0 - steps / self.half_steps)
-                u = self._law(law, geo, q, goal, obs.reference_velocity, gain)
-                if self.path_following and law == target:
-                    u[-1] = 0.0  # Remark 3: the path parameter moves only in e and the first half of e -> t -> m
-                row[_STEPS] = steps + 1
-                return u
-        # the path parameter (Remark 3) ramps in over Delta tau^t once in e, as the other inputs do in t
-        ramp = min(1.0, (steps + 1) / self.half_steps) if self.path_following and mode == E else 1.0
-        u = self._law(mode, geo, q, goal, obs.reference_velocity, path_ramp=ramp)
-        target = self._guard(mode, geo, q, goal, u)
-        if target is not None:
-            row[_MODE], row[_STEPS], row[_FROM], row[_TO] = T, 1, mode, target
-            return u  # g(0) = 1: the outgoing law still acts in full at the switch
-        row[_STEPS] = steps + 1
+        x, y, theta = obs.base_pose
+        feedforward = self.path_following and obs.reference_velocity is not None
+        velocity = obs.reference_velocity if feedforward else (0.0, 0.0)
+        u = [0.0] * len(self.bounds)
+        hybrid_control(row, episode_start, x, y, theta, obs.q, obs.goal, feedforward, velocity,
+                       self.kinematics.geometry, self.feasible_set, self.laws, u, self._work, self._inputs)  # fmt: skip
         return u
 
-    # --------------------------------------------------------------- guards
-    def _initial_mode(self, geo, q, goal) -> int:
-        if self._leave_e(geo, q, self._law(E, geo, q, goal, None)) is None:
-            return E
-        return P if self._p_region(q, self.params.eps_m_prime) else M
-
-    def _guard(self, mode: int, geo, q, goal, u: list[float]) -> int | None:
-        if mode == E:
-            return self._leave_e(geo, q, u)
-        if mode == M:
-            if self._distance_to_q_star(q) <= self.params.delta_m_prime:  # (16)
-                return E
-            b, b_next = self._m_bearings  # b(q) and b(q + u_q dt), left by the m-law of this step
-            eps = self.params.eps_m_prime
-            if self._offset_in_p_region(b, eps) or self._offset_in_p_region(b_next, eps):
-                return P  # (17)
-            return None
-        if mode == P and not self._p_region(q, self.params.delta_p):  # (21)
-            return M
-        return None
-
-    def _leave_e(self, geo, q, u: list[float]) -> int | None:
-        """Guard (12), tested now and one step ahead under the e-law."""
-        params = self.params
-        if geo.state.jpinv_norm >= params.rho_prime or geo.margin <= params.eps_e_prime:
-            return M
-        predicted = self._predict(q, u)
-        if (
-            self.kinematics.jpinv_norm(predicted) >= params.rho_prime
-            or self.feasible_set.margin(predicted) <= params.eps_e_prime
-        ):
-            return M
-        return None
-
+    # ------------------------------------------------- laws at one state
     def _p_region(self, q, threshold: float) -> bool:
         """``|<R e1, p_em>| <= threshold`` (paper) or ``|cos beta| <= threshold`` (designed)."""
-        return self._offset_in_p_region(body_offset(self.kinematics, q), threshold)
-
-    def _offset_in_p_region(self, b, threshold: float) -> bool:
-        bx, by = b
-        value = abs(bx) / math.hypot(bx, by) if self.params.relative_thresholds else abs(bx)
-        return value <= threshold
-
-    def _distance_to_q_star(self, q) -> float:
-        total = 0.0
-        for value, target, wraps in zip(q, self.q_star, self._wraps):
-            delta = wrap_angle_scalar(float(value) - target) if wraps else float(value) - target
-            total += delta * delta
-        return math.sqrt(total)
-
-    def _predict(self, q, u: list[float]) -> list[float]:
-        # u comes from a law that already scaled it to the bounds
-        dt = self.dt
-        return [value + dt * rate for value, rate in zip(q, u[2:])]
-
-    # ----------------------------------------------------------------- laws
-    def _law(
-        self, mode: int, geo, q, goal, reference_velocity, gain: float = 1.0, path_ramp: float = 1.0
-    ) -> list[float]:
-        """The inputs of ``mode``'s law scaled by the ramp ``gain`` of (23).
-
-        ``path_ramp`` in ``(0, 1]`` scales the path rate of e and its feed-forward.
-
-        The e- and p-laws scale as a whole (they are linear in their inputs);
-        the m-law scales its joint rates and solves for the platform inputs
-        that hold the end effector over the period at that scale.
-        """
-        if mode == E:
-            u = self._law_e(geo, q, goal, reference_velocity, path_ramp)
-            return u if gain == 1.0 else [gain * value for value in u]
-        if mode == M:
-            u = self._law_m(geo, q, gain)
-        else:
-            u = self._law_p(geo, q)
-            if gain != 1.0:
-                u = [gain * value for value in u]
-        return u + [0.0] if self.path_following else u  # the path parameter holds in m and p
-
-    def _law_e(self, geo, q, goal, reference_velocity, path_ramp: float = 1.0) -> list[float]:
-        params = self.params
-        st = geo.state
-        if not self.path_following:
-            reference_velocity = None
-        elif path_ramp != 1.0:
-            # the reference moves at path_ramp times its speed: feed forward that much (e' = -gain e still)
-            reference_velocity = (path_ramp * reference_velocity[0], path_ramp * reference_velocity[1])
-        u_v, u_omega, w, rate = task_space_command(
-            geo,
-            goal,
-            reference_velocity,
-            self.b_star,
-            params.ee_gain,
-            params.ee_speed,
-            params.platform_law,
-            params.platform_gain,
-            params.platform_speed,
-            params.w_cap(st.jpinv_norm, geo.margin, self._cap_coefficients),
-        )
-        extra = [path_ramp * rate] if self.path_following else []
-        u_q = resolved_rate(st.jx, st.jy, st.gram_xx, st.gram_xy, st.gram_yy, w)
-        if u_q is None:  # singular: only reachable from a start outside the e region
-            return [0.0] * (2 + self.n + len(extra))
-        return scale_to_bounds([u_v, u_omega, *u_q, *extra], self.bounds)
+        bx, by = body_offset(self.kinematics, q)
+        return offset_in_p_region(bx, by, threshold, self.params.relative_thresholds)
 
     def _law_m(self, geo, q, gain: float = 1.0) -> list[float]:
-        """Mode m: ``q -> q*`` with the platform inputs that hold ``p_e`` over the period (15, 18).
-
-        ``u_q`` is the linear law (designed: ``q1`` steers the bearing);
-        ``(u_v, u_omega)`` come from :func:`held_platform_inputs`, so the end
-        effector returns to where it was at the end of every period.  An input
-        over its bound shrinks ``u_q`` until the largest reaches its bound
-        (:meth:`_hold_end_effector`); the ramp ``gain`` of t then scales the
-        bounded ``u_q`` and the platform inputs are solved again.
-        """
-        params = self.params
-        u_q = [0.0] * self.n
-        for i in range(self.n):
-            delta = float(q[i]) - self.q_star[i]
-            if self._wraps[i]:
-                delta = wrap_angle_scalar(delta)
-            u_q[i] = -params.joint_gain * delta
-        if params.variant == "designed":
-            u_q[0], b = self._bearing_rate_q1(q, u_q)
-            # shaping: (18) divides by cos beta, so the joints slow as (cos beta / c_s)^2 below c_s
-            bx, by = b
-            squared = bx * bx + by * by
-            factor = min(1.0, bx * bx / (squared * params.shaping_cosine**2)) if squared > 0.0 else 0.0
-            # and near stretched shapes, where the radial speed of p_e turns fast, as rho' / ||J^dagger||
-            jpinv_norm = geo.state.jpinv_norm
-            if jpinv_norm > params.stretch_jpinv:
-                factor *= max(params.min_stretch_factor, params.stretch_jpinv / jpinv_norm)
-            if factor < 1.0:
-                u_q = [factor * rate for rate in u_q]
-        else:
-            b = body_offset(self.kinematics, q)
-        u = self._hold_end_effector(q, b, u_q)
-        if gain == 1.0:
-            return u
-        # the ramp of (23) scales the saturated joint rates, so t starts from and ends at the full m-law
-        u, ratio = self._held_inputs(q, b, [gain * rate for rate in u[2:]])
-        return u if ratio <= 1.0 else self._hold_end_effector(q, b, u[2:])
-
-    def _hold_end_effector(self, q, b, u_q: list[float]) -> list[float]:
-        """``[u_v, u_omega, *u_q]`` within the bounds, with ``p_e`` back in place after ``dt``.
-
-        When an input would exceed its bound, ``u_q`` is scaled by the ``lam``
-        in ``(0, 1)`` at which the largest ratio ``|u_i| / U_i`` is within 1 % below 1 (a secant
-        search: the ratio is nearly linear in ``lam``), so saturation keeps the
-        hold exact.
-        """
-        u, ratio = self._held_inputs(q, b, u_q)
-        if ratio <= 1.0:
-            return u
-        best, best_scale, best_bearings = None, 0.0, self._m_bearings  # the largest scale within the bounds
-        previous_scale, previous_ratio = 0.0, 0.0
-        scale = 1.0
-        for _ in range(6):
-            # secant through the last two (scale, ratio) pairs toward ratio = 1
-            scale, previous_scale, previous_ratio = (
-                scale + (1.0 - ratio) * (scale - previous_scale) / (ratio - previous_ratio),
-                scale,
-                ratio,
-            )
-            scale = min(max(scale, 0.0), 1.0)
-            u, ratio = self._held_inputs(q, b, [scale * rate for rate in u_q])
-            if ratio <= 1.0 and scale > best_scale:
-                best, best_scale, best_bearings = u, scale, self._m_bearings
-                if ratio >= 0.99:
-                    break
-            if ratio == previous_ratio:
-                break
-        if best is None:
-            return scale_to_bounds(u, self.bounds)  # not met on the presets: the hold is then approximate
-        self._m_bearings = best_bearings
-        return best
-
-    def _held_inputs(self, q, b, u_q: list[float]) -> tuple[list[float], float]:
-        """``[u_v, u_omega, *u_q]`` from :func:`held_platform_inputs` and the largest ``|u_i| / U_i``."""
-        dt = self.dt
-        b_next = body_offset(self.kinematics, [value + dt * rate for value, rate in zip(q, u_q)])
-        held = held_platform_inputs(b, b_next, dt)
-        if held is None:  # abeam of the platform: only reachable from a start in the p region
-            self._m_bearings = (b, b)
-            return [0.0] * (2 + self.n), 0.0
-        self._m_bearings = (b, b_next)
-        u = [held[0], held[1], *u_q]
-        ratio = 0.0
-        for value, bound in zip(u, self.bounds):
-            magnitude = abs(value) / bound
-            if magnitude > ratio:
-                ratio = magnitude
-        return u, ratio
-
-    def _bearing_rate_q1(self, q, u_q: list[float]) -> tuple[float, tuple[float, float]]:
-        """``(u_q1, b(q))``: ``u_q1`` gives ``beta' = -min(k |beta - beta*|, rate) sgn(beta - beta*)``."""
-        params = self.params
-        st0 = self.kinematics.evaluate(q, 0.0)  # db/dq = J at theta = 0
-        bx, by = st0.fx, st0.fy + self.robot.axle_offset
-        squared = bx * bx + by * by
-        if squared == 0.0:
-            return 0.0, (bx, by)
-        gradient = [(bx * jy - by * jx) / squared for jx, jy in zip(st0.jx, st0.jy)]
-        error = wrap_angle_scalar(math.atan2(by, bx) - self.beta_star)
-        target = -math.copysign(min(params.bearing_gain * abs(error), params.bearing_rate), error)
-        rest = sum(g * u for g, u in zip(gradient[1:], u_q[1:]))
-        if abs(gradient[0]) < 1e-9:
-            return 0.0, (bx, by)
-        return (target - rest) / gradient[0], (bx, by)
+        """Mode m's ``[u_v, u_omega, *u_q]`` at the state of ``geo`` (:func:`hybrid_law_m`)."""
+        u = [0.0] * (2 + self.n)
+        q = [float(value) for value in q]
+        hybrid_law_m(u, q, geo.state.jpinv_norm, gain, self.laws, self.kinematics.geometry, self._work, self._inputs)
+        return u
 
     def _law_p(self, geo, q) -> list[float]:
-        params = self.params
-        if params.variant == "designed":
-            st0 = self.kinematics.evaluate(q, 0.0)  # f in the platform frame, for b and the slope
-            bx, by = body_offset(self.kinematics, q, st0)
-            # dbeta/dq1 = <b, f> / ||b||^2 ; beta' = -dbeta/dq1 * u_omega
-            slope = bx * st0.fx + by * st0.fy
-            error = wrap_angle_scalar(math.atan2(by, bx) - self.beta_star)
-            u_omega = params.platform_turn_rate * math.copysign(1.0, error) * math.copysign(1.0, slope)
-        else:
-            c, s = geo.heading
-            lateral = -s * geo.p_em[0] + c * geo.p_em[1]  # <p_em, R e2>
-            u_omega = params.platform_turn_rate * abs(lateral)
-        u_v = self.robot.axle_offset * u_omega  # sgn(<p_jm, R e2>) ||p_jm|| = d
-        u_q = [0.0] * self.n
-        u_q[0] = -u_omega
-        return scale_to_bounds([u_v, u_omega, *u_q], self.bounds)
+        """Mode p's ``[u_v, u_omega, *u_q]`` at the state of ``geo`` (:func:`hybrid_law_p`)."""
+        u = [0.0] * (2 + self.n)
+        c, s = geo.heading
+        q = [float(value) for value in q]
+        hybrid_law_p(u, q, c, s, geo.p_em[0], geo.p_em[1], self.laws, self.kinematics.geometry, self._work)
+        return u

@@ -15,6 +15,13 @@
   the sample.
 * :class:`Geometry` -- the vectors every law needs at one state, computed
   once from the shared kinematic model.
+
+Each formula is written once, as a kernel over plain numbers and sequences
+(:func:`frame_into`, :func:`platform_velocity`, :func:`residual`,
+:func:`task_space_kernel`, :func:`resolved_rate_into`, :func:`held_inputs`,
+:func:`body_offset_into`), in the subset of Python that
+:mod:`mobman.controllers.batched` compiles with numba; the functions above are
+their tuple-and-``None`` faces for one env.
 """
 
 from __future__ import annotations
@@ -22,7 +29,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from mobman.envs.kinematics import KinematicState
+from mobman.envs.kinematics import KinematicState, gram_of, tree_jacobian_into
 
 PLATFORM_LAWS = ("none", "track")
 
@@ -54,26 +61,31 @@ class Geometry(NamedTuple):
     margin: float
 
 
-def geometry(kinematics, base_pose, q) -> Geometry:
-    """Evaluate the shared model at ``base_pose = (x, y, theta)`` and ``q``."""
-    x, y, theta = base_pose
-    state = kinematics.evaluate(q, theta)
-    c, s = math.cos(theta), math.sin(theta)
-    robot = kinematics.robot
-    d = robot.axle_offset
-    p_em = (-d * s + state.fx, d * c + state.fy)
-    return Geometry(state, (c, s), p_em, (x + p_em[0], y + p_em[1]), (x, y), robot.feasible_set.margin(q))
+# ------------------------------------------------------------------ kernels
+# Plain numbers, sequences and tuples only (see mobman.envs.kinematics): the batched
+# controllers compile these very functions.
 
 
-def body_offset(kinematics, q, state=None) -> tuple[float, float]:
-    """``b(q) = R^T p_em = d e2 + f(q)|_{theta=0}``: the end effector in the platform frame [m].
+def frame_into(x: float, y: float, theta: float, q, geometry, axle_offset: float, jx, jy, scratch) -> tuple:
+    """Everything the laws read at ``(x, y, theta, q)``; fills the rows ``jx``, ``jy`` of ``J``.
 
-    It depends on ``q`` only: ``<R e1, p_em> = b_x``.  ``state`` is
-    ``kinematics.evaluate(q, 0.0)`` when the caller has it already.
+    Returns ``(f_x, f_y, c, s, p_em_x, p_em_y, p_e_x, p_e_y, gram_xx, gram_xy,
+    gram_yy, gram_det)``: ``f`` [m], the heading ``R e1 = (c, s)``, ``p_em = d R e2 + f``
+    and ``p_e = p_m + p_em`` [m], and ``J J^T`` (:func:`~mobman.envs.kinematics.gram_of`).
+    ``scratch``: five rows of ``n`` numbers.
     """
-    if state is None:
-        state = kinematics.evaluate(q, 0.0)
-    return state.fx, kinematics.robot.axle_offset + state.fy
+    fx, fy = tree_jacobian_into(q, theta, geometry, jx, jy, scratch)
+    gram_xx, gram_xy, gram_yy, gram_det = gram_of(jx, jy)
+    c, s = math.cos(theta), math.sin(theta)
+    p_em_x = -axle_offset * s + fx
+    p_em_y = axle_offset * c + fy
+    return fx, fy, c, s, p_em_x, p_em_y, x + p_em_x, y + p_em_y, gram_xx, gram_xy, gram_yy, gram_det
+
+
+def body_offset_into(q, geometry, axle_offset: float, jx, jy, scratch) -> tuple[float, float]:
+    """``b(q) = R^T p_em = d e2 + f(q)|_{theta=0}`` [m]; fills ``jx``, ``jy`` with ``J = db/dq`` at ``theta = 0``."""
+    fx, fy = tree_jacobian_into(q, 0.0, geometry, jx, jy, scratch)
+    return fx, axle_offset + fy
 
 
 def end_effector_velocity(p_e, goal, gain: float, speed: float) -> tuple[float, float]:
@@ -99,6 +111,142 @@ def tracking_velocity(p_e, reference, velocity, gain: float, speed: float) -> tu
     return (factor * ux, factor * uy), factor
 
 
+def platform_velocity(
+    track: bool,
+    c: float,
+    s: float,
+    p_m,
+    goal,
+    b_star,
+    gain: float,
+    speed: float,
+    feedforward: bool,
+    velocity,
+) -> tuple[float, float]:
+    """Kernel of :func:`platform_inputs`: ``(u_v^e, u_omega^e)`` for the heading ``(c, s)``.
+
+    ``track`` false is the law ``"none"``; ``feedforward`` says whether the
+    path velocity ``velocity`` is fed forward.
+    """
+    if not track:
+        return 0.0, 0.0
+    bx, by = b_star[0], b_star[1]
+    cx = p_m[0] + c * bx - s * by
+    cy = p_m[1] + s * bx + c * by
+    if feedforward:
+        (vx, vy), _ = tracking_velocity((cx, cy), goal, velocity, gain, speed)
+    else:
+        vx, vy = end_effector_velocity((cx, cy), goal, gain, speed)
+    # in the platform frame: c'_b = (u_v - u_omega b*_y, u_omega b*_x)
+    body_x = c * vx + s * vy
+    body_y = -s * vx + c * vy
+    u_omega = body_y / bx
+    return body_x + u_omega * by, u_omega
+
+
+def residual(c: float, s: float, p_em_x: float, p_em_y: float, u_e, u_v: float, u_omega: float) -> tuple[float, float]:
+    """``u_e - u_v R e1 - u_omega S p_em`` (right side of equation 13) for the heading ``(c, s)`` [m/s]."""
+    return u_e[0] - u_v * c + u_omega * p_em_y, u_e[1] - u_v * s - u_omega * p_em_x
+
+
+def task_space_kernel(
+    c: float,
+    s: float,
+    p_em_x: float,
+    p_em_y: float,
+    p_e,
+    p_m,
+    goal,
+    feedforward: bool,
+    velocity,
+    b_star,
+    ee_gain: float,
+    ee_speed: float,
+    track: bool,
+    platform_gain: float,
+    platform_speed: float,
+    cap: float,
+) -> tuple[float, float, float, float, float]:
+    """Kernel of :func:`task_space_command`: ``(u_v, u_omega, w_x, w_y, rate)``."""
+    rate = 1.0
+    if feedforward:
+        u_e, rate = tracking_velocity(p_e, goal, velocity, ee_gain, ee_speed)
+    else:
+        u_e = end_effector_velocity(p_e, goal, ee_gain, ee_speed)
+    u_v, u_omega = platform_velocity(
+        track, c, s, p_m, goal, b_star, platform_gain, platform_speed, feedforward, velocity
+    )
+    w_x, w_y = residual(c, s, p_em_x, p_em_y, u_e, u_v, u_omega)
+    norm = math.hypot(w_x, w_y)
+    if norm > cap:
+        factor = cap / norm
+        u_v, u_omega, w_x, w_y, rate = factor * u_v, factor * u_omega, factor * w_x, factor * w_y, factor * rate
+    return u_v, u_omega, w_x, w_y, rate
+
+
+def resolved_rate_into(
+    out, offset: int, jx, jy, gram_xx: float, gram_xy: float, gram_yy: float, w_x: float, w_y: float
+) -> bool:
+    """``out[offset + i] = (J^T G^{-1} w)_i`` for a 2x2 ``G``; false (``out`` untouched) when ``G`` is singular."""
+    det = gram_xx * gram_yy - gram_xy * gram_xy
+    if not det > 0.0:
+        return False
+    ax = (gram_yy * w_x - gram_xy * w_y) / det
+    ay = (-gram_xy * w_x + gram_xx * w_y) / det
+    for i in range(len(jx)):
+        out[offset + i] = jx[i] * ax + jy[i] * ay
+    return True
+
+
+def held_inputs(bx: float, by: float, nx: float, ny: float, dt: float) -> tuple[bool, float, float]:
+    """Kernel of :func:`held_platform_inputs`: ``(found, u_v, u_omega)`` for ``b = (bx, by)``, ``b_next = (nx, ny)``."""
+    along = bx + nx  # 2 <R e1, p_em> to first order, bounded away from 0 in m
+    if along == 0.0:
+        return False, 0.0, 0.0
+    half = math.atan((by - ny) / along)  # phi / 2, (-pi/2, pi/2)
+    sinc = math.sin(half) / half if abs(half) > 1e-8 else 1.0 - half * half / 6.0
+    u_v = ((bx - nx) * math.cos(half) + (by + ny) * math.sin(half)) / (dt * sinc)
+    return True, u_v, 2.0 * half / dt
+
+
+def joint_margin(q, feasible_set) -> float:
+    """``d(q, F^c)`` of ``feasible_set`` (a :class:`~mobman.envs.feasible_set.FeasibleSet`).
+
+    Compiled code passes the box ``(index, lower, upper)`` instead and gets
+    :func:`~mobman.envs.feasible_set.box_margin` (see :mod:`mobman.controllers.batched`).
+    """
+    return feasible_set.margin(q)
+
+
+# -------------------------------------------------------- one-env faces
+
+
+def geometry(kinematics, base_pose, q) -> Geometry:
+    """Evaluate the shared model at ``base_pose = (x, y, theta)`` and ``q``."""
+    x, y, theta = base_pose
+    robot = kinematics.robot
+    n = kinematics.n
+    jx, jy = [0.0] * n, [0.0] * n
+    scratch = [[0.0] * n for _ in range(5)]
+    q = [float(value) for value in q]
+    fx, fy, c, s, p_em_x, p_em_y, p_e_x, p_e_y, gram_xx, gram_xy, gram_yy, gram_det = frame_into(
+        x, y, theta, q, kinematics.geometry, robot.axle_offset, jx, jy, scratch
+    )
+    state = KinematicState(fx, fy, tuple(jx), tuple(jy), gram_xx, gram_xy, gram_yy, gram_det)
+    return Geometry(state, (c, s), (p_em_x, p_em_y), (p_e_x, p_e_y), (x, y), robot.feasible_set.margin(q))
+
+
+def body_offset(kinematics, q, state=None) -> tuple[float, float]:
+    """``b(q) = R^T p_em = d e2 + f(q)|_{theta=0}``: the end effector in the platform frame [m].
+
+    It depends on ``q`` only: ``<R e1, p_em> = b_x``.  ``state`` is
+    ``kinematics.evaluate(q, 0.0)`` when the caller has it already.
+    """
+    if state is None:
+        state = kinematics.evaluate(q, 0.0)
+    return state.fx, kinematics.robot.axle_offset + state.fy
+
+
 def platform_inputs(
     law: str, geo: Geometry, goal, b_star: tuple[float, float], gain: float, speed: float, feedforward=None
 ) -> tuple[float, float]:
@@ -112,27 +260,16 @@ def platform_inputs(
     commanded ``c'`` is ``gain (p* - c)`` (plus ``feedforward``, the path
     velocity, when following a path) capped at ``speed``.
     """
-    if law == "none":
-        return 0.0, 0.0
     c, s = geo.heading
-    bx, by = b_star
-    cx = geo.p_m[0] + c * bx - s * by
-    cy = geo.p_m[1] + s * bx + c * by
-    if feedforward is None:
-        vx, vy = end_effector_velocity((cx, cy), goal, gain, speed)
-    else:
-        (vx, vy), _ = tracking_velocity((cx, cy), goal, feedforward, gain, speed)
-    # in the platform frame: c'_b = (u_v - u_omega b*_y, u_omega b*_x)
-    body_x = c * vx + s * vy
-    body_y = -s * vx + c * vy
-    u_omega = body_y / bx
-    return body_x + u_omega * by, u_omega
+    velocity = (0.0, 0.0) if feedforward is None else (feedforward[0], feedforward[1])
+    track, fed = law == "track", feedforward is not None
+    return platform_velocity(track, c, s, geo.p_m, goal, b_star, gain, speed, fed, velocity)
 
 
 def task_residual(geo: Geometry, u_e, u_v: float, u_omega: float) -> tuple[float, float]:
     """``u_e - u_v R e1 - u_omega S p_em``: what the arm must produce (right side of equation 13)."""
     c, s = geo.heading
-    return (u_e[0] - u_v * c + u_omega * geo.p_em[1], u_e[1] - u_v * s - u_omega * geo.p_em[0])
+    return residual(c, s, geo.p_em[0], geo.p_em[1], u_e, u_v, u_omega)
 
 
 def resolved_rate(jx, jy, gram_xx: float, gram_xy: float, gram_yy: float, w) -> list[float] | None:
@@ -140,12 +277,8 @@ def resolved_rate(jx, jy, gram_xx: float, gram_xy: float, gram_yy: float, w) -> 
 
     Returns ``None`` when ``G`` is singular.
     """
-    det = gram_xx * gram_yy - gram_xy * gram_xy
-    if not det > 0.0:
-        return None
-    ax = (gram_yy * w[0] - gram_xy * w[1]) / det
-    ay = (-gram_xy * w[0] + gram_xx * w[1]) / det
-    return [jx_i * ax + jy_i * ay for jx_i, jy_i in zip(jx, jy)]
+    out = [0.0] * len(jx)
+    return out if resolved_rate_into(out, 0, jx, jy, gram_xx, gram_xy, gram_yy, w[0], w[1]) else None
 
 
 def held_platform_inputs(b, b_next, dt: float) -> tuple[float, float] | None:
@@ -171,15 +304,8 @@ def held_platform_inputs(b, b_next, dt: float) -> tuple[float, float] | None:
     Returns ``None`` when ``b_x + b'_x = 0`` (the end effector abeam of the
     platform: guard (17) keeps m away from it).
     """
-    bx, by = b
-    nx, ny = b_next
-    along = bx + nx  # 2 <R e1, p_em> to first order, bounded away from 0 in m
-    if along == 0.0:
-        return None
-    half = math.atan((by - ny) / along)  # phi / 2, (-pi/2, pi/2)
-    sinc = math.sin(half) / half if abs(half) > 1e-8 else 1.0 - half * half / 6.0
-    u_v = ((bx - nx) * math.cos(half) + (by + ny) * math.sin(half)) / (dt * sinc)
-    return u_v, 2.0 * half / dt
+    found, u_v, u_omega = held_inputs(b[0], b[1], b_next[0], b_next[1], dt)
+    return (u_v, u_omega) if found else None
 
 
 def task_space_command(
@@ -208,15 +334,11 @@ def task_space_command(
     (u_v, u_omega, w, rate) : the platform inputs [m/s, rad/s], the residual
         [m/s] and the path rate in ``[0, 1]``.
     """
-    rate = 1.0
-    if reference_velocity is not None:
-        u_e, rate = tracking_velocity(geo.p_e, goal, reference_velocity, ee_gain, ee_speed)
-    else:
-        u_e = end_effector_velocity(geo.p_e, goal, ee_gain, ee_speed)
-    u_v, u_omega = platform_inputs(platform_law, geo, goal, b_star, platform_gain, platform_speed, reference_velocity)
-    w = task_residual(geo, u_e, u_v, u_omega)
-    norm = math.hypot(*w)
-    if norm > cap:
-        factor = cap / norm
-        u_v, u_omega, w, rate = factor * u_v, factor * u_omega, (factor * w[0], factor * w[1]), factor * rate
-    return u_v, u_omega, w, rate
+    c, s = geo.heading
+    feedforward = reference_velocity is not None
+    velocity = (reference_velocity[0], reference_velocity[1]) if feedforward else (0.0, 0.0)
+    u_v, u_omega, w_x, w_y, rate = task_space_kernel(
+        c, s, geo.p_em[0], geo.p_em[1], geo.p_e, geo.p_m, goal, feedforward, velocity, b_star,
+        ee_gain, ee_speed, platform_law == "track", platform_gain, platform_speed, cap,
+    )  # fmt: skip
+    return u_v, u_omega, (w_x, w_y), rate

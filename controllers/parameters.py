@@ -61,6 +61,24 @@ RATE_SAFETY = 1.25
 MIN_COS_BETA_STAR = 0.15
 
 
+def residual_cap(
+    jpinv_norm: float, margin: float, w_max: float, rho: float, eps_e: float, per_jpinv: float, per_margin: float
+) -> float:
+    """``w_cap(q) = max(0, min(w_max, (rho - ||J^dagger||) per_jpinv, (d(q, F^c) - eps^e) per_margin))`` [m/s].
+
+    A kernel (see :mod:`mobman.controllers.batched`); ``per_jpinv``, ``per_margin``
+    are :meth:`HybridParameters.cap_coefficients`.
+    """
+    cap = w_max
+    by_jpinv = (rho - jpinv_norm) * per_jpinv
+    if by_jpinv < cap:
+        cap = by_jpinv
+    by_margin = (margin - eps_e) * per_margin
+    if by_margin < cap:
+        cap = by_margin
+    return cap if cap > 0.0 else 0.0
+
+
 @dataclass(frozen=True)
 class HybridParameters:
     """Every tunable of the hybrid controller (symbols as in the paper).
@@ -189,8 +207,7 @@ class HybridParameters:
         ``coefficients`` come from :meth:`cap_coefficients`.
         """
         per_jpinv, per_margin = coefficients
-        cap = min(self.w_max, (self.rho - jpinv_norm) * per_jpinv, (margin - self.eps_e) * per_margin)
-        return cap if cap > 0.0 else 0.0
+        return residual_cap(jpinv_norm, margin, self.w_max, self.rho, self.eps_e, per_jpinv, per_margin)
 
     def validate_for(self, robot: RobotDescription, dt: float, rates: Rates | None = None) -> None:
         """Check every condition that involves the robot, ``dt`` and the maximal rates.
