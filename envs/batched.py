@@ -42,7 +42,7 @@ from mobman.envs.kinematics import (
 )
 from mobman.envs.observation import write_observation, write_path_entries
 from mobman.envs.robot import clip_scale, wrap_angle_scalar
-from mobman.envs.tasks import path_task_reward, reach_task_reward
+from mobman.envs.tasks import is_success, path_task_reward, reach_task_reward, step_outcome
 
 #: Every kernel compiled code may call (each stays a plain Python function).
 KERNELS = (
@@ -66,6 +66,8 @@ KERNELS = (
     write_path_entries,
     reach_task_reward,
     path_task_reward,
+    is_success,
+    step_outcome,
 )
 
 
@@ -197,24 +199,26 @@ def path_entries_rows(out, n, tangent_x, tangent_y, path_speed, progress):
 
 
 @_jit
-def distance_rows(ee, goal, distance):
-    """``||p_e - p*||`` of every row [m]."""
-    for i in range(ee.shape[0]):
-        distance[i] = math.hypot(ee[i, 0] - goal[i, 0], ee[i, 1] - goal[i, 1])
+def outcome_rows(stepped, ee, goal, distance, jpinv, margin, advance, arc, length, dt, rule, elapsed, max_steps, time,
+                 reward_task, reward_singularity, reward_constraint, reward, singular, close, success, terminated,
+                 truncated):  # fmt: skip
+    """:func:`~mobman.envs.tasks.step_outcome` of every stepped row, with its clock and its time limit.
 
-
-@_jit
-def reach_reward_rows(reward_code, distance, previous, tolerance, reward):
-    """:func:`~mobman.envs.tasks.reach_task_reward` of every row."""
-    for i in range(distance.shape[0]):
-        reward[i] = reach_task_reward(reward_code, distance[i], previous[i], tolerance)
-
-
-@_jit
-def path_reward_rows(advance_s, error, dt, tracking_weight, reward):
-    """:func:`~mobman.envs.tasks.path_task_reward` of every row."""
-    for i in range(error.shape[0]):
-        reward[i] = path_task_reward(advance_s[i], error[i], dt, tracking_weight)
+    ``max_steps`` 0 means no limit; rows not stepped get zero rewards and false flags.
+    """
+    for i in range(stepped.shape[0]):
+        if stepped[i]:
+            d = math.hypot(ee[i, 0] - goal[i, 0], ee[i, 1] - goal[i, 1])
+            outcome = step_outcome(rule, d, distance[i], jpinv[i], margin[i], advance[i], arc[i], length, dt)
+            distance[i] = d
+            reward_task[i], reward_singularity[i], reward_constraint[i], reward[i] = outcome[:4]
+            singular[i], close[i], success[i], terminated[i] = outcome[4:]
+            time[i] += dt
+            elapsed[i] += 1
+            truncated[i] = max_steps > 0 and elapsed[i] >= max_steps
+        else:
+            reward_task[i] = reward_singularity[i] = reward_constraint[i] = reward[i] = 0.0
+            singular[i] = close[i] = success[i] = terminated[i] = truncated[i] = False
 
 
 def compile_time() -> float:
@@ -253,7 +257,11 @@ def compile_time() -> float:
     out = np.zeros((1, 17 + n), dtype=np.float32)
     observe_rows(out, pose, q, ee, goal, jpinv, margin)
     path_entries_rows(out, n, jpinv, jpinv, 1.0, jpinv)
-    distance_rows(ee, goal, jpinv)
-    reach_reward_rows(0, jpinv, jpinv, 0.05, margin)
-    path_reward_rows(jpinv, jpinv, 0.05, 1.0, margin)
+    from mobman.envs.tasks import StepRule
+
+    rule = StepRule(False, 0, 0.05, 1.0, 5.0, 0.1, 0.0, 0.0, True, False)
+    flags = [np.zeros(1, dtype=np.bool_) for _ in range(5)]
+    numbers = [np.zeros(1) for _ in range(4)]
+    outcome_rows(rows, ee, goal, jpinv.copy(), jpinv, margin, margin, margin, 0.0, 0.05, rule, np.zeros(1, np.int64), 0,
+                 margin.copy(), *numbers, *flags)  # fmt: skip
     return time.perf_counter() - start

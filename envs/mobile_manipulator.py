@@ -20,7 +20,7 @@ from mobman.envs.paths import PlacedPath
 from mobman.envs.presets import get_robot
 from mobman.envs.rendering import DEFAULT_SIZE, check_size
 from mobman.envs.robot import RobotDescription, check_finite, check_flag, check_number, clip_scale, format_value
-from mobman.envs.tasks import PathTask, ReachTask
+from mobman.envs.tasks import PathTask, ReachTask, StepRule, is_success, step_outcome
 
 TASKS = ("reach", "path")
 
@@ -287,6 +287,19 @@ class MobileManipulatorEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / self.dt))}
         self.rho = self.task.rho
         self.epsilon = self.task.epsilon
+        task = self.task
+        self._rule = StepRule(
+            path=self.path_following,
+            reward_code=0 if self.path_following else task.reward_code,
+            tolerance=task.success_tolerance,
+            tracking_weight=task.tracking_weight if self.path_following else 0.0,
+            rho=task.rho,
+            epsilon=task.epsilon,
+            singularity_penalty=task.singularity_penalty,
+            constraint_penalty=task.constraint_penalty,
+            terminate_on_success=terminate_on_success,
+            terminate_on_violation=terminate_on_violation,
+        )
 
         n = self.robot.n
         self._n = n
@@ -439,7 +452,9 @@ class MobileManipulatorEnv(gym.Env):
         self._distance = self._goal_distance()
         self._ended = None
         jpinv, margin = measure[3:]
-        info = self._info(0.0, 0.0, 0.0, self._distance, jpinv > self.rho, margin < self.epsilon)
+        length = self._path.length if self.path_following else 0.0
+        success = is_success(self._distance, self.task.success_tolerance, self.path_following, 0.0, length)
+        info = self._info(0.0, 0.0, 0.0, self._distance, jpinv > self.rho, margin < self.epsilon, success)
         info["initial_condition"] = {key: value for key, value in self._initial_condition.items()}
         return self._observation(), info
 
@@ -465,30 +480,25 @@ class MobileManipulatorEnv(gym.Env):
             previous_arc = self._arc
             self._arc = min(self._path.length, self._arc + self._path_rate * task.path_speed * self.dt)
             self._goal = self._path.point(self._arc)
-        previous = self._distance
         _, _, (ex, ey), jpinv, margin = self._measure
         gx, gy = self._goal
-        distance = self._distance = math.hypot(ex - gx, ey - gy)
+        distance = math.hypot(ex - gx, ey - gy)
         if self.path_following:
-            reward_task = task.task_reward(self._arc - previous_arc, distance, self.dt)
+            advance, arc, length = self._arc - previous_arc, self._arc, self._path.length
         else:
-            reward_task = task.task_reward(distance, previous)
-        singular = jpinv > task.rho
-        close = margin < task.epsilon
-        reward_singularity = -task.singularity_penalty if singular else 0.0
-        reward_constraint = -task.constraint_penalty if close else 0.0
-        reward = reward_task + reward_singularity + reward_constraint
-        info = self._info(reward_task, reward_singularity, reward_constraint, distance, singular, close)
-        terminated = (self.terminate_on_success and info["is_success"]) or (
-            self.terminate_on_violation and margin < 0.0
+            advance = arc = length = 0.0
+        reward_task, reward_singularity, reward_constraint, reward, singular, close, success, terminated = step_outcome(
+            self._rule, distance, self._distance, jpinv, margin, advance, arc, length, self.dt
         )
+        self._distance = distance
+        info = self._info(reward_task, reward_singularity, reward_constraint, distance, singular, close, success)
         truncated = False
         if error is not None:
             info["physics_error"] = error
             truncated = True
             self._ended = f"the env truncated the episode ({error})"
         elif terminated:
-            self._ended = "the episode terminated (success)" if info["is_success"] else "the episode terminated"
+            self._ended = "the episode terminated (success)" if success else "the episode terminated"
         observation = self._observation()
         if self.goal_conditioned:
             # HER recomputes rewards from the float32 goals: use exactly those here too
@@ -659,13 +669,11 @@ class MobileManipulatorEnv(gym.Env):
         distance: float,
         singular: bool,
         close: bool,
+        success: bool,
     ) -> dict:
         """The step's info; ``singular`` is ``||J^dagger|| > rho`` and ``close`` is ``d(q, F^c) < epsilon``."""
         base_pose, q, ee, jpinv, margin = self._measure
         goal = self._goal_array
-        success = distance < self.task.success_tolerance
-        if self.path_following:
-            success = success and self._arc >= self._path.length
         info = {
             "q": np.array(q),
             "base_pose": np.array(base_pose),

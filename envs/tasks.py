@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -36,6 +37,48 @@ def reach_task_reward(reward_code: int, distance: float, previous_distance: floa
 def path_task_reward(advance: float, error: float, dt: float, tracking_weight: float) -> float:
     """The path task's term: ``advance - tracking_weight * error * dt`` [m] (a kernel)."""
     return advance - tracking_weight * error * dt
+
+
+class StepRule(NamedTuple):
+    """What one step's outcome depends on besides the state: the task's and the env's settings, as numbers."""
+
+    path: bool  # a path-following task (else reach)
+    reward_code: int  # REWARD_CODES of a reach task
+    tolerance: float  # success tolerance [m]
+    tracking_weight: float  # path task [1/s]
+    rho: float
+    epsilon: float
+    singularity_penalty: float
+    constraint_penalty: float
+    terminate_on_success: bool
+    terminate_on_violation: bool
+
+
+def is_success(distance: float, tolerance: float, path: bool, arc: float, length: float) -> bool:
+    """Within ``tolerance`` of the goal, and, following a path, at its end (a kernel)."""
+    return distance < tolerance and (not path or arc >= length)
+
+
+def step_outcome(rule, distance, previous_distance, jpinv, margin, advance, arc, length, dt):
+    """One step's reward terms and flags from the new state (a kernel: the single and the vector env use it).
+
+    Returns
+    -------
+    (reward_task, reward_singularity, reward_constraint, reward, singular, close, success, terminated)
+        ``singular`` is ``||J^dagger|| > rho``, ``close`` is ``d(q, F^c) < epsilon``.
+    """
+    if rule.path:
+        reward_task = path_task_reward(advance, distance, dt, rule.tracking_weight)
+    else:
+        reward_task = reach_task_reward(rule.reward_code, distance, previous_distance, rule.tolerance)
+    singular = jpinv > rule.rho
+    close = margin < rule.epsilon
+    reward_singularity = -rule.singularity_penalty if singular else 0.0
+    reward_constraint = -rule.constraint_penalty if close else 0.0
+    reward = reward_task + reward_singularity + reward_constraint
+    success = is_success(distance, rule.tolerance, rule.path, arc, length)
+    terminated = (rule.terminate_on_success and success) or (rule.terminate_on_violation and margin < 0.0)
+    return reward_task, reward_singularity, reward_constraint, reward, singular, close, success, terminated
 
 
 def _penalty_terms(info, n_goals: int, rho: float, epsilon: float) -> tuple[np.ndarray, np.ndarray]:

@@ -18,6 +18,7 @@ from mobman.envs.mobile_manipulator import GoalConditionedMobileManipulatorEnv, 
 from mobman.envs.observation import WORKSPACE_BOUND
 from mobman.envs.paths import PlacedPath
 from mobman.envs.robot import format_value
+from mobman.envs.tasks import is_success
 
 #: Keyword arguments of the vector env itself (the rest are the single env's).
 VECTOR_KWARGS = ("num_envs", "max_episode_steps", "autoreset_mode", "render_envs")
@@ -151,6 +152,9 @@ class MobileManipulatorVectorEnv(VectorEnv):
                 make_simulator(self.backend, robot, simulator.stop_margin, options) for _ in range(N - 1)
             ]
         self._action_bounds = np.array(template._action_bounds)
+        self._rule = template._rule
+        self._max_steps = 0 if self.max_episode_steps is None else self.max_episode_steps  # 0: no limit
+        self._zeros = np.zeros(self.num_envs)
         # the simulated state, and the state measured last inside the workspace
         self._pose = np.zeros((N, 3))
         self._q = np.zeros((N, n))
@@ -176,7 +180,6 @@ class MobileManipulatorVectorEnv(VectorEnv):
         # scratch arrays of a step
         self._inside = np.zeros(N, dtype=np.bool_)
         self._stepped = np.zeros(N, dtype=np.bool_)
-        self._reward_task = np.zeros(N)
 
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | Sequence[int] | None = None, options: Mapping[str, Any] | None = None):
@@ -224,8 +227,6 @@ class MobileManipulatorVectorEnv(VectorEnv):
         np.logical_not(resetting, out=stepped)
         rate = u[:, -1] if self.path_following else None
         errors = self._advance(stepped, u)
-        self._time[stepped] += self.dt
-        previous_distance = self._distance.copy()
         previous_arc = self._arc.copy()
         if self.path_following:
             self._path_rate[stepped] = np.maximum(rate[stepped], 0.0)
@@ -233,46 +234,27 @@ class MobileManipulatorVectorEnv(VectorEnv):
                 self.task.path.length, self._arc[stepped] + self._path_rate[stepped] * self.task.path_speed * self.dt
             )
             self._update_path_goal(stepped)
-        self._batched.distance_rows(self._ee, self._goal, self._distance)
-        distance = self._distance
-        task = self.task
-        reward_task = self._reward_task
         if self.path_following:
-            self._batched.path_reward_rows(
-                self._arc - previous_arc, distance, self.dt, task.tracking_weight, reward_task
-            )
+            advance, length = self._arc - previous_arc, self.task.path.length
         else:
-            self._batched.reach_reward_rows(
-                task.reward_code, distance, previous_distance, task.success_tolerance, reward_task
-            )
-        singular = self._jpinv > task.rho
-        close = self._margin < task.epsilon
-        reward_singularity = np.where(singular, -task.singularity_penalty, 0.0)
-        reward_constraint = np.where(close, -task.constraint_penalty, 0.0)
-        success = self._success(distance)
-        template = self._template
-        terminated = np.zeros(N, dtype=np.bool_)
-        if template.terminate_on_success:
-            terminated |= success
-        if template.terminate_on_violation:
-            terminated |= self._margin < 0.0
-        truncated = np.zeros(N, dtype=np.bool_)
+            advance, length = self._zeros, 0.0
+        task = self.task
+        reward_task, reward_singularity, reward_constraint, reward = (np.empty(N) for _ in range(4))
+        singular, close, success, terminated, truncated = (np.empty(N, dtype=np.bool_) for _ in range(5))
+        self._batched.outcome_rows(
+            stepped, self._ee, self._goal, self._distance, self._jpinv, self._margin, advance, self._arc, length,
+            self.dt, self._rule, self._elapsed, self._max_steps, self._time, reward_task, reward_singularity,
+            reward_constraint, reward, singular, close, success, terminated, truncated,
+        )  # fmt: skip
         for row in errors:
             truncated[row] = True
         observations = self._observations()
         if self.goal_conditioned:
-            reward_task = task.compute_reward(observations["achieved_goal"], observations["desired_goal"], None)
-            reward = reward_task - task.singularity_penalty * singular - task.constraint_penalty * close
-            reward_task = reward - reward_singularity - reward_constraint
-        else:
-            reward = reward_task + reward_singularity + reward_constraint
-            reward_task = reward_task.copy()
-        self._elapsed[stepped] += 1
-        if self.max_episode_steps is not None:
-            truncated |= stepped & (self._elapsed >= self.max_episode_steps)
-        terminated &= stepped
-        truncated &= stepped
-        reward = np.where(stepped, reward, 0.0)
+            # HER recomputes rewards from the float32 goals: so does the single env, and so here
+            relabelled = task.compute_reward(observations["achieved_goal"], observations["desired_goal"], None)
+            relabelled = relabelled - task.singularity_penalty * singular - task.constraint_penalty * close
+            reward = np.where(stepped, relabelled, 0.0)
+            reward_task = np.where(stepped, relabelled - reward_singularity - reward_constraint, 0.0)
         infos = self._step_infos(stepped, reward_task, reward_singularity, reward_constraint, singular, close, success)
         for row, error in errors.items():
             infos = self._add_info(infos, {"physics_error": error}, row)
@@ -454,6 +436,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
     def _reset_infos(self, infos: dict[str, Any], rows: list[int], conditions: list[dict]) -> dict[str, Any]:
         """What the single env's reset info is for each row, written into the batch's info at ``rows``."""
         task = self.task
+        length = task.path.length if self.path_following else 0.0
         singular, close = self._jpinv[rows] > task.rho, self._margin[rows] < task.epsilon
         zeros = np.zeros(len(rows))
         values = {
@@ -464,7 +447,13 @@ class MobileManipulatorVectorEnv(VectorEnv):
             "distance": self._distance[rows],
             "jpinv_norm": self._jpinv[rows],
             "joint_margin": self._margin[rows],
-            "is_success": self._success(self._distance)[rows],
+            "is_success": np.array(
+                [
+                    is_success(d, task.success_tolerance, self.path_following, 0.0, length)
+                    for d in self._distance[rows].tolist()
+                ],
+                dtype=np.bool_,
+            ),  # fmt: skip
             "cost": (singular | close).astype(np.float64),
             "cost_singularity": singular.astype(np.float64),
             "cost_joint_limit": close.astype(np.float64),
@@ -667,12 +656,6 @@ class MobileManipulatorVectorEnv(VectorEnv):
         )
         self._goal[rows, 0], self._goal[rows, 1] = gx, gy
 
-    def _success(self, distance: np.ndarray) -> np.ndarray:
-        success = distance < self.task.success_tolerance
-        if self.path_following:
-            success &= self._arc >= self.task.path.length
-        return success
-
     def _observations(self):
         flat = np.empty_like(self._flat)  # the caller keeps it
         self._batched.observe_rows(
@@ -710,12 +693,12 @@ class MobileManipulatorVectorEnv(VectorEnv):
         put("distance", self._distance.copy())
         put("jpinv_norm", self._jpinv.copy())
         put("joint_margin", self._margin.copy())
-        put("is_success", success.copy())
+        put("is_success", success)
         put("cost", (singular | close).astype(np.float64))
         put("cost_singularity", singular.astype(np.float64))
         put("cost_joint_limit", close.astype(np.float64))
         put("time", self._time.copy())
-        put("reward_task", np.asarray(reward_task, dtype=np.float64).copy())
+        put("reward_task", reward_task)
         put("reward_singularity", reward_singularity)
         put("reward_constraint", reward_constraint)
         if self.path_following:
