@@ -16,7 +16,7 @@ from gymnasium.vector.utils import batch_space
 
 from mobman.envs.mobile_manipulator import GoalConditionedMobileManipulatorEnv, MobileManipulatorEnv, make_simulator
 from mobman.envs.observation import WORKSPACE_BOUND
-from mobman.envs.paths import PlacedPath
+from mobman.envs.paths import PlacedPath, place
 from mobman.envs.robot import format_value
 from mobman.envs.tasks import is_success
 
@@ -207,7 +207,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
             requests = {row: self._template._reset_request(self._row_options(options, row)) for row in rows}
         else:
             requests = dict.fromkeys(rows, self._template._reset_request({}))
-        infos = self._reset_rows(rows, seeds, requests, {})
+        infos = self._reset_rows(rows, seeds, requests)({})
         self._started = True
         self._autoreset[mask] = False
         observations = self._observations()
@@ -225,6 +225,12 @@ class MobileManipulatorVectorEnv(VectorEnv):
             raise ResetNeeded(f"envs {rows} ended their episodes: reset them (options['reset_mask']) before step()")
         stepped = self._stepped
         np.logical_not(resetting, out=stepped)
+        # NEXT_STEP: the rows that ended last step start again instead of stepping (nothing of theirs steps)
+        pending = None
+        if resetting.any():
+            rows = np.flatnonzero(resetting).tolist()
+            request = self._template._reset_request({})
+            pending = self._reset_rows(rows, [None] * N, dict.fromkeys(rows, request))
         rate = u[:, -1] if self.path_following else None
         errors = self._advance(stepped, u)
         previous_arc = self._arc.copy()
@@ -264,15 +270,11 @@ class MobileManipulatorVectorEnv(VectorEnv):
             for row in rows:
                 final = {"final_obs": self._row_of(observations, row), "final_info": self._row_info(infos, row)}
                 infos = self._add_info(infos, final, row)
-            seeds = [None] * N
             request = self._template._reset_request({})
-            infos = self._reset_rows(rows, seeds, dict.fromkeys(rows, request), infos)
-            observations = self._observations()
-        if resetting.any():
-            rows = np.flatnonzero(resetting).tolist()
-            request = self._template._reset_request({})
-            infos = self._reset_rows(rows, [None] * N, dict.fromkeys(rows, request), infos)
-            observations = self._observations()
+            infos = self._reset_rows(rows, [None] * N, dict.fromkeys(rows, request))(infos)
+            observations = self._observations(rows, into=observations)
+        if pending is not None:
+            infos = pending(infos)
         self._autoreset = ended if self.autoreset_mode != AutoresetMode.SAME_STEP else np.zeros(N, np.bool_)
         return observations, reward, terminated, truncated, infos
 
@@ -364,14 +366,18 @@ class MobileManipulatorVectorEnv(VectorEnv):
             picked[key] = value[row]
         return picked
 
-    def _reset_rows(self, rows, seeds, requests, infos):
-        """Draw and place each row's start; commit only when all succeed (a failure restores the generators)."""
+    def _reset_rows(self, rows, seeds, requests):
+        """Draw and place each row's start; commit only when all succeed (a failure restores the generators).
+
+        Returns the function that writes the rows' reset info into a batch info (from their state then, so it
+        may run after other rows have stepped).
+        """
         saved = [(self._generators[row], self._seeds[row]) for row in rows]
         states = [None if g is None else g.bit_generator.state for g, _ in saved]
         try:
             if self._simulators is None:
-                return self._reset_kinematic_rows(rows, seeds, requests, infos)
-            return self._reset_simulated_rows(rows, seeds, requests, infos)
+                return self._reset_kinematic_rows(rows, seeds, requests)
+            return self._reset_simulated_rows(rows, seeds, requests)
         except Exception:
             for row, (generator, seed_value), state in zip(rows, saved, states):
                 self._generators[row], self._seeds[row] = generator, seed_value
@@ -385,7 +391,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
             self._generators[row], self._seeds[row] = seeding.np_random(seed)
         return self._generators[row]
 
-    def _reset_kinematic_rows(self, rows, seeds, requests, infos):
+    def _reset_kinematic_rows(self, rows, seeds, requests):
         """The single env's draws per row (its own ``draw_*`` methods, same order), placed and measured as a batch."""
         template, task, n, count = self._template, self.task, self._n, len(rows)
         generators = [self._row_generator(row, seeds[row]) for row in rows]
@@ -431,7 +437,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
             self._path_sin[rows] = [path.sin for path in placed]
             self._arc[rows] = 0.0
             self._path_rate[rows] = 0.0
-        return self._reset_infos(infos, rows, conditions)
+        return lambda infos: self._reset_infos(infos, rows, conditions)
 
     def _reset_infos(self, infos: dict[str, Any], rows: list[int], conditions: list[dict]) -> dict[str, Any]:
         """What the single env's reset info is for each row, written into the batch's info at ``rows``."""
@@ -486,7 +492,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
         infos.setdefault("_initial_condition", np.zeros(self.num_envs, dtype=np.bool_))[rows] = True
         return infos
 
-    def _reset_simulated_rows(self, rows, seeds, requests, infos):
+    def _reset_simulated_rows(self, rows, seeds, requests):
         """Each row's start through the single env's own reset on that row's simulator."""
         template = self._template
         snapshots = [self._simulators[row].snapshot() for row in rows]
@@ -505,7 +511,8 @@ class MobileManipulatorVectorEnv(VectorEnv):
                 self._simulators[row].restore(snapshot)
             raise
         self._commit_rows(rows, [state for _, state, _ in starts])
-        return self._merge_infos(infos, rows, [info for _, _, info in starts])
+        row_infos = [info for _, _, info in starts]
+        return lambda infos: self._merge_infos(infos, rows, row_infos)
 
     def _merge_infos(self, infos: dict[str, Any], rows: list[int], row_infos: list[dict]) -> dict[str, Any]:
         """What ``VectorEnv._add_info`` makes of each row's info, for many rows at once (same keys in each)."""
@@ -648,35 +655,40 @@ class MobileManipulatorVectorEnv(VectorEnv):
         return dict(sorted(errors.items()))
 
     def _update_path_goal(self, rows: np.ndarray) -> None:
-        from mobman.envs.paths import place
-
         px, py = self.task.path.point_batch(self._arc[rows])
         gx, gy = place(
             px, py, self._path_origin[rows, 0], self._path_origin[rows, 1], self._path_cos[rows], self._path_sin[rows]
         )
         self._goal[rows, 0], self._goal[rows, 1] = gx, gy
 
-    def _observations(self):
-        flat = np.empty_like(self._flat)  # the caller keeps it
+    def _observations(self, rows: list[int] | None = None, into=None):
+        """The batch's observations (a fresh array the caller keeps), or only ``rows``' written ``into`` them."""
+        index = slice(None) if rows is None else np.asarray(rows)
+        flat = np.empty((self.num_envs if rows is None else len(rows), self._flat.shape[1]), dtype=np.float32)
         self._batched.observe_rows(
-            flat, self._measured_pose, self._measured_q, self._ee, self._goal, self._jpinv, self._margin
-        )
+            flat, self._measured_pose[index], self._measured_q[index], self._ee[index], self._goal[index],
+            self._jpinv[index], self._margin[index],
+        )  # fmt: skip
         if self.path_following:
-            from mobman.envs.paths import place
-
-            tx, ty = self.task.path.tangent_batch(self._arc)
-            tx, ty = place(tx, ty, 0.0, 0.0, self._path_cos, self._path_sin)
-            self._batched.path_entries_rows(
-                flat, self._n, tx, ty, self.task.path_speed, self._arc / self.task.path.length
-            )
-        if not self.goal_conditioned:
+            arc = self._arc[index]
+            tx, ty = self.task.path.tangent_batch(arc)
+            tx, ty = place(tx, ty, 0.0, 0.0, self._path_cos[index], self._path_sin[index])
+            self._batched.path_entries_rows(flat, self._n, tx, ty, self.task.path_speed, arc / self.task.path.length)
+        if self.goal_conditioned:
+            n = self._n
+            flat = {
+                "observation": flat[:, self._template._goal_conditioned_indices],
+                "achieved_goal": flat[:, 4 + n : 6 + n].copy(),
+                "desired_goal": flat[:, 6 + n : 8 + n].copy(),
+            }
+        if rows is None:
             return flat
-        n = self._n
-        return {
-            "observation": flat[:, self._template._goal_conditioned_indices],
-            "achieved_goal": flat[:, 4 + n : 6 + n].copy(),
-            "desired_goal": flat[:, 6 + n : 8 + n].copy(),
-        }
+        if isinstance(into, dict):
+            for key, value in flat.items():
+                into[key][index] = value
+        else:
+            into[index] = flat
+        return into
 
     def _step_infos(self, stepped, reward_task, reward_singularity, reward_constraint, singular, close, success):
         mask = stepped.copy()
