@@ -81,38 +81,56 @@ def make_vector_env(env_id: str, env_kwargs: Mapping[str, Any] | None, num_envs:
         raise ValueError(f"the vector env of {env_id} cannot be built: {error}") from None
 
 
-def _reset_rows(vector_env, rows: Sequence[int], conditions: Sequence[InitialCondition], first: bool):
-    """Reset ``rows`` of ``vector_env`` to ``conditions`` (one each): their seeds and reset options.
+class _RowResets:
+    """Resets rows of a vector env to initial conditions: their seeds and reset options.
 
-    Rows are reset in groups with the same option names (the conditions of
-    one suite share them).  Returns the observations and the ``info`` of the
-    last group; every row's ``info`` entries are those of its own reset.
+    The options go to ``reset`` as object arrays with one entry per env,
+    kept from call to call: an entry holds the very value a single env's
+    ``reset`` gets (:meth:`InitialCondition.reset_options`), and the rows
+    outside ``reset_mask`` are not read, so a reset of a few rows costs no
+    pass over the others.
     """
-    N = vector_env.num_envs
-    groups: dict[tuple[str, ...], list[tuple[int, dict[str, Any]]]] = {}
-    for row, condition in zip(rows, conditions):
-        options = condition.reset_options()
-        groups.setdefault(tuple(sorted(options)), []).append((row, options, condition.seed))
-    if first and len(groups) > 1:
-        raise ValueError("the first conditions of a batch need the same reset option names")
-    infos_by_row: dict[int, dict[str, Any]] = {}
-    observation = None
-    for names, members in groups.items():
-        mask = np.zeros(N, dtype=np.bool_)
-        seeds: list[int | None] = [None] * N
-        # rows outside the mask are not read; they repeat the first member's values
-        filler = members[0][1]
-        values = {name: [filler[name]] * N for name in names}
-        for row, options, seed in members:
-            mask[row] = True
-            seeds[row] = seed
-            for name in names:
-                values[name][row] = options[name]
-        options = {**values} if first else {**values, "reset_mask": mask}
-        observation, info = vector_env.reset(seed=seeds, options=options)
-        for row, _, _ in members:
-            infos_by_row[row] = row_info(info, row)
-    return observation, infos_by_row
+
+    def __init__(self, vector_env: Any) -> None:
+        self.vector_env = vector_env
+        self.num_envs = vector_env.num_envs
+        self.columns: dict[tuple[str, ...], dict[str, np.ndarray]] = {}
+
+    def reset(self, rows: Sequence[int], conditions: Sequence[InitialCondition], first: bool = False):
+        """Reset ``rows`` to ``conditions`` (one each); the observations and each row's ``info`` (:func:`row_info`).
+
+        Rows are reset in groups with the same option names (the conditions
+        of one suite share them); ``first`` resets every env at once, as the
+        vector env's first reset must.
+        """
+        N = self.num_envs
+        groups: dict[tuple[str, ...], list[tuple[int, dict[str, Any], int]]] = {}
+        for row, condition in zip(rows, conditions):
+            options = condition.reset_options()
+            groups.setdefault(tuple(sorted(options)), []).append((row, options, condition.seed))
+        if first and len(groups) > 1:
+            raise ValueError("the first conditions of a batch need the same reset option names")
+        infos_by_row: dict[int, dict[str, Any]] = {}
+        observation = None
+        for names, members in groups.items():
+            if names not in self.columns:
+                self.columns[names] = {name: np.full(N, None, dtype=object) for name in names}
+                for name, column in self.columns[names].items():
+                    for row in range(N):  # rows outside the mask: any valid value
+                        column[row] = members[0][1][name]
+            columns = self.columns[names]
+            mask = np.zeros(N, dtype=np.bool_)
+            seeds: list[int | None] = [None] * N
+            for row, options, seed in members:
+                mask[row] = True
+                seeds[row] = seed
+                for name in names:
+                    columns[name][row] = options[name]
+            request = dict(columns) if first else {**columns, "reset_mask": mask}
+            observation, info = self.vector_env.reset(seed=seeds, options=request)
+            for row, _, _ in members:
+                infos_by_row[row] = row_info(info, row)
+        return observation, infos_by_row
 
 
 def row_info(info: Mapping[str, Any], row: int) -> dict[str, Any]:
@@ -167,6 +185,13 @@ def in_order(
         raise RuntimeError(f"the batch ended {len(conditions) - position} episodes short")
 
 
+def _rows_of(observation: Any, index: np.ndarray) -> Any:
+    """Rows ``index`` of a batch of flat observations or of a dict of batched entries."""
+    if isinstance(observation, Mapping):
+        return {key: value[index] for key, value in observation.items()}
+    return observation[index]
+
+
 def _rows_of_state(state: Any, num_envs: int) -> bool:
     """Whether ``state`` can be cut to a subset of rows: ``None``, or an array with one row per env."""
     return state is None or (isinstance(state, np.ndarray) and state.ndim >= 1 and state.shape[0] == num_envs)
@@ -205,7 +230,8 @@ def run_batch(
     action_dim = vector_env.single_action_space.shape[0]
     running: list[tuple[InitialCondition, EpisodeRecorder] | None] = [None] * N
     first = [pending.popleft() for _ in range(N)]
-    observation, infos = _reset_rows(vector_env, range(N), first, first=True)
+    resets = _RowResets(vector_env)
+    observation, infos = resets.reset(range(N), first, first=True)
     for row, condition in enumerate(first):
         recorder = EpisodeRecorder()
         recorder.observe(infos[row])
@@ -232,7 +258,7 @@ def run_batch(
             part = None if state is None else state[index]
             began = clock()
             action, part = predict(
-                observation[index], state=part, episode_start=episode_start[index], deterministic=True
+                _rows_of(observation, index), state=part, episode_start=episode_start[index], deterministic=True
             )
             elapsed = clock() - began
             served = len(live)
@@ -262,7 +288,7 @@ def run_batch(
         if ended and pending:
             rows = ended[: len(pending)]
             taken = [pending.popleft() for _ in rows]
-            observation, infos = _reset_rows(vector_env, rows, taken, first=False)
+            observation, infos = resets.reset(rows, taken)
             for row, condition in zip(rows, taken):
                 recorder = EpisodeRecorder()
                 recorder.observe(infos[row])
