@@ -23,6 +23,7 @@ feasible set, ``q*``, input bounds) and the env's control period ``dt``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -30,6 +31,10 @@ import numpy as np
 
 from mobman.envs import observation as layout
 from mobman.envs.robot import RobotDescription, check_flag, check_number
+
+#: Batches of at least this many observations go through the compiled loops of
+#: :mod:`mobman.controllers.batched`; smaller ones, and one observation, row by row in Python.
+BATCH_THRESHOLD = 16
 
 
 def bound_factor(u, count: int, bounds) -> float:
@@ -56,6 +61,26 @@ def normalise_into(action, u, bounds) -> None:
         ratio = u[i] / bounds[i]
         ratio = ratio if ratio > -1.0 else -1.0
         action[i] = ratio if ratio < 1.0 else 1.0
+
+
+def decode_row(observation, goal, n: int, goal_conditioned: bool, path: bool, q) -> tuple:
+    """What the laws read from one observation row (layout in :mod:`mobman.envs.observation`); fills ``q``.
+
+    ``goal`` is the row's ``desired_goal`` when ``goal_conditioned`` (else
+    unread).  Returns ``(x, y, theta, goal_x, goal_y, velocity_x,
+    velocity_y)``; the reference velocity is ``(0, 0)`` unless ``path``.
+    """
+    for i in range(n):
+        q[i] = float(observation[4 + i])
+    theta = math.atan2(float(observation[3]), float(observation[2]))
+    if goal_conditioned:
+        goal_x, goal_y = float(goal[0]), float(goal[1])
+    else:
+        goal_x, goal_y = float(observation[6 + n]), float(observation[7 + n])
+    velocity_x = velocity_y = 0.0
+    if path:
+        velocity_x, velocity_y = float(observation[14 + n]), float(observation[15 + n])
+    return float(observation[0]), float(observation[1]), theta, goal_x, goal_y, velocity_x, velocity_y
 
 
 def scale_to_bounds(u: list[float], bounds: tuple[float, ...]) -> list[float]:
@@ -131,6 +156,12 @@ class ScriptedPolicy:
         deterministic:
             Ignored (the controllers are deterministic).
 
+        A batch of :data:`BATCH_THRESHOLD` rows or more runs the compiled
+        loops of :mod:`mobman.controllers.batched` (the same kernels; each row
+        equals a ``predict`` of that row alone), a smaller one and a single
+        observation the kernels in Python, row by row.  A 2-D batch whose rows
+        have the wrong length raises ``ValueError`` naming its shape.
+
         Returns
         -------
         action : np.ndarray
@@ -143,6 +174,9 @@ class ScriptedPolicy:
         if isinstance(observation, np.ndarray) and observation.ndim == 1:
             observations, single = [observation], True
         else:
+            batch = self._batch(observation)
+            if batch is not None and len(batch[0]) >= BATCH_THRESHOLD:
+                return self._predict_batch(batch, state, episode_start)
             observations, single = self._split(observation)
         count = len(observations)
         if state is None:
@@ -162,6 +196,36 @@ class ScriptedPolicy:
         actions = np.array(rows, dtype=np.float32)
         return (actions[0] if single else actions), state
 
+    def _predict_batch(self, batch, state, episode_start) -> tuple[np.ndarray, np.ndarray]:
+        """``predict`` on a batch through the compiled loops (:mod:`mobman.controllers.batched`), else row by row."""
+        from mobman.controllers import batched
+
+        observations, goals, goal_conditioned = batch
+        count = len(observations)
+        if state is None:
+            state = np.tile(self.initial_state(), (count, 1))
+            fresh = np.ones(count, dtype=np.bool_)
+        else:
+            state = np.array(state, dtype=float)
+            if state.shape != (count, self.STATE_SIZE):
+                raise ValueError(f"state must have shape ({count}, {self.STATE_SIZE}), got {state.shape}")
+            fresh = np.zeros(count, dtype=np.bool_)
+        if episode_start is not None:
+            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if len(starts) != count:
+                raise ValueError(f"episode_start must have {count} entries, got {len(starts)}")
+            fresh |= starts
+        actions = batched.predict_rows(self, observations, goals, goal_conditioned, state, fresh)
+        if actions is None:  # not compiled for this controller or this F: one row at a time
+            rows = (
+                [{"observation": row, "desired_goal": goal} for row, goal in zip(observations, goals)]
+                if goal_conditioned
+                else list(observations)
+            )
+            actions = np.array([self._act(row, state[k], bool(fresh[k])) for k, row in enumerate(rows)])
+            actions = actions.astype(np.float32)
+        return actions, state
+
     def _act(self, observation, row: np.ndarray, fresh: bool) -> list[float]:
         """The normalised action for one observation; updates its state ``row``."""
         bounds = self.bounds
@@ -173,6 +237,40 @@ class ScriptedPolicy:
         action = [0.0] * len(bounds)
         normalise_into(action, u, bounds)
         return action
+
+    def _batch(self, observation) -> tuple[np.ndarray, np.ndarray, bool] | None:
+        """``(rows, goals, goal_conditioned)`` of a finite 2-D batch as C-contiguous float64, else ``None``.
+
+        Raises ``ValueError`` naming the shape of a 2-D batch whose rows are
+        not observations of this robot.
+        """
+        n = self.n
+        try:
+            if isinstance(observation, Mapping):
+                rows = np.asarray(observation["observation"], dtype=float)
+                goals = np.asarray(observation["desired_goal"], dtype=float)
+            else:
+                rows = goals = np.asarray(observation, dtype=float)
+        except (TypeError, ValueError, KeyError):
+            return None  # the row-by-row path says what is wrong
+        if rows.ndim != 2:
+            return None
+        goal_conditioned = isinstance(observation, Mapping)
+        if goal_conditioned:
+            if rows.shape[1] != layout.goal_conditioned_size(n) or goals.shape != (rows.shape[0], 2):
+                raise ValueError(
+                    f"goal-conditioned observation must have 'observation' of shape (n_envs, "
+                    f"{layout.goal_conditioned_size(n)}) and 'desired_goal' of shape (n_envs, 2) for n={n} joints, "
+                    f"got {rows.shape} and {goals.shape}"
+                )
+        elif rows.shape[1] not in (layout.flat_size(n), layout.flat_size(n, path=True)):
+            raise ValueError(
+                f"observation must have shape (n_envs, {layout.flat_size(n)}) or (n_envs, "
+                f"{layout.flat_size(n, path=True)}) for n={n} joints, got {rows.shape}"
+            )
+        if not (np.isfinite(rows).all() and np.isfinite(goals).all()):
+            return None  # the row-by-row path names the row
+        return np.ascontiguousarray(rows), np.ascontiguousarray(goals), goal_conditioned
 
     def describe(self, state: np.ndarray | None) -> list[dict[str, Any]]:
         """Per-env mode report: ``mode`` (str or None), ``task_space`` (bool), ``transition`` ((from, to) or None)."""

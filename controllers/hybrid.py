@@ -110,14 +110,16 @@ from mobman.controllers.base import ScriptedPolicy, scale_into
 from mobman.controllers.laws import (
     body_offset,
     body_offset_into,
+    body_offset_of,
     frame_into,
     held_inputs,
     joint_margin,
+    planar_norm,
     resolved_rate_into,
     task_space_kernel,
 )
 from mobman.controllers.parameters import HybridParameters, derive_parameters, estimate_rates, residual_cap
-from mobman.envs.kinematics import jpinv_norm_from_gram, measure, tree_jacobian_into
+from mobman.envs.kinematics import jpinv_norm_from_gram, measure
 from mobman.envs.robot import RobotDescription, wrap_angle_scalar
 
 MODES = ("e", "m", "p", "t")
@@ -210,7 +212,7 @@ class HybridLaws(NamedTuple):
 
 def offset_in_p_region(bx: float, by: float, threshold: float, relative: bool) -> bool:
     """``|b_x| / ||b|| <= threshold`` (``relative``, designed) or ``|b_x| <= threshold`` (paper)."""
-    value = abs(bx) / math.hypot(bx, by) if relative else abs(bx)
+    value = abs(bx) / planar_norm(bx, by) if relative else abs(bx)
     return value <= threshold
 
 
@@ -278,7 +280,7 @@ def held_into(u, q, bx, by, u_q, laws, geometry, work) -> tuple[float, float, fl
     q_next = work[12]
     for i in range(n):
         q_next[i] = q[i] + laws.dt * u_q[i]
-    nx, ny = body_offset_into(q_next, geometry, laws.axle_offset, work[9], work[10], work)
+    nx, ny = body_offset_of(q_next, geometry, laws.axle_offset, work)
     found, u_v, u_omega = held_inputs(bx, by, nx, ny, laws.dt)
     if not found:  # abeam of the platform: only reachable from a start in the p region
         for i in range(2 + n):
@@ -390,8 +392,8 @@ def hybrid_law_p(u, q, c, s, p_em_x, p_em_y, laws, geometry, work) -> None:
     """Mode p (19-22) into ``u[:2 + n]``: the platform turns under the arm, frozen in the inertial frame."""
     n = len(laws.q_star)
     if laws.designed:
-        fx, fy = tree_jacobian_into(q, 0.0, geometry, work[9], work[10], work)  # f in the platform frame
-        bx, by = fx, laws.axle_offset + fy
+        fx, fy, _ = measure(q, 0.0, geometry, work)  # f in the platform frame
+        bx, by = fx, laws.axle_offset + fy  # b(q) = d e2 + f
         # dbeta/dq1 = <b, f> / ||b||^2 ; beta' = -dbeta/dq1 * u_omega
         slope = bx * fx + by * fy
         error = wrap_angle_scalar(math.atan2(by, bx) - laws.beta_star)
@@ -462,7 +464,7 @@ def hybrid_guard(mode, q, jpinv_norm, margin, u, bearings, laws, geometry, feasi
             return P  # (17)
         return -1
     if mode == P:
-        bx, by = body_offset_into(q, geometry, laws.axle_offset, work[9], work[10], work)
+        bx, by = body_offset_of(q, geometry, laws.axle_offset, work)
         if not offset_in_p_region(bx, by, laws.delta_p, laws.relative_thresholds):  # (21)
             return M
     return -1
@@ -489,7 +491,7 @@ def hybrid_control(
         hybrid_law_e(initial, x, y, q, frame, jpinv_norm, margin, goal, False, (0.0, 0.0), 1.0, laws,
                      work[7], work[8])  # fmt: skip
         if leave_e(q, jpinv_norm, margin, initial, laws, geometry, feasible_set, work):
-            bx, by = body_offset_into(q, geometry, laws.axle_offset, work[9], work[10], work)
+            bx, by = body_offset_of(q, geometry, laws.axle_offset, work)
             row[_MODE] = P if offset_in_p_region(bx, by, laws.eps_m_prime, laws.relative_thresholds) else M
     else:
         row[_TIME] += laws.dt

@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from mobman.envs.kinematics import KinematicState, gram_of, tree_jacobian_into
+from mobman.envs.kinematics import KinematicState, gram_of, measure, tree_jacobian_into
 
 PLATFORM_LAWS = ("none", "track")
 
@@ -66,6 +66,16 @@ class Geometry(NamedTuple):
 # controllers compile these very functions.
 
 
+def planar_norm(x: float, y: float) -> float:
+    """``sqrt(x^2 + y^2)``, the same to the last bit in Python and compiled code.
+
+    ``math.hypot`` is CPython's own algorithm in Python and the C library's
+    in numba, and the two differ in the last bit now and then; every norm of
+    the laws is a few metres or metres per second, far from overflow.
+    """
+    return math.sqrt(x * x + y * y)
+
+
 def frame_into(x: float, y: float, theta: float, q, geometry, axle_offset: float, jx, jy, scratch) -> tuple:
     """Everything the laws read at ``(x, y, theta, q)``; fills the rows ``jx``, ``jy`` of ``J``.
 
@@ -88,10 +98,16 @@ def body_offset_into(q, geometry, axle_offset: float, jx, jy, scratch) -> tuple[
     return fx, axle_offset + fy
 
 
+def body_offset_of(q, geometry, axle_offset: float, scratch) -> tuple[float, float]:
+    """``b(q)`` [m] without ``J`` (one pass on a serial chain); ``scratch``: seven rows of ``n`` numbers."""
+    fx, fy, _ = measure(q, 0.0, geometry, scratch)
+    return fx, axle_offset + fy
+
+
 def end_effector_velocity(p_e, goal, gain: float, speed: float) -> tuple[float, float]:
     """``u_e = gain (p* - p_e)``, scaled to norm at most ``speed`` [m/s] (Lipschitz, bounded)."""
     ex, ey = goal[0] - p_e[0], goal[1] - p_e[1]
-    norm = math.hypot(ex, ey)
+    norm = planar_norm(ex, ey)
     factor = gain
     if gain * norm > speed:
         factor = speed / norm
@@ -106,7 +122,7 @@ def tracking_velocity(p_e, reference, velocity, gain: float, speed: float) -> tu
     """
     ux = velocity[0] + gain * (reference[0] - p_e[0])
     uy = velocity[1] + gain * (reference[1] - p_e[1])
-    norm = math.hypot(ux, uy)
+    norm = planar_norm(ux, uy)
     factor = speed / norm if norm > speed else 1.0
     return (factor * ux, factor * uy), factor
 
@@ -177,7 +193,7 @@ def task_space_kernel(
         track, c, s, p_m, goal, b_star, platform_gain, platform_speed, feedforward, velocity
     )
     w_x, w_y = residual(c, s, p_em_x, p_em_y, u_e, u_v, u_omega)
-    norm = math.hypot(w_x, w_y)
+    norm = planar_norm(w_x, w_y)
     if norm > cap:
         factor = cap / norm
         u_v, u_omega, w_x, w_y, rate = factor * u_v, factor * u_omega, factor * w_x, factor * w_y, factor * rate
