@@ -16,10 +16,16 @@ Then random robots (:func:`mobman.controllers.convergence.random_robot`,
 starts; the check is that at least 99.5 % of the driven starts reach the
 set-point.
 
+``--batched`` runs every start of an id as one batch: the native vector env
+and the hybrid controller's batched ``predict`` (the same kernels as one
+episode at a time), so 10,000 starts per id take seconds; the path ids are
+swept too, where "reached" is the end of the path within the tolerance.
+
 Usage::
 
     python benchmarks/guarantee_sweep.py                      # 200 starts per preset, 20 robots x 10 starts
     python benchmarks/guarantee_sweep.py --starts 50 --robots 5
+    python benchmarks/guarantee_sweep.py --batched --starts 10000 --robots 0
 """
 
 from __future__ import annotations
@@ -148,6 +154,112 @@ def sweep_random_robots(robots: int, starts: int, seed: int) -> tuple[str, bool]
     return "\n".join(lines), passed
 
 
+#: The ids the batched sweep covers by default: the reach presets and the path ids.
+BATCHED_ENVS = (*DEFAULT_ENVS, "mobman/PathFollow3R-v0", "mobman/PathFollowDualArm-v0")
+
+
+def sweep_batched(env_id: str, starts: int, seed: int) -> str:
+    """:func:`sweep_preset`'s row for ``starts`` seeded starts run as one batch (start ``k`` seeded ``seed + k``)."""
+    from mobman.controllers.hybrid import _FROM, _MODE, _STEPS, _TO, MODES, E, T
+
+    probe = gym.make(env_id, backend="kinematic")
+    policy = controllers.make("hybrid", probe)
+    envs = gym.make_vec(
+        env_id,
+        num_envs=starts,
+        vectorization_mode="vector_entry_point",
+        backend="kinematic",
+        init_margin=policy.params.eps_e,
+    )
+    dt = envs.unwrapped.dt
+    began = time.perf_counter()
+    observation, info = envs.reset(seed=[seed + k for k in range(starts)])
+    rows = np.arange(starts)
+    active = np.ones(starts, dtype=bool)
+    start = np.ones(starts, dtype=bool)
+    state = None
+    previous_action = previous_mode = previous_pair = anchor = None
+    jumps = dict.fromkeys(MODES, 0.0)
+    drifts = {"m": 0.0, "p": 0.0}
+    min_margin = float(np.min(info["joint_margin"]))
+    max_jpinv = 0.0
+    counts: Counter = Counter()
+    forbidden = 0
+    success = np.zeros(starts, dtype=bool)
+    steps = np.zeros(starts, dtype=np.int64)
+    ee = info["ee_pos"].copy()
+    while active.any():
+        action, state = policy.predict(observation, state, start)
+        start = np.zeros(starts, dtype=bool)
+        mode = state[:, _MODE].astype(int)
+        law = np.where(state[:, _STEPS] < policy.half_steps, state[:, _FROM], state[:, _TO]).astype(int)
+        task_space = np.where(mode == T, law == E, mode == E)
+        if previous_action is None:
+            anchor = ee.copy()
+        else:
+            jump = np.abs(action - previous_action).max(axis=1)
+            for index, name in enumerate(MODES):
+                chosen = active & (mode == index)
+                if chosen.any():
+                    jumps[name] = max(jumps[name], float(jump[chosen].max()))
+            changed = active & (mode != previous_mode)
+            anchor[changed] = ee[changed]
+            entering = changed & (mode == T)
+            moved = changed & (mode != T) & (previous_mode != T)
+            forbidden += int(moved.sum())
+            pairs = state[entering][:, [_FROM, _TO]].astype(int)
+            for (source, target), origin in zip(pairs.tolist(), previous_mode[entering].tolist()):
+                pair = (MODES[source], MODES[target])
+                counts[pair] += 1
+                forbidden += pair not in ALLOWED or (origin != T and origin != source)
+            steady_t = active & ~changed & (mode == T)
+            switched = steady_t & ((state[:, _FROM] != previous_pair[:, 0]) | (state[:, _TO] != previous_pair[:, 1]))
+            for source, target in state[switched][:, [_FROM, _TO]].astype(int).tolist():
+                counts[(MODES[source], MODES[target])] += 1
+        previous_action, previous_mode = action.copy(), mode
+        previous_pair = state[:, [_FROM, _TO]].copy()
+        observation, _, terminated, truncated, info = envs.step(action)
+        ee = info["ee_pos"]
+        for index in (1, 2):  # m, p: drift from the first state of the interval
+            holding = active & (mode == index)
+            if holding.any():
+                drift = np.hypot(*(ee[holding] - anchor[holding]).T)
+                drifts[MODES[index]] = max(drifts[MODES[index]], float(drift.max()))
+        min_margin = min(min_margin, float(info["joint_margin"][active].min()))
+        in_task = active & task_space
+        if in_task.any():
+            max_jpinv = max(max_jpinv, float(info["jpinv_norm"][in_task].max()))
+        steps[active] += 1
+        ended = active & (terminated | truncated)
+        success[ended] = info["is_success"][ended]
+        active &= ~ended
+    del rows
+    wall = time.perf_counter() - began
+    reached = int(success.sum())
+    times = steps[success] * dt
+    switch_text = ", ".join(f"{a}->{b}: {counts[(a, b)]}" for a, b in sorted(ALLOWED))
+    return (
+        f"| {env_id} | {reached}/{starts} | "
+        + " / ".join(f"{jumps[m]:.3f}" for m in ("e", "m", "p", "t"))
+        + f" | {1e3 * drifts['m']:.2g} / {1e3 * drifts['p']:.2g} | {min_margin:.3f} (eps^e {policy.params.eps_e:g}) | "
+        f"{max_jpinv:.2f} (rho {policy.params.rho:g}) | {switch_text} | {forbidden} | "
+        f"{_largest(times):.1f} / {_largest(times, 99):.1f} | "
+        f"{wall:.1f} |"
+    )
+
+
+def _largest(values: np.ndarray, percentile: float = 100.0) -> float:
+    return float(np.percentile(values, percentile)) if values.size else math.nan
+
+
+BATCHED_HEADER = (
+    "| env | reached | max one-step action change e / m / p / t | max p_e drift per m- / p-interval [mm] | "
+    "min d(q, F^c) | max ||J†|| under task-space control | switches | forbidden | time to goal max / p99 [s] | "
+    "wall [s] |\n"
+    "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+)
+
+
 HEADER = (
     "| env | reached | max one-step action change e / m / p / t | max p_e drift per m- / p-interval [mm] | "
     "min d(q, F^c) | max ||J†|| under task-space control | switches | forbidden | wall [s] |\n"
@@ -162,10 +274,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--robots", type=non_negative_int, default=20, help="random robots")
     parser.add_argument("--robot-starts", type=positive_int, default=10, help="starts per random robot")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="first seed")
+    parser.add_argument("--batched", action="store_true", help="all starts of an id as one batch (path ids too)")
     args = parser.parse_args(argv)
-    print(HEADER)
-    for env_id in args.env or DEFAULT_ENVS:
-        print(sweep_preset(env_id, args.starts, args.seed), flush=True)
+    if args.batched:
+        print(BATCHED_HEADER)
+        for env_id in args.env or BATCHED_ENVS:
+            print(sweep_batched(env_id, args.starts, args.seed), flush=True)
+    else:
+        print(HEADER)
+        for env_id in args.env or DEFAULT_ENVS:
+            print(sweep_preset(env_id, args.starts, args.seed), flush=True)
     if args.robots:
         text, passed = sweep_random_robots(args.robots, args.robot_starts, args.seed)
         print()
