@@ -151,7 +151,7 @@ def row_info(info: Mapping[str, Any], row: int) -> dict[str, Any]:
 def _row_infos(info: Mapping[str, Any], rows: Sequence[int]) -> list[dict[str, Any]]:
     """:func:`row_info` of many rows, reading each batched entry once."""
     columns = {key: info[key].tolist() for key in RECORDED_KEYS if key != "ee_pos"}
-    ee_pos = info["ee_pos"]
+    ee_pos = list(info["ee_pos"])
     path = "path_rate" in info
     if path:
         columns.update({key: info[key].tolist() for key in PATH_KEYS})
@@ -242,17 +242,19 @@ def run_batch(
     # CPU time, as run_episode measures it
     clock = time.process_time_ns
     predict, step = policy.predict, vector_env.step
-    live = list(range(N))
+    live, idle = list(range(N)), []
     while live:
-        whole = len(live) == N or not _rows_of_state(state, N)
-        if whole:
+        if len(live) == N or not _rows_of_state(state, N):
             began = clock()
             action, state = predict(observation, state=state, episode_start=episode_start, deterministic=True)
             elapsed = clock() - began
             served = N
             chosen = np.array(action)
             descriptions = describe(state) if describe is not None else None
-            picks = live
+            actions[:] = chosen
+            if len(live) < N:
+                actions[idle] = 0.0
+                chosen, descriptions = chosen[live], None if descriptions is None else [descriptions[r] for r in live]
         else:
             index = np.asarray(live)
             part = None if state is None else state[index]
@@ -268,20 +270,20 @@ def run_batch(
                     state = np.zeros((N, *np.shape(part)[1:]), dtype=np.asarray(part).dtype)
                 state[index] = part
             descriptions = describe(part) if describe is not None else None
-            picks = range(len(live))
+            actions[index] = chosen
         per_action = elapsed / served
-        actions[:] = 0.0
-        for row, pick in zip(live, picks):
-            actions[row] = chosen[pick]
-            _, recorder = running[row]
-            recorder.act(chosen[pick], descriptions[pick] if descriptions is not None else None, per_action)
+        if descriptions is None:
+            descriptions = [None] * len(live)
+        for row, chosen_row, description in zip(live, chosen, descriptions):
+            running[row][1].act(chosen_row, description, per_action)
         episode_start[:] = False
         observation, _, terminated, truncated, info = step(actions)
+        ends = (terminated | truncated).tolist()
         ended = []
         for row, single in zip(live, _row_infos(info, live)):
             condition, recorder = running[row]
             recorder.observe(single)
-            if terminated[row] or truncated[row]:
+            if ends[row]:
                 yield condition, recorder.finish(bool(terminated[row]), bool(truncated[row]))
                 running[row] = None
                 ended.append(row)
@@ -296,3 +298,5 @@ def run_batch(
                 episode_start[row] = True
         if ended:
             live = [row for row in range(N) if running[row] is not None]
+            idle = [row for row in range(N) if running[row] is None]
+            actions[idle] = 0.0
