@@ -28,6 +28,7 @@ import hashlib
 import inspect
 import os
 import time
+import weakref
 
 import numba
 import numpy as np
@@ -173,9 +174,14 @@ def hybrid_rows(
 numba.config.CACHE_DIR = _model_cache_dir
 
 
+#: Per policy: its compiled loop and the arrays it reads, or ``()`` for the Python path (kept off the
+#: policy, which stays as picklable as it was).
+_ARGUMENTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def _arguments(policy) -> tuple | None:
     """The compiled loop and the arrays it reads for ``policy`` (built once), or ``None`` for the Python path."""
-    cached = policy.__dict__.get("_compiled_arguments")
+    cached = _ARGUMENTS.get(policy)
     if cached is not None:
         return cached or None
     arguments: tuple = ()
@@ -195,7 +201,7 @@ def _arguments(policy) -> tuple | None:
         and kind.control is baselines.ResolvedRateController.control
     ):
         arguments = (resolved_rate_rows, (geometry, policy.laws.arrays()))
-    policy.__dict__["_compiled_arguments"] = arguments
+    _ARGUMENTS[policy] = arguments
     return arguments or None
 
 

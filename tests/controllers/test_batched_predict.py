@@ -164,3 +164,15 @@ def test_goal_conditioned_batches_of_the_wrong_shape_are_refused_naming_the_shap
     wrong = {**batch, "desired_goal": np.zeros((ROWS, 3))}
     with pytest.raises(ValueError, match=rf"got \({ROWS}, 11\) and \({ROWS}, 3\)"):
         policy.predict(wrong)
+
+
+def test_a_controller_that_predicted_a_batch_pickles_and_predicts_the_same_after():
+    import pickle
+
+    env = gym.make("mobman/Reach3R-v0", backend="kinematic")
+    policy = controllers.make("hybrid", env)
+    observations = np.stack([env.reset(seed=seed)[0] for seed in range(ROWS)])
+    actions, state = policy.predict(observations)
+    restored = pickle.loads(pickle.dumps(policy))
+    np.testing.assert_array_equal(restored.predict(observations, state)[0], policy.predict(observations, state)[0])
+    np.testing.assert_array_equal(restored.predict(observations)[0], actions)
