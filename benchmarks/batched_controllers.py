@@ -2,8 +2,9 @@
 
 Usage::
 
-    python benchmarks/batched_controllers.py [--id ID] [--sizes 1 64 1024 4096] [--steps K] [--repeats R]
-                                             [--single-rows M] [--controllers ...]
+    python benchmarks/batched_controllers.py [--id ID] [--sizes 1 64 1024 4096] [--small-sizes 1 2 4 8 16 32]
+                                             [--steps K] [--repeats R] [--single-rows M] [--controllers ...]
+                                             [--cpu-time]
 
 For each controller the native vector env (``gym.make_vec(id, num_envs=max(sizes),
 vectorization_mode="vector_entry_point")``, kinematic backend) is driven by
@@ -23,7 +24,9 @@ Both are microseconds per row per action, the best of ``--repeats`` rounds,
 measured in the same run; the ratio is single over batched.  A second table
 shows where the compiled loops pay off: a batch of N rows (``--small-sizes``)
 through the Python path (row by row) and through the compiled loops, the
-threshold set aside for the measurement.  The first
+threshold set aside for the measurement.  ``--cpu-time`` times with the
+process's CPU clock instead of the wall clock, for a machine shared with
+other work (one thread: the two agree on an idle machine).  The first
 batched call of each controller is made before any clock starts (compiling,
 or reading numba's cache), and its cost is printed apart.
 """
@@ -43,6 +46,9 @@ import mobman.controllers.base as policy_base
 import mobman.envs  # noqa: F401  (registers the ids)
 from mobman.controllers.base import BATCH_THRESHOLD
 from mobman.envs.arguments import positive_int
+
+#: The clock every figure is timed with (``--cpu-time`` sets the process's CPU clock).
+clock = time.perf_counter
 
 #: The project's aim for the batched hybrid controller at N = 4,096 [us per row per action].
 AIM_US_PER_ROW = 2.0
@@ -90,13 +96,13 @@ def time_single(policy, records, count: int, repeats: int) -> float:
     best = float("inf")
     for _ in range(repeats):
         calls = 0
-        began = time.perf_counter()
+        began = clock()
         for observations, state, start in records:
             state = _state_rows(policy, state, count)
             for row in range(count):
                 policy.predict(_row(observations, row), state[row : row + 1], start[row : row + 1])
                 calls += 1
-        best = min(best, (time.perf_counter() - began) / calls)
+        best = min(best, (clock() - began) / calls)
     return 1e6 * best
 
 
@@ -105,10 +111,10 @@ def time_batched(policy, records, count: int, repeats: int) -> float:
     prepared = [(_rows(o, count), _state_rows(policy, s, count), e[:count]) for o, s, e in records]
     best = float("inf")
     for _ in range(repeats):
-        began = time.perf_counter()
+        began = clock()
         for observations, state, start in prepared:
             policy.predict(observations, state, start)
-        best = min(best, (time.perf_counter() - began) / (len(prepared) * count))
+        best = min(best, (clock() - began) / (len(prepared) * count))
     return 1e6 * best
 
 
@@ -132,13 +138,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--controllers", nargs="+", default=list(controllers.CONTROLLERS), choices=controllers.CONTROLLERS
     )
+    parser.add_argument("--cpu-time", action="store_true", help="time with the process's CPU clock")
     args = parser.parse_args(argv)
+    global clock
+    clock = time.process_time if args.cpu_time else time.perf_counter
     if args.id not in gym.registry:
         parser.error(f"unknown env id {args.id!r}")
     sizes = sorted(set(args.sizes))
     print(
         f"{args.id}, kinematic backend: {args.steps} recorded steps after {args.steps} warm-up steps, best of "
-        f"{args.repeats}; BATCH_THRESHOLD = {BATCH_THRESHOLD}; load average {os.getloadavg()[0]:.2f}"
+        f"{args.repeats}, {'CPU' if args.cpu_time else 'wall'} clock; BATCH_THRESHOLD = {BATCH_THRESHOLD}; "
+        f"load average {os.getloadavg()[0]:.2f}"
     )
     print("| controller | N | single-row us/row | batched us/row | single / batched |")
     print("| --- | --- | --- | --- | --- |")
@@ -161,6 +171,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {name} | {count} | {python:.2f} | {compiled:.3f} | {python / compiled:.1f} |")
     print("Recording (first batched use included: compiling or reading the cache, and the rollout):")
     print(", ".join(f"{name} {seconds:.1f} s" for name, seconds in first_use.items()))
+    if "hybrid" in recorded and 4096 in sizes:
+        batched = time_batched(*recorded["hybrid"], 4096, args.repeats)
+        verdict = "within" if batched <= AIM_US_PER_ROW else "above"
+        print(f"hybrid at N = 4096: {batched:.2f} us per row per action, {verdict} the aim of {AIM_US_PER_ROW:g} us")
     return 0
 
 

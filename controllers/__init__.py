@@ -14,6 +14,13 @@ name               controller
 ``wln``            weighted least norm joint-limit avoidance (Chan & Dubey)
 =================  ==============================================================
 
+``predict`` takes one observation or a batch (one row per env, each row with
+its own state).  A batch of ``BATCH_THRESHOLD`` rows or more
+(:data:`mobman.controllers.base.BATCH_THRESHOLD`) runs the controllers' own
+kernels compiled with numba (:mod:`mobman.controllers.batched`), and every row
+equals a ``predict`` of that row alone; numba is imported at the first such
+batch only.
+
 ``PAPER_EXAMPLE`` holds the parameters of the paper's Section V example
 (``rho' = 4``, ``rho = 5``, ``u_v^e = u_omega^e = 0``).
 """
