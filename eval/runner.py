@@ -404,7 +404,7 @@ def execute(
         os.getpid(),
         int(batch_size),
     )
-    batched_labels = frozenset(spec.label for spec in specs if spec_predicts_batches(spec) is not False)
+    batched_labels = frozenset(spec.label for spec in specs if spec_predicts_batches(spec))
     bar = tqdm(total=len(tasks), unit="ep", disable=not progress or not tasks, desc="episodes", dynamic_ncols=True)
     try:
         if workers <= 1 or len(tasks) <= 1:
