@@ -272,13 +272,14 @@ def _run_chunk(tasks: list[tuple[str, int, bool]]) -> list[tuple[str, int, dict,
 
 
 def _iter_chunk(tasks: list[tuple[str, int, bool]]) -> Iterable[tuple[str, int, dict, dict | None]]:
-    """``(label, episode, metrics, trace)`` of every task, in the order of ``tasks``.
+    """``(label, episode, metrics, trace)`` of every task, policy by policy, each in the order of ``tasks``.
 
     The untraced episodes of a policy that takes batches run as one batch on
     the id's vector env (when the worker has a batch size above 1); the rest
     run one at a time, in turn with the batch.  A batch's episodes that end
-    before an earlier one are held until it ends, so the results come in
-    the order of ``tasks`` whichever way they run.
+    before an earlier one are held until it ends, so the order does not
+    depend on how the episodes run (``tasks`` lists policy after policy, so
+    it is the order of ``tasks``).
     """
     env, context, conditions = _WORKER["env"], _WORKER["context"], _WORKER["conditions"]
     by_label: dict[str, list[tuple[int, bool]]] = {}
