@@ -28,10 +28,12 @@ import hashlib
 import inspect
 import os
 import time
+import warnings
 import weakref
 
 import numba
 import numpy as np
+from numba.core.errors import NumbaIRAssumptionWarning
 from numba.extending import overload, register_jitable
 
 from mobman.controllers import base, baselines, hybrid, laws, parameters
@@ -87,8 +89,20 @@ def _digest() -> str:
 #: SHA-256 of the controllers' kernels, this module and the model's kernels: the key of the on-disk cache.
 KERNEL_DIGEST = _digest()
 
+#: Kernels numba inlines into their callers: the per-row orchestration of the hybrid step, whose calls
+#: would otherwise pass the laws and the geometry (over a hundred words) by value several times a row.
+#: It takes a quarter off the batched hybrid at the cost of a longer first compile.
+INLINED = (hybrid.hybrid_law_e, hybrid.hybrid_law, hybrid.leave_e, hybrid.hybrid_guard)
+
 for _kernel in KERNELS:
-    register_jitable(_kernel)
+    if _kernel in INLINED:
+        register_jitable(inline="always")(_kernel)
+    else:
+        register_jitable(_kernel)
+
+# inlining trips a pedantic check of numba's own IR (a variable "not in scope" after SSA renaming) that
+# reports a warning and changes nothing; the tests compare every compiled row with the Python path
+warnings.filterwarnings("ignore", category=NumbaIRAssumptionWarning, module=r".*controllers[./\\]batched")
 
 
 @overload(laws.joint_margin)
