@@ -651,14 +651,13 @@ class MobileManipulatorEnv(gym.Env):
         if self.path_following:
             tx, ty = self._path.tangent(self._arc)
             layout.write_path_entries(out, self._n, tx, ty, self.task.path_speed, self._arc / self._path.length)
-        flat = np.array(out, dtype=np.float32)
         if not self.goal_conditioned:
-            return flat
-        n = self._n
+            return np.array(out, dtype=np.float32)
+        n = self._n  # the goal-conditioned observation drops the set-point entries 6+n .. 11+n
         return {
-            "observation": flat[self._goal_conditioned_indices],
-            "achieved_goal": flat[4 + n : 6 + n].copy(),
-            "desired_goal": flat[6 + n : 8 + n].copy(),
+            "observation": np.array(out[: 6 + n] + out[12 + n : 14 + n], dtype=np.float32),
+            "achieved_goal": np.array(out[4 + n : 6 + n], dtype=np.float32),
+            "desired_goal": np.array(out[6 + n : 8 + n], dtype=np.float32),
         }
 
     def _info(
