@@ -152,14 +152,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     print("| controller | N | single-row us/row | batched us/row | single / batched |")
     print("| --- | --- | --- | --- | --- |")
-    first_use, recorded = {}, {}
+    first_use, recorded, figures = {}, {}, {}
     for name in args.controllers:
         began = time.perf_counter()
         policy, records = recorded[name] = record(name, args.id, max(sizes + args.small_sizes), args.steps)
         first_use[name] = time.perf_counter() - began
         for count in sizes:
             single = time_single(policy, records, min(count, args.single_rows), args.repeats)
-            batched = time_batched(policy, records, count, args.repeats)
+            batched = figures[name, count] = time_batched(policy, records, count, args.repeats)
             print(f"| {name} | {count} | {single:.2f} | {batched:.3f} | {single / batched:.1f} |")
     print()
     print("| controller | N | batch row by row us/row | batch compiled us/row | row by row / compiled |")
@@ -171,8 +171,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {name} | {count} | {python:.2f} | {compiled:.3f} | {python / compiled:.1f} |")
     print("Recording (first batched use included: compiling or reading the cache, and the rollout):")
     print(", ".join(f"{name} {seconds:.1f} s" for name, seconds in first_use.items()))
-    if "hybrid" in recorded and 4096 in sizes:
-        batched = time_batched(*recorded["hybrid"], 4096, args.repeats)
+    if ("hybrid", 4096) in figures:
+        batched = figures["hybrid", 4096]
         verdict = "within" if batched <= AIM_US_PER_ROW else "above"
         print(f"hybrid at N = 4096: {batched:.2f} us per row per action, {verdict} the aim of {AIM_US_PER_ROW:g} us")
     return 0
