@@ -175,7 +175,7 @@ class ScriptedPolicy:
             observations, single = [observation], True
         else:
             batch = self._batch(observation)
-            if batch is not None and len(batch[0]) >= BATCH_THRESHOLD:
+            if batch is not None:
                 return self._predict_batch(batch, state, episode_start)
             observations, single = self._split(observation)
         count = len(observations)
@@ -239,7 +239,9 @@ class ScriptedPolicy:
         return action
 
     def _batch(self, observation) -> tuple[np.ndarray, np.ndarray, bool] | None:
-        """``(rows, goals, goal_conditioned)`` of a finite 2-D batch as C-contiguous float64, else ``None``.
+        """``(rows, goals, goal_conditioned)`` of a finite 2-D batch of :data:`BATCH_THRESHOLD` rows or more.
+
+        The rows and goals come as C-contiguous float64; any other input gives ``None``.
 
         Raises ``ValueError`` naming the shape of a 2-D batch whose rows are
         not observations of this robot.
@@ -268,8 +270,8 @@ class ScriptedPolicy:
                 f"observation must have shape (n_envs, {layout.flat_size(n)}) or (n_envs, "
                 f"{layout.flat_size(n, path=True)}) for n={n} joints, got {rows.shape}"
             )
-        if not (np.isfinite(rows).all() and np.isfinite(goals).all()):
-            return None  # the row-by-row path names the row
+        if len(rows) < BATCH_THRESHOLD or not (np.isfinite(rows).all() and np.isfinite(goals).all()):
+            return None  # the row-by-row path, which names a row that is not finite
         return np.ascontiguousarray(rows), np.ascontiguousarray(goals), goal_conditioned
 
     def describe(self, state: np.ndarray | None) -> list[dict[str, Any]]:
