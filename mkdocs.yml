@@ -64,6 +64,7 @@ nav:
       - Path following: results/path-following.md
       - Speed: results/speed.md
       - Physics fidelity: results/fidelity.md
+      - The batched core: results/batched.md
       - Reinforcement learning: results/rl.md
   - API reference:
       - mobman.envs: api/envs.md

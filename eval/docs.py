@@ -651,6 +651,64 @@ def run_fidelity(recorder: Recorder, out: Path, starts: int | None) -> None:
     _benchmark(recorder, "mobman.envs.benchmark", ("--fidelity",), out, "fidelity.txt")
 
 
+#: The batched core's scripts (run from the repository root) and the file each one's output is kept in.
+BATCHED_COMMANDS = (
+    ("benchmarks/vector_env.py", ("--no-cold-compile",), "vector-env.txt"),
+    ("benchmarks/batched_controllers.py", (), "batched-controllers.txt"),
+)
+#: Starts per id of the batched guarantee sweep.
+SWEEP_STARTS = 10_000
+
+
+def _script(recorder: Recorder, script: str, arguments: Sequence[str], out: Path, name: str) -> None:
+    """Run ``python script arguments`` from the repository root and keep its standard output in ``out/name``."""
+    command = " ".join(["python", script, *arguments])
+    text = recorder.timed(
+        command,
+        "run as written from the repository root; its standard output is kept verbatim",
+        lambda: _run_child([sys.executable, script, *arguments], recorder.root),
+    )
+    atomic_write_text(out / name, text)
+
+
+def run_batched(recorder: Recorder, out: Path, starts: int | None) -> None:
+    for script, arguments, name in BATCHED_COMMANDS:
+        _script(recorder, script, arguments, out, name)
+    sweep = ("--batched", "--starts", str(starts or SWEEP_STARTS), "--robots", "0")
+    _script(recorder, "benchmarks/guarantee_sweep.py", sweep, out, "guarantee-sweep.txt")
+
+
+def page_batched(folder: Path) -> list[str]:
+    return [
+        "Thousands of robots stepped as one batch: the native vector env (`gym.make_vec`), the controllers' "
+        "batched `predict`, and the hybrid controller's guarantees checked over 10,000 seeded starts per id. "
+        "Each output is shown verbatim as stored; timings come with a peer measured in the same run.",
+        "",
+        "## The hybrid controller's guarantees over 10,000 starts per id",
+        "",
+        "Every start of an id runs as one batch (native vector env, batched hybrid `predict`; on 200 starts the "
+        "same rows as one episode at a time). Starts are the env's own with d(q, F^c) ≥ ε^e; *reached* is the "
+        "set-point (reach ids) or the end of the path (path ids) within the tolerance; *forbidden* counts mode "
+        "changes that skip t or that the paper does not allow.",
+        "",
+        *_verbatim(folder / "guarantee-sweep.txt"),
+        "",
+        "## Vector env steps per second",
+        "",
+        "The single env through `gym.make` (the peer), the native vector env at N = 1 to 4,096, `SyncVectorEnv` "
+        "and Gymnasium's `CartPoleVectorEnv`; the share of the time spent in resets; pymunk against "
+        "`SyncVectorEnv`; what the first use in a process costs.",
+        "",
+        *_verbatim(folder / "vector-env.txt"),
+        "",
+        "## Controllers: µs per row and action",
+        "",
+        "Each controller's `predict` one row at a time against one batched call on the same recorded rows.",
+        "",
+        *_verbatim(folder / "batched-controllers.txt"),
+    ]
+
+
 def _verbatim(path: Path) -> list[str]:
     text = stored_text(path).rstrip("\n")
     fence = "````" if "```" in text else "```"
@@ -879,6 +937,7 @@ HEADLINES: dict[str, Callable[[Path], str]] = {
     "path-following": headline_path_following,
     "speed": _described("env steps/s beside Reacher-v5, µs per action beside np.linalg.pinv, harness overhead"),
     "fidelity": _described("pymunk against the exact kinematic model under the same actions; solver budgets"),
+    "batched": _described("10,000 starts per id through the batched hybrid controller; vector env and batched predict"),
     "rl": headline_rl,
 }
 OVERVIEW = "index"
@@ -936,6 +995,7 @@ STUDIES: dict[str, Study] = {
         Study("path-following", "Path following", run_path_following, page_path_following, "starts per id (500)"),
         Study("speed", "Speed", run_speed, page_speed),
         Study("fidelity", "Physics fidelity", run_fidelity, page_fidelity),
+        Study("batched", "The batched core", run_batched, page_batched, f"sweep starts per id ({SWEEP_STARTS})"),
         Study("rl", "Reinforcement learning", run_rl, page_rl),
     )
 }
