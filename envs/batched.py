@@ -80,8 +80,12 @@ def _digest() -> str:
 #: SHA-256 of the kernels' source and of this module: the key of the on-disk cache.
 KERNEL_DIGEST = _digest()
 
+#: Kernels numba inlines into the row loops: called once or more a row, they would otherwise take the geometry
+#: (eight arrays) and the step rule by value at every call.
+INLINED = (measure, chain_measure, box_margin, joint_position, advance, step_outcome, write_observation)
+
 for _kernel in KERNELS:
-    register_jitable(_kernel)
+    register_jitable(inline="always")(_kernel) if _kernel in INLINED else register_jitable(_kernel)
 
 
 def _cache_dir() -> str:

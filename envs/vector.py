@@ -233,8 +233,8 @@ class MobileManipulatorVectorEnv(VectorEnv):
             pending = self._reset_rows(rows, [None] * N, dict.fromkeys(rows, request))
         rate = u[:, -1] if self.path_following else None
         errors = self._advance(stepped, u)
-        previous_arc = self._arc.copy()
         if self.path_following:
+            previous_arc = self._arc.copy()
             self._path_rate[stepped] = np.maximum(rate[stepped], 0.0)
             self._arc[stepped] = np.minimum(
                 self.task.path.length, self._arc[stepped] + self._path_rate[stepped] * self.task.path_speed * self.dt
