@@ -160,8 +160,6 @@ BATCHED_ENVS = (*DEFAULT_ENVS, "mobman/PathFollow3R-v0", "mobman/PathFollowDualA
 
 def sweep_batched(env_id: str, starts: int, seed: int) -> str:
     """:func:`sweep_preset`'s row for ``starts`` seeded starts run as one batch (start ``k`` seeded ``seed + k``)."""
-    from mobman.controllers.hybrid import _FROM, _MODE, _STEPS, _TO, MODES, E, T
-
     probe = gym.make(env_id, backend="kinematic")
     policy = controllers.make("hybrid", probe)
     envs = gym.make_vec(
@@ -171,9 +169,46 @@ def sweep_batched(env_id: str, starts: int, seed: int) -> str:
         backend="kinematic",
         init_margin=policy.params.eps_e,
     )
+    figures = run_batch(policy, envs, [seed + k for k in range(starts)])
+    return format_batched(env_id, starts, policy, figures)
+
+
+def sweep_random_robots_batched(robots: int, starts: int, seed: int) -> tuple[str, bool]:
+    """:func:`sweep_random_robots` with each robot's starts (seeded ``0 .. starts - 1``) run as one batch."""
+    refused, driven, reached = 0, 0, 0
+    lines = []
+    for k in range(robots):
+        env = random_robot_env(seed + k)
+        robot = env.unwrapped.robot
+        try:
+            policy = controllers.make("hybrid", env)
+        except ValueError as error:
+            refused += 1
+            lines.append(f"- robot {seed + k} ({robot.n} joints): refused: {error}")
+            continue
+        kwargs = {**env.spec.kwargs, "max_episode_steps": env.spec.max_episode_steps}
+        envs = gym.make_vec(env.spec.id, num_envs=starts, vectorization_mode="vector_entry_point", **kwargs)
+        wins = int(run_batch(policy, envs, list(range(starts)))["success"].sum())
+        driven += starts
+        reached += wins
+        lines.append(f"- robot {seed + k} ({robot.n} joints): {wins}/{starts}")
+    share = reached / driven if driven else 1.0
+    passed = share >= REQUIRED_SHARE
+    lines.append(
+        f"\nrandom robots: {refused} of {robots} refused; driven starts reaching the set-point {reached}/{driven} "
+        f"({100 * share:.1f} %, needs >= {100 * REQUIRED_SHARE:.1f} %): {'PASS' if passed else 'FAIL'}"
+    )
+    return "\n".join(lines), passed
+
+
+def run_batch(policy, envs, seeds: list[int]) -> dict:
+    """Drive every row of ``envs`` from its seed to the end of its first episode; the sweep's figures."""
+    from mobman.controllers.hybrid import _FROM, _MODE, _STEPS, _TO, MODES, E, T
+
+    starts = len(seeds)
     dt = envs.unwrapped.dt
     began = time.perf_counter()
-    observation, info = envs.reset(seed=[seed + k for k in range(starts)])
+    observation, info = envs.reset(seed=seeds)
     rows = np.arange(starts)
     active = np.ones(starts, dtype=bool)
     start = np.ones(starts, dtype=bool)
@@ -234,9 +269,24 @@ def sweep_batched(env_id: str, starts: int, seed: int) -> str:
         success[ended] = info["is_success"][ended]
         active &= ~ended
     del rows
-    wall = time.perf_counter() - began
-    reached = int(success.sum())
-    times = steps[success] * dt
+    return {
+        "success": success,
+        "times": steps[success] * dt,
+        "jumps": jumps,
+        "drifts": drifts,
+        "min_margin": min_margin,
+        "max_jpinv": max_jpinv,
+        "counts": counts,
+        "forbidden": forbidden,
+        "wall": time.perf_counter() - began,
+    }
+
+
+def format_batched(env_id: str, starts: int, policy, figures: dict) -> str:
+    """One row of the batched sweep's table."""
+    reached = int(figures["success"].sum())
+    times, jumps, drifts, counts = figures["times"], figures["jumps"], figures["drifts"], figures["counts"]
+    min_margin, max_jpinv, forbidden, wall = (figures[key] for key in ("min_margin", "max_jpinv", "forbidden", "wall"))
     switch_text = ", ".join(f"{a}->{b}: {counts[(a, b)]}" for a, b in sorted(ALLOWED))
     return (
         f"| {env_id} | {reached}/{starts} | "
@@ -285,7 +335,8 @@ def main(argv: list[str] | None = None) -> int:
         for env_id in args.env or DEFAULT_ENVS:
             print(sweep_preset(env_id, args.starts, args.seed), flush=True)
     if args.robots:
-        text, passed = sweep_random_robots(args.robots, args.robot_starts, args.seed)
+        sweep = sweep_random_robots_batched if args.batched else sweep_random_robots
+        text, passed = sweep(args.robots, args.robot_starts, args.seed)
         print()
         print(text)
         return 0 if passed else 1
