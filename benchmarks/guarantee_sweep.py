@@ -129,7 +129,8 @@ def sweep_preset(env_id: str, starts: int, seed: int) -> str:
     )
 
 
-def sweep_random_robots(robots: int, starts: int, seed: int) -> tuple[str, bool]:
+def sweep_random_robots(robots: int, starts: int, seed: int, batched: bool = False) -> tuple[str, bool]:
+    """Drive each random robot from ``starts`` seeds (``0 .. starts - 1``); ``batched``: all of a robot's at once."""
     refused, driven, reached = 0, 0, 0
     lines = []
     for k in range(robots):
@@ -141,7 +142,12 @@ def sweep_random_robots(robots: int, starts: int, seed: int) -> tuple[str, bool]
             refused += 1
             lines.append(f"- robot {seed + k} ({robot.n} joints): refused: {error}")
             continue
-        wins = sum(episode(policy, env, start)["success"] for start in range(starts))
+        if batched:
+            kwargs = {**env.spec.kwargs, "max_episode_steps": env.spec.max_episode_steps}
+            envs = gym.make_vec(env.spec.id, num_envs=starts, vectorization_mode="vector_entry_point", **kwargs)
+            wins = int(run_batch(policy, envs, list(range(starts)))["success"].sum())
+        else:
+            wins = sum(episode(policy, env, start)["success"] for start in range(starts))
         driven += starts
         reached += wins
         lines.append(f"- robot {seed + k} ({robot.n} joints): {wins}/{starts}")
@@ -171,34 +177,6 @@ def sweep_batched(env_id: str, starts: int, seed: int) -> str:
     )
     figures = run_batch(policy, envs, [seed + k for k in range(starts)])
     return format_batched(env_id, starts, policy, figures)
-
-
-def sweep_random_robots_batched(robots: int, starts: int, seed: int) -> tuple[str, bool]:
-    """:func:`sweep_random_robots` with each robot's starts (seeded ``0 .. starts - 1``) run as one batch."""
-    refused, driven, reached = 0, 0, 0
-    lines = []
-    for k in range(robots):
-        env = random_robot_env(seed + k)
-        robot = env.unwrapped.robot
-        try:
-            policy = controllers.make("hybrid", env)
-        except ValueError as error:
-            refused += 1
-            lines.append(f"- robot {seed + k} ({robot.n} joints): refused: {error}")
-            continue
-        kwargs = {**env.spec.kwargs, "max_episode_steps": env.spec.max_episode_steps}
-        envs = gym.make_vec(env.spec.id, num_envs=starts, vectorization_mode="vector_entry_point", **kwargs)
-        wins = int(run_batch(policy, envs, list(range(starts)))["success"].sum())
-        driven += starts
-        reached += wins
-        lines.append(f"- robot {seed + k} ({robot.n} joints): {wins}/{starts}")
-    share = reached / driven if driven else 1.0
-    passed = share >= REQUIRED_SHARE
-    lines.append(
-        f"\nrandom robots: {refused} of {robots} refused; driven starts reaching the set-point {reached}/{driven} "
-        f"({100 * share:.1f} %, needs >= {100 * REQUIRED_SHARE:.1f} %): {'PASS' if passed else 'FAIL'}"
-    )
-    return "\n".join(lines), passed
 
 
 def run_batch(policy, envs, seeds: list[int]) -> dict:
@@ -335,8 +313,7 @@ def main(argv: list[str] | None = None) -> int:
         for env_id in args.env or DEFAULT_ENVS:
             print(sweep_preset(env_id, args.starts, args.seed), flush=True)
     if args.robots:
-        sweep = sweep_random_robots_batched if args.batched else sweep_random_robots
-        text, passed = sweep(args.robots, args.robot_starts, args.seed)
+        text, passed = sweep_random_robots(args.robots, args.robot_starts, args.seed, batched=args.batched)
         print()
         print(text)
         return 0 if passed else 1
