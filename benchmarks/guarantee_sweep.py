@@ -119,14 +119,33 @@ def sweep_preset(env_id: str, starts: int, seed: int) -> str:
         episode_counts, episode_forbidden = switches(result["modes"], result["transitions"])
         counts += episode_counts
         forbidden += episode_forbidden
+    figures = {
+        "jumps": jumps,
+        "drifts": drifts,
+        "min_margin": min_margin,
+        "max_jpinv": max_jpinv,
+        "counts": counts,
+        "forbidden": forbidden,
+    }
+    return table_row(env_id, successes, starts, policy, figures, [f"{time.perf_counter() - began:.0f}"])
+
+
+def table_row(env_id: str, reached: int, starts: int, policy, figures: dict, tail: list[str]) -> str:
+    """One row of the sweep's table from its figures, ending with the cells ``tail``."""
+    jumps, drifts, counts, params = figures["jumps"], figures["drifts"], figures["counts"], policy.params
     switch_text = ", ".join(f"{a}->{b}: {counts[(a, b)]}" for a, b in sorted(ALLOWED))
-    return (
-        f"| {env_id} | {successes}/{starts} | "
-        + " / ".join(f"{jumps[m]:.3f}" for m in ("e", "m", "p", "t"))
-        + f" | {1e3 * drifts['m']:.2g} / {1e3 * drifts['p']:.2g} | {min_margin:.3f} (eps^e {policy.params.eps_e:g}) | "
-        f"{max_jpinv:.2f} (rho {policy.params.rho:g}) | {switch_text} | {forbidden} | "
-        f"{time.perf_counter() - began:.0f} |"
-    )
+    cells = [
+        env_id,
+        f"{reached}/{starts}",
+        " / ".join(f"{jumps[m]:.3f}" for m in ("e", "m", "p", "t")),
+        f"{1e3 * drifts['m']:.2g} / {1e3 * drifts['p']:.2g}",
+        f"{figures['min_margin']:.3f} (eps^e {params.eps_e:g})",
+        f"{figures['max_jpinv']:.2f} (rho {params.rho:g})",
+        switch_text,
+        str(figures["forbidden"]),
+        *tail,
+    ]
+    return "| " + " | ".join(cells) + " |"
 
 
 def sweep_random_robots(robots: int, starts: int, seed: int, batched: bool = False) -> tuple[str, bool]:
@@ -187,7 +206,6 @@ def run_batch(policy, envs, seeds: list[int]) -> dict:
     dt = envs.unwrapped.dt
     began = time.perf_counter()
     observation, info = envs.reset(seed=seeds)
-    rows = np.arange(starts)
     active = np.ones(starts, dtype=bool)
     start = np.ones(starts, dtype=bool)
     state = None
@@ -246,7 +264,6 @@ def run_batch(policy, envs, seeds: list[int]) -> dict:
         ended = active & (terminated | truncated)
         success[ended] = info["is_success"][ended]
         active &= ~ended
-    del rows
     return {
         "success": success,
         "times": steps[success] * dt,
@@ -261,19 +278,10 @@ def run_batch(policy, envs, seeds: list[int]) -> dict:
 
 
 def format_batched(env_id: str, starts: int, policy, figures: dict) -> str:
-    """One row of the batched sweep's table."""
-    reached = int(figures["success"].sum())
-    times, jumps, drifts, counts = figures["times"], figures["jumps"], figures["drifts"], figures["counts"]
-    min_margin, max_jpinv, forbidden, wall = (figures[key] for key in ("min_margin", "max_jpinv", "forbidden", "wall"))
-    switch_text = ", ".join(f"{a}->{b}: {counts[(a, b)]}" for a, b in sorted(ALLOWED))
-    return (
-        f"| {env_id} | {reached}/{starts} | "
-        + " / ".join(f"{jumps[m]:.3f}" for m in ("e", "m", "p", "t"))
-        + f" | {1e3 * drifts['m']:.2g} / {1e3 * drifts['p']:.2g} | {min_margin:.3f} (eps^e {policy.params.eps_e:g}) | "
-        f"{max_jpinv:.2f} (rho {policy.params.rho:g}) | {switch_text} | {forbidden} | "
-        f"{_largest(times):.1f} / {_largest(times, 99):.1f} | "
-        f"{wall:.1f} |"
-    )
+    """One row of the batched sweep's table: :func:`table_row` with the time to goal and the wall time."""
+    times = figures["times"]
+    tail = [f"{_largest(times):.1f} / {_largest(times, 99):.1f}", f"{figures['wall']:.1f}"]
+    return table_row(env_id, int(figures["success"].sum()), starts, policy, figures, tail)
 
 
 def _largest(values: np.ndarray, percentile: float = 100.0) -> float:

@@ -423,20 +423,9 @@ class MobileManipulatorVectorEnv(VectorEnv):
                 goal[k] = template.draw_goal(generators[k], requests[row], measure)
                 condition["goal"] = goal[k].tolist()
             conditions.append(condition)
-        # nothing below fails: commit the rows' starts
-        self._pose[rows], self._q[rows] = pose, q
-        self._measured_pose[rows], self._measured_q[rows] = pose, q
-        self._ee[rows], self._jpinv[rows], self._margin[rows], self._goal[rows] = ee, jpinv, margin, goal
-        distance = np.hypot(ee[:, 0] - goal[:, 0], ee[:, 1] - goal[:, 1])
-        self._distance[rows] = distance
-        self._time[rows] = 0.0
-        self._elapsed[rows] = 0
-        if self.path_following:
-            self._path_origin[rows] = [path.origin for path in placed]
-            self._path_cos[rows] = [path.cos for path in placed]
-            self._path_sin[rows] = [path.sin for path in placed]
-            self._arc[rows] = 0.0
-            self._path_rate[rows] = 0.0
+        # nothing below fails: commit the rows' starts (the distance as the single env's reset takes it)
+        distance = [math.hypot(ex - gx, ey - gy) for (ex, ey), (gx, gy) in zip(ee.tolist(), goal.tolist())]
+        self._commit_rows(rows, pose, q, ee, jpinv, margin, goal, distance, placed)
         return lambda infos: self._reset_infos(infos, rows, conditions)
 
     def _reset_infos(self, infos: dict[str, Any], rows: list[int], conditions: list[dict]) -> dict[str, Any]:
@@ -510,7 +499,10 @@ class MobileManipulatorVectorEnv(VectorEnv):
             for row, snapshot in zip(rows, snapshots):
                 self._simulators[row].restore(snapshot)
             raise
-        self._commit_rows(rows, [state for _, state, _ in starts])
+        measures = [state for _, state, _ in starts]
+        poses, qs, ees, jpinvs, margins = zip(*(measure for measure, _, _, _ in measures))
+        _, goals, paths, distances = zip(*measures)
+        self._commit_rows(rows, poses, qs, ees, jpinvs, margins, goals, distances, paths)
         row_infos = [info for _, _, info in starts]
         return lambda infos: self._merge_infos(infos, rows, row_infos)
 
@@ -542,25 +534,16 @@ class MobileManipulatorVectorEnv(VectorEnv):
         return infos
 
     def _save_template(self) -> tuple:
+        """The start the single env just drew: its measurement, goal, placed path and distance."""
         template = self._template
-        simulator = template.simulator
-        return (
-            tuple(simulator.base_pose),
-            tuple(simulator.q),
-            template._measure,
-            template._goal,
-            template._path,
-            template._distance,
-        )
+        return template._measure, template._goal, template._path, template._distance
 
-    def _commit_rows(self, rows: list[int], states: list[tuple]) -> None:
-        """Write the rows' new starts into the batch arrays, one assignment per array."""
-        poses, qs, measures, goals, paths, distances = zip(*states)
-        self._pose[rows], self._q[rows] = poses, qs
-        measured_poses, measured_qs, ees, jpinvs, margins = zip(*measures)
-        self._measured_pose[rows], self._measured_q[rows] = measured_poses, measured_qs
-        self._ee[rows], self._jpinv[rows], self._margin[rows] = ees, jpinvs, margins
-        self._goal[rows], self._distance[rows] = goals, distances
+    def _commit_rows(self, rows: list[int], pose, q, ee, jpinv, margin, goal, distance, paths) -> None:
+        """Write the rows' new starts (one entry per row in each argument) into the batch arrays."""
+        self._pose[rows], self._q[rows] = pose, q
+        self._measured_pose[rows], self._measured_q[rows] = pose, q
+        self._ee[rows], self._jpinv[rows], self._margin[rows] = ee, jpinv, margin
+        self._goal[rows], self._distance[rows] = goal, distance
         self._time[rows] = 0.0
         self._elapsed[rows] = 0
         if self.path_following:
