@@ -4,9 +4,10 @@
 initial conditions at once.  One :class:`~mobman.envs.vector.MobileManipulatorVectorEnv`
 with ``num_envs`` rows holds up to ``num_envs`` episodes; the policy's
 ``predict`` is called once per step on the rows that are running, with each
-row's ``episode_start``, and every row is recorded by its own
-:class:`~mobman.eval.records.EpisodeRecorder` from its row of the batched
-``info``, exactly as ``run_episode`` records a single env.  When a row's
+row's ``episode_start``, and one :class:`~mobman.eval.records.BatchRecorder`
+writes the batched ``info`` and actions of each step into its columns (one
+array operation per recorded entry, no per-row ``info`` dict), the same
+recorder ``run_episode`` uses with one row.  When a row's
 episode ends, its record is finished and the row takes the next condition
 (a reset of that row alone, ``options["reset_mask"]``, with the condition's
 seed and reset options), so the batch stays full until the conditions run
@@ -34,13 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from mobman.eval.records import EpisodeRecord, EpisodeRecorder
+from mobman.eval.records import BatchRecorder, EpisodeRecord
 from mobman.eval.suite import InitialCondition
-
-#: The per-state entries of a vector env's ``info`` that :class:`EpisodeRecorder` reads.
-RECORDED_KEYS = ("time", "distance", "jpinv_norm", "joint_margin", "cost", "is_success", "ee_pos")
-#: Path-following entries, read where the ``info`` has them.
-PATH_KEYS = ("path_progress", "path_rate")
 
 
 def vector_entry_point(env_id: str) -> Any:
@@ -97,11 +93,12 @@ class _RowResets:
         self.columns: dict[tuple[str, ...], dict[str, np.ndarray]] = {}
 
     def reset(self, rows: Sequence[int], conditions: Sequence[InitialCondition], first: bool = False):
-        """Reset ``rows`` to ``conditions`` (one each); the observations and each row's ``info`` (:func:`row_info`).
+        """Reset ``rows`` to ``conditions`` (one each); the observations and ``(rows, info)`` of every reset call.
 
         Rows are reset in groups with the same option names (the conditions
-        of one suite share them); ``first`` resets every env at once, as the
-        vector env's first reset must.
+        of one suite share them), one ``reset`` call each, whose batched
+        ``info`` holds the reset info of that group's rows; ``first`` resets
+        every env at once, as the vector env's first reset must.
         """
         N = self.num_envs
         groups: dict[tuple[str, ...], list[tuple[int, dict[str, Any], int]]] = {}
@@ -110,7 +107,7 @@ class _RowResets:
             groups.setdefault(tuple(sorted(options)), []).append((row, options, condition.seed))
         if first and len(groups) > 1:
             raise ValueError("the first conditions of a batch need the same reset option names")
-        infos_by_row: dict[int, dict[str, Any]] = {}
+        infos = []
         observation = None
         for names, members in groups.items():
             if names not in self.columns:
@@ -128,43 +125,8 @@ class _RowResets:
                     columns[name][row] = options[name]
             request = dict(columns) if first else {**columns, "reset_mask": mask}
             observation, info = self.vector_env.reset(seed=seeds, options=request)
-            for row, _, _ in members:
-                infos_by_row[row] = row_info(info, row)
-        return observation, infos_by_row
-
-
-def row_info(info: Mapping[str, Any], row: int) -> dict[str, Any]:
-    """Row ``row`` of a vector env's batched ``info``: the entries :class:`EpisodeRecorder` reads.
-
-    ``physics_error`` is included where the row reports one.
-    """
-    single = {key: info[key][row] for key in RECORDED_KEYS}
-    if "path_rate" in info:
-        for key in PATH_KEYS:
-            single[key] = info[key][row]
-    error = info.get("physics_error")
-    if error is not None and info["_physics_error"][row]:
-        single["physics_error"] = error[row]
-    return single
-
-
-def _row_infos(info: Mapping[str, Any], rows: Sequence[int]) -> list[dict[str, Any]]:
-    """:func:`row_info` of many rows, reading each batched entry once."""
-    columns = {key: info[key].tolist() for key in RECORDED_KEYS if key != "ee_pos"}
-    ee_pos = list(info["ee_pos"])
-    path = "path_rate" in info
-    if path:
-        columns.update({key: info[key].tolist() for key in PATH_KEYS})
-    error = info.get("physics_error")
-    error_mask = info.get("_physics_error")
-    out = []
-    for row in rows:
-        single = {key: values[row] for key, values in columns.items()}
-        single["ee_pos"] = ee_pos[row]
-        if error is not None and error_mask[row]:
-            single["physics_error"] = error[row]
-        out.append(single)
-    return out
+            infos.append(([row for row, _, _ in members], info))
+        return observation, infos
 
 
 def in_order(
@@ -228,23 +190,22 @@ def run_batch(
     if len(pending) < N:
         raise ValueError(f"a batch of {N} rows needs at least {N} conditions, got {len(pending)}")
     action_dim = vector_env.single_action_space.shape[0]
-    running: list[tuple[InitialCondition, EpisodeRecorder] | None] = [None] * N
-    first = [pending.popleft() for _ in range(N)]
+    recorder = BatchRecorder(N, capacity=getattr(vector_env, "max_episode_steps", None) or 64)
+    running: list[InitialCondition | None] = [pending.popleft() for _ in range(N)]
+    is_running = np.ones(N, dtype=np.bool_)
     resets = _RowResets(vector_env)
-    observation, infos = resets.reset(range(N), first, first=True)
-    for row, condition in enumerate(first):
-        recorder = EpisodeRecorder()
-        recorder.observe(infos[row])
-        running[row] = (condition, recorder)
+    observation, infos = resets.reset(range(N), running, first=True)
+    for rows, info in infos:
+        recorder.observe_rows(info, rows)
     episode_start = np.ones(N, dtype=np.bool_)
     state = None
     actions = np.zeros((N, action_dim), dtype=np.float32)
     # CPU time, as run_episode measures it
     clock = time.process_time_ns
     predict, step = policy.predict, vector_env.step
-    live, idle = list(range(N)), []
-    while live:
-        if len(live) == N or not _rows_of_state(state, N):
+    live = None  # the running rows' indices; None: every row
+    while True:
+        if live is None or not _rows_of_state(state, N):
             began = clock()
             action, state = predict(observation, state=state, episode_start=episode_start, deterministic=True)
             elapsed = clock() - began
@@ -252,15 +213,15 @@ def run_batch(
             chosen = np.array(action)
             descriptions = describe(state) if describe is not None else None
             actions[:] = chosen
-            if len(live) < N:
-                actions[idle] = 0.0
-                chosen, descriptions = chosen[live], None if descriptions is None else [descriptions[r] for r in live]
+            if live is not None:
+                actions[~is_running] = 0.0
+                chosen = chosen[live]
+                descriptions = None if descriptions is None else [descriptions[r] for r in live.tolist()]
         else:
-            index = np.asarray(live)
-            part = None if state is None else state[index]
+            part = None if state is None else state[live]
             began = clock()
             action, part = predict(
-                _rows_of(observation, index), state=part, episode_start=episode_start[index], deterministic=True
+                _rows_of(observation, live), state=part, episode_start=episode_start[live], deterministic=True
             )
             elapsed = clock() - began
             served = len(live)
@@ -268,35 +229,34 @@ def run_batch(
             if part is not None:
                 if state is None:
                     state = np.zeros((N, *np.shape(part)[1:]), dtype=np.asarray(part).dtype)
-                state[index] = part
+                state[live] = part
             descriptions = describe(part) if describe is not None else None
-            actions[index] = chosen
-        per_action = elapsed / served
-        if descriptions is None:
-            descriptions = [None] * len(live)
-        for row, chosen_row, description in zip(live, chosen, descriptions):
-            running[row][1].act(chosen_row, description, per_action)
+            actions[live] = chosen
+        recorder.act_rows(live, chosen, descriptions, elapsed / served)
         episode_start[:] = False
         observation, _, terminated, truncated, info = step(actions)
-        ends = (terminated | truncated).tolist()
-        ended = []
-        for row, single in zip(live, _row_infos(info, live)):
-            condition, recorder = running[row]
-            recorder.observe(single)
-            if ends[row]:
-                yield condition, recorder.finish(bool(terminated[row]), bool(truncated[row]))
-                running[row] = None
-                ended.append(row)
-        if ended and pending:
+        recorder.observe_rows(info, live)
+        ended = np.flatnonzero((terminated | truncated) & is_running).tolist()
+        if not ended:
+            continue
+        for row in ended:
+            yield running[row], recorder.finish_row(row, bool(terminated[row]), bool(truncated[row]))
+            running[row] = None
+        is_running[ended] = False
+        if pending:
             rows = ended[: len(pending)]
             taken = [pending.popleft() for _ in rows]
             observation, infos = resets.reset(rows, taken)
+            for reset_rows, info in infos:
+                recorder.observe_rows(info, reset_rows)
             for row, condition in zip(rows, taken):
-                recorder = EpisodeRecorder()
-                recorder.observe(infos[row])
-                running[row] = (condition, recorder)
-                episode_start[row] = True
-        if ended:
-            live = [row for row in range(N) if running[row] is not None]
-            idle = [row for row in range(N) if running[row] is None]
-            actions[idle] = 0.0
+                running[row] = condition
+            is_running[rows] = True
+            episode_start[rows] = True
+        if is_running.all():
+            live = None
+            continue
+        if not is_running.any():
+            return
+        live = np.flatnonzero(is_running)
+        actions[~is_running] = 0.0

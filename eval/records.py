@@ -1,15 +1,18 @@
-"""Per-step records of one episode, built from the env's ``info`` and the policy's reported mode.
+"""Per-step records of episodes, built from the env's ``info`` and the policy's reported mode.
 
 An episode of ``T`` steps has ``T + 1`` states ``s_0 .. s_T`` (``s_0`` from
 the ``info`` of ``reset``, ``s_k`` from the ``info`` of step ``k``) and ``T``
 actions ``a_0 .. a_{T-1}``; action ``a_k`` was chosen at ``s_k`` in mode
 ``sigma_k`` and held over ``[t_k, t_{k+1})``.
 
-:class:`EpisodeRecorder` pulls the scalars it needs out of each ``info`` into
-one tuple per state as the episode runs, keeps the small arrays
-(``ee_pos``; ``base_pose`` and ``q`` when tracing) by reference instead of
-copying them, and builds the numpy arrays once, in
-:meth:`EpisodeRecorder.finish`.  The ``info`` dicts themselves are not kept.
+:class:`BatchRecorder` keeps the episodes running in the rows of a batch
+column-wise: per state it writes the entries it needs of a batched ``info``
+(:data:`STATE_KEYS`, ``ee_pos``; ``base_pose`` and ``q`` when tracing) into
+per-state columns at each row's own step, one array operation per entry for
+all rows, and it builds each episode's :class:`EpisodeRecord` once, when the
+episode ends.  :class:`EpisodeRecorder` is that recorder with one row, fed by
+a single env's ``info``: one episode at a time and a batch build their records
+with the same code.  The ``info`` dicts themselves are not kept.
 Path-following envs (an ``info`` with ``path_rate``) add ``path_progress``
 and ``path_rate`` per state.  Nothing here knows which policy acted: a policy
 without modes reports ``mode = None`` and ``task_space = True``.
@@ -155,14 +158,236 @@ def trace_arrays(trace: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-class EpisodeRecorder:
-    """Collects the per-step record of one episode.
+#: Scalars of every state's ``info`` that the records keep, besides ``ee_pos``.
+STATE_KEYS = ("time", "distance", "jpinv_norm", "joint_margin", "cost", "is_success")
+#: Path-following entries of every state's ``info``, kept when the first state's ``info`` has ``path_rate``.
+PATH_KEYS = ("path_progress", "path_rate")
+#: Entries kept only when tracing.
+TRACE_KEYS = ("base_pose", "q")
 
-    Per state, :meth:`observe` stores one tuple of the scalars the metrics
-    need and a reference to ``info["ee_pos"]`` (the env returns fresh arrays
-    every step, so no copy is needed); per action, :meth:`act` stores the
-    action, the mode report and the ``predict`` time.  :meth:`finish` turns
-    the lists into arrays in one pass each.
+
+class BatchRecorder:
+    """Collects the per-step records of the episodes running in the rows of a batch, column by column.
+
+    Row ``r`` holds one episode at a time.  Per state, :meth:`observe_rows`
+    writes the recorded entries of a batched ``info`` (arrays with a leading
+    axis of ``num_rows``) into per-state columns at each row's own step;
+    per action, :meth:`act_rows` writes the actions, the ``predict`` time and
+    keeps the mode reports.  :meth:`finish_row` cuts one row's episode out of
+    the columns as an :class:`EpisodeRecord` and empties the row for its next
+    episode.  No per-row ``info`` dict is built and nothing is copied per row
+    and step; the columns double in length when an episode outgrows them.
+
+    :class:`EpisodeRecorder` is the same recorder with one row, fed by a
+    single env, so that both build their records with the same code.
+
+    Parameters
+    ----------
+    num_rows:
+        Rows of the batch (>= 1).
+    trace:
+        Also keep the platform pose and ``q`` of every state (for plots).
+    capacity:
+        Actions per episode the columns hold before they grow (>= 1), e.g.
+        the env's ``max_episode_steps``.
+    """
+
+    def __init__(self, num_rows: int, trace: bool = False, capacity: int = 64) -> None:
+        if isinstance(num_rows, bool) or not isinstance(num_rows, (int, np.integer)) or num_rows < 1:
+            raise ValueError(f"num_rows must be a positive integer, got {num_rows!r}")
+        self.num_rows = int(num_rows)
+        self.trace = bool(trace)
+        self._capacity = max(1, int(capacity))
+        self._states = np.zeros(self.num_rows, dtype=np.intp)  # states recorded per row, T + 1
+        self._steps = np.zeros(self.num_rows, dtype=np.intp)  # actions recorded per row, T
+        # per-state columns by info key, (num_rows, capacity + 1, ...); made at the first state
+        self._columns: dict[str, np.ndarray] | None = None
+        self._actions: np.ndarray | None = None  # (num_rows, capacity, width); made at the first action
+        self._compute_ns = np.zeros((self.num_rows, self._capacity))  # (num_rows, capacity) [ns]
+        self._descriptions: list[list[Mapping[str, Any] | None]] = [[] for _ in range(self.num_rows)]
+        self._errors: dict[int, tuple[int, Any]] = {}  # row: (state index, the physics error it reported)
+        self._all_rows = np.arange(self.num_rows)
+
+    def observe_rows(self, info: Mapping[str, Any], rows: Sequence[int] | np.ndarray | None = None) -> None:
+        """Record the next state of ``rows`` (``None``: every row) from a batched ``info`` of ``reset`` or ``step``.
+
+        A row reports a physics error where ``info["_physics_error"]`` is true.
+        """
+        if rows is None:
+            self._observe(info, self._all_rows, None)
+        else:
+            index = np.asarray(rows, dtype=np.intp)
+            self._observe(info, index, index)
+
+    def act_rows(
+        self,
+        rows: Sequence[int] | np.ndarray | None,
+        actions: np.ndarray,
+        descriptions: Sequence[Mapping[str, Any] | None] | None,
+        compute_ns: float,
+    ) -> None:
+        """Record the actions of ``rows`` (``None``: every row), shape ``(len(rows), width)``.
+
+        ``descriptions`` are the rows' entries of ``policy.describe(state)``
+        (``None``: a policy that reports no mode); ``compute_ns`` is each
+        action's CPU time [ns].
+        """
+        index = self._all_rows if rows is None else np.asarray(rows, dtype=np.intp)
+        self._act(index, actions, descriptions, compute_ns)
+
+    def finish_row(self, row: int, terminated: bool, truncated: bool) -> EpisodeRecord:
+        """The :class:`EpisodeRecord` of row ``row``'s episode; the row is then empty for its next episode.
+
+        Raises
+        ------
+        ValueError
+            As :meth:`EpisodeRecorder.finish`.
+        """
+        return self._finish(int(row), terminated, truncated, None)
+
+    # ------------------------------------------------------------ columns
+    def _observe(self, info: Mapping[str, Any], rows: int | np.ndarray, select: np.ndarray | None) -> None:
+        """Write one state of ``rows``: ``info`` holds one row's values (``rows`` an int) or a batch's.
+
+        ``select`` picks the rows' entries out of the batch's (``None``: the
+        entries are the rows' already).
+        """
+        single = isinstance(rows, int)
+        if self._columns is None:
+            self._columns = self._new_columns(info, single)
+        k = self._states[rows]  # each row's state index, s_k
+        if (k if single else k.max()) > self._capacity:
+            self._grow()
+        for key, column in self._columns.items():
+            value = info[key]
+            column[rows, k] = value if select is None else value[select]
+        error = info.get("physics_error")
+        if error is not None:
+            if single:
+                self._errors[rows] = (int(k), error)
+            else:
+                flagged = rows[np.asarray(info["_physics_error"])[rows]]
+                for row in flagged.tolist():
+                    self._errors[row] = (int(self._states[row]), error[row])
+        self._states[rows] += 1
+
+    def _act(
+        self,
+        rows: int | np.ndarray,
+        actions: Any,
+        descriptions: Sequence[Mapping[str, Any] | None] | None,
+        compute_ns: float,
+    ) -> None:
+        single = isinstance(rows, int)
+        if self._actions is None:
+            width = int(np.size(actions)) if single else int(np.prod(np.shape(actions)[1:]))
+            self._actions = np.zeros((self.num_rows, self._capacity, width))
+        j = self._steps[rows]  # each row's action index, a_j
+        if (j if single else j.max()) >= self._capacity:
+            self._grow()
+        self._actions[rows, j] = actions
+        self._compute_ns[rows, j] = compute_ns
+        lists = self._descriptions
+        if single:
+            lists[rows].append(None if descriptions is None else descriptions[0])
+        elif descriptions is None:
+            for row in rows.tolist():
+                lists[row].append(None)
+        else:
+            for row, description in zip(rows.tolist(), descriptions):
+                lists[row].append(description)
+        self._steps[rows] += 1
+
+    def _new_columns(self, info: Mapping[str, Any], single: bool) -> dict[str, np.ndarray]:
+        """One column per recorded key; the path columns when ``info`` has ``path_rate``, the trace's when tracing."""
+        keys = (*STATE_KEYS, "ee_pos")
+        if "path_rate" in info:
+            keys += PATH_KEYS
+        if self.trace:
+            keys += TRACE_KEYS
+        shape = (self.num_rows, self._capacity + 1)
+        columns = {}
+        for key in keys:
+            value_shape = np.shape(info[key]) if single else np.shape(info[key])[1:]
+            columns[key] = np.zeros((*shape, *value_shape))
+        return columns
+
+    def _grow(self) -> None:
+        """Double the length of every column."""
+        old, self._capacity = self._capacity, 2 * self._capacity
+        for key, column in (self._columns or {}).items():
+            grown = np.zeros((self.num_rows, self._capacity + 1, *column.shape[2:]))
+            grown[:, : old + 1] = column
+            self._columns[key] = grown
+        if self._actions is not None:
+            grown = np.zeros((self.num_rows, self._capacity, self._actions.shape[2]))
+            grown[:, :old] = self._actions
+            self._actions = grown
+        grown = np.zeros((self.num_rows, self._capacity))
+        grown[:, :old] = self._compute_ns
+        self._compute_ns = grown
+
+    def _finish(self, row: int, terminated: bool, truncated: bool, path: Any) -> EpisodeRecord:
+        """Row ``row``'s record (``path``: the placed path polyline kept when tracing a path-following episode)."""
+        states, steps = int(self._states[row]), int(self._steps[row])
+        descriptions = self._descriptions[row]
+        if states != steps + 1:
+            raise ValueError(f"an episode needs one more state than actions, got {states} states and {steps} actions")
+        modes = tuple(None if d is None else d.get("mode") for d in descriptions)
+        unknown = set(modes) - _MODE_SET - {None}
+        if unknown:
+            raise ValueError(f"policy reported modes {sorted(unknown)}; expected one of {MODES} or None")
+        error = self._errors.pop(row, None)
+        physics_error = error[1] if error is not None and error[0] == states - 1 else None
+        columns = self._columns or {}
+
+        def series(key: str) -> np.ndarray | None:
+            column = columns.get(key)
+            return None if column is None else column[row, :states].copy()
+
+        path_progress, path_rate = series("path_progress"), series("path_rate")
+        record = EpisodeRecord(
+            time=series("time"),
+            ee_pos=series("ee_pos"),  # (T + 1, 2)
+            distance=series("distance"),
+            jpinv_norm=series("jpinv_norm"),
+            joint_margin=series("joint_margin"),
+            cost=series("cost"),
+            is_success=columns["is_success"][row, :states] > 0.5,
+            # (T, 2 + n), or (T, 3 + n) with the path rate
+            actions=self._actions[row, :steps].copy() if steps else np.zeros((0, 0)),
+            modes=modes,
+            task_space=np.array(
+                [True if d is None else bool(d.get("task_space", True)) for d in descriptions], dtype=bool
+            ),
+            transitions=tuple(
+                None if d is None or d.get("transition") is None else (str(d["transition"][0]), str(d["transition"][1]))
+                for d in descriptions
+            ),
+            compute_ns=self._compute_ns[row, :steps].copy(),
+            terminated=bool(terminated),
+            truncated=bool(truncated),
+            physics_error=None if physics_error is None else str(physics_error),
+            base_pose=series("base_pose"),
+            q=series("q"),
+            path_progress=path_progress,
+            path_rate=path_rate,
+            path=None
+            if path_rate is None or path is None or not self.trace
+            else np.array(path, dtype=float).reshape(-1, 2),
+        )
+        self._states[row] = self._steps[row] = 0
+        self._descriptions[row] = []
+        return record
+
+
+class EpisodeRecorder(BatchRecorder):
+    """Collects the per-step record of one episode of a single env: a :class:`BatchRecorder` of one row.
+
+    Per state, :meth:`observe` writes the entries of the ``info`` the
+    records keep into the columns; per action, :meth:`act` the action, the
+    mode report and the ``predict`` time.  :meth:`finish` builds the
+    :class:`EpisodeRecord`, with the same code as a batch's rows.
 
     Parameters
     ----------
@@ -173,48 +398,13 @@ class EpisodeRecorder:
         in the record when tracing a path-following episode.
     """
 
-    __slots__ = (
-        "trace",
-        "path",
-        "_rows",
-        "_path_rows",
-        "_ee",
-        "_poses",
-        "_qs",
-        "_last",
-        "_actions",
-        "_descriptions",
-        "_compute_ns",
-    )
-
     def __init__(self, trace: bool = False, path: Any = None) -> None:
-        self.trace = bool(trace)
+        super().__init__(1, trace=trace)
         self.path = path
-        self._rows: list[tuple] = []
-        self._path_rows: list[tuple[float, float]] | None = None
-        self._ee: list[Any] = []
-        self._poses: list[Any] = []
-        self._qs: list[Any] = []
-        self._last: Mapping[str, Any] | None = None
-        self._actions: list[Any] = []
-        self._descriptions: list[Mapping[str, Any] | None] = []
-        self._compute_ns: list[int] = []
 
     def observe(self, info: Mapping[str, Any]) -> None:
         """Record state ``s_k`` from an ``info`` dict of ``reset`` or ``step``."""
-        self._rows.append(
-            (info["time"], info["distance"], info["jpinv_norm"], info["joint_margin"], info["cost"], info["is_success"])
-        )
-        self._ee.append(info["ee_pos"])
-        path_rows = self._path_rows
-        if path_rows is None and self._last is None and "path_rate" in info:
-            path_rows = self._path_rows = []
-        if path_rows is not None:
-            path_rows.append((info["path_progress"], info["path_rate"]))
-        if self.trace:
-            self._poses.append(info["base_pose"])
-            self._qs.append(info["q"])
-        self._last = info
+        self._observe(info, 0, None)
 
     def act(self, action: Any, description: Mapping[str, Any] | None, compute_ns: int) -> None:
         """Record action ``a_k``, the mode the policy reported for it and the CPU time ``predict`` took [ns].
@@ -223,12 +413,10 @@ class EpisodeRecorder:
         for a policy that reports no mode (then the action counts as
         task-space control).
         """
-        self._actions.append(action)
-        self._descriptions.append(description)
-        self._compute_ns.append(compute_ns)
+        self._act(0, np.reshape(action, -1), None if description is None else (description,), compute_ns)
 
     def finish(self, terminated: bool, truncated: bool) -> EpisodeRecord:
-        """Build the :class:`EpisodeRecord` from the recorded lists.
+        """Build the :class:`EpisodeRecord` from the recorded columns.
 
         A physics error is read from the last state's ``info`` (the env
         truncates the episode at the step that reports it).
@@ -236,53 +424,10 @@ class EpisodeRecorder:
         Raises
         ------
         ValueError
-            If the states are not one more than the actions, a path-following
-            state lacks its path fields, or a reported mode is not one of
-            :data:`MODES` or ``None``.
+            If the states are not one more than the actions, or a reported
+            mode is not one of :data:`MODES` or ``None``.
         """
-        rows, descriptions = self._rows, self._descriptions
-        states, steps = len(rows), len(self._actions)
-        if states != steps + 1:
-            raise ValueError(f"an episode needs one more state than actions, got {states} states and {steps} actions")
-        if self._path_rows is not None and len(self._path_rows) != states:
-            raise ValueError("path following: every state's info needs path_progress and path_rate")
-        columns = np.array(rows, dtype=float).reshape(states, 6)  # (T + 1, 6)
-        actions = np.asarray(self._actions, dtype=float).reshape(steps, -1) if steps else np.zeros((0, 0))
-        modes = tuple(None if d is None else d.get("mode") for d in descriptions)
-        unknown = set(modes) - _MODE_SET - {None}
-        if unknown:
-            raise ValueError(f"policy reported modes {sorted(unknown)}; expected one of {MODES} or None")
-        error = self._last.get("physics_error") if self._last is not None else None
-        path_columns = np.array(self._path_rows, dtype=float) if self._path_rows is not None else None
-        return EpisodeRecord(
-            time=columns[:, 0],
-            ee_pos=np.array(self._ee, dtype=float).reshape(states, 2),
-            distance=columns[:, 1],
-            jpinv_norm=columns[:, 2],
-            joint_margin=columns[:, 3],
-            cost=columns[:, 4],
-            is_success=columns[:, 5] > 0.5,
-            actions=actions,  # (T, 2 + n), or (T, 3 + n) with the path rate
-            modes=modes,
-            task_space=np.array(
-                [True if d is None else bool(d.get("task_space", True)) for d in descriptions], dtype=bool
-            ),
-            transitions=tuple(
-                None if d is None or d.get("transition") is None else (str(d["transition"][0]), str(d["transition"][1]))
-                for d in descriptions
-            ),
-            compute_ns=np.array(self._compute_ns, dtype=float),
-            terminated=bool(terminated),
-            truncated=bool(truncated),
-            physics_error=None if error is None else str(error),
-            base_pose=np.array(self._poses, dtype=float) if self.trace else None,
-            q=np.array(self._qs, dtype=float).reshape(states, -1) if self.trace else None,
-            path_progress=None if path_columns is None else path_columns[:, 0],
-            path_rate=None if path_columns is None else path_columns[:, 1],
-            path=None
-            if path_columns is None or self.path is None or not self.trace
-            else np.array(self.path, dtype=float).reshape(-1, 2),
-        )
+        return self._finish(0, terminated, truncated, self.path)
 
 
 def records_from_sequences(
