@@ -71,15 +71,16 @@ def decode_row(observation, goal, n: int, goal_conditioned: bool, path: bool, q)
     velocity_y)``; the reference velocity is ``(0, 0)`` unless ``path``.
     """
     for i in range(n):
-        q[i] = float(observation[4 + i])
-    theta = math.atan2(float(observation[3]), float(observation[2]))
+        q[i] = float(observation[layout.Q_AT + i])
+    theta = math.atan2(float(observation[layout.HEADING_AT + 1]), float(observation[layout.HEADING_AT]))
     if goal_conditioned:
         goal_x, goal_y = float(goal[0]), float(goal[1])
     else:
-        goal_x, goal_y = float(observation[6 + n]), float(observation[7 + n])
+        goal_x, goal_y = float(observation[layout.GOAL_AT + n]), float(observation[layout.GOAL_AT + 1 + n])
     velocity_x = velocity_y = 0.0
     if path:
-        velocity_x, velocity_y = float(observation[14 + n]), float(observation[15 + n])
+        velocity_x = float(observation[layout.VELOCITY_AT + n])
+        velocity_y = float(observation[layout.VELOCITY_AT + 1 + n])
     return float(observation[0]), float(observation[1]), theta, goal_x, goal_y, velocity_x, velocity_y
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Mapping
 from typing import Any
 
@@ -15,12 +16,19 @@ from mobman.envs import observation as layout
 from mobman.envs.feasible_set import box_margin
 from mobman.envs.kinematic_simulator import KinematicSimulator
 from mobman.envs.kinematics import joint_position, measure
-from mobman.envs.observation import EXTENT_BOUND, MAX_PATH_SPEED, WORKSPACE_BOUND
-from mobman.envs.paths import PlacedPath
+from mobman.envs.observation import EXTENT_BOUND, WORKSPACE_BOUND, observation_layout
 from mobman.envs.presets import get_robot
 from mobman.envs.rendering import DEFAULT_SIZE, check_size
-from mobman.envs.robot import RobotDescription, check_finite, check_flag, check_number, clip_scale, format_value
-from mobman.envs.tasks import PathTask, ReachTask, StepRule, is_success, step_outcome
+from mobman.envs.robot import RobotDescription, check_flag, check_number, clip_scale, format_value
+from mobman.envs.tasks import (
+    ConstrainedTask,
+    PathTask,
+    ReachTask,
+    check_in_workspace,
+    is_success,
+    option_vector,
+    step_outcome,
+)
 
 TASKS = ("reach", "path")
 
@@ -81,7 +89,9 @@ class MobileManipulatorEnv(gym.Env):
     ``(cos, sin)``, ``q`` [rad or m], end effector [m], set-point [m], the
     error ``p* - p_e`` in the inertial and platform frames [m],
     ``||J^dagger||`` (clipped to 100) [1/m] and ``d(q, F^c)`` (clipped to
-    ``+-1e4``: an arm without limits has ``d = inf``).  With
+    ``+-1e4``: an arm without limits has ``d = inf``);
+    ``env.unwrapped.observation_layout`` maps each field's name to its slice
+    (:class:`~mobman.envs.observation.ObservationLayout`).  With
     ``goal_conditioned=True`` a ``Dict`` with ``observation`` (length
     ``8 + n``), ``achieved_goal = p_e`` and ``desired_goal = p*`` (for HER;
     :class:`GoalConditionedMobileManipulatorEnv`, which adds ``compute_reward``).
@@ -161,7 +171,10 @@ class MobileManipulatorEnv(gym.Env):
       A missing file, bad syntax or a bad field raises ``ValueError`` naming
       the file (and the field).  The arm must stay within 100 m of ``p_m``
       (reach, ``|axle_offset|`` and the prismatic stops' overshoot).
-    - ``task``: ``"reach"`` (a set-point) or ``"path"`` (follow ``path``: a shape
+    - ``task``: the part the env is built from besides the robot (``env.task``:
+      :class:`~mobman.envs.tasks.ReachTask` or :class:`~mobman.envs.tasks.PathTask`,
+      which own the task's reset options, goal, reward, success and
+      observation fields): ``"reach"`` (a set-point) or ``"path"`` (follow ``path``: a shape
       name, a :class:`~mobman.envs.paths.Path` or way-points, at ``path_speed``
       [m/s], at most 100; starts within ``start_offset`` [m] (at most 100) of
       the end effector; the path at most 100 m from its start; reward
@@ -261,6 +274,8 @@ class MobileManipulatorEnv(gym.Env):
             rho=rho,
             epsilon=epsilon,
         )
+        #: The task part: its reset, goal, reward, success and observation fields (:mod:`mobman.envs.tasks`).
+        self.task: ConstrainedTask
         if task == "path":
             self.task = PathTask(
                 path=path, path_speed=path_speed, start_offset=start_offset, tracking_weight=tracking_weight, **shared
@@ -269,13 +284,9 @@ class MobileManipulatorEnv(gym.Env):
             self.task = ReachTask(
                 reward_type=reward_type, goal_distance=goal_distance, min_goal_clearance=goal_clearance, **shared
             )
-        self.path_following = task == "path"
-        self._path_radius = (
-            float(np.max(np.hypot(self.task.path.points[:, 0], self.task.path.points[:, 1])))
-            if self.path_following
-            else 0.0
-        )
+        self.path_following = self.task.path_following
         self._check_extents(stop_margin)
+        self.task.check_extents()
         self.backend = backend
         self.simulator = make_simulator(backend, self.robot, stop_margin, backend_options)
         self.dt = float(dt)
@@ -287,39 +298,30 @@ class MobileManipulatorEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / self.dt))}
         self.rho = self.task.rho
         self.epsilon = self.task.epsilon
-        task = self.task
-        self._rule = StepRule(
-            path=self.path_following,
-            reward_code=0 if self.path_following else task.reward_code,
-            tolerance=task.success_tolerance,
-            tracking_weight=task.tracking_weight if self.path_following else 0.0,
-            rho=task.rho,
-            epsilon=task.epsilon,
-            singularity_penalty=task.singularity_penalty,
-            constraint_penalty=task.constraint_penalty,
-            terminate_on_success=terminate_on_success,
-            terminate_on_violation=terminate_on_violation,
-        )
+        self._rule = self.task.step_rule(terminate_on_success, terminate_on_violation)
 
         n = self.robot.n
         self._n = n
         self._bounds = tuple(float(b) for b in self.robot.input_bounds)
-        # what each action entry is multiplied by: the input bounds, and 1 for the path rate
-        self._action_bounds = self._bounds + ((1.0,) if self.path_following else ())
+        # what each action entry is multiplied by: the input bounds, and 1 for the task's channels (the path rate)
+        self._action_bounds = self._bounds + (1.0,) * self.task.action_channels
         self._kinematics = self.robot.kinematics
         self._feasible = self.robot.feasible_set
         self._box_only = self._feasible.box_only
         self._geometry = self._kinematics.geometry
         self._scratch = [[0.0] * n for _ in range(7)]
         self._axle_offset = float(self.robot.axle_offset)
-        self._action_size = 2 + n + (1 if self.path_following else 0)
+        self._action_size = len(self._action_bounds)
         self.action_space = spaces.Box(-1.0, 1.0, (self._action_size,), dtype=np.float32)
         low, high = layout.bounds(self.robot, stop_margin, self.path_following)
-        self._observation_size = layout.flat_size(n, self.path_following)
-        self._goal_conditioned_indices = layout.goal_conditioned_indices(n)
+        flat_layout = observation_layout(n, self.path_following)
+        self._flat_layout = flat_layout
+        #: Names to slices of the observation vector (of the ``Dict``'s ``observation`` when goal-conditioned).
+        self.observation_layout = observation_layout(n, self.path_following, self.goal_conditioned)
         flat = spaces.Box(low, high, dtype=np.float32)
         if self.goal_conditioned:
-            keep = layout.goal_conditioned_indices(n)
+            keep = self.observation_layout.flat_indices
+            self._kept = operator.itemgetter(*keep.tolist())
             point = spaces.Box(-layout.POSITION_BOUND, layout.POSITION_BOUND, (2,), dtype=np.float32)
             self.observation_space = spaces.Dict(
                 {
@@ -331,20 +333,17 @@ class MobileManipulatorEnv(gym.Env):
         else:
             self.observation_space = flat
         self._goal = (0.0, 0.0)
-        self._goal_array: np.ndarray | None = None  # p* of a reach episode, copied into every info
         self._time = 0.0
         self._distance = 0.0
         self._measure: tuple = ()
         self._renderer = None
-        self._path = None  # the placed path of this episode
-        self._arc = 0.0  # s [m]
-        self._path_rate = 0.0
+        self._episode: Any = None  # the task's state this episode (tasks.ReachEpisode, tasks.PathEpisode)
         self._initial_condition: dict[str, Any] = {}
         # why step() needs a reset first (None while an episode runs)
         self._ended: str | None = "reset() has not been called yet"
 
     def _check_extents(self, stop_margin: float) -> None:
-        """Refuse a robot or task whose sampled starts or motion could leave what the observation space holds."""
+        """Refuse a robot whose sampled starts or motion could leave what the observation space holds."""
         robot = self.robot
         prismatic = sum(1 for joint in robot.joints if not joint.is_revolute)
         extent = robot.reach + abs(robot.axle_offset) + prismatic * stop_margin
@@ -353,19 +352,6 @@ class MobileManipulatorEnv(gym.Env):
                 f"robot {robot.name!r} reaches up to {extent:.6g} m from p_m (reach + |axle_offset| + the prismatic "
                 f"stops' overshoot), more than {EXTENT_BOUND:g} m"
             )
-        task = self.task
-        if self.path_following:
-            if task.path_speed > MAX_PATH_SPEED:
-                raise ValueError(f"path_speed must be <= {MAX_PATH_SPEED:g} m/s, got {format_value(task.path_speed)}")
-            if task.start_offset > EXTENT_BOUND:
-                raise ValueError(f"start_offset must be <= {EXTENT_BOUND:g} m, got {format_value(task.start_offset)}")
-            if self._path_radius > EXTENT_BOUND:
-                raise ValueError(
-                    f"path must stay within {EXTENT_BOUND:g} m of its start, got a path reaching "
-                    f"{self._path_radius:.6g} m"
-                )
-        elif task.goal_distance[1] > EXTENT_BOUND:
-            raise ValueError(f"goal_distance must have r_max <= {EXTENT_BOUND:g} m, got {list(task.goal_distance)}")
 
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -396,23 +382,11 @@ class MobileManipulatorEnv(gym.Env):
             q = self._feasible.sample(rng, self.init_margin)
         return base_pose, q
 
-    def draw_goal(self, rng: np.random.Generator, request: Mapping[str, Any], measure: tuple) -> tuple[float, float]:
-        """The set-point of a reach episode from the placed robot's ``measure`` (see :meth:`_read_state`)."""
-        goal = request.get("goal")
-        if goal is None:
-            x, y, theta = measure[0]
-            joint = self._kinematics.joint_position(x, y, theta)
-            goal = self.task.sample_goal(rng, measure[2], joint, self.robot.reach)
-        return float(goal[0]), float(goal[1])
-
-    def draw_path_placement(self, rng: np.random.Generator, request: Mapping[str, Any], ee) -> tuple[np.ndarray, float]:
-        """Origin and angle of a path-following episode's path."""
-        origin, angle = request.get("path_origin"), request.get("path_angle")
-        if origin is None or angle is None:
-            sampled_origin, sampled_angle = self.task.sample_placement(rng, ee)
-            origin = sampled_origin if origin is None else origin
-            angle = sampled_angle if angle is None else angle
-        return origin, float(angle)
+    def start_task(self, rng: np.random.Generator, request: Mapping[str, Any], measure: tuple):
+        """The task's start (its draws, after the robot's) from the placed robot's ``measure`` (:meth:`_read_state`)."""
+        x, y, theta = measure[0]
+        joint = self._kinematics.joint_position(x, y, theta)
+        return self.task.start(rng, request, measure[2], joint, self.robot.reach)
 
     def _start(self, seed: int | None, request: dict[str, Any]):
         """Seed, draw what ``request`` leaves open (in a fixed order) and place the robot.
@@ -426,34 +400,21 @@ class MobileManipulatorEnv(gym.Env):
         base_pose, q = self.draw_placement(rng, request)
         self.simulator.reset(base_pose, q)
         measure = self._read_state()
-        ee = np.array(measure[2])
-        path = None
-        if self.path_following:
-            origin, angle = self.draw_path_placement(rng, request, ee)
-            path = PlacedPath(self.task.path, origin, angle)
-            goal = path.point(0.0)
-            extra = {"path_origin": [float(v) for v in origin], "path_angle": float(angle)}
-        else:
-            goal = self.draw_goal(rng, request, measure)
-            extra = {"goal": list(goal)}
+        episode = self.start_task(rng, request, measure)
         # nothing below fails: commit the episode's start
         self._time = 0.0
         self._measure = measure
-        self._goal = goal
-        self._goal_array = None if self.path_following else np.array(goal)
-        self._path = path
-        self._arc = 0.0
-        self._path_rate = 0.0
+        self._episode = episode
+        self._goal = episode.goal
         self._initial_condition = {
             "base_pose": [float(v) for v in measure[0]],
             "q": [float(v) for v in measure[1]],
-            **extra,
+            **episode.condition(),
         }
         self._distance = self._goal_distance()
         self._ended = None
         jpinv, margin = measure[3:]
-        length = self._path.length if self.path_following else 0.0
-        success = is_success(self._distance, self.task.success_tolerance, self.path_following, 0.0, length)
+        success = is_success(self._distance, self.task.success_tolerance, self.path_following, 0.0, episode.length)
         info = self._info(0.0, 0.0, 0.0, self._distance, jpinv > self.rho, margin < self.epsilon, success)
         info["initial_condition"] = {key: value for key, value in self._initial_condition.items()}
         return self._observation(), info
@@ -462,7 +423,7 @@ class MobileManipulatorEnv(gym.Env):
         if self._ended is not None:
             raise ResetNeeded(f"step() needs reset() first: {self._ended}")
         u = self._scaled_action(action)
-        rate = u.pop() if self.path_following else 0.0
+        rate = u.pop() if self.path_following else 0.0  # the task's channel
         self.simulator.step(u, self.dt)
         self._time += self.dt
         error = self.simulator.physics_error
@@ -473,22 +434,14 @@ class MobileManipulatorEnv(gym.Env):
                 self._measure = measure
             else:  # the observation keeps the last state inside, as after a physics error
                 error = f"the platform left the workspace |x|, |y| <= {WORKSPACE_BOUND:g} m at p_m = ({x:.6g}, {y:.6g})"
-        task = self.task
-        if self.path_following:
-            # s' = max(0, a) * path_speed: a <= 0 holds the reference (Remark 3)
-            self._path_rate = rate if rate > 0.0 else 0.0
-            previous_arc = self._arc
-            self._arc = min(self._path.length, self._arc + self._path_rate * task.path_speed * self.dt)
-            self._goal = self._path.point(self._arc)
+        episode = self._episode
+        advance = episode.advance(rate, self.dt)
+        self._goal = episode.goal
         _, _, (ex, ey), jpinv, margin = self._measure
         gx, gy = self._goal
         distance = math.hypot(ex - gx, ey - gy)
-        if self.path_following:
-            advance, arc, length = self._arc - previous_arc, self._arc, self._path.length
-        else:
-            advance = arc = length = 0.0
         reward_task, reward_singularity, reward_constraint, reward, singular, close, success, terminated = step_outcome(
-            self._rule, distance, self._distance, jpinv, margin, advance, arc, length, self.dt
+            self._rule, distance, self._distance, jpinv, margin, advance, episode.arc, episode.length, self.dt
         )
         self._distance = distance
         info = self._info(reward_task, reward_singularity, reward_constraint, distance, singular, close, success)
@@ -540,7 +493,7 @@ class MobileManipulatorEnv(gym.Env):
             "rho": self.rho,
             "epsilon": self.epsilon,
             "time": self._time,
-            **({"path": self._path.points} if self.path_following else {}),
+            **self._episode.render_state(),
         }
 
     def close(self):
@@ -556,53 +509,15 @@ class MobileManipulatorEnv(gym.Env):
             options = {}
         if not isinstance(options, Mapping):
             raise ValueError(f"reset options must be a dict, got {format_value(options)}")
-        allowed = {"base_pose", "q", "path_origin", "path_angle"} if self.path_following else {"base_pose", "q", "goal"}
+        allowed = {"base_pose", "q", *self.task.reset_keys}
         unknown = sorted(str(key) for key in options if key not in allowed)
         if unknown:
             raise ValueError(f"reset options may hold {sorted(allowed)}, got unknown keys {unknown}")
-        request = {
-            "base_pose": self._option_vector(options, "base_pose", 3),
-            "q": self._option_vector(options, "q", self._n),
-        }
+        request = {"base_pose": option_vector(options, "base_pose", 3), "q": option_vector(options, "q", self._n)}
         if request["base_pose"] is not None:
-            self._check_in_workspace("base_pose", request["base_pose"][:2], request["base_pose"])
-        if self.path_following:
-            origin = self._option_vector(options, "path_origin", 2)
-            if origin is not None:
-                self._check_in_workspace("path_origin", origin, origin, margin=self._path_radius)
-            angle = options.get("path_angle")
-            request["path_origin"] = origin
-            request["path_angle"] = None if angle is None else check_finite("reset option 'path_angle'", angle)
-        else:
-            goal = self._option_vector(options, "goal", 2)
-            if goal is not None:
-                self._check_in_workspace("goal", goal, goal)
-            request["goal"] = goal
+            check_in_workspace("base_pose", request["base_pose"][:2])
+        request.update(self.task.request(options))
         return request
-
-    @staticmethod
-    def _check_in_workspace(key: str, point: np.ndarray, value: np.ndarray, margin: float = 0.0) -> None:
-        if np.max(np.abs(point)) + margin > WORKSPACE_BOUND:
-            inside = f" at least {margin:.6g} m (the path's radius)" if margin else ""
-            raise ValueError(
-                f"reset option {key!r} must lie{inside} inside the workspace |x|, |y| <= {WORKSPACE_BOUND:g} m, "
-                f"got {value.tolist()}"
-            )
-
-    def _option_vector(self, options, key: str, size: int):
-        if key not in options or options[key] is None:
-            return None
-        try:
-            value = np.asarray(options[key], dtype=float)
-        except OverflowError:  # an integer beyond the float range
-            raise ValueError(f"reset option {key!r} must be finite, got {format_value(options[key])}") from None
-        except (TypeError, ValueError):
-            raise ValueError(f"reset option {key!r} must be {size} numbers, got {format_value(options[key])}") from None
-        if value.shape != (size,):
-            raise ValueError(f"reset option {key!r} must have shape ({size},), got {value.shape}")
-        if not np.all(np.isfinite(value)):
-            raise ValueError(f"reset option {key!r} must be finite, got {value.tolist()}")
-        return value
 
     def _scaled_action(self, action) -> list[float]:
         """The action clipped to ``[-1, 1]`` and scaled by the input bounds; ``ValueError`` for a bad one."""
@@ -646,18 +561,16 @@ class MobileManipulatorEnv(gym.Env):
     def _observation(self):
         (x, y, theta), q, (ex, ey), jpinv, margin = self._measure
         gx, gy = self._goal
-        out = [0.0] * self._observation_size
+        flat = self._flat_layout
+        out = [0.0] * flat.size
         layout.write_observation(out, x, y, theta, q, ex, ey, gx, gy, jpinv, margin)
-        if self.path_following:
-            tx, ty = self._path.tangent(self._arc)
-            layout.write_path_entries(out, self._n, tx, ty, self.task.path_speed, self._arc / self._path.length)
+        self._episode.write_tail(out, self._n)
         if not self.goal_conditioned:
             return np.array(out, dtype=np.float32)
-        n = self._n  # the goal-conditioned observation drops the set-point entries 6+n .. 11+n
         return {
-            "observation": np.array(out[: 6 + n] + out[12 + n : 14 + n], dtype=np.float32),
-            "achieved_goal": np.array(out[4 + n : 6 + n], dtype=np.float32),
-            "desired_goal": np.array(out[6 + n : 8 + n], dtype=np.float32),
+            "observation": np.array(self._kept(out), dtype=np.float32),
+            "achieved_goal": np.array(out[flat["ee_pos"]], dtype=np.float32),
+            "desired_goal": np.array(out[flat["goal"]], dtype=np.float32),
         }
 
     def _info(
@@ -672,12 +585,11 @@ class MobileManipulatorEnv(gym.Env):
     ) -> dict:
         """The step's info; ``singular`` is ``||J^dagger|| > rho`` and ``close`` is ``d(q, F^c) < epsilon``."""
         base_pose, q, ee, jpinv, margin = self._measure
-        goal = self._goal_array
         info = {
             "q": np.array(q),
             "base_pose": np.array(base_pose),
             "ee_pos": np.array(ee),
-            "goal": np.array(self._goal) if goal is None else goal.copy(),
+            "goal": None,  # the task's (below), in this place of the dict
             "distance": distance,
             "jpinv_norm": jpinv,
             "joint_margin": margin,
@@ -691,11 +603,7 @@ class MobileManipulatorEnv(gym.Env):
             "reward_singularity": reward_singularity,
             "reward_constraint": reward_constraint,
         }
-        if self.path_following:
-            info["tracking_error"] = distance
-            info["path_progress"] = self._arc / self._path.length
-            info["path_rate"] = self._path_rate
-        return info
+        return self._episode.info(info, distance)
 
 
 class GoalConditionedMobileManipulatorEnv(MobileManipulatorEnv):

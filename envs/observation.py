@@ -1,35 +1,41 @@
-"""Layout of the flat observation vector, shared by the env and every policy that reads it.
+"""Layout of the observation vector, shared by the env, the vector env and every policy that reads it.
 
+The layout is defined once, by :data:`FIELDS` (and :data:`PATH_FIELDS`):
+:class:`ObservationLayout` maps each field's name to its slice, and every env
+and vector env has one (``env.unwrapped.observation_layout``), so
+``obs[..., layout["q"]]`` is the joint vector whatever the robot and task.
 Flat ``Box`` observation (float32, length ``14 + n``)::
 
-    index        quantity                                         unit
-    0, 1         platform position p_m = (x, y)                   m
-    2, 3         cos(theta), sin(theta) of the heading            -
-    4 .. 4+n-1   joint vector q (revolute entries in (-pi, pi])   rad or m
-    4+n, 5+n     end effector p_e                                 m
-    6+n, 7+n     set-point p*                                     m
-    8+n, 9+n     p* - p_e in the inertial frame                   m
-    10+n, 11+n   p* - p_e in the platform frame (R^T (p* - p_e))  m
-    12+n         ||J^dagger||, clipped to JPINV_NORM_CLIP         1/m
-    13+n         d(q, F^c), signed                                rad or m
+    index        field            quantity                                         unit
+    0, 1         base_position    platform position p_m = (x, y)                   m
+    2, 3         heading          cos(theta), sin(theta) of the heading            -
+    4 .. 4+n-1   q                joint vector q (revolute entries in (-pi, pi])   rad or m
+    4+n, 5+n     ee_pos           end effector p_e                                 m
+    6+n, 7+n     goal             set-point p*                                     m
+    8+n, 9+n     error            p* - p_e in the inertial frame                   m
+    10+n, 11+n   error_platform   p* - p_e in the platform frame (R^T (p* - p_e))  m
+    12+n         jpinv_norm       ||J^dagger||, clipped to JPINV_NORM_CLIP         1/m
+    13+n         joint_margin     d(q, F^c), signed                                rad or m
 
 Every entry lies inside the declared bounds (:func:`bounds`) for every input
 the env accepts: see :data:`WORKSPACE_BOUND` and :data:`EXTENT_BOUND`.
 
 Path following (``task="path"``) appends, after index ``13+n``::
 
-    14+n, 15+n   nominal reference velocity r'(s) * path_speed    m/s
-    16+n         progress s / L along the path                    -
+    14+n, 15+n   reference_velocity   nominal reference velocity r'(s) * path_speed    m/s
+    16+n         progress             progress s / L along the path                    -
 
 and the set-point entries hold the reference point ``r(s)``.
 
 The goal-conditioned ``Dict`` observation has ``achieved_goal = p_e``,
 ``desired_goal = p*`` and ``observation`` = the flat vector without the
-set-point entries (indices ``6+n .. 11+n``), length ``8 + n``.
+set-point fields :data:`GOAL_FIELDS` (indices ``6+n .. 11+n``), length ``8 + n``
+(``ObservationLayout(n, goal_conditioned=True)``).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from typing import NamedTuple
@@ -64,39 +70,139 @@ assert math.sqrt(2.0) * (2.0 * WORKSPACE_BOUND + EXTENT_BOUND) < POSITION_BOUND
 assert MAX_PATH_SPEED < POSITION_BOUND
 
 
+#: The flat observation's fields, in order: name and width (``None``: one entry per joint, ``n``).
+#: The one definition of the layout: the slices, the bounds, the kernels' offsets and :func:`decode` follow it.
+FIELDS: tuple[tuple[str, int | None], ...] = (
+    ("base_position", 2),
+    ("heading", 2),
+    ("q", None),
+    ("ee_pos", 2),
+    ("goal", 2),
+    ("error", 2),
+    ("error_platform", 2),
+    ("jpinv_norm", 1),
+    ("joint_margin", 1),
+)
+#: The fields a path-following task appends.
+PATH_FIELDS: tuple[tuple[str, int | None], ...] = (("reference_velocity", 2), ("progress", 1))
+#: The fields the goal-conditioned ``observation`` entry leaves out (``desired_goal`` holds the set-point).
+GOAL_FIELDS = ("goal", "error", "error_platform")
+
+
+def _starts() -> dict[str, int]:
+    """Each field's first index, for the fields after ``q`` counted from ``n`` (add ``n`` to them)."""
+    starts, at = {}, 0
+    for name, width in FIELDS + PATH_FIELDS:
+        starts[name] = at
+        at += 0 if width is None else width
+    return starts
+
+
+_START = _starts()
+# The same offsets as plain integers for the kernels (numba reads module integers as constants); the
+# fields after q add n.
+HEADING_AT, Q_AT = _START["heading"], _START["q"]
+EE_AT, GOAL_AT, ERROR_AT, ERROR_PLATFORM_AT = (_START[k] for k in ("ee_pos", "goal", "error", "error_platform"))
+JPINV_AT, MARGIN_AT, VELOCITY_AT, PROGRESS_AT = (
+    _START[k] for k in ("jpinv_norm", "joint_margin", "reference_velocity", "progress")
+)
+
 #: Entries the path-following task appends to the flat observation.
-PATH_EXTRA = 3
+PATH_EXTRA = sum(width for _, width in PATH_FIELDS)
+
+
+class ObservationLayout(Mapping):
+    """Names to slices of an observation vector: ``observation[..., layout["q"]]`` is the joint vector.
+
+    Parameters
+    ----------
+    n:
+        Number of joints.
+    path:
+        With the path-following fields (:data:`PATH_FIELDS`).
+    goal_conditioned:
+        The layout of the goal-conditioned ``Dict``'s ``observation`` entry
+        (the flat fields without :data:`GOAL_FIELDS`).
+
+    ``layout.size`` is the vector's length; ``layout.flat_indices`` the
+    indices of the flat observation each entry comes from.  Every env and
+    vector env has one (``env.unwrapped.observation_layout``).
+    """
+
+    def __init__(self, n: int, path: bool = False, goal_conditioned: bool = False) -> None:
+        if goal_conditioned and path:
+            raise ValueError("path following has no goal-conditioned observation")
+        self.n, self.path, self.goal_conditioned = int(n), bool(path), bool(goal_conditioned)
+        fields = FIELDS + (PATH_FIELDS if path else ())
+        flat: dict[str, slice] = {}
+        at = 0
+        for name, width in fields:
+            width = self.n if width is None else width
+            flat[name] = slice(at, at + width)
+            at += width
+        kept = [name for name, _ in fields if not (goal_conditioned and name in GOAL_FIELDS)]
+        self.flat_indices = np.concatenate([np.arange(flat[name].start, flat[name].stop) for name in kept])
+        self._slices: dict[str, slice] = {}
+        at = 0
+        for name in kept:
+            width = flat[name].stop - flat[name].start
+            self._slices[name] = slice(at, at + width)
+            at += width
+        self.size = at
+
+    def __getitem__(self, name: str) -> slice:
+        try:
+            return self._slices[name]
+        except KeyError:
+            raise KeyError(f"the observation has no field {name!r}; it has {list(self._slices)}") from None
+
+    def __iter__(self):
+        return iter(self._slices)
+
+    def __len__(self) -> int:
+        return len(self._slices)
+
+    def __repr__(self) -> str:
+        fields = ", ".join(f"{name}={s.start}:{s.stop}" for name, s in self._slices.items())
+        return f"ObservationLayout(n={self.n}, size={self.size}: {fields})"
+
+
+@functools.lru_cache(maxsize=256)
+def observation_layout(n: int, path: bool = False, goal_conditioned: bool = False) -> ObservationLayout:
+    """The :class:`ObservationLayout` of ``n`` joints (one shared, read-only instance per combination)."""
+    return ObservationLayout(n, path, goal_conditioned)
 
 
 def flat_size(n: int, path: bool = False) -> int:
     """Length of the flat observation for ``n`` joints (``path``: with the path-following entries)."""
-    return 14 + n + (PATH_EXTRA if path else 0)
+    return observation_layout(n, path).size
 
 
 def goal_conditioned_size(n: int) -> int:
     """Length of the ``observation`` entry of the goal-conditioned Dict."""
-    return 8 + n
+    return observation_layout(n, goal_conditioned=True).size
 
 
 def goal_conditioned_indices(n: int) -> np.ndarray:
     """Indices of the flat vector kept in the goal-conditioned ``observation``."""
-    return np.r_[0 : 6 + n, 12 + n : 14 + n]
+    return observation_layout(n, goal_conditioned=True).flat_indices.copy()
 
 
 def bounds(robot, stop_margin: float, path: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Finite ``(low, high)`` of the flat observation for a robot whose stops sit ``stop_margin`` outside ``F``."""
-    n = robot.n
-    low = np.full(flat_size(n, path), -POSITION_BOUND)
-    high = np.full(flat_size(n, path), POSITION_BOUND)
+    layout = observation_layout(robot.n, path)
+    low = np.full(layout.size, -POSITION_BOUND)
+    high = np.full(layout.size, POSITION_BOUND)
     if path:
-        low[16 + n], high[16 + n] = 0.0, 1.0
-    low[2:4], high[2:4] = -1.0, 1.0
+        low[layout["progress"]], high[layout["progress"]] = 0.0, 1.0
+    low[layout["heading"]], high[layout["heading"]] = -1.0, 1.0
+    q = layout["q"].start
     for i, joint in enumerate(robot.joints):
         if joint.is_revolute:
-            low[4 + i], high[4 + i] = -math.pi, math.pi
+            low[q + i], high[q + i] = -math.pi, math.pi
         else:
-            low[4 + i], high[4 + i] = joint.lower - stop_margin, joint.upper + stop_margin
-    low[12 + n], high[12 + n] = 0.0, JPINV_NORM_CLIP
+            low[q + i], high[q + i] = joint.lower - stop_margin, joint.upper + stop_margin
+    low[layout["jpinv_norm"]], high[layout["jpinv_norm"]] = 0.0, JPINV_NORM_CLIP
     return low.astype(np.float32), high.astype(np.float32)
 
 
@@ -109,22 +215,23 @@ def write_observation(out, x, y, theta, q, ex, ey, gx, gy, jpinv, margin) -> Non
     """
     n = len(q)
     c, s = math.cos(theta), math.sin(theta)
-    out[0], out[1], out[2], out[3] = x, y, c, s
+    out[0], out[1], out[HEADING_AT], out[HEADING_AT + 1] = x, y, c, s
     for i in range(n):
-        out[4 + i] = q[i]
+        out[Q_AT + i] = q[i]
     dx, dy = gx - ex, gy - ey
-    out[4 + n], out[5 + n], out[6 + n], out[7 + n] = ex, ey, gx, gy
-    out[8 + n], out[9 + n] = dx, dy
-    out[10 + n], out[11 + n] = c * dx + s * dy, -s * dx + c * dy
-    out[12 + n] = jpinv if jpinv < JPINV_NORM_CLIP else JPINV_NORM_CLIP
+    out[EE_AT + n], out[EE_AT + 1 + n], out[GOAL_AT + n], out[GOAL_AT + 1 + n] = ex, ey, gx, gy
+    out[ERROR_AT + n], out[ERROR_AT + 1 + n] = dx, dy
+    out[ERROR_PLATFORM_AT + n], out[ERROR_PLATFORM_AT + 1 + n] = c * dx + s * dy, -s * dx + c * dy
+    out[JPINV_AT + n] = jpinv if jpinv < JPINV_NORM_CLIP else JPINV_NORM_CLIP
     if not -MARGIN_CLIP <= margin <= MARGIN_CLIP:  # inf for an arm without limits
         margin = MARGIN_CLIP if margin > 0.0 else -MARGIN_CLIP
-    out[13 + n] = margin
+    out[MARGIN_AT + n] = margin
 
 
 def write_path_entries(out, n: int, tangent_x, tangent_y, path_speed, progress) -> None:
     """Write the path-following entries (``14 + n`` on) into ``out``: ``r'(s) * path_speed`` and ``s / L``."""
-    out[14 + n], out[15 + n], out[16 + n] = tangent_x * path_speed, tangent_y * path_speed, progress
+    out[VELOCITY_AT + n], out[VELOCITY_AT + 1 + n] = tangent_x * path_speed, tangent_y * path_speed
+    out[PROGRESS_AT + n] = progress
 
 
 class DecodedObservation(NamedTuple):
@@ -163,30 +270,27 @@ def decode(observation, n: int) -> DecodedObservation:
         if isinstance(observation, Mapping):
             vector = np.asarray(observation["observation"], dtype=float).tolist()
             goal = tuple(np.asarray(observation["desired_goal"], dtype=float).tolist())
-            expected = goal_conditioned_size(n)
+            layout = observation_layout(n, goal_conditioned=True)
         else:
             vector = np.asarray(observation, dtype=float).tolist()
-            expected = flat_size(n, path=len(vector) == flat_size(n, path=True))
-            goal = (vector[6 + n], vector[7 + n]) if len(vector) == expected else ()
+            layout = observation_layout(n, path=len(vector) == flat_size(n, path=True))
+            goal = tuple(vector[layout["goal"]]) if len(vector) == layout.size else ()
     except (TypeError, ValueError, KeyError):
         raise not_numbers(observation) from None
-    if len(vector) != expected or len(goal) != 2 or not isinstance(vector[0], float):
+    if len(vector) != layout.size or len(goal) != 2 or not isinstance(vector[0], float):
         raise ValueError(
             f"observation must have shape ({flat_size(n)},) or ({flat_size(n, True)},) for n={n} joints, "
             f"got {np.shape(observation)}"
         )
     if not (all(map(math.isfinite, vector)) and all(map(math.isfinite, goal))):
         raise ValueError(f"observation must be finite, got {vector}")
-    theta = math.atan2(vector[3], vector[2])
-    if expected == flat_size(n, path=True):
-        return DecodedObservation(
-            (vector[0], vector[1], theta),
-            tuple(vector[4 : 4 + n]),
-            (vector[4 + n], vector[5 + n]),
-            goal,
-            (vector[14 + n], vector[15 + n]),
-            vector[16 + n],
-        )
-    return DecodedObservation(
-        (vector[0], vector[1], theta), tuple(vector[4 : 4 + n]), (vector[4 + n], vector[5 + n]), goal
+    cos_theta, sin_theta = vector[layout["heading"]]
+    x, y = vector[layout["base_position"]]
+    decoded = DecodedObservation(
+        (x, y, math.atan2(sin_theta, cos_theta)), tuple(vector[layout["q"]]), tuple(vector[layout["ee_pos"]]), goal
     )
+    if layout.path:
+        return decoded._replace(
+            reference_velocity=tuple(vector[layout["reference_velocity"]]), progress=vector[layout["progress"]][0]
+        )
+    return decoded

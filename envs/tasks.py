@@ -1,5 +1,21 @@
 """Tasks: what the end effector must do, how it is rewarded and when it succeeds.
 
+A task is the part of an env that is not the robot: the env
+(:class:`~mobman.envs.mobile_manipulator.MobileManipulatorEnv`) and the vector
+env are built from one, and all that differs between reaching a set-point and
+following a path lives here --
+
+- the task's reset options and the checks of its settings
+  (:meth:`ConstrainedTask.request`, :meth:`ConstrainedTask.check_extents`);
+- the start of an episode (:meth:`ConstrainedTask.start`, the draws after the
+  robot is placed) and the task's state through it (an *episode*:
+  :class:`ReachEpisode`, :class:`PathEpisode`), with the step's advance, the
+  goal, the observation's tail, the info's keys and the initial condition;
+- the same state for ``N`` rows of a vector env (:meth:`ConstrainedTask.batch`:
+  :class:`ReachBatch`, :class:`PathBatch`);
+- the step's reward, success and termination (:func:`step_outcome`, one
+  kernel for the single and the vector env, set by :meth:`ConstrainedTask.step_rule`).
+
 A task never imports a simulator or an env; the env hands it the quantities
 it needs (end-effector position, first-joint position, the robot's reach).
 """
@@ -12,6 +28,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from mobman.envs.observation import EXTENT_BOUND, MAX_PATH_SPEED, WORKSPACE_BOUND, write_path_entries
+from mobman.envs.paths import PlacedPath, place
 from mobman.envs.robot import check_finite, check_number, format_value
 
 REWARD_TYPES = ("dense", "progress", "sparse")
@@ -98,6 +116,33 @@ def _penalty_terms(info, n_goals: int, rho: float, epsilon: float) -> tuple[np.n
     return (jpinv > rho).astype(float), (margin < epsilon).astype(float)
 
 
+def option_vector(options: Mapping, key: str, size: int) -> np.ndarray | None:
+    """Reset option ``key`` as ``size`` finite floats, or ``None`` when absent; ``ValueError`` naming it."""
+    if key not in options or options[key] is None:
+        return None
+    try:
+        value = np.asarray(options[key], dtype=float)
+    except OverflowError:  # an integer beyond the float range
+        raise ValueError(f"reset option {key!r} must be finite, got {format_value(options[key])}") from None
+    except (TypeError, ValueError):
+        raise ValueError(f"reset option {key!r} must be {size} numbers, got {format_value(options[key])}") from None
+    if value.shape != (size,):
+        raise ValueError(f"reset option {key!r} must have shape ({size},), got {value.shape}")
+    if not np.all(np.isfinite(value)):
+        raise ValueError(f"reset option {key!r} must be finite, got {value.tolist()}")
+    return value
+
+
+def check_in_workspace(key: str, point: np.ndarray, margin: float = 0.0) -> None:
+    """``ValueError`` unless ``point`` lies ``margin`` inside the workspace ``|x|, |y| <= WORKSPACE_BOUND``."""
+    if np.max(np.abs(point)) + margin > WORKSPACE_BOUND:
+        inside = f" at least {margin:.6g} m (the path's radius)" if margin else ""
+        raise ValueError(
+            f"reset option {key!r} must lie{inside} inside the workspace |x|, |y| <= {WORKSPACE_BOUND:g} m, "
+            f"got {point.tolist()}"
+        )
+
+
 class ConstrainedTask:
     """What every task shares: the success tolerance and the penalty terms of ``||J^dagger||`` and ``d(q, F^c)``.
 
@@ -112,6 +157,10 @@ class ConstrainedTask:
     """
 
     name = "task"
+    #: Action channels the task adds after the robot's inputs.
+    action_channels = 0
+    #: Reset options the task takes, besides the robot's ``base_pose`` and ``q``.
+    reset_keys: tuple[str, ...] = ()
 
     def __init__(
         self,
@@ -126,6 +175,42 @@ class ConstrainedTask:
         self.constraint_penalty = check_number("constraint_penalty", constraint_penalty, positive=False)
         self.rho = check_number("rho", rho, positive=True)
         self.epsilon = check_number("epsilon", epsilon, positive=False)
+
+    @property
+    def path_following(self) -> bool:
+        """Whether the goal moves along a path (the observation then has the path fields)."""
+        return self.action_channels > 0
+
+    def step_rule(self, terminate_on_success: bool, terminate_on_violation: bool) -> StepRule:
+        """The numbers :func:`step_outcome` reads for this task in an env with these termination flags."""
+        return StepRule(
+            path=self.path_following,
+            reward_code=getattr(self, "reward_code", 0),
+            tolerance=self.success_tolerance,
+            tracking_weight=getattr(self, "tracking_weight", 0.0),
+            rho=self.rho,
+            epsilon=self.epsilon,
+            singularity_penalty=self.singularity_penalty,
+            constraint_penalty=self.constraint_penalty,
+            terminate_on_success=terminate_on_success,
+            terminate_on_violation=terminate_on_violation,
+        )
+
+    def check_extents(self) -> None:
+        """``ValueError`` for settings whose starts or motion could leave what the observation space holds."""
+        raise NotImplementedError
+
+    def request(self, options: Mapping) -> dict:
+        """The task's part of a checked reset request (``None`` where the start is drawn); changes nothing."""
+        raise NotImplementedError
+
+    def start(self, rng: np.random.Generator, request: Mapping, ee, joint, reach: float):
+        """Draw what ``request`` leaves open, after the robot is placed, and return the new episode's state."""
+        raise NotImplementedError
+
+    def batch(self, num_envs: int):
+        """The task's state for ``num_envs`` rows of a vector env."""
+        raise NotImplementedError
 
 
 class ReachTask(ConstrainedTask):
@@ -154,6 +239,7 @@ class ReachTask(ConstrainedTask):
     """
 
     name = "reach"
+    reset_keys = ("goal",)
 
     def __init__(
         self,
@@ -199,6 +285,25 @@ class ReachTask(ConstrainedTask):
             f"goal_distance={self.goal_distance} leaves no set-point farther than reach + clearance "
             f"({reach + self.min_goal_clearance:.3g} m) from the first joint"
         )
+
+    def check_extents(self) -> None:
+        if self.goal_distance[1] > EXTENT_BOUND:
+            raise ValueError(f"goal_distance must have r_max <= {EXTENT_BOUND:g} m, got {list(self.goal_distance)}")
+
+    def request(self, options: Mapping) -> dict:
+        goal = option_vector(options, "goal", 2)
+        if goal is not None:
+            check_in_workspace("goal", goal)
+        return {"goal": goal}
+
+    def start(self, rng: np.random.Generator, request: Mapping, ee, joint, reach: float) -> ReachEpisode:
+        goal = request.get("goal")
+        if goal is None:
+            goal = self.sample_goal(rng, ee, joint, reach)
+        return ReachEpisode(float(goal[0]), float(goal[1]))
+
+    def batch(self, num_envs: int) -> ReachBatch:
+        return ReachBatch(num_envs)
 
     def distance(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
         """``||achieved - desired||`` along the last axis [m]."""
@@ -275,6 +380,8 @@ class PathTask(ConstrainedTask):
     """
 
     name = "path"
+    action_channels = 1  # the path rate a
+    reset_keys = ("path_origin", "path_angle")
 
     def __init__(
         self,
@@ -295,6 +402,39 @@ class PathTask(ConstrainedTask):
         self.path_speed = check_number("path_speed", path_speed, positive=True)
         self.start_offset = check_number("start_offset", start_offset, positive=False)
         self.tracking_weight = check_number("tracking_weight", tracking_weight, positive=False)
+        #: How far the path strays from its start [m].
+        self.radius = float(np.max(np.hypot(self.path.points[:, 0], self.path.points[:, 1])))
+
+    def check_extents(self) -> None:
+        if self.path_speed > MAX_PATH_SPEED:
+            raise ValueError(f"path_speed must be <= {MAX_PATH_SPEED:g} m/s, got {format_value(self.path_speed)}")
+        if self.start_offset > EXTENT_BOUND:
+            raise ValueError(f"start_offset must be <= {EXTENT_BOUND:g} m, got {format_value(self.start_offset)}")
+        if self.radius > EXTENT_BOUND:
+            raise ValueError(
+                f"path must stay within {EXTENT_BOUND:g} m of its start, got a path reaching {self.radius:.6g} m"
+            )
+
+    def request(self, options: Mapping) -> dict:
+        origin = option_vector(options, "path_origin", 2)
+        if origin is not None:
+            check_in_workspace("path_origin", origin, margin=self.radius)
+        angle = options.get("path_angle")
+        return {
+            "path_origin": origin,
+            "path_angle": None if angle is None else check_finite("reset option 'path_angle'", angle),
+        }
+
+    def start(self, rng: np.random.Generator, request: Mapping, ee, joint, reach: float) -> PathEpisode:
+        origin, angle = request.get("path_origin"), request.get("path_angle")
+        if origin is None or angle is None:
+            sampled_origin, sampled_angle = self.sample_placement(rng, ee)
+            origin = sampled_origin if origin is None else origin
+            angle = sampled_angle if angle is None else angle
+        return PathEpisode(self, PlacedPath(self.path, origin, float(angle)))
+
+    def batch(self, num_envs: int) -> PathBatch:
+        return PathBatch(self, num_envs)
 
     def sample_placement(self, rng: np.random.Generator, ee_pos) -> tuple[np.ndarray, float]:
         """Origin (shape ``(2,)`` [m]) and angle [rad] of the path for a new episode."""
@@ -306,3 +446,147 @@ class PathTask(ConstrainedTask):
     def task_reward(self, advance: float, error: float, dt: float) -> float:
         """``advance - tracking_weight * error * dt`` [m] (:func:`path_task_reward`)."""
         return path_task_reward(advance, error, dt, self.tracking_weight)
+
+
+class ReachEpisode:
+    """A reach episode's task state: a fixed set-point ``goal`` [m]."""
+
+    arc = length = 0.0  # no path: what step_outcome reads of one
+
+    def __init__(self, goal_x: float, goal_y: float) -> None:
+        self.goal = (goal_x, goal_y)
+        self._goal = np.array(self.goal)
+
+    def condition(self) -> dict:
+        """The reset options that reproduce this start."""
+        return {"goal": list(self.goal)}
+
+    def advance(self, rate: float, dt: float) -> float:
+        """Move the goal over one step; the advance along the path [m] (none)."""
+        return 0.0
+
+    def write_tail(self, out, n: int) -> None:
+        """Write the task's observation fields after the robot's (none)."""
+
+    def info(self, info: dict, distance: float) -> dict:
+        """The step's info with the task's entries (``goal`` a fresh array)."""
+        info["goal"] = self._goal.copy()
+        return info
+
+    def render_state(self) -> dict:
+        return {}
+
+
+class PathEpisode:
+    """A path-following episode's task state: the placed ``path``, the arc length ``arc`` and the path rate."""
+
+    def __init__(self, task: PathTask, path: PlacedPath) -> None:
+        self.path, self._speed = path, task.path_speed
+        self.length = path.length
+        self.arc = self.rate = 0.0
+        self.goal = path.point(0.0)
+
+    def condition(self) -> dict:
+        return {"path_origin": list(self.path.origin), "path_angle": self.path.angle}
+
+    def advance(self, rate: float, dt: float) -> float:
+        """``s' = max(0, a) * path_speed``: ``a <= 0`` holds the reference (Remark 3); the advance [m]."""
+        self.rate = rate if rate > 0.0 else 0.0
+        previous = self.arc
+        self.arc = min(self.length, self.arc + self.rate * self._speed * dt)
+        self.goal = self.path.point(self.arc)
+        return self.arc - previous
+
+    def write_tail(self, out, n: int) -> None:
+        tx, ty = self.path.tangent(self.arc)
+        write_path_entries(out, n, tx, ty, self._speed, self.arc / self.length)
+
+    def info(self, info: dict, distance: float) -> dict:
+        info["goal"] = np.array(self.goal)
+        info["tracking_error"] = distance
+        info["path_progress"] = self.arc / self.length
+        info["path_rate"] = self.rate
+        return info
+
+    def render_state(self) -> dict:
+        return {"path": self.path.points}
+
+
+class ReachBatch:
+    """The reach task's state of ``num_envs`` rows: the set-points ``goal`` ``(N, 2)`` [m]."""
+
+    length = 0.0
+
+    def __init__(self, num_envs: int) -> None:
+        self.goal = np.zeros((num_envs, 2))
+        self.arc = np.zeros(num_envs)  # no path: what the outcome kernel reads of one
+        self._advance = np.zeros(num_envs)
+
+    def commit(self, rows: Sequence[int], episodes: Sequence[ReachEpisode]) -> None:
+        """Start the rows' episodes."""
+        self.goal[rows] = [episode.goal for episode in episodes]
+
+    def advance(self, stepped: np.ndarray, rate: np.ndarray | None, dt: float) -> np.ndarray:
+        """Move the stepped rows' goals over one step; each row's advance along its path [m] (none)."""
+        return self._advance
+
+    def write_tail(self, flat: np.ndarray, index, n: int) -> None:
+        """Write the rows' task fields of the observation (none) into ``flat``, the rows ``index`` of ``n`` joints."""
+
+    def info(self, values: dict, index, distance: np.ndarray, started: bool) -> None:
+        """Add the rows' task entries to ``values`` (an info's arrays at ``index``; ``started``: at reset)."""
+
+    def episode(self, row: int) -> ReachEpisode:
+        """Row ``row``'s state as a single env's episode."""
+        return ReachEpisode(*self.goal[row].tolist())
+
+
+class PathBatch:
+    """The path task's state of ``num_envs`` rows: placement, arc length, path rate and reference point."""
+
+    def __init__(self, task: PathTask, num_envs: int) -> None:
+        from mobman.envs import batched  # numba: the vector env's only
+
+        self._task, self._path_entries_rows = task, batched.path_entries_rows
+        self.length = task.path.length
+        self.goal = np.zeros((num_envs, 2))
+        self.arc = np.zeros(num_envs)
+        self.rate = np.zeros(num_envs)
+        self.origin = np.zeros((num_envs, 2))
+        self.cos, self.sin = np.ones(num_envs), np.zeros(num_envs)
+
+    def commit(self, rows: Sequence[int], episodes: Sequence[PathEpisode]) -> None:
+        self.goal[rows] = [episode.goal for episode in episodes]
+        self.origin[rows] = [episode.path.origin for episode in episodes]
+        self.cos[rows] = [episode.path.cos for episode in episodes]
+        self.sin[rows] = [episode.path.sin for episode in episodes]
+        self.arc[rows] = 0.0
+        self.rate[rows] = 0.0
+
+    def advance(self, stepped: np.ndarray, rate: np.ndarray, dt: float) -> np.ndarray:
+        """:meth:`PathEpisode.advance` of every stepped row."""
+        previous = self.arc.copy()
+        self.rate[stepped] = np.maximum(rate[stepped], 0.0)
+        self.arc[stepped] = np.minimum(self.length, self.arc[stepped] + self.rate[stepped] * self._task.path_speed * dt)
+        px, py = self._task.path.point_batch(self.arc[stepped])
+        gx, gy = place(px, py, self.origin[stepped, 0], self.origin[stepped, 1], self.cos[stepped], self.sin[stepped])
+        self.goal[stepped, 0], self.goal[stepped, 1] = gx, gy
+        return self.arc - previous
+
+    def write_tail(self, flat: np.ndarray, index, n: int) -> None:
+        arc = self.arc[index]
+        tx, ty = self._task.path.tangent_batch(arc)
+        tx, ty = place(tx, ty, 0.0, 0.0, self.cos[index], self.sin[index])
+        self._path_entries_rows(flat, n, tx, ty, self._task.path_speed, arc / self.length)
+
+    def info(self, values: dict, index, distance: np.ndarray, started: bool) -> None:
+        values["tracking_error"] = distance
+        values["path_progress"] = np.zeros(len(distance)) if started else self.arc[index] / self.length
+        values["path_rate"] = np.zeros(len(distance)) if started else self.rate[index].copy()
+
+    def episode(self, row: int) -> PathEpisode:
+        angle = math.atan2(self.sin[row], self.cos[row])
+        episode = PathEpisode(self._task, PlacedPath(self._task.path, self.origin[row], angle))
+        episode.arc, episode.rate = float(self.arc[row]), float(self.rate[row])
+        episode.goal = tuple(self.goal[row].tolist())
+        return episode

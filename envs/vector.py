@@ -16,7 +16,6 @@ from gymnasium.vector.utils import batch_space
 
 from mobman.envs.mobile_manipulator import GoalConditionedMobileManipulatorEnv, MobileManipulatorEnv, make_simulator
 from mobman.envs.observation import WORKSPACE_BOUND
-from mobman.envs.paths import PlacedPath, place
 from mobman.envs.robot import format_value
 from mobman.envs.tasks import is_success
 
@@ -118,6 +117,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
         self.metadata = {**self.metadata, "render_fps": template.metadata["render_fps"]}
         self.metadata["autoreset_mode"] = self.autoreset_mode
         self.single_observation_space = template.observation_space
+        self.observation_layout = template.observation_layout
         self.single_action_space = template.action_space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -154,7 +154,6 @@ class MobileManipulatorVectorEnv(VectorEnv):
         self._action_bounds = np.array(template._action_bounds)
         self._rule = template._rule
         self._max_steps = 0 if self.max_episode_steps is None else self.max_episode_steps  # 0: no limit
-        self._zeros = np.zeros(self.num_envs)
         # the simulated state, and the state measured last inside the workspace
         self._pose = np.zeros((N, 3))
         self._q = np.zeros((N, n))
@@ -163,16 +162,13 @@ class MobileManipulatorVectorEnv(VectorEnv):
         self._ee = np.zeros((N, 2))
         self._jpinv = np.zeros(N)
         self._margin = np.zeros(N)
-        self._goal = np.zeros((N, 2))
+        # the task's state of every row (tasks.ReachBatch, tasks.PathBatch): its goals are the rows' goals
+        self._tasks = self.task.batch(N)
+        self._goal = self._tasks.goal
         self._distance = np.zeros(N)
         self._time = np.zeros(N)
         self._elapsed = np.zeros(N, dtype=np.int64)
-        self._arc = np.zeros(N)
-        self._path_rate = np.zeros(N)
-        self._path_origin = np.zeros((N, 2))
-        self._path_cos = np.ones(N)
-        self._path_sin = np.zeros(N)
-        self._flat = np.zeros((N, self._template._observation_size), dtype=np.float32)
+        self._flat_size = template._flat_layout.size
         self._generators: list[np.random.Generator | None] = [None] * N
         self._seeds: list[int | None] = [None] * N
         self._autoreset = np.zeros(N, dtype=np.bool_)
@@ -231,24 +227,15 @@ class MobileManipulatorVectorEnv(VectorEnv):
             rows = np.flatnonzero(resetting).tolist()
             request = self._template._reset_request({})
             pending = self._reset_rows(rows, [None] * N, dict.fromkeys(rows, request))
-        rate = u[:, -1] if self.path_following else None
+        rate = u[:, -1] if self.path_following else None  # the task's channel
         errors = self._advance(stepped, u)
-        if self.path_following:
-            previous_arc = self._arc.copy()
-            self._path_rate[stepped] = np.maximum(rate[stepped], 0.0)
-            self._arc[stepped] = np.minimum(
-                self.task.path.length, self._arc[stepped] + self._path_rate[stepped] * self.task.path_speed * self.dt
-            )
-            self._update_path_goal(stepped)
-        if self.path_following:
-            advance, length = self._arc - previous_arc, self.task.path.length
-        else:
-            advance, length = self._zeros, 0.0
+        tasks = self._tasks
+        advance = tasks.advance(stepped, rate, self.dt)
         task = self.task
         reward_task, reward_singularity, reward_constraint, reward = (np.empty(N) for _ in range(4))
         singular, close, success, terminated, truncated = (np.empty(N, dtype=np.bool_) for _ in range(5))
         self._batched.outcome_rows(
-            stepped, self._ee, self._goal, self._distance, self._jpinv, self._margin, advance, self._arc, length,
+            stepped, self._ee, self._goal, self._distance, self._jpinv, self._margin, advance, tasks.arc, tasks.length,
             self.dt, self._rule, self._elapsed, self._max_steps, self._time, reward_task, reward_singularity,
             reward_constraint, reward, singular, close, success, terminated, truncated,
         )  # fmt: skip
@@ -393,7 +380,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
 
     def _reset_kinematic_rows(self, rows, seeds, requests):
         """The single env's draws per row (its own ``draw_*`` methods, same order), placed and measured as a batch."""
-        template, task, n, count = self._template, self.task, self._n, len(rows)
+        template, n, count = self._template, self._n, len(rows)
         generators = [self._row_generator(row, seeds[row]) for row in rows]
         pose, q = np.empty((count, 3)), np.empty((count, n))
         for k, row in enumerate(rows):
@@ -407,31 +394,22 @@ class MobileManipulatorVectorEnv(VectorEnv):
         )  # fmt: skip
         if not self._feasible.box_only:
             margin[:] = [self._feasible.margin(row_q) for row_q in q]
-        goal = np.empty((count, 2))
-        placed: list[PlacedPath] = []
-        conditions: list[dict[str, Any]] = []
+        episodes, conditions = [], []
         for k, row in enumerate(rows):
-            condition = {"base_pose": pose[k].tolist(), "q": q[k].tolist()}
-            if self.path_following:
-                origin, angle = template.draw_path_placement(generators[k], requests[row], ee[k])
-                path = PlacedPath(task.path, origin, angle)
-                goal[k] = path.point(0.0)
-                placed.append(path)
-                condition["path_origin"], condition["path_angle"] = list(path.origin), path.angle
-            else:
-                measure = (tuple(pose[k].tolist()), None, tuple(ee[k].tolist()))
-                goal[k] = template.draw_goal(generators[k], requests[row], measure)
-                condition["goal"] = goal[k].tolist()
-            conditions.append(condition)
+            measure = (tuple(pose[k].tolist()), None, tuple(ee[k].tolist()))
+            episode = template.start_task(generators[k], requests[row], measure)
+            episodes.append(episode)
+            conditions.append({"base_pose": pose[k].tolist(), "q": q[k].tolist(), **episode.condition()})
         # nothing below fails: commit the rows' starts (the distance as the single env's reset takes it)
-        distance = [math.hypot(ex - gx, ey - gy) for (ex, ey), (gx, gy) in zip(ee.tolist(), goal.tolist())]
-        self._commit_rows(rows, pose, q, ee, jpinv, margin, goal, distance, placed)
+        goals = [episode.goal for episode in episodes]
+        distance = [math.hypot(ex - gx, ey - gy) for (ex, ey), (gx, gy) in zip(ee.tolist(), goals)]
+        self._commit_rows(rows, pose, q, ee, jpinv, margin, episodes, distance)
         return lambda infos: self._reset_infos(infos, rows, conditions)
 
     def _reset_infos(self, infos: dict[str, Any], rows: list[int], conditions: list[dict]) -> dict[str, Any]:
         """What the single env's reset info is for each row, written into the batch's info at ``rows``."""
         task = self.task
-        length = task.path.length if self.path_following else 0.0
+        length = self._tasks.length
         singular, close = self._jpinv[rows] > task.rho, self._margin[rows] < task.epsilon
         zeros = np.zeros(len(rows))
         values = {
@@ -457,8 +435,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
             "reward_singularity": zeros,
             "reward_constraint": zeros,
         }
-        if self.path_following:
-            values.update(tracking_error=self._distance[rows], path_progress=zeros, path_rate=zeros)
+        self._tasks.info(values, rows, self._distance[rows], started=True)
         for key, value in values.items():
             array = infos.get(key)
             if array is None:
@@ -500,9 +477,9 @@ class MobileManipulatorVectorEnv(VectorEnv):
                 self._simulators[row].restore(snapshot)
             raise
         measures = [state for _, state, _ in starts]
-        poses, qs, ees, jpinvs, margins = zip(*(measure for measure, _, _, _ in measures))
-        _, goals, paths, distances = zip(*measures)
-        self._commit_rows(rows, poses, qs, ees, jpinvs, margins, goals, distances, paths)
+        poses, qs, ees, jpinvs, margins = zip(*(measure for measure, _, _ in measures))
+        _, episodes, distances = zip(*measures)
+        self._commit_rows(rows, poses, qs, ees, jpinvs, margins, episodes, distances)
         row_infos = [info for _, _, info in starts]
         return lambda infos: self._merge_infos(infos, rows, row_infos)
 
@@ -534,24 +511,19 @@ class MobileManipulatorVectorEnv(VectorEnv):
         return infos
 
     def _save_template(self) -> tuple:
-        """The start the single env just drew: its measurement, goal, placed path and distance."""
+        """The start the single env just drew: its measurement, the task's episode and the distance."""
         template = self._template
-        return template._measure, template._goal, template._path, template._distance
+        return template._measure, template._episode, template._distance
 
-    def _commit_rows(self, rows: list[int], pose, q, ee, jpinv, margin, goal, distance, paths) -> None:
+    def _commit_rows(self, rows: list[int], pose, q, ee, jpinv, margin, episodes, distance) -> None:
         """Write the rows' new starts (one entry per row in each argument) into the batch arrays."""
         self._pose[rows], self._q[rows] = pose, q
         self._measured_pose[rows], self._measured_q[rows] = pose, q
         self._ee[rows], self._jpinv[rows], self._margin[rows] = ee, jpinv, margin
-        self._goal[rows], self._distance[rows] = goal, distance
+        self._tasks.commit(rows, episodes)
+        self._distance[rows] = distance
         self._time[rows] = 0.0
         self._elapsed[rows] = 0
-        if self.path_following:
-            self._path_origin[rows] = [path.origin for path in paths]
-            self._path_cos[rows] = [path.cos for path in paths]
-            self._path_sin[rows] = [path.sin for path in paths]
-            self._arc[rows] = 0.0
-            self._path_rate[rows] = 0.0
 
     def _load_template(self, row: int) -> None:
         """Put row ``row``'s state into the single env (to render it)."""
@@ -563,12 +535,9 @@ class MobileManipulatorVectorEnv(VectorEnv):
             float(self._jpinv[row]),
             float(self._margin[row]),
         )
-        template._goal = tuple(self._goal[row].tolist())
+        template._episode = self._tasks.episode(row)
+        template._goal = template._episode.goal
         template._time = float(self._time[row])
-        if self.path_following:
-            angle = math.atan2(self._path_sin[row], self._path_cos[row])
-            template._path = PlacedPath(self.task.path, self._path_origin[row], angle)
-            template._arc = float(self._arc[row])
 
     def _scaled_actions(self, actions) -> np.ndarray:
         size = self.single_action_space.shape[0]
@@ -637,32 +606,21 @@ class MobileManipulatorVectorEnv(VectorEnv):
                 self._margin[row] = self._feasible.margin(self._measured_q[row])
         return dict(sorted(errors.items()))
 
-    def _update_path_goal(self, rows: np.ndarray) -> None:
-        px, py = self.task.path.point_batch(self._arc[rows])
-        gx, gy = place(
-            px, py, self._path_origin[rows, 0], self._path_origin[rows, 1], self._path_cos[rows], self._path_sin[rows]
-        )
-        self._goal[rows, 0], self._goal[rows, 1] = gx, gy
-
     def _observations(self, rows: list[int] | None = None, into=None):
         """The batch's observations (a fresh array the caller keeps), or only ``rows``' written ``into`` them."""
         index = slice(None) if rows is None else np.asarray(rows)
-        flat = np.empty((self.num_envs if rows is None else len(rows), self._flat.shape[1]), dtype=np.float32)
+        flat = np.empty((self.num_envs if rows is None else len(rows), self._flat_size), dtype=np.float32)
         self._batched.observe_rows(
             flat, self._measured_pose[index], self._measured_q[index], self._ee[index], self._goal[index],
             self._jpinv[index], self._margin[index],
         )  # fmt: skip
-        if self.path_following:
-            arc = self._arc[index]
-            tx, ty = self.task.path.tangent_batch(arc)
-            tx, ty = place(tx, ty, 0.0, 0.0, self._path_cos[index], self._path_sin[index])
-            self._batched.path_entries_rows(flat, self._n, tx, ty, self.task.path_speed, arc / self.task.path.length)
+        self._tasks.write_tail(flat, index, self._n)
         if self.goal_conditioned:
-            n = self._n
+            fields = self._template._flat_layout
             flat = {
-                "observation": flat[:, self._template._goal_conditioned_indices],
-                "achieved_goal": flat[:, 4 + n : 6 + n].copy(),
-                "desired_goal": flat[:, 6 + n : 8 + n].copy(),
+                "observation": flat[:, self.observation_layout.flat_indices],
+                "achieved_goal": flat[:, fields["ee_pos"]].copy(),
+                "desired_goal": flat[:, fields["goal"]].copy(),
             }
         if rows is None:
             return flat
@@ -696,10 +654,10 @@ class MobileManipulatorVectorEnv(VectorEnv):
         put("reward_task", reward_task)
         put("reward_singularity", reward_singularity)
         put("reward_constraint", reward_constraint)
-        if self.path_following:
-            put("tracking_error", self._distance.copy())
-            put("path_progress", self._arc / self.task.path.length)
-            put("path_rate", self._path_rate.copy())
+        task_values: dict[str, np.ndarray] = {}
+        self._tasks.info(task_values, slice(None), self._distance.copy(), started=False)
+        for key, value in task_values.items():
+            put(key, value)
         if not mask.all():
             for key, value in list(infos.items()):
                 if not key.startswith("_") and value.dtype != np.bool_:

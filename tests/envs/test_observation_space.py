@@ -95,6 +95,6 @@ def test_path_observations_lie_in_the_space(robot, dt, backend, waypoints, speed
     if np.ptp(points, axis=0).max() < 1e-3:
         points[-1] += 1.0
     env = MobileManipulatorEnv(robot=robot, dt=dt, backend=backend, task="path", path=points, path_speed=speed)
-    radius = env._path_radius
+    radius = env.task.radius
     origin = (corner[0] * (W - radius), corner[1] * (W - radius))  # the path touches the workspace's corner
     run(env, {"base_pose": start, "path_origin": origin, "path_angle": angle}, seed, steps=15)

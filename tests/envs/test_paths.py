@@ -68,11 +68,11 @@ def test_path_ids_pass_the_checker_and_carry_the_path_entries(env_id):
     env = gym.make(env_id, backend="kinematic")
     check_env(env.unwrapped, skip_render_check=True)
     observation, info = env.reset(seed=0)
-    n = env.unwrapped.robot.n
+    n, layout = env.unwrapped.robot.n, env.unwrapped.observation_layout
     assert env.action_space.shape == (3 + n,)
-    assert observation.shape == (17 + n,)
-    assert info["path_progress"] == 0.0
-    speed = np.linalg.norm(observation[14 + n : 16 + n])
+    assert observation.shape == (layout.size,) == (17 + n,)
+    assert info["path_progress"] == observation[layout["progress"]][0] == 0.0
+    speed = np.linalg.norm(observation[layout["reference_velocity"]])
     assert speed == pytest.approx(env.unwrapped.task.path_speed, rel=1e-5)
     assert "path" in env.unwrapped.render_state()
 

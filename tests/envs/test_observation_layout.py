@@ -1,0 +1,84 @@
+"""The observation layout, defined once (names to slices), read the same by the envs, the vector env and decode."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import mobman.envs  # noqa: F401
+from mobman.envs import observation
+from mobman.envs.observation import FIELDS, GOAL_FIELDS, PATH_FIELDS, ObservationLayout, decode, observation_layout
+
+IDS = sorted(env_id for env_id in gym.registry if env_id.startswith("mobman/"))
+
+
+@pytest.mark.parametrize("n", [1, 3, 6])
+@pytest.mark.parametrize("path", [False, True])
+def test_the_fields_tile_the_vector_in_their_order(n, path):
+    layout = ObservationLayout(n, path)
+    names = [name for name, _ in FIELDS + (PATH_FIELDS if path else ())]
+    assert list(layout) == names
+    covered = np.concatenate([np.arange(layout[name].start, layout[name].stop) for name in layout])
+    np.testing.assert_array_equal(covered, np.arange(layout.size))
+    assert layout["q"] == slice(4, 4 + n)
+    assert layout.size == observation.flat_size(n, path) == 14 + n + (3 if path else 0)
+    np.testing.assert_array_equal(layout.flat_indices, np.arange(layout.size))
+
+
+def test_the_goal_conditioned_layout_leaves_out_the_goal_fields():
+    flat, kept = ObservationLayout(3), ObservationLayout(3, goal_conditioned=True)
+    assert list(kept) == [name for name, _ in FIELDS if name not in GOAL_FIELDS]
+    for name in kept:  # each kept field comes from the same field of the flat vector
+        np.testing.assert_array_equal(kept.flat_indices[kept[name]], np.arange(flat[name].start, flat[name].stop))
+    assert kept.size == observation.goal_conditioned_size(3)
+    with pytest.raises(KeyError, match="no field 'goal'"):
+        kept["goal"]
+    with pytest.raises(ValueError, match="no goal-conditioned"):
+        ObservationLayout(3, path=True, goal_conditioned=True)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_every_id_writes_its_fields_where_its_layout_says(env_id):
+    env = gym.make(env_id, backend="kinematic")
+    layout = env.unwrapped.observation_layout
+    obs, info = env.reset(seed=3)
+    for _ in range(5):
+        obs, _, _, _, info = env.step(env.action_space.sample())
+    vector = obs["observation"] if isinstance(obs, dict) else obs
+    assert vector.shape == (layout.size,)
+    x, y, theta = info["base_pose"]
+    np.testing.assert_allclose(vector[layout["base_position"]], (x, y), atol=1e-5)
+    np.testing.assert_allclose(vector[layout["heading"]], (math.cos(theta), math.sin(theta)), atol=1e-6)
+    np.testing.assert_allclose(vector[layout["q"]], info["q"], atol=1e-5)
+    np.testing.assert_allclose(vector[layout["ee_pos"]], info["ee_pos"], atol=1e-5)
+    np.testing.assert_allclose(vector[layout["jpinv_norm"]], min(info["jpinv_norm"], 100.0), rtol=1e-6)
+    np.testing.assert_allclose(vector[layout["joint_margin"]], info["joint_margin"], rtol=1e-6)
+    if isinstance(obs, dict):
+        np.testing.assert_allclose(obs["desired_goal"], info["goal"], atol=1e-5)
+    else:
+        np.testing.assert_allclose(vector[layout["goal"]], info["goal"], atol=1e-5)
+        np.testing.assert_allclose(vector[layout["error"]], info["goal"] - info["ee_pos"], atol=1e-4)
+    if "progress" in layout:
+        assert vector[layout["progress"]][0] == pytest.approx(info["path_progress"], rel=1e-6)
+    decoded = decode(obs, env.unwrapped.robot.n)
+    np.testing.assert_array_equal(decoded.q, vector[layout["q"]].astype(float))
+    # the declared bounds follow the same layout: the heading in [-1, 1], q within its stops
+    space = env.observation_space["observation"] if isinstance(obs, dict) else env.observation_space
+    assert np.all(space.low[layout["heading"]] == -1.0) and np.all(space.high[layout["heading"]] == 1.0)
+
+
+@pytest.mark.parametrize("env_id", ["mobman/Reach3R-v0", "mobman/Reach3RGoal-v0", "mobman/PathFollow3R-v0"])
+def test_the_vector_env_has_the_single_envs_layout(env_id):
+    envs = gym.make_vec(env_id, num_envs=2, backend="kinematic")
+    single = gym.make(env_id, backend="kinematic")
+    assert envs.unwrapped.observation_layout is single.unwrapped.observation_layout
+    assert envs.unwrapped.observation_layout is observation_layout(
+        single.unwrapped.robot.n, single.unwrapped.path_following, single.unwrapped.goal_conditioned
+    )
+    obs, info = envs.reset(seed=0)
+    vector = obs["observation"] if isinstance(obs, dict) else obs
+    np.testing.assert_allclose(vector[:, envs.unwrapped.observation_layout["q"]], info["q"], atol=1e-5)
+    envs.close()
