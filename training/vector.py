@@ -104,13 +104,16 @@ class GymnasiumVecEnv(VecEnv):
         self.metadata = env.metadata
         self._actions: np.ndarray | None = None
         self._t_start = time.time()
-        self._episode_rewards: list[list[float]] = [[] for _ in range(self.num_envs)]
+        # Each row's episode return and length so far: float64 sums in step order, as Monitor's sum of its list.
+        self._episode_returns = np.zeros(self.num_envs)
+        self._episode_lengths = np.zeros(self.num_envs, dtype=np.int64)
 
     # ------------------------------------------------------------ stepping
     def reset(self) -> VecEnvObs:
         observations, info = self.env.reset(seed=self._vector_seed(), options=self._vector_options())
         self.reset_infos = [_row_info(info, index) for index in range(self.num_envs)]
-        self._episode_rewards = [[] for _ in range(self.num_envs)]
+        self._episode_returns[:] = 0.0
+        self._episode_lengths[:] = 0
         self._reset_seeds()
         self._reset_options()
         return self._copied_obs(observations)
@@ -139,17 +142,16 @@ class GymnasiumVecEnv(VecEnv):
         terminated = np.asarray(terminated, dtype=bool)
         truncated = np.asarray(truncated, dtype=bool)
         dones = terminated | truncated
-        infos = []
-        for index in range(self.num_envs):
-            self._episode_rewards[index].append(float(rewards[index]))
-            if dones[index]:
-                row = self._final_row(info, index)
-                self.reset_infos[index] = _row_info(info, index)
-            else:
-                row = _row_info(info, index)
-            row["TimeLimit.truncated"] = bool(truncated[index] and not terminated[index])
-            infos.append(row)
-        return self._copied_obs(observations), np.asarray(rewards, dtype=np.float32), dones, deepcopy(infos)
+        self._episode_returns += np.asarray(rewards, dtype=np.float64)
+        self._episode_lengths += 1
+        infos = _copied_row_infos(info, self.num_envs)
+        time_limit = (truncated & ~terminated).tolist()
+        for index in np.flatnonzero(dones).tolist():
+            self.reset_infos[index] = infos[index]
+            infos[index] = deepcopy(self._final_row(info, index))
+        for row, truncated_by_time in zip(infos, time_limit, strict=True):
+            row["TimeLimit.truncated"] = truncated_by_time
+        return self._copied_obs(observations), np.asarray(rewards, dtype=np.float32), dones, infos
 
     def _final_row(self, info: dict[str, Any], index: int) -> dict[str, Any]:
         """A finished row's info: its last step's info, ``episode`` and ``terminal_observation``."""
@@ -159,13 +161,17 @@ class GymnasiumVecEnv(VecEnv):
                 "is the vector env's autoreset mode really SAME_STEP?"
             )
         row = _row_info(info["final_info"], index)
-        rewards = self._episode_rewards[index]
-        episode = {"r": round(sum(rewards), 6), "l": len(rewards), "t": round(time.time() - self._t_start, 6)}
+        episode = {
+            "r": round(float(self._episode_returns[index]), 6),
+            "l": int(self._episode_lengths[index]),
+            "t": round(time.time() - self._t_start, 6),
+        }
         for key in self.info_keywords:
             episode[key] = row[key]
         row["episode"] = episode
         row["terminal_observation"] = _row_obs(info["final_obs"], index)
-        self._episode_rewards[index] = []
+        self._episode_returns[index] = 0.0
+        self._episode_lengths[index] = 0
         return row
 
     def _vector_seed(self) -> int | list[int | None] | None:
@@ -307,6 +313,29 @@ def _row_info(info: dict[str, Any], index: int) -> dict[str, Any]:
         else:
             row[key] = value  # one value for every row
     return row
+
+
+def _copied_row_infos(info: dict[str, Any], num_envs: int) -> list[dict[str, Any]]:
+    """Every row's :func:`_row_info`, as copies the vector env cannot change later.
+
+    The same dicts as ``deepcopy([_row_info(info, i) for i in range(num_envs)])``,
+    built key by key: each array is copied once and cut into its rows, so a
+    step of many rows costs a few array copies rather than one deep copy per row.
+    """
+    rows: list[dict[str, Any]] = [{} for _ in range(num_envs)]
+    for key, value in info.items():
+        if key in FINAL_KEYS or (key.startswith("_") and key[1:] in info):
+            continue
+        mask = info.get(f"_{key}")
+        present = range(num_envs) if mask is None else np.flatnonzero(mask).tolist()
+        if isinstance(value, np.ndarray):
+            column = list(np.array(value))
+            for index in present:
+                rows[index][key] = column[index]
+        else:
+            for index in present:
+                rows[index][key] = deepcopy(_row_info({key: value}, index)[key])
+    return rows
 
 
 def _row_obs(observations: Any, index: int) -> Any:
