@@ -55,17 +55,19 @@ class ConstraintStatsCallback(BaseCallback):
     def _on_step(self) -> bool:
         infos = self.locals.get("infos", ())
         dones = self.locals.get("dones", np.zeros(len(infos), dtype=bool))
-        for index, info in enumerate(infos):
-            if "jpinv_norm" not in info:
-                continue
-            jpinv = float(info["jpinv_norm"])
-            self._cost[index] += float(info.get("cost", 0.0))
-            self._length[index] += 1
-            self._jpinv_sum[index] += jpinv
-            self._jpinv_max[index] = max(self._jpinv_max[index], jpinv)
-            self._margin_min[index] = min(self._margin_min[index], float(info["joint_margin"]))
-            if dones[index]:
-                self._finish(index, info)
+        # Whole-batch arithmetic: a loop over 512 rows cost about as much as the native vector env's step of them.
+        rows = np.array([index for index, info in enumerate(infos) if "jpinv_norm" in info], dtype=np.int64)
+        if rows.size:
+            measured = [infos[index] for index in rows.tolist()]
+            jpinv = np.array([float(info["jpinv_norm"]) for info in measured])
+            self._cost[rows] += np.array([float(info.get("cost", 0.0)) for info in measured])
+            self._length[rows] += 1
+            self._jpinv_sum[rows] += jpinv
+            self._jpinv_max[rows] = np.maximum(self._jpinv_max[rows], jpinv)
+            margin = np.array([float(info["joint_margin"]) for info in measured])
+            self._margin_min[rows] = np.minimum(self._margin_min[rows], margin)
+            for index in rows[np.asarray(dones, dtype=bool)[rows]].tolist():
+                self._finish(index, infos[index])
         if any(self.history[key] for key in self.KEYS):
             for key in self.KEYS:
                 if self.history[key]:
