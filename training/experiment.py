@@ -155,6 +155,10 @@ class Options:
     log_interval: int | None = None
     command: str = ""
     args: dict[str, Any] = field(default_factory=dict)
+    #: More SB3 callbacks (e.g. one that stops training at a success rate), called after the run's statistics
+    #: and evaluation and before its checkpoints; not stored in the run directory, so a resume has them only if
+    #: given again.
+    callbacks: list[Any] = field(default_factory=list)
 
 
 def available_cores() -> int:
@@ -456,6 +460,7 @@ class Experiment:
                 evaluation.load_state_dict(state["evaluation"])
             providers["evaluation"] = evaluation
             callbacks.append(evaluation)
+        callbacks.extend(self.options.callbacks)
         saver = CheckpointEveryCallback(self.run_dir, self.info["save_freq"], providers, verbose=self.options.verbose)
         callbacks.append(saver)
         self.info.pop("error", None)
