@@ -166,6 +166,35 @@ PATH_KEYS = ("path_progress", "path_rate")
 TRACE_KEYS = ("base_pose", "q")
 
 
+#: The mode report of an action of a policy without modes: no mode, task-space control, no transition.
+NO_MODE: tuple[Any, bool, tuple[str, str] | None] = (None, True, None)
+
+
+def mode_report(description: Mapping[str, Any] | None) -> tuple[Any, bool, tuple[str, str] | None]:
+    """``(mode, task_space, transition)`` of one entry of ``policy.describe(state)``.
+
+    ``None`` (a policy that reports no mode) is :data:`NO_MODE`; a missing
+    ``task_space`` counts as task-space control, a missing ``transition`` as
+    none.
+    """
+    if description is None:
+        return NO_MODE
+    transition = description.get("transition")
+    return (
+        description.get("mode"),
+        bool(description.get("task_space", True)),
+        None if transition is None else (str(transition[0]), str(transition[1])),
+    )
+
+
+class _ReportCodes(dict):
+    """Mode reports by code, ``0, 1, ..`` in the order first seen; a new report gets the next code."""
+
+    def __missing__(self, report: tuple[Any, bool, tuple[str, str] | None]) -> int:
+        code = self[report] = len(self)
+        return code
+
+
 class BatchRecorder:
     """Collects the per-step records of the episodes running in the rows of a batch, column by column.
 
@@ -173,7 +202,8 @@ class BatchRecorder:
     writes the recorded entries of a batched ``info`` (arrays with a leading
     axis of ``num_rows``) into per-state columns at each row's own step;
     per action, :meth:`act_rows` writes the actions, the ``predict`` time and
-    keeps the mode reports.  :meth:`finish_row` cuts one row's episode out of
+    the code of each row's :func:`mode_report` (no description outlives its
+    step).  :meth:`finish_row` cuts one row's episode out of
     the columns as an :class:`EpisodeRecord` and empties the row for its next
     episode.  No per-row ``info`` dict is built and nothing is copied per row
     and step; the columns double in length when an episode outgrows them.
@@ -204,7 +234,9 @@ class BatchRecorder:
         self._columns: dict[str, np.ndarray] | None = None
         self._actions: np.ndarray | None = None  # (num_rows, capacity, width); made at the first action
         self._compute_ns = np.zeros((self.num_rows, self._capacity))  # (num_rows, capacity) [ns]
-        self._descriptions: list[list[Mapping[str, Any] | None]] = [[] for _ in range(self.num_rows)]
+        # each action's mode report as the index of its (mode, task_space, transition) in _reports
+        self._report_codes = np.zeros((self.num_rows, self._capacity), dtype=np.intp)
+        self._reports = _ReportCodes()
         self._errors: dict[int, tuple[int, Any]] = {}  # row: (state index, the physics error it reported)
         self._all_rows = np.arange(self.num_rows)
 
@@ -287,15 +319,12 @@ class BatchRecorder:
             self._grow()
         self._actions[rows, j] = actions
         self._compute_ns[rows, j] = compute_ns
-        lists = self._descriptions
-        if single:
-            lists[rows].append(None if descriptions is None else descriptions[0])
-        elif descriptions is None:
-            for row in rows.tolist():
-                lists[row].append(None)
+        # a report is kept as a small code, so no description outlives its step
+        if descriptions is None:
+            self._report_codes[rows, j] = self._reports[NO_MODE]
         else:
-            for row, description in zip(rows.tolist(), descriptions):
-                lists[row].append(description)
+            codes = list(map(self._reports.__getitem__, map(mode_report, descriptions)))
+            self._report_codes[rows, j] = codes[0] if single else codes
         self._steps[rows] += 1
 
     def _new_columns(self, info: Mapping[str, Any], single: bool) -> dict[str, np.ndarray]:
@@ -323,17 +352,21 @@ class BatchRecorder:
             grown = np.zeros((self.num_rows, self._capacity, self._actions.shape[2]))
             grown[:, :old] = self._actions
             self._actions = grown
-        grown = np.zeros((self.num_rows, self._capacity))
-        grown[:, :old] = self._compute_ns
-        self._compute_ns = grown
+        for name in ("_compute_ns", "_report_codes"):
+            column = getattr(self, name)
+            grown = np.zeros((self.num_rows, self._capacity), dtype=column.dtype)
+            grown[:, :old] = column
+            setattr(self, name, grown)
 
     def _finish(self, row: int, terminated: bool, truncated: bool, path: Any) -> EpisodeRecord:
         """Row ``row``'s record (``path``: the placed path polyline kept when tracing a path-following episode)."""
         states, steps = int(self._states[row]), int(self._steps[row])
-        descriptions = self._descriptions[row]
         if states != steps + 1:
             raise ValueError(f"an episode needs one more state than actions, got {states} states and {steps} actions")
-        modes = tuple(None if d is None else d.get("mode") for d in descriptions)
+        codes = self._report_codes[row, :steps]
+        listed = codes.tolist()
+        reports = list(self._reports)  # in code order
+        modes = tuple(map([report[0] for report in reports].__getitem__, listed))
         unknown = set(modes) - _MODE_SET - {None}
         if unknown:
             raise ValueError(f"policy reported modes {sorted(unknown)}; expected one of {MODES} or None")
@@ -357,13 +390,8 @@ class BatchRecorder:
             # (T, 2 + n), or (T, 3 + n) with the path rate
             actions=self._actions[row, :steps].copy() if steps else np.zeros((0, 0)),
             modes=modes,
-            task_space=np.array(
-                [True if d is None else bool(d.get("task_space", True)) for d in descriptions], dtype=bool
-            ),
-            transitions=tuple(
-                None if d is None or d.get("transition") is None else (str(d["transition"][0]), str(d["transition"][1]))
-                for d in descriptions
-            ),
+            task_space=np.array([report[1] for report in reports], dtype=bool)[codes],
+            transitions=tuple(map([report[2] for report in reports].__getitem__, listed)),
             compute_ns=self._compute_ns[row, :steps].copy(),
             terminated=bool(terminated),
             truncated=bool(truncated),
@@ -377,7 +405,6 @@ class BatchRecorder:
             else np.array(path, dtype=float).reshape(-1, 2),
         )
         self._states[row] = self._steps[row] = 0
-        self._descriptions[row] = []
         return record
 
 
