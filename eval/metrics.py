@@ -79,6 +79,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
+from itertools import groupby
 from typing import Any
 
 import numpy as np
@@ -154,8 +156,9 @@ class MetricContext:
         )
 
 
+@lru_cache(maxsize=64)
 def metric_names(context: MetricContext) -> tuple[str, ...]:
-    """Every key :func:`episode_metrics` returns, in report order."""
+    """Every key :func:`episode_metrics` returns, in report order (kept per context: every episode asks)."""
     names = [
         "success",
         "time_to_goal",
@@ -234,12 +237,16 @@ def mode_runs(modes: tuple[str | None, ...], transitions: tuple[tuple[str, str] 
     A ``t`` run is split where its reported ``(from, to)`` changes.
     """
     runs: list[list] = []
-    for k, (mode, transition) in enumerate(zip(modes, transitions)):
+    first = 0
+    # steps with the same (mode, transition) in a row, then joined where only an ignored transition differs
+    for (mode, transition), steps in groupby(zip(modes, transitions)):
+        length = len(list(steps))
         key_transition = transition if mode == "t" else None
         if runs and runs[-1][0] == mode and runs[-1][1] == key_transition:
-            runs[-1][3] += 1
+            runs[-1][3] += length
         else:
-            runs.append([mode, key_transition, k, 1])
+            runs.append([mode, key_transition, first, length])
+        first += length
     return [tuple(run) for run in runs]
 
 
