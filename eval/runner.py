@@ -21,6 +21,8 @@ Results folder (every file but the log written atomically, see
     suite.json       the initial conditions (mobman.eval.suite)
     run.json         env id, env kwargs, policy recipes, every command run
                      into the folder with the package versions it ran with
+                     and, once its episodes are done, their wall and CPU
+                     time ("timing"; CPU time counts the worker processes)
     episodes.jsonl   one line per (policy, episode): all metrics of
                      mobman.eval.metrics plus "policy", "episode", "seed"
     traces/          per-step traces of the traced episodes (for plots)
@@ -461,7 +463,12 @@ class RunState:
     commands: list[dict[str, Any]]
 
     def save(self) -> None:
+        """Write ``suite.json`` and ``run.json``."""
         self.suite.save(self.out_dir / SUITE_FILE)
+        self.save_run()
+
+    def save_run(self) -> None:
+        """Write ``run.json`` (the suite as stored)."""
         write_json(
             self.out_dir / RUN_FILE,
             {
@@ -801,17 +808,16 @@ def _evaluate_locked(
     # read (and check) the log before anything is written: a damaged log
     # is refused with the folder as it was
     done = completed(state.out_dir, state.suite)
-    state.commands.append(
-        {
-            "argv": list(sys.argv if command is None else command),
-            "episodes": episodes,
-            "workers": workers,
-            "batch_size": batch_size,
-            "policies": labels,
-            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "versions": package_versions(),
-        }
-    )
+    record = {
+        "argv": list(sys.argv if command is None else command),
+        "episodes": episodes,
+        "workers": workers,
+        "batch_size": batch_size,
+        "policies": labels,
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "versions": package_versions(),
+    }
+    state.commands.append(record)
     state.save()
 
     conditions = state.suite.conditions[:episodes]
@@ -826,6 +832,7 @@ def _evaluate_locked(
                 tasks.append((spec.label, index, index in traced))
     log = JsonLines(state.out_dir / EPISODES_FILE)
     log.open_for_append()
+    clock = _Clock()
     try:
         for label, index, metrics, trace in execute(
             env_id, env_kwargs, specs, conditions, tasks, workers, progress=progress, batch_size=batch_size
@@ -840,8 +847,30 @@ def _evaluate_locked(
                 write_json(trace_path(state.out_dir, spec, index), {"policy": label, "episode": index, **trace})
     finally:
         log.close()
+    record["timing"] = {"episodes_run": len(tasks), **clock.read()}
+    state.save_run()
     first = reference if reference is not None else labels[0]
     return write_summary(state.out_dir, reference=first)
+
+
+class _Clock:
+    """Wall time and CPU time (this process and its finished worker processes) since it was made [s]."""
+
+    def __init__(self) -> None:
+        self.wall, self.cpu = time.perf_counter(), self._cpu()
+
+    @staticmethod
+    def _cpu() -> float:
+        try:
+            import resource
+        except ImportError:  # no getrusage (Windows): this process only
+            return time.process_time()
+        children = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return time.process_time() + children.ru_utime + children.ru_stime
+
+    def read(self) -> dict[str, float]:
+        """``{"wall_s": .., "cpu_s": ..}``, rounded to milliseconds."""
+        return {"wall_s": round(time.perf_counter() - self.wall, 3), "cpu_s": round(self._cpu() - self.cpu, 3)}
 
 
 def trace_path(out_dir: str | os.PathLike, spec: PolicySpec, index: int) -> Path:

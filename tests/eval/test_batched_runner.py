@@ -69,7 +69,10 @@ def test_a_batch_reports_its_cpu_time_per_action(tmp_path):
     run(tmp_path, REACH, [HYBRID], batch_size=4, episodes=4)
     lines = JsonLines(tmp_path / EPISODES_FILE).read()
     assert all(line["us_per_action"] > 0 for line in lines)
-    assert read_json(tmp_path / "run.json")["commands"][0]["batch_size"] == 4
+    command = read_json(tmp_path / "run.json")["commands"][0]
+    assert command["batch_size"] == 4
+    assert command["timing"]["episodes_run"] == 4
+    assert command["timing"]["wall_s"] >= 0 and command["timing"]["cpu_s"] >= 0
 
 
 def test_sb3_model_records_equal_sequential_records(tmp_path):
@@ -121,6 +124,10 @@ def test_an_interrupted_batch_keeps_its_finished_episodes_and_resumes(tmp_path, 
     resumed = JsonLines(tmp_path / "resumed" / EPISODES_FILE).read()
     assert len(resumed) == 7
     assert records(tmp_path / "resumed") == records(tmp_path / "whole")
+    # the interrupted command stores no timing; the one that resumed counts the episodes it ran
+    interrupted, resuming = read_json(tmp_path / "resumed" / "run.json")["commands"]
+    assert "timing" not in interrupted
+    assert resuming["timing"]["episodes_run"] == 7 - len(kept)
 
 
 @pytest.mark.parametrize("value", ["0", "-2", "two", "1.5"])
