@@ -31,9 +31,11 @@ start (right after an update) past each multiple.
 
 Reported per configuration: the steps trained when the target was first
 reached, the training wall time to it (from the start of ``learn`` to that
-evaluation, the evaluations' own time taken out), steps/s over that time,
+evaluation, the evaluations' own time taken out) and its CPU time (the same
+span on this process's CPU clock), steps/s over the wall time,
 and the evaluations; then the ratio of the two wall times (``ratio``, or
-``ratio_at_least`` when only the many-env run reached the target).  The result is
+``ratio_at_least`` when only the many-env run reached the target) and of the
+two CPU times (``cpu_ratio``, ``cpu_ratio_at_least``).  The result is
 written atomically as JSON to ``--out`` after each configuration, and a
 rerun with the same ``--out`` and settings skips the configurations it
 holds, so an interrupted run continues with the next one.
@@ -171,16 +173,24 @@ class HarnessSuccess:
         self.vector_env.close()
 
 
+#: The clocks a run is timed with: wall time, and the CPU time of this process (both runs train on one
+#: thread, so on an idle machine the two agree; other work on a shared one inflates the wall time only).
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+
+
 class StopAtSuccess(BaseCallback):
     """Evaluate every ``eval_freq`` steps at a rollout start and stop training once ``target`` is reached.
 
     Attributes
     ----------
     evaluations:
-        ``(steps, success rate, training seconds)`` of each evaluation, the
-        seconds counted from the start of ``learn`` without the evaluations.
+        ``(steps, success rate, training wall seconds, training CPU seconds)``
+        of each evaluation, the seconds counted from the start of ``learn``
+        without the evaluations' own.
     reached:
         The evaluation that first reached ``target``, or ``None``.
+    eval_seconds:
+        Time spent evaluating, by clock (:data:`CLOCKS`).
     """
 
     def __init__(self, evaluate: HarnessSuccess, eval_freq: int, target: float) -> None:
@@ -188,26 +198,28 @@ class StopAtSuccess(BaseCallback):
         self.evaluate = evaluate
         self.eval_freq = int(eval_freq)
         self.target = float(target)
-        self.evaluations: list[tuple[int, float, float]] = []
-        self.reached: tuple[int, float, float] | None = None
-        self.eval_seconds = 0.0
+        self.evaluations: list[tuple[int, float, float, float]] = []
+        self.reached: tuple[int, float, float, float] | None = None
+        self.eval_seconds = dict.fromkeys(CLOCKS, 0.0)
         self._next = self.eval_freq
-        self._started = 0.0
+        self._started = dict.fromkeys(CLOCKS, 0.0)
 
     def _on_training_start(self) -> None:
-        self._started = time.perf_counter()
+        self._started = {name: clock() for name, clock in CLOCKS.items()}
 
-    def training_seconds(self) -> float:
-        return time.perf_counter() - self._started - self.eval_seconds
+    def training_seconds(self) -> dict[str, float]:
+        """Seconds since the start of ``learn`` without the evaluations, by clock."""
+        return {name: clock() - self._started[name] - self.eval_seconds[name] for name, clock in CLOCKS.items()}
 
     def _evaluate_now(self) -> None:
         seconds = self.training_seconds()
-        began = time.perf_counter()
+        began = {name: clock() for name, clock in CLOCKS.items()}
         success = self.evaluate(self.model)
-        self.eval_seconds += time.perf_counter() - began
-        entry = (int(self.model.num_timesteps), success, seconds)
+        for name, clock in CLOCKS.items():
+            self.eval_seconds[name] += clock() - began[name]
+        entry = (int(self.model.num_timesteps), success, seconds["wall"], seconds["cpu"])
         self.evaluations.append(entry)
-        print(f"  {entry[0]:>10,} steps  {seconds:7.1f} s  success {success:.3f}", flush=True)
+        print(f"  {entry[0]:>10,} steps  {entry[2]:7.1f} s ({entry[3]:7.1f} s CPU)  success {success:.3f}", flush=True)
         if success >= self.target and self.reached is None:
             self.reached = entry
 
@@ -255,18 +267,21 @@ def train_config(name: str, args: argparse.Namespace, folder: Path) -> dict[str,
     finally:
         evaluate.close()
     total = time.perf_counter() - began
-    steps, success, seconds = stopper.reached or stopper.evaluations[-1]
+    steps, success, wall, cpu = stopper.reached or stopper.evaluations[-1]
     return {
         "config": asdict(config),
         "hyperparams": resolved.config,
         "reached": stopper.reached is not None,
         "steps": steps,
         "success": success,
-        "wall_s": seconds,
-        "steps_per_s": steps / seconds if seconds > 0 else None,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "steps_per_s": steps / wall if wall > 0 else None,
+        "steps_per_cpu_s": steps / cpu if cpu > 0 else None,
         "steps_trained": int(model.num_timesteps),
-        "eval_s": stopper.eval_seconds,
+        "eval_s": stopper.eval_seconds["wall"],
         "total_s": total,
+        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         "evaluations": [list(entry) for entry in stopper.evaluations],
     }
 
@@ -304,28 +319,35 @@ def summarise(result: dict[str, Any]) -> dict[str, Any]:
     many-env run did (the baseline's wall time to its budget, over the many-env one's to the target).
     """
     runs = result["runs"]
-    result["ratio"] = result["ratio_at_least"] = None
+    result["ratio"] = result["ratio_at_least"] = result["cpu_ratio"] = result["cpu_ratio_at_least"] = None
     if "baseline" in runs and "many_envs" in runs and runs["many_envs"]["reached"]:
-        ratio = runs["baseline"]["wall_s"] / runs["many_envs"]["wall_s"]
-        result["ratio" if runs["baseline"]["reached"] else "ratio_at_least"] = ratio
+        suffix = "" if runs["baseline"]["reached"] else "_at_least"
+        result[f"ratio{suffix}"] = runs["baseline"]["wall_s"] / runs["many_envs"]["wall_s"]
+        if "cpu_s" in runs["baseline"] and "cpu_s" in runs["many_envs"]:
+            result[f"cpu_ratio{suffix}"] = runs["baseline"]["cpu_s"] / runs["many_envs"]["cpu_s"]
     return result
 
 
 def format_result(result: dict[str, Any]) -> str:
-    lines = [f"{'config':<10} {'reached':>7} {'steps':>11} {'success':>7} {'wall [s]':>9} {'steps/s':>8}"]
+    lines = [
+        f"{'config':<10} {'reached':>7} {'steps':>11} {'success':>7} {'wall [s]':>9} {'steps/s':>8} {'CPU [s]':>8}"
+    ]
     for name, run in result["runs"].items():
         rate = f"{run['steps_per_s']:8,.0f}" if run["steps_per_s"] else f"{'-':>8}"
+        cpu = f"{run['cpu_s']:8.1f}" if run.get("cpu_s") is not None else f"{'-':>8}"
         lines.append(
             f"{name:<10} {'yes' if run['reached'] else 'no':>7} {run['steps']:>11,} {run['success']:>7.3f} "
-            f"{run['wall_s']:>9.1f} {rate}"
+            f"{run['wall_s']:>9.1f} {rate} {cpu}"
         )
     target = f"{result['settings']['target']:.0%}"
-    if result.get("ratio") is not None:
-        lines.append(f"wall time to {target}: baseline / many_envs = {result['ratio']:.2f}")
-    elif result.get("ratio_at_least") is not None:
-        lines.append(
-            f"baseline missed {target}; its wall time / many_envs' to {target} >= {result['ratio_at_least']:.2f}"
-        )
+    for key, clock in (("ratio", "wall"), ("cpu_ratio", "CPU")):
+        if result.get(key) is not None:
+            lines.append(f"{clock} time to {target}: baseline / many_envs = {result[key]:.2f}")
+        elif result.get(f"{key}_at_least") is not None:
+            lines.append(
+                f"baseline missed {target}: its {clock} time over many_envs' to {target} >= "
+                f"{result[f'{key}_at_least']:.2f}"
+            )
     return "\n".join(lines)
 
 
