@@ -81,7 +81,12 @@ continuously where ``cos beta`` crosses 0: m begun inside the p region by
 ``e -> t -> m`` hands over to p through (17) without a jump) and
 ``max(min_stretch_factor, stretch_jpinv / ||J^dagger||)`` toward stretched
 shapes, where the radial speed of the end effector changes sign within a
-step.  ``L_law`` is a sampled bound (tests and
+step -- and ``max(min_fold_factor, ||b|| / (fold_fraction reach))`` on
+folded shapes, where ``p_e`` lies near ``p_m`` and the joints turn its
+bearing fast, so q1's bearing law, which undoes that, stays Lipschitz (a
+start in m with a folded arm).  In t toward e while
+following a path the reference holds and nothing of its velocity is fed
+forward, so e begins its feed-forward ramp from zero.  ``L_law`` is a sampled bound (tests and
 ``benchmarks/guarantee_sweep.py`` measure it), not a proof; a smaller ``dt``
 or a longer ``Delta tau^t`` lowers the per-step change.
 
@@ -156,6 +161,8 @@ class HybridLaws(NamedTuple):
         The designed variant; guards (17) and (21) on the cosine.
     shaping_cosine_squared:
         ``shaping_cosine^2``.
+    fold_radius:
+        ``fold_fraction`` times the arm's reach [m].
     track:
         ``platform_law == "track"``.
     per_jpinv, per_margin:
@@ -192,6 +199,8 @@ class HybridLaws(NamedTuple):
     shaping_cosine_squared: float
     min_stretch_factor: float
     stretch_jpinv: float
+    fold_radius: float
+    min_fold_factor: float
     track: bool
     platform_gain: float
     platform_speed: float
@@ -230,7 +239,7 @@ def distance_to_q_star(q, q_star, wraps) -> float:
 def hybrid_law_e(u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, path_ramp, laws, jx, jy) -> None:
     """Mode e (13, 14) into ``u``: the task-space command under the state-dependent cap, within the bounds.
 
-    ``path_ramp`` in ``(0, 1]`` scales the path rate and its feed-forward.
+    ``path_ramp`` in ``[0, 1]`` scales the path rate and its feed-forward.
     """
     _, _, c, s, p_em_x, p_em_y, p_e_x, p_e_y, gram_xx, gram_xy, gram_yy, _ = frame
     if feedforward and path_ramp != 1.0:
@@ -371,6 +380,10 @@ def hybrid_law_m(u, q, jpinv_norm, gain, laws, geometry, work, inputs) -> tuple[
         if jpinv_norm > laws.stretch_jpinv:
             stretch = laws.stretch_jpinv / jpinv_norm
             factor *= stretch if stretch > laws.min_stretch_factor else laws.min_stretch_factor
+        # and on folded shapes (p_e near p_m), whose bearing the joints turn fast, as ||b|| / fold_radius
+        fold = math.sqrt(squared) / laws.fold_radius
+        if fold < 1.0:
+            factor *= fold if fold > laws.min_fold_factor else laws.min_fold_factor
         if factor < 1.0:
             for i in range(n):
                 u_q[i] = factor * u_q[i]
@@ -505,7 +518,9 @@ def hybrid_control(
         else:
             law = source if steps < half else target
             gain = abs(1.0 - steps / half)
-            hybrid_law(law, u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, gain, 1.0,
+            # Remark 3: the reference holds in the second half, so e -> t's e-law feeds none of its velocity
+            held = 0.0 if laws.path_following and law == target else 1.0
+            hybrid_law(law, u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, gain, held,
                        laws, geometry, work, inputs)  # fmt: skip
             if laws.path_following and law == target:
                 # Remark 3: the path parameter moves only in e and the first half of e -> t -> m
@@ -606,6 +621,8 @@ class HybridController(ScriptedPolicy):
             shaping_cosine_squared=params.shaping_cosine**2,
             min_stretch_factor=params.min_stretch_factor,
             stretch_jpinv=params.stretch_jpinv,
+            fold_radius=params.fold_fraction * robot.reach,
+            min_fold_factor=params.min_fold_factor,
             track=params.platform_law == "track",
             platform_gain=params.platform_gain,
             platform_speed=params.platform_speed,

@@ -122,6 +122,12 @@ class HybridParameters:
         the joint rates shrink by ``max(min_stretch_factor, stretch_jpinv /
         ||J^dagger||)``; the floor lets m cross a singular shape on its way to
         ``q*`` [1/m, -].
+    fold_fraction, min_fold_factor:
+        Designed m: within ``fold_fraction`` times the arm's reach of ``p_m``
+        (a folded arm, whose bearing the joints turn as fast as ``1 / ||b||``)
+        the joint rates shrink by ``max(min_fold_factor, ||b|| / (fold_fraction
+        reach))``, so q1's bearing law, which undoes that turn, stays
+        Lipschitz; the floor moves an arm folded onto ``p_m`` off it [-, -].
     platform_law, platform_gain, platform_speed:
         Platform inputs in e (see :func:`mobman.controllers.laws.platform_inputs`).
     variant:
@@ -147,6 +153,8 @@ class HybridParameters:
     shaping_cosine: float = 0.3
     min_stretch_factor: float = 0.3
     stretch_jpinv: float = 1.5
+    fold_fraction: float = 0.333
+    min_fold_factor: float = 0.1
     platform_law: str = "track"
     platform_gain: float = 1.0
     platform_speed: float = 0.8
@@ -161,7 +169,7 @@ class HybridParameters:
             "rho", "rho_prime", "eps_e", "eps_e_prime", "delta_m_prime", "eps_m_prime", "delta_p",
             "delta_tau_t", "ee_gain", "ee_speed", "w_max", "min_guard_speed", "joint_gain", "bearing_gain",
             "bearing_rate", "platform_turn_rate", "shaping_cosine", "min_stretch_factor", "stretch_jpinv",
-            "platform_gain", "platform_speed",
+            "fold_fraction", "min_fold_factor", "platform_gain", "platform_speed",
         )  # fmt: skip
         for name in positive:
             check_number(name, getattr(self, name))

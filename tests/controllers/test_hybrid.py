@@ -59,6 +59,27 @@ def test_normalised_actions_change_at_most_the_rate_bound_per_step_in_every_mode
         assert jumps.max() <= ACTION_RATE_BOUND
 
 
+@pytest.mark.parametrize(
+    ("env_id", "seed"),
+    [
+        ("mobman/Reach3R-v0", 2971),
+        ("mobman/Reach3R-v0", 7444),
+        ("mobman/Reach3R-v0", 6923),
+        ("mobman/ReachDualArm-v0", 4688),
+    ],
+)
+def test_a_start_in_m_with_a_folded_arm_keeps_the_rate_bound(env_id, seed):
+    """Default starts (q anywhere in F) that begin in m with p_e near p_m: q1's bearing law moved u_q1 by 0.7-1.0."""
+    env = make_env(env_id)
+    policy = make_policy("hybrid", env)
+    record = run(policy, env, seed=seed)
+    assert record.modes[0] == "m"
+    radius = policy.params.fold_fraction * env.unwrapped.robot.reach
+    assert np.hypot(*body_offset(policy.kinematics, record.q[0])) < radius  # folded
+    assert np.abs(np.diff(record.array("actions"), axis=0)).max() <= ACTION_RATE_BOUND
+    assert record.success
+
+
 @pytest.mark.parametrize("seed", [86, 241, 276])
 def test_e_to_m_ending_inside_the_p_region_goes_on_to_p_without_a_jump(seed):
     """Starts whose e -> t -> m ends with |cos beta| < eps^m' (cos beta crossed 0 under the m-law: u_v jumped)."""

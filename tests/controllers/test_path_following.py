@@ -91,3 +91,24 @@ def test_normalised_actions_change_at_most_the_rate_bound_per_step(episodes):
     assert env.unwrapped.dt == 0.05
     for record in records:
         assert np.abs(np.diff(record.array("actions"), axis=0)).max() <= 0.3
+
+
+@pytest.mark.parametrize("seed", [7997, 5987])
+def test_entering_e_from_t_feeds_the_path_velocity_forward_from_zero(seed):
+    """e -> t -> e: the second half's e-law fed the full reference velocity while the reference held (u_v 0.45)."""
+    import gymnasium as gym
+
+    env = gym.make("mobman/PathFollow3R-v0", backend="kinematic")  # the default starts: q anywhere in F
+    policy = make_policy("hybrid", env)
+    observation, _ = env.reset(seed=seed)
+    state, start, actions, entered = None, np.array([True]), [], False
+    for _ in range(1200):
+        action, state = policy.predict(observation, state, start)
+        start = np.array([False])
+        actions.append(action)
+        entered |= (policy.describe(state)[0]["transition"] or ("", ""))[1] == "e"
+        observation, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            break
+    assert entered
+    assert np.abs(np.diff(np.array(actions), axis=0)).max() <= 0.3
