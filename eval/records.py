@@ -188,11 +188,41 @@ def mode_report(description: Mapping[str, Any] | None) -> tuple[Any, bool, tuple
 
 
 class _ReportCodes(dict):
-    """Mode reports by code, ``0, 1, ..`` in the order first seen; a new report gets the next code."""
+    """Codes of mode reports, ``0, 1, ..`` in the order first seen, looked up by a description's raw entries.
 
-    def __missing__(self, report: tuple[Any, bool, tuple[str, str] | None]) -> int:
-        code = self[report] = len(self)
+    A key is ``None`` (no description) or a description's ``(mode,
+    task_space, transition)`` as it gave them; a key not seen before gets
+    the code of its :func:`mode_report`, a new report the next code.
+    :attr:`reports` lists the reports in code order.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._codes: dict[tuple[Any, bool, tuple[str, str] | None], int] = {}
+
+    def __missing__(self, key: tuple | None) -> int:
+        description = None if key is None else dict(zip(("mode", "task_space", "transition"), key))
+        code = self[key] = self.code(mode_report(description))
         return code
+
+    def code(self, report: tuple[Any, bool, tuple[str, str] | None]) -> int:
+        """The code of ``report``."""
+        return self._codes.setdefault(report, len(self._codes))
+
+    def of(self, descriptions: Sequence[Mapping[str, Any] | None]) -> list[int]:
+        """The code of each description's report."""
+        try:
+            # one lookup per description, no call: a batch has a description per row and step
+            return [
+                self[None if d is None else (d.get("mode"), d.get("task_space", True), d.get("transition"))]
+                for d in descriptions
+            ]
+        except TypeError:  # an unhashable entry (a transition given as a list): through mode_report
+            return [self.code(mode_report(d)) for d in descriptions]
+
+    @property
+    def reports(self) -> list[tuple[Any, bool, tuple[str, str] | None]]:
+        return list(self._codes)
 
 
 class BatchRecorder:
@@ -321,9 +351,9 @@ class BatchRecorder:
         self._compute_ns[rows, j] = compute_ns
         # a report is kept as a small code, so no description outlives its step
         if descriptions is None:
-            self._report_codes[rows, j] = self._reports[NO_MODE]
+            self._report_codes[rows, j] = self._reports.code(NO_MODE)
         else:
-            codes = list(map(self._reports.__getitem__, map(mode_report, descriptions)))
+            codes = self._reports.of(descriptions)
             self._report_codes[rows, j] = codes[0] if single else codes
         self._steps[rows] += 1
 
@@ -365,7 +395,7 @@ class BatchRecorder:
             raise ValueError(f"an episode needs one more state than actions, got {states} states and {steps} actions")
         codes = self._report_codes[row, :steps]
         listed = codes.tolist()
-        reports = list(self._reports)  # in code order
+        reports = self._reports.reports
         modes = tuple(map([report[0] for report in reports].__getitem__, listed))
         unknown = set(modes) - _MODE_SET - {None}
         if unknown:

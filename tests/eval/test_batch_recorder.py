@@ -136,3 +136,19 @@ def test_an_unknown_mode_is_refused():
 def test_a_bad_row_count_is_refused(rows):
     with pytest.raises(ValueError, match="num_rows must be a positive integer"):
         BatchRecorder(rows)
+
+
+def test_mode_reports_are_read_as_the_policy_gave_them_whatever_their_types():
+    recorder = BatchRecorder(3)
+    recorder.observe_rows(batched([state_info(row, 0) for row in range(3)]))
+    descriptions = [
+        {"mode": "t", "task_space": 1, "transition": ["e", "m"]},  # unhashable: read through mode_report
+        {"mode": "m"},  # no task_space: task-space control; no transition
+        None,
+    ]
+    recorder.act_rows(None, np.zeros((3, 5)), descriptions, 1.0)
+    recorder.observe_rows(batched([state_info(row, 1) for row in range(3)]))
+    records = [recorder.finish_row(row, True, False) for row in range(3)]
+    assert [r.modes for r in records] == [("t",), ("m",), (None,)]
+    assert [r.transitions for r in records] == [(("e", "m"),), (None,), (None,)]
+    assert [r.task_space.tolist() for r in records] == [[True], [True], [True]]
