@@ -687,6 +687,7 @@ def evaluate(
     command: Sequence[str] | None = None,
     policies_checked: bool = False,
     batch_size: int | None = None,
+    executor: Callable[..., Iterable[tuple[str, int, dict, dict | None]]] | None = None,
 ) -> dict[str, Any]:
     """Score ``policies`` on the first ``episodes`` conditions of the suite ``(env_id, seed)``.
 
@@ -730,6 +731,10 @@ def evaluate(
         episode at a time).  Ids without a vector env, policies that do not
         take batches and traced episodes run one at a time whatever it is.
         The records do not depend on it, but for ``us_per_action``.
+    executor:
+        What runs the tasks, called as :func:`execute` is and yielding what
+        it yields (``None``: :func:`execute`, this machine's processes);
+        :class:`mobman.eval.cluster.RayExecutor` runs them on a Ray cluster.
 
     Returns
     -------
@@ -784,6 +789,7 @@ def evaluate(
             progress,
             command,
             int(batch_size),
+            executor or execute,
         )
 
 
@@ -800,6 +806,7 @@ def _evaluate_locked(
     progress: bool,
     command: Sequence[str] | None,
     batch_size: int = 1,
+    executor: Callable[..., Iterable[tuple[str, int, dict, dict | None]]] = execute,
 ) -> dict[str, Any]:
     from mobman.eval.summary import write_summary
 
@@ -834,7 +841,7 @@ def _evaluate_locked(
     log.open_for_append()
     clock = _Clock()
     try:
-        for label, index, metrics, trace in execute(
+        for label, index, metrics, trace in executor(
             env_id, env_kwargs, specs, conditions, tasks, workers, progress=progress, batch_size=batch_size
         ):
             if (label, index) not in done:
