@@ -455,7 +455,7 @@ class MobileManipulatorEnv(gym.Env):
         observation = self._observation()
         if self.goal_conditioned:
             # HER recomputes rewards from the float32 goals: use exactly those here too
-            reward = self.task.compute_reward(observation["achieved_goal"], observation["desired_goal"], info)
+            reward = self.task.step_reward(observation["achieved_goal"], observation["desired_goal"], singular, close)
             info["reward_task"] = reward - reward_singularity - reward_constraint
         if self.render_mode == "human":
             self.render()

@@ -317,6 +317,25 @@ class ReachTask(ConstrainedTask):
         """The task term of the reward for one step (:func:`reach_task_reward`)."""
         return reach_task_reward(self.reward_code, distance, previous_distance, self.success_tolerance)
 
+    def step_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, singular: bool, close: bool) -> float:
+        """:meth:`compute_reward` of one pair of goals, shape ``(2,)``, on Python floats (the same number, bit for bit).
+
+        ``singular`` and ``close`` are the step's ``||J^dagger|| > rho`` and
+        ``d(q, F^c) < epsilon``; the single goal-conditioned env rewards each
+        step with this (a third of its step went to the vectorised call).
+        """
+        ax, ay = achieved_goal.tolist()
+        gx, gy = desired_goal.tolist()
+        dx, dy = ax - gx, ay - gy
+        distance = math.sqrt(dx * dx + dy * dy)  # np.sum of two squares adds them in this order
+        if self.reward_type == "dense":
+            reward = -distance
+        elif self.reward_type == "sparse":
+            reward = -1.0 if distance >= self.success_tolerance else -0.0
+        else:
+            raise ValueError("reward_type='progress' depends on the previous step and cannot be relabelled")
+        return reward - self.singularity_penalty * float(singular) - self.constraint_penalty * float(close)
+
     def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
         """Vectorised reward for HER relabelling (``dense`` and ``sparse`` only).
 

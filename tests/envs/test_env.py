@@ -197,21 +197,31 @@ def test_time_limit_truncates_at_the_spec_length():
     assert truncated
 
 
-def test_goal_conditioned_compute_reward_matches_step_rewards():
-    env = gym.make("mobman/Reach3RGoal-v0", backend="kinematic", singularity_penalty=0.5, constraint_penalty=0.7)
+@pytest.mark.parametrize("reward_type", ["dense", "sparse"])
+def test_goal_conditioned_compute_reward_matches_step_rewards(reward_type):
+    """HER relabels with compute_reward: it must give each step's reward exactly, batched or one at a time."""
+    env = gym.make(
+        "mobman/Reach3RGoal-v0", backend="kinematic", singularity_penalty=0.5, constraint_penalty=0.7,
+        reward_type=reward_type, success_tolerance=0.5, rho=2.0, epsilon=0.5,
+    )  # fmt: skip
     assert not hasattr(gym.make("mobman/Reach3R-v0").unwrapped, "compute_reward")
     observation, _ = env.reset(seed=0)
+    env.action_space.seed(0)
     achieved, desired, rewards, infos = [], [], [], []
-    for _ in range(30):
-        observation, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    for _ in range(200):
+        action = env.action_space.sample()
+        observation, reward, terminated, truncated, info = env.step(action)
         achieved.append(observation["achieved_goal"])
         desired.append(observation["desired_goal"])
         rewards.append(reward)
         infos.append(info)
+        if terminated or truncated:
+            observation, _ = env.reset()
+    assert any(info["cost"] for info in infos)  # the penalties took part
     batch = env.unwrapped.compute_reward(np.array(achieved), np.array(desired), np.array(infos))
-    np.testing.assert_allclose(batch, rewards, atol=1e-5)
-    single = env.unwrapped.compute_reward(achieved[0], desired[0], infos[0])
-    assert single == pytest.approx(rewards[0], abs=1e-5)
+    np.testing.assert_array_equal(batch, rewards)
+    for k in range(0, 200, 17):
+        assert env.unwrapped.compute_reward(achieved[k], desired[k], infos[k]) == rewards[k]
 
 
 def test_goal_conditioned_variant_refuses_progress_rewards():
