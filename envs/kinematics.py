@@ -104,26 +104,6 @@ def jpinv_norm_from_gram(gram_xx: float, gram_xy: float, gram_yy: float, gram_de
     return 1.0 / math.sqrt(lambda_min) if lambda_min > 0.0 else math.inf
 
 
-def jpinv_norm_of(J: np.ndarray) -> float:  # noqa: N803
-    """``||J^dagger||`` of a ``(2, n)`` matrix, closed form."""
-    state = _state(0.0, 0.0, [float(v) for v in J[0]], [float(v) for v in J[1]])
-    return state.jpinv_norm
-
-
-def pseudo_inverse(J: np.ndarray) -> np.ndarray:  # noqa: N803
-    """Moore-Penrose inverse ``J^T (J J^T)^{-1}`` of a full-rank ``(2, n)`` ``J``; shape ``(n, 2)``.
-
-    Raises ``ValueError`` when ``J`` is rank deficient (``det(J J^T) == 0``).
-    """
-    jx, jy = J[0], J[1]
-    a, b, c = float(jx @ jx), float(jx @ jy), float(jy @ jy)
-    det = a * c - b * b
-    if not det > 0.0:
-        raise ValueError(f"J is singular (det(J J^T)={det:.3g}); J^dagger is undefined")
-    gram_inverse = np.array(((c, -b), (-b, a))) / det  # (2, 2)
-    return J.T @ gram_inverse  # (n, 2)
-
-
 # ------------------------------------------------------------------ kernels
 # The functions below are the model's formulas, written once.  They take plain numbers and
 # sequences (tuples or lists from the single env, numpy rows from the vector env) and use

@@ -310,13 +310,6 @@ class ReachTask(ConstrainedTask):
         delta = np.asarray(achieved_goal, dtype=float) - np.asarray(desired_goal, dtype=float)
         return np.sqrt(np.sum(delta * delta, axis=-1))
 
-    def is_success(self, distance: float) -> bool:
-        return distance < self.success_tolerance
-
-    def task_reward(self, distance: float, previous_distance: float) -> float:
-        """The task term of the reward for one step (:func:`reach_task_reward`)."""
-        return reach_task_reward(self.reward_code, distance, previous_distance, self.success_tolerance)
-
     def step_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, singular: bool, close: bool) -> float:
         """:meth:`compute_reward` of one pair of goals, shape ``(2,)``, on Python floats (the same number, bit for bit).
 
@@ -461,10 +454,6 @@ class PathTask(ConstrainedTask):
         bearing = rng.uniform(-math.pi, math.pi)
         origin = np.asarray(ee_pos, dtype=float) + radius * np.array((math.cos(bearing), math.sin(bearing)))
         return origin, float(rng.uniform(-math.pi, math.pi))
-
-    def task_reward(self, advance: float, error: float, dt: float) -> float:
-        """``advance - tracking_weight * error * dt`` [m] (:func:`path_task_reward`)."""
-        return path_task_reward(advance, error, dt, self.tracking_weight)
 
 
 class ReachEpisode:

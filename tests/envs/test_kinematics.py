@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mobman.envs import presets
-from mobman.envs.kinematics import jpinv_norm_from_gram, jpinv_norm_of, pseudo_inverse
+from mobman.envs.kinematics import jpinv_norm_from_gram
 from mobman.envs.robot import wrap_angle, wrap_angle_scalar
 from tests.envs.strategies import configurations, robots
 
@@ -54,23 +54,6 @@ def test_jpinv_norm_and_manipulability_match_numpy(robot, seed):
         assert state.jpinv_norm == pytest.approx(1.0 / singular_values[-1], rel=1e-8)
         assert np.linalg.norm(np.linalg.pinv(state.J), 2) == pytest.approx(state.jpinv_norm, rel=1e-8)
         assert state.manipulability == pytest.approx(np.prod(singular_values), rel=1e-8, abs=1e-12)
-
-
-def test_pseudo_inverse_matches_numpy_and_is_a_right_inverse():
-    rng = np.random.default_rng(3)
-    for robot in PRESET_ROBOTS:
-        for q in configurations(robot, rng, 50):
-            J = robot.kinematics.jacobian(q, 0.4)
-            if jpinv_norm_of(J) > 1e4:
-                continue
-            pinv = pseudo_inverse(J)
-            np.testing.assert_allclose(pinv, np.linalg.pinv(J), atol=1e-9)
-            np.testing.assert_allclose(J @ pinv, np.eye(2), atol=1e-9)
-
-
-def test_pseudo_inverse_refuses_a_singular_jacobian():
-    with pytest.raises(ValueError, match="singular"):
-        pseudo_inverse(np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0]]))
 
 
 def test_jpinv_norm_is_infinite_at_a_singularity_and_exact_near_one():
