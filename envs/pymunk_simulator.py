@@ -131,6 +131,30 @@ class _LinkGeometry:
     moment: float
 
 
+class _Servo(NamedTuple):
+    """One joint as the servo loop reads it (unpacked in that order)."""
+
+    index: int
+    revolute: bool
+    lower: float  # the hard stops, -inf / inf where there are none [rad or m]
+    upper: float
+    bound: float  # |u_q| bound [rad/s or m/s]
+
+
+class _Reader(NamedTuple):
+    """One joint as the read-back of ``q`` reads it (unpacked in that order)."""
+
+    slot: int  # the joint's body among the bodies read (0 = platform)
+    carrier: int  # the body that carries the joint
+    revolute: bool
+    anchor_x: float  # a prismatic joint's anchor and axis in the carrier's frame [m]
+    anchor_y: float
+    axis_x: float
+    axis_y: float
+    cog_x: float  # the carrier's centre of gravity in its frame [m]
+    cog_y: float
+
+
 class _Access(NamedTuple):
     """The pymunk operations of the step loop, each called as ``function(handle, *values)``.
 
@@ -314,15 +338,12 @@ class PymunkSimulator:
         self._input_size = 2 + robot.n
         self._rate_limits = tuple(self.BLOW_UP_FACTOR * float(b) for b in robot.input_bounds)
         self._joint_bounds = tuple(float(b) for b in robot.input_bounds[2:])
-        # per joint: index, revolute, stops (infinite where none) and |u_q| bound, for the servo loop
         self._servos = tuple(
-            (i, self._revolute[i], *(stops if stops is not None else (-math.inf, math.inf)), bound)
+            _Servo(i, self._revolute[i], *(stops if stops is not None else (-math.inf, math.inf)), bound)
             for i, (stops, bound) in enumerate(zip(self._stops, self._joint_bounds, strict=True))
         )
-        # per joint, for the read-back: body and carrier slots (0 = platform), and for a prismatic
-        # joint its anchor and axis and the carrier's centre of gravity, in the carrier's frame
         self._readers = tuple(
-            (
+            _Reader(
                 plan.index + 1,
                 plan.carrier + 1,
                 plan.revolute,
