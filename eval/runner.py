@@ -370,12 +370,41 @@ def _chunks(
     return chunks
 
 
-def default_workers() -> int:
-    """One worker per available core."""
+#: Batched episodes a worker process gets before another one is started by default: a worker's start-up
+#: (imports, compiled kernels, its vector env) costs about the CPU time of 500 batched Reach3R episodes,
+#: and a second process splits the batch's stream of starts into chunks that each end with a tail of
+#: nearly idle rows (measured on 2 cores: mobman-eval of 1,000 hybrid episodes took about 7 s of CPU
+#: with one worker, 11 s with two).
+BATCHED_EPISODES_PER_WORKER = 1000
+
+
+def _batched_labels(env_id: str, specs: Sequence[PolicySpec], batch_size: int) -> frozenset[str]:
+    """Labels whose untraced episodes the workers step as batches: the recipe says so and the id has a vector env."""
+    from mobman.eval.batched import vector_entry_point
+
+    if batch_size <= 1 or vector_entry_point(env_id) is None:
+        return frozenset()
+    return frozenset(spec.label for spec in specs if spec_predicts_batches(spec))
+
+
+def default_workers(tasks: Sequence[tuple[str, int, bool]] | None = None, batched_labels: Iterable[str] = ()) -> int:
+    """One worker per available core, or fewer for work that runs as batches.
+
+    ``tasks`` are ``(label, episode, traced)``; ``batched_labels`` the labels
+    whose untraced episodes a worker steps as a batch.  When every untraced
+    task is one of those (traced episodes run one at a time beside them),
+    one process per :data:`BATCHED_EPISODES_PER_WORKER` of them is started,
+    at least one and at most one per core.
+    """
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cores = max(1, len(os.sched_getaffinity(0)))
     except AttributeError:
-        return max(1, os.cpu_count() or 1)
+        cores = max(1, os.cpu_count() or 1)
+    batched = frozenset(batched_labels)
+    untraced = [label for label, _, traced in tasks or () if not traced]
+    if not untraced or any(label not in batched for label in untraced):
+        return cores
+    return max(1, min(cores, math.ceil(len(untraced) / BATCHED_EPISODES_PER_WORKER)))
 
 
 def execute(
@@ -711,7 +740,8 @@ def evaluate(
     env_kwargs:
         Keyword arguments of ``gym.make`` (JSON data), e.g. ``{"backend": "kinematic"}``.
     workers:
-        Worker processes; ``None``: one per core.
+        Worker processes; ``None``: one per core, or fewer when every
+        episode but the traced ones runs as a batch (:func:`default_workers`).
     reference:
         Label of the reference policy of paired differences (default: the
         first of ``policies``).
@@ -754,8 +784,7 @@ def evaluate(
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    workers = default_workers() if workers is None else workers
-    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1):
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     batch_size = DEFAULT_BATCH_SIZE if batch_size is None else batch_size
     if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
@@ -783,7 +812,7 @@ def evaluate(
             out,
             int(seed),
             env_kwargs,
-            int(workers),
+            None if workers is None else int(workers),
             reference,
             trace_episodes,
             progress,
@@ -800,7 +829,7 @@ def _evaluate_locked(
     out_dir: Path,
     seed: int,
     env_kwargs: dict[str, Any],
-    workers: int,
+    workers: int | None,
     reference: str | None,
     trace_episodes: Sequence[int],
     progress: bool,
@@ -815,6 +844,18 @@ def _evaluate_locked(
     # read (and check) the log before anything is written: a damaged log
     # is refused with the folder as it was
     done = completed(state.out_dir, state.suite)
+    conditions = state.suite.conditions[:episodes]
+    traced = {int(i) for i in trace_episodes}
+    traces_dir = state.out_dir / TRACES_DIR
+    tasks = []
+    for spec in specs:
+        for condition in conditions:
+            index = condition.index
+            trace_missing = index in traced and not trace_path(state.out_dir, spec, index).exists()
+            if (spec.label, index) not in done or trace_missing:
+                tasks.append((spec.label, index, index in traced))
+    if workers is None:
+        workers = default_workers(tasks, _batched_labels(env_id, specs, batch_size))
     record = {
         "argv": list(sys.argv if command is None else command),
         "episodes": episodes,
@@ -827,16 +868,6 @@ def _evaluate_locked(
     state.commands.append(record)
     state.save()
 
-    conditions = state.suite.conditions[:episodes]
-    traced = {int(i) for i in trace_episodes}
-    traces_dir = state.out_dir / TRACES_DIR
-    tasks = []
-    for spec in specs:
-        for condition in conditions:
-            index = condition.index
-            trace_missing = index in traced and not trace_path(state.out_dir, spec, index).exists()
-            if (spec.label, index) not in done or trace_missing:
-                tasks.append((spec.label, index, index in traced))
     log = JsonLines(state.out_dir / EPISODES_FILE)
     log.open_for_append()
     clock = _Clock()
