@@ -4,7 +4,8 @@ Usage::
 
     mobman-eval --policy hybrid --policy pinv [--policy RUN_DIR ...] [--stochastic RUN_DIR ...] [--env ID]
                 [--env-kwargs backend=kinematic dt=0.05 ...] [--episodes N] [--seed S]
-                [--workers W] [--batch-size B] [--out DIR] [--reference NAME] [--no-report] [--no-animation]
+                [--workers W] [--batch-size B] [--ray ADDRESS] [--out DIR] [--reference NAME] [--no-report]
+                [--no-animation]
     mobman-eval report DIR [--reference NAME] [--no-animation]
     mobman-eval repair DIR
     mobman-eval reproduce [--out DIR]
@@ -69,7 +70,14 @@ def _run_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--episodes", type=positive_int, default=100, metavar="N", help="episodes (default 100)")
     parser.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="suite seed (default 0)")
-    parser.add_argument("--workers", type=positive_int, default=None, metavar="W", help="processes (default: cores)")
+    parser.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        metavar="W",
+        help="processes (default: cores); with --ray, the tasks a policy's episodes are split over (default: the "
+        "cluster's CPUs)",
+    )
     parser.add_argument(
         "--batch-size",
         type=positive_int,
@@ -78,6 +86,14 @@ def _run_parser() -> argparse.ArgumentParser:
         help=f"episodes of one policy a process steps as one batch on the env's vector env (default "
         f"{DEFAULT_BATCH_SIZE}; 1: one episode at a time); ids without a vector env and policies that take no "
         "batches run one at a time",
+    )
+    parser.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run the episodes as tasks on the Ray cluster at ADDRESS (as ray.init(address=...) takes it, e.g. "
+        "HOST:6379 or auto; 'local' starts Ray on this machine); the records come back to this process, which "
+        'writes the results folder (needs pip install "mobman[cluster]" on every node)',
     )
     parser.add_argument("--out", default=None, metavar="DIR", help="results folder (default results/<env>-seed<S>)")
     parser.add_argument("--reference", default=None, metavar="NAME", help="reference policy of paired differences")
@@ -135,6 +151,10 @@ def _run(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     if not args.policy and not args.stochastic:
         parser.error("give at least one --policy (or --stochastic RUN_DIR)")
+    if args.ray is not None:
+        from mobman.eval.cluster import import_ray
+
+        import_ray()  # a missing Ray fails before anything is built or written
     env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")
     specs = [parse_policy(text) for text in args.policy]
     specs += [parse_policy(text, sample_actions=True) for text in args.stochastic]
@@ -157,20 +177,33 @@ def _evaluate_and_report(args: argparse.Namespace, argv: list[str], specs: list,
     """Run the evaluation of ``_run`` into ``out`` (whose lock the caller holds), print it and write the report."""
     from mobman.eval.runner import evaluate
 
-    summary = evaluate(
-        args.env,
-        specs,
-        args.episodes,
-        out,
-        seed=args.seed,
-        env_kwargs=env_kwargs,
-        workers=args.workers,
-        batch_size=args.batch_size,
-        reference=args.reference,
-        progress=not args.no_progress,
-        command=[PROG, *argv],
-        policies_checked=True,
-    )
+    def run(workers: int | None, executor=None) -> dict:
+        return evaluate(
+            args.env,
+            specs,
+            args.episodes,
+            out,
+            seed=args.seed,
+            env_kwargs=env_kwargs,
+            workers=workers,
+            batch_size=args.batch_size,
+            reference=args.reference,
+            progress=not args.no_progress,
+            command=[PROG, *argv],
+            policies_checked=True,
+            executor=executor,
+        )
+
+    if args.ray is None:
+        summary = run(args.workers)
+    else:
+        from mobman.eval.cluster import RayExecutor, cluster_cpus, ray_connection
+
+        with ray_connection(args.ray) as ray:
+            executor = RayExecutor()
+            summary = run(args.workers or cluster_cpus(ray), executor)
+        shares = ", ".join(f"{node} {count}" for node, count in sorted(executor.nodes.items()))
+        print(f"ray: {sum(executor.nodes.values())} episodes ran on {len(executor.nodes)} nodes ({shares})")
     for label, entry in summary["policies"].items():
         rate = entry["success_rate"]
         print(
