@@ -154,7 +154,7 @@ def _run(argv: list[str]) -> int:
     if args.ray is not None:
         from mobman.eval.cluster import import_ray
 
-        import_ray()  # a missing Ray fails before anything is built or written
+        import_ray(args.ray)  # a missing Ray fails before anything is built or written
     env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")
     specs = [parse_policy(text) for text in args.policy]
     specs += [parse_policy(text, sample_actions=True) for text in args.stochastic]

@@ -18,6 +18,8 @@ Every node needs mobman and its dependencies installed as on the driver
 from __future__ import annotations
 
 import contextlib
+import os
+import sys
 from collections import Counter
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from typing import Any
@@ -28,10 +30,21 @@ from mobman.eval.suite import InitialCondition
 INSTALL_HINT = 'pip install "mobman[cluster]"'
 #: ``ADDRESS`` that starts a Ray instance on this machine instead of joining a cluster.
 LOCAL_ADDRESS = "local"
+#: Ray's switch between cluster addresses (``1``, Linux's default) and the loopback address only (``0``).
+LOOPBACK_ONLY_VARIABLE = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
 
-def import_ray() -> Any:
-    """The ``ray`` module, or ``RuntimeError`` telling how to install it."""
+def import_ray(address: str | None = None) -> Any:
+    """The ``ray`` module, or ``RuntimeError`` telling how to install it.
+
+    For ``address="local"`` a Ray instance started later listens on the
+    loopback address only: Ray 2.61 otherwise binds a local instance to the
+    machine's routable address, and ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``,
+    read when Ray is first imported, makes it use the loopback address as it
+    does on macOS (a value already set is kept).
+    """
+    if address == LOCAL_ADDRESS and "ray" not in sys.modules:
+        os.environ.setdefault(LOOPBACK_ONLY_VARIABLE, "0")
     try:
         import ray
     except ImportError as error:
@@ -45,9 +58,10 @@ def ray_connection(address: str) -> Iterator[Any]:
     """Connect this process to the Ray cluster at ``address`` (``ray.init``'s form) and disconnect at the end.
 
     ``"local"`` starts a Ray instance on this machine for the duration (no
-    dashboard) and stops it afterwards.  Yields the ``ray`` module.
+    dashboard; on the loopback address where this process imports Ray first,
+    see :func:`import_ray`) and stops it afterwards.  Yields the ``ray`` module.
     """
-    ray = import_ray()
+    ray = import_ray(address)
     if address == LOCAL_ADDRESS:
         ray.init(include_dashboard=False, log_to_driver=False)
     else:
