@@ -16,8 +16,9 @@ and then its servers listen on every interface.  So each node runs Ray's own
 the same lookup answer the loopback address there.
 
 :meth:`LocalRayCluster.stop` ends the nodes by process group and Ray's worker
-processes (which leave their node's group) by id, found by the cluster's token
-in their environment, whatever state they are in, and checks that none is left.
+processes (which leave their node's group) by id, found as the nodes'
+descendants and by the cluster's token in their environment, whatever state
+they are in, and checks that none is left.
 """
 
 from __future__ import annotations
@@ -152,6 +153,9 @@ class LocalRayCluster:
             If a process of the cluster is still alive afterwards.
         """
         groups = [process.pid for process in self.processes]
+        # Ray's worker processes leave their node's process group: they are found as the nodes' descendants
+        # now and, in case one was started since, by the cluster's token in their environment
+        descendants = _descendants(groups)
         for process in self.processes:
             if process.poll() is None:
                 process.send_signal(signal.SIGTERM)
@@ -165,8 +169,8 @@ class LocalRayCluster:
             _kill_group(group)
         for process in self.processes:
             process.wait()  # reap it, so that its group does not look alive
-        # Ray's worker processes leave their node's group; they carry the token in their environment
-        strays = [pid for pid in _processes_with(f"RAY_AUTH_TOKEN={self.token}") if pid != os.getpid()]
+        strays = set(descendants) | set(_processes_with(f"RAY_AUTH_TOKEN={self.token}"))
+        strays = sorted(strays - {os.getpid()})
         for pid in strays:
             _kill(pid)
         left = _left(groups, strays, wait=5.0)
@@ -191,13 +195,28 @@ def _processes_with(variable: str) -> list[int]:
     return found
 
 
-def _state(pid: int) -> tuple[str, int] | None:
-    """``(state letter, process group)`` of a live process, ``None`` for one that ended (a zombie included)."""
+def _descendants(roots: list[int]) -> list[int]:
+    """Ids of the live descendants of the processes ``roots``."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        state = _state(int(entry.name)) if entry.name.isdigit() else None
+        if state is not None:
+            children.setdefault(state[2], []).append(int(entry.name))
+    found, frontier = [], list(roots)
+    while frontier:
+        kids = children.get(frontier.pop(), [])
+        found += kids
+        frontier += kids
+    return found
+
+
+def _state(pid: int) -> tuple[str, int, int] | None:
+    """``(state letter, process group, parent)`` of a live process, ``None`` for one that ended (a zombie too)."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text(errors="replace").rsplit(")", 1)[1].split()
     except (OSError, IndexError):
         return None
-    return None if fields[0] in ("Z", "X") else (fields[0], int(fields[2]))
+    return None if fields[0] in ("Z", "X") else (fields[0], int(fields[2]), int(fields[1]))
 
 
 def _kill(pid: int) -> None:

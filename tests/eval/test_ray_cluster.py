@@ -92,13 +92,15 @@ def test_a_sharded_run_equals_the_local_run_and_uses_both_nodes(ray_cluster, loc
 def test_a_sharded_run_resumes_a_folder_and_runs_only_the_missing_episodes(
     ray_cluster, local_results, node_ids, tmp_path, capsys
 ):
-    # an interrupted run: the folder holds its suite, its command, its traces and the first episodes of the log
+    # an interrupted run: the folder holds its suite, its command, its traces and the first episodes of the log,
+    # the last one cut short
     out = tmp_path / "resumed"
     shutil.copytree(local_results / TRACES_DIR, out / TRACES_DIR)
     for name in (SUITE_FILE, RUN_FILE):
         shutil.copy(local_results / name, out / name)
-    kept = (local_results / EPISODES_FILE).read_bytes().splitlines(keepends=True)[:150]
-    (out / EPISODES_FILE).write_bytes(b"".join(kept))
+    lines = (local_results / EPISODES_FILE).read_bytes().splitlines(keepends=True)
+    kept = lines[:150]
+    (out / EPISODES_FILE).write_bytes(b"".join(kept) + lines[150][:40])  # killed while writing line 151
     capsys.readouterr()
     assert main([*RUN, "--ray", ray_cluster.address, "--out", str(out), *QUIET]) == 0
     episodes, _ = nodes_reported(capsys.readouterr().out)
