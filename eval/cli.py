@@ -15,7 +15,9 @@ message on stderr and exit status 2; so does a second command writing a
 results folder that another process is writing.  An interrupted run exits
 with 130 and resumes when the same command is run again; ``repair`` sets a
 damaged ``episodes.jsonl`` aside line by line so that the same command then
-re-runs the episodes it held.
+re-runs the episodes it held.  ``--ray ADDRESS`` runs the episodes as tasks
+on a Ray cluster (:mod:`mobman.eval.cluster`, ``pip install "mobman[cluster]"``)
+into the same results folder; without it nothing imports Ray.
 """
 
 from __future__ import annotations
