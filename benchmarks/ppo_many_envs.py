@@ -359,7 +359,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         stored = read_json(args.out)
         if stored.get("settings") == settings:
             result["runs"] = {name: run for name, run in stored["runs"].items() if name in args.configs}
-    result["command"] = shlex.join([sys.executable, *sys.argv]) if argv is None else shlex.join(list(argv))
+    result["command"] = shlex.join(["python", "benchmarks/ppo_many_envs.py", *(sys.argv[1:] if argv is None else argv)])
     with tempfile.TemporaryDirectory(prefix="ppo_many_envs_") as folder:
         for name in args.configs:
             if name in result["runs"]:
