@@ -42,7 +42,7 @@ from mobman.envs.kinematics import (
 )
 from mobman.envs.observation import write_observation, write_path_entries
 from mobman.envs.robot import clip_scale, wrap_angle_scalar
-from mobman.envs.tasks import is_success, path_task_reward, reach_task_reward, step_outcome
+from mobman.envs.tasks import goal_distance, is_success, path_task_reward, reach_task_reward, step_outcome
 
 #: Every kernel compiled code may call (each stays a plain Python function).
 KERNELS = (
@@ -66,6 +66,7 @@ KERNELS = (
     write_path_entries,
     reach_task_reward,
     path_task_reward,
+    goal_distance,
     is_success,
     step_outcome,
 )
@@ -212,7 +213,7 @@ def outcome_rows(stepped, ee, goal, distance, jpinv, margin, advance, arc, lengt
     """
     for i in range(stepped.shape[0]):
         if stepped[i]:
-            d = math.hypot(ee[i, 0] - goal[i, 0], ee[i, 1] - goal[i, 1])
+            d = goal_distance(ee[i, 0], ee[i, 1], goal[i, 0], goal[i, 1])
             outcome = step_outcome(rule, d, distance[i], jpinv[i], margin[i], advance[i], arc[i], length, dt)
             distance[i] = d
             reward_task[i], reward_singularity[i], reward_constraint[i], reward[i] = outcome[:4]

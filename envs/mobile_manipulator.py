@@ -25,6 +25,7 @@ from mobman.envs.tasks import (
     PathTask,
     ReachTask,
     check_in_workspace,
+    goal_distance,
     is_success,
     option_vector,
     step_outcome,
@@ -439,7 +440,7 @@ class MobileManipulatorEnv(gym.Env):
         self._goal = episode.goal
         _, _, (ex, ey), jpinv, margin = self._measure
         gx, gy = self._goal
-        distance = math.hypot(ex - gx, ey - gy)
+        distance = goal_distance(ex, ey, gx, gy)
         reward_task, reward_singularity, reward_constraint, reward, singular, close, success, terminated = step_outcome(
             self._rule, distance, self._distance, jpinv, margin, advance, episode.arc, episode.length, self.dt
         )
@@ -556,7 +557,7 @@ class MobileManipulatorEnv(gym.Env):
 
     def _goal_distance(self) -> float:
         ee = self._measure[2]
-        return math.hypot(ee[0] - self._goal[0], ee[1] - self._goal[1])
+        return goal_distance(ee[0], ee[1], self._goal[0], self._goal[1])
 
     def _observation(self):
         (x, y, theta), q, (ex, ey), jpinv, margin = self._measure

@@ -52,6 +52,17 @@ def reach_task_reward(reward_code: int, distance: float, previous_distance: floa
     return 0.0 if distance < tolerance else -1.0
 
 
+def goal_distance(ex: float, ey: float, gx: float, gy: float) -> float:
+    """``||p_e - goal||`` [m] (a kernel).
+
+    Written out rather than ``math.hypot``, whose CPython and compiled forms
+    round differently in the last bit: this gives the single and the vector
+    env the same number.
+    """
+    dx, dy = ex - gx, ey - gy
+    return math.sqrt(dx * dx + dy * dy)
+
+
 def path_task_reward(advance: float, error: float, dt: float, tracking_weight: float) -> float:
     """The path task's term: ``advance - tracking_weight * error * dt`` [m] (a kernel)."""
     return advance - tracking_weight * error * dt

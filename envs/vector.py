@@ -17,7 +17,7 @@ from gymnasium.vector.utils import batch_space
 from mobman.envs.mobile_manipulator import GoalConditionedMobileManipulatorEnv, MobileManipulatorEnv, make_simulator
 from mobman.envs.observation import WORKSPACE_BOUND
 from mobman.envs.robot import format_value
-from mobman.envs.tasks import is_success
+from mobman.envs.tasks import goal_distance, is_success
 
 #: Keyword arguments of the vector env itself (the rest are the single env's).
 VECTOR_KWARGS = ("num_envs", "max_episode_steps", "autoreset_mode", "render_envs")
@@ -402,7 +402,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
             conditions.append({"base_pose": pose[k].tolist(), "q": q[k].tolist(), **episode.condition()})
         # nothing below fails: commit the rows' starts (the distance as the single env's reset takes it)
         goals = [episode.goal for episode in episodes]
-        distance = [math.hypot(ex - gx, ey - gy) for (ex, ey), (gx, gy) in zip(ee.tolist(), goals)]
+        distance = [goal_distance(ex, ey, gx, gy) for (ex, ey), (gx, gy) in zip(ee.tolist(), goals)]
         self._commit_rows(rows, pose, q, ee, jpinv, margin, episodes, distance)
         return lambda infos: self._reset_infos(infos, rows, conditions)
 

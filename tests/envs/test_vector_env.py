@@ -94,6 +94,24 @@ def test_every_id_equals_single_envs_over_whole_episodes(env_id, mode):
     singles.close()
 
 
+@pytest.mark.parametrize("env_id", ["mobman/Reach3R-v0", "mobman/PathFollow3R-v0"])
+def test_distances_and_rewards_equal_single_envs_bit_for_bit(env_id):
+    """The harness's records (final error, returns) come from these: they must be the same numbers, not close."""
+    native, singles = make_pair(env_id, 64, **kwargs_for(env_id, backend="kinematic"))
+    rng = np.random.default_rng(9)
+    _, info_a = native.reset(seed=3)
+    _, info_b = singles.reset(seed=3)
+    np.testing.assert_array_equal(info_a["distance"], info_b["distance"])
+    for _ in range(150):
+        actions = rng.uniform(-1.0, 1.0, native.action_space.shape)
+        _, reward_a, _, _, info_a = native.step(actions)
+        _, reward_b, _, _, info_b = singles.step(actions)
+        np.testing.assert_array_equal(reward_a, reward_b)
+        np.testing.assert_array_equal(info_a["distance"], info_b["distance"])
+    native.close()
+    singles.close()
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_random_robots_equal_single_envs(seed):
     robot = random_robot(np.random.default_rng(100 + seed))

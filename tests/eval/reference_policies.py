@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from mobman.envs.kinematics import pseudo_inverse
 from mobman.envs.observation import decode
+
+
+def pseudo_inverse(J: np.ndarray) -> np.ndarray:  # noqa: N803
+    """Moore-Penrose inverse ``J^T (J J^T)^{-1}`` of a full-rank ``(2, n)`` ``J``; shape ``(n, 2)``."""
+    return J.T @ np.linalg.inv(J @ J.T)
 
 
 class PseudoInverseLaw:
