@@ -66,6 +66,7 @@ nav:
       - Physics fidelity: results/fidelity.md
       - The batched core: results/batched.md
       - Reinforcement learning: results/rl.md
+      - PPO on many envs: results/ppo-many-envs.md
   - API reference:
       - mobman.envs: api/envs.md
       - mobman.controllers: api/controllers.md

@@ -709,6 +709,73 @@ def page_batched(folder: Path) -> list[str]:
     ]
 
 
+#: The many-env PPO benchmark's result file in its study's folder.
+PPO_RESULT = "seed0.json"
+
+
+def run_ppo_many_envs(recorder: Recorder, out: Path, starts: int | None) -> None:
+    result = os.path.relpath(out / PPO_RESULT, recorder.root)
+    _script(recorder, "benchmarks/ppo_many_envs.py", ("--seed", "0", "--out", result), out, "ppo-many-envs.txt")
+
+
+def _ppo_runs(folder: Path) -> dict[str, Any]:
+    path = folder / PPO_RESULT
+    with reading(path):
+        runs = stored_json(path)["runs"]
+        for name in ("baseline", "many_envs"):
+            runs[name]["steps"], runs[name]["wall_s"], runs[name]["reached"]  # noqa: B018 (named if missing)
+    return runs
+
+
+def page_ppo_many_envs(folder: Path) -> list[str]:
+    runs = _ppo_runs(folder)
+    rows = [_row(["run", "hyper-parameters", "vec env", "reached 90 %", "steps", "training wall [s]", "CPU [s]",
+                  "steps/s"]), _row(["---"] * 8)]  # fmt: skip
+    for name, label in (("baseline", "today's PPO"), ("many_envs", "many envs")):
+        run = runs[name]
+        rows.append(
+            _row(
+                [
+                    label,
+                    f"`{run['config']['hyperparams_file']}`",
+                    run["config"]["vec_env"],
+                    "yes" if run["reached"] else "no",
+                    f"{run['steps']:,}",
+                    f"{run['wall_s']:.1f}",
+                    f"{run['cpu_s']:.1f}",
+                    f"{run['steps_per_s']:,.0f}",
+                ]
+            )  # fmt: skip
+        )
+    return [
+        "PPO on `mobman/Reach3R-v0` (kinematic backend) until its deterministic policy reaches 90 % success on "
+        "the harness's seeded suite (200 starts, checked every 100,000 steps; evaluation time is not counted): "
+        "today's configuration (`ppo.yml`, 8 envs in a `DummyVecEnv`) against one made for many envs "
+        "(`ppo_many_envs.yml`: 256 rows of the native vector env, 32 steps each, minibatches of 2,048, 3 epochs), "
+        "same seed, same run. Wall times on a shared machine are noisy; CPU times and the load average are in "
+        "the stored output.",
+        "",
+        *rows,
+        "",
+        f"Wall-time ratio: {headline_ppo_many_envs(folder)}.",
+        "",
+        "The benchmark's output, verbatim:",
+        "",
+        *_verbatim(folder / "ppo-many-envs.txt"),
+    ]
+
+
+def headline_ppo_many_envs(folder: Path) -> str:
+    runs = _ppo_runs(folder)
+    base, many = runs["baseline"], runs["many_envs"]
+    if not (base["reached"] and many["reached"]):
+        return "90 % success not reached by both runs within their budgets"
+    return (
+        f"90 % success: many envs in {many['wall_s']:.0f} s of training against {base['wall_s']:.0f} s for "
+        f"today's 8-env PPO ({base['wall_s'] / many['wall_s']:.1f}x less wall time, seed 0)"
+    )
+
+
 def _verbatim(path: Path) -> list[str]:
     text = stored_text(path).rstrip("\n")
     fence = "````" if "```" in text else "```"
@@ -939,6 +1006,7 @@ HEADLINES: dict[str, Callable[[Path], str]] = {
     "fidelity": _described("pymunk against the exact kinematic model under the same actions; solver budgets"),
     "batched": _described("10,000 starts per id through the batched hybrid controller; vector env and batched predict"),
     "rl": headline_rl,
+    "ppo-many-envs": headline_ppo_many_envs,
 }
 OVERVIEW = "index"
 
@@ -997,6 +1065,7 @@ STUDIES: dict[str, Study] = {
         Study("fidelity", "Physics fidelity", run_fidelity, page_fidelity),
         Study("batched", "The batched core", run_batched, page_batched, f"sweep starts per id ({SWEEP_STARTS})"),
         Study("rl", "Reinforcement learning", run_rl, page_rl),
+        Study("ppo-many-envs", "PPO on many envs", run_ppo_many_envs, page_ppo_many_envs),
     )
 }
 
