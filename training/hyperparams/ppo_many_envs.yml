@@ -7,9 +7,7 @@
 # success rate.  The learning rate is constant, so a run's length does not change its schedule.
 # ReLU instead of ppo.yml's Tanh: cheaper on the CPU and, in the short runs that chose these values,
 # no worse; 64-unit layers did not reach 90 % success within 3 M steps.  Tuned on Reach3R-v0 only.
-# Measured with `python benchmarks/ppo_many_envs.py --seed 0` (kinematic backend, 2 cores shared with
-# other work): 90 % success at 1.20 M steps in 141 s of training (73 s CPU), against ppo.yml's 1.30 M
-# steps in 1,304 s (854 s CPU) in the same run.
+# Its figures against ppo.yml: docs/results/ppo-many-envs.md (python -m mobman.eval.docs run ppo-many-envs).
 
 mobman/Reach3R-v0:
   n_timesteps: !!float 5e6
