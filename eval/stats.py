@@ -14,6 +14,7 @@ single infinite sample would make mean and interval meaningless.
 
 from __future__ import annotations
 
+import functools
 import math
 from statistics import NormalDist
 from typing import Any
@@ -117,17 +118,41 @@ def bootstrap_mean_interval(
         return math.nan, math.nan
     if array.size == 1 or np.all(array == array[0]):
         return float(array[0]), float(array[0])
-    rng = np.random.default_rng(seed)
-    # resample in blocks so memory stays bounded for thousands of episodes
     means = np.empty(int(resamples))
-    block = max(1, 2_000_000 // array.size)
-    for start in range(0, int(resamples), block):
-        stop = min(int(resamples), start + block)
-        index = rng.integers(0, array.size, size=(stop - start, array.size))
-        means[start:stop] = array[index].mean(axis=1)
+    for start, index in _resample_blocks(array.size, int(resamples), seed):
+        means[start : start + index.shape[0]] = array[index].mean(axis=1)
     alpha = 0.5 * (1.0 - confidence)
     low, high = np.quantile(means, (alpha, 1.0 - alpha))
     return float(low), float(high)
+
+
+#: Largest resample-index matrix kept for reuse (entries): every metric of a suite resamples the same
+#: episode indices (same seed, same count), so a summary draws them once.
+_KEPT_INDICES = 4_000_000
+
+
+def _resample_blocks(size: int, resamples: int, seed: int):
+    """``(first resample, indices (k, size))`` blocks of the bootstrap's draws, in the generator's order."""
+    if size * resamples <= _KEPT_INDICES:
+        return _kept_blocks(size, resamples, seed)
+    return _drawn_blocks(size, resamples, seed)
+
+
+@functools.lru_cache(maxsize=4)
+def _kept_blocks(size: int, resamples: int, seed: int) -> tuple[tuple[int, np.ndarray], ...]:
+    blocks = tuple(_drawn_blocks(size, resamples, seed))
+    for _, index in blocks:
+        index.flags.writeable = False
+    return blocks
+
+
+def _drawn_blocks(size: int, resamples: int, seed: int):
+    rng = np.random.default_rng(seed)
+    # resample in blocks so memory stays bounded for thousands of episodes
+    block = max(1, 2_000_000 // size)
+    for start in range(0, resamples, block):
+        stop = min(resamples, start + block)
+        yield start, rng.integers(0, size, size=(stop - start, size))
 
 
 def mean_summary(
