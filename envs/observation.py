@@ -89,16 +89,18 @@ PATH_FIELDS: tuple[tuple[str, int | None], ...] = (("reference_velocity", 2), ("
 GOAL_FIELDS = ("goal", "error", "error_platform")
 
 
-def _starts() -> dict[str, int]:
-    """Each field's first index, for the fields after ``q`` counted from ``n`` (add ``n`` to them)."""
-    starts, at = {}, 0
-    for name, width in FIELDS + PATH_FIELDS:
-        starts[name] = at
-        at += 0 if width is None else width
-    return starts
+def _flat_slices(n: int, path: bool) -> dict[str, slice]:
+    """Each field's slice of the flat observation for ``n`` joints (``path``: with the path fields)."""
+    slices, at = {}, 0
+    for name, width in FIELDS + (PATH_FIELDS if path else ()):
+        width = n if width is None else width
+        slices[name] = slice(at, at + width)
+        at += width
+    return slices
 
 
-_START = _starts()
+# With no joints, the fields after q start at their offsets from n.
+_START = {name: field.start for name, field in _flat_slices(0, True).items()}
 # The same offsets as plain integers for the kernels (numba reads module integers as constants); the
 # fields after q add n.
 HEADING_AT, Q_AT = _START["heading"], _START["q"]
@@ -106,9 +108,6 @@ EE_AT, GOAL_AT, ERROR_AT, ERROR_PLATFORM_AT = (_START[k] for k in ("ee_pos", "go
 JPINV_AT, MARGIN_AT, VELOCITY_AT, PROGRESS_AT = (
     _START[k] for k in ("jpinv_norm", "joint_margin", "reference_velocity", "progress")
 )
-
-#: Entries the path-following task appends to the flat observation.
-PATH_EXTRA = sum(width for _, width in PATH_FIELDS)
 
 
 class ObservationLayout(Mapping):
@@ -133,14 +132,8 @@ class ObservationLayout(Mapping):
         if goal_conditioned and path:
             raise ValueError("path following has no goal-conditioned observation")
         self.n, self.path, self.goal_conditioned = int(n), bool(path), bool(goal_conditioned)
-        fields = FIELDS + (PATH_FIELDS if path else ())
-        flat: dict[str, slice] = {}
-        at = 0
-        for name, width in fields:
-            width = self.n if width is None else width
-            flat[name] = slice(at, at + width)
-            at += width
-        kept = [name for name, _ in fields if not (goal_conditioned and name in GOAL_FIELDS)]
+        flat = _flat_slices(self.n, self.path)
+        kept = [name for name in flat if not (goal_conditioned and name in GOAL_FIELDS)]
         self.flat_indices = np.concatenate([np.arange(flat[name].start, flat[name].stop) for name in kept])
         self._slices: dict[str, slice] = {}
         at = 0

@@ -172,6 +172,9 @@ class ConstrainedTask:
     action_channels = 0
     #: Reset options the task takes, besides the robot's ``base_pose`` and ``q``.
     reset_keys: tuple[str, ...] = ()
+    #: What :func:`step_outcome` reads of a task that has no such setting.
+    reward_code = 0
+    tracking_weight = 0.0
 
     def __init__(
         self,
@@ -196,9 +199,9 @@ class ConstrainedTask:
         """The numbers :func:`step_outcome` reads for this task in an env with these termination flags."""
         return StepRule(
             path=self.path_following,
-            reward_code=getattr(self, "reward_code", 0),
+            reward_code=self.reward_code,
             tolerance=self.success_tolerance,
-            tracking_weight=getattr(self, "tracking_weight", 0.0),
+            tracking_weight=self.tracking_weight,
             rho=self.rho,
             epsilon=self.epsilon,
             singularity_penalty=self.singularity_penalty,
