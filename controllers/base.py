@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -90,6 +90,13 @@ def scale_to_bounds(u: list[float], bounds: tuple[float, ...]) -> list[float]:
     if factor < 1.0:
         return [value * factor for value in u]
     return u
+
+
+class ModeCodes(NamedTuple):
+    """Mode reports of a batch of rows: row ``k`` reports ``reports[codes[k]]`` (:meth:`ScriptedPolicy.describe`)."""
+
+    codes: np.ndarray  # (rows,) integers
+    reports: tuple[dict[str, Any], ...]
 
 
 class ScriptedPolicy:
@@ -281,6 +288,21 @@ class ScriptedPolicy:
             return [self.describe_one(self.initial_state())]
         rows = np.asarray(state, dtype=float).reshape(-1, self.STATE_SIZE).tolist()
         return [self.describe_one(row) for row in rows]
+
+    def mode_codes(self, state: np.ndarray | None) -> ModeCodes:
+        """:meth:`describe` of a batch as codes: row ``k`` reports ``reports[codes[k]]``.
+
+        The same reports as :meth:`describe`, without a dict per row: a
+        batched run records every row's report at every step.  This default
+        describes each distinct row of ``state`` once; a controller whose
+        state has a column that differs from row to row (a clock) overrides
+        it with codes computed from the columns that decide the report.
+        """
+        if state is None:
+            return ModeCodes(np.zeros(1, dtype=np.intp), (self.describe_one(self.initial_state()),))
+        rows = np.asarray(state, dtype=float).reshape(-1, self.STATE_SIZE)
+        distinct, codes = np.unique(rows, axis=0, return_inverse=True)
+        return ModeCodes(codes.reshape(-1).astype(np.intp), tuple(self.describe_one(row) for row in distinct))
 
     # ------------------------------------------------------------- hooks
     def initial_state(self) -> np.ndarray:

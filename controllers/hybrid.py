@@ -106,12 +106,14 @@ tuple (:func:`hybrid_control` is one env's step), which
 
 from __future__ import annotations
 
+import functools
+import itertools
 import math
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from mobman.controllers.base import ScriptedPolicy, scale_into
+from mobman.controllers.base import ModeCodes, ScriptedPolicy, scale_into
 from mobman.controllers.laws import (
     body_offset,
     body_offset_into,
@@ -643,6 +645,32 @@ class HybridController(ScriptedPolicy):
             law = source if row[_STEPS] < self.half_steps else target
             return {"mode": "t", "task_space": law == E, "transition": (MODES[source], MODES[target])}
         return {"mode": MODES[mode], "task_space": mode == E, "transition": None}
+
+    def mode_codes(self, state: np.ndarray | None) -> ModeCodes:
+        """:meth:`describe` of a batch as codes into one fixed table of reports.
+
+        e, m and p are codes 0-2; a row in t is ``3 + 8 source + 2 target + 1``
+        once its second half (the target's law) has begun.
+        """
+        if state is None:
+            return super().mode_codes(state)
+        rows = np.asarray(state, dtype=float).reshape(-1, self.STATE_SIZE)
+        codes = rows[:, _MODE].astype(np.intp)
+        inside = codes == T
+        if inside.any():
+            t = rows[inside]
+            later = t[:, _STEPS] >= self.half_steps
+            codes[inside] = 3 + 8 * t[:, _FROM].astype(np.intp) + 2 * t[:, _TO].astype(np.intp) + later
+        return ModeCodes(codes, self._report_table)
+
+    @functools.cached_property
+    def _report_table(self) -> tuple[dict[str, Any], ...]:
+        """The reports of the codes of :meth:`mode_codes`, each :meth:`describe_one` of a row with that code."""
+        table = [self.describe_one((mode, 0.0, -1.0, -1.0, 0.0)) for mode in (E, M, P)]
+        for source, target, later in itertools.product(range(4), range(4), (0, 1)):
+            steps = self.half_steps if later else self.half_steps - 1
+            table.append(self.describe_one((T, steps, source, target, 0.0)))
+        return tuple(table)
 
     def control(self, obs, row: np.ndarray, episode_start: bool) -> list[float]:
         x, y, theta = obs.base_pose

@@ -345,11 +345,15 @@ def estimate_rates(robot: RobotDescription, params: HybridParameters, samples: i
         norm = state.jpinv_norm
         if not norm <= params.rho:
             continue
+        values = q.tolist()
         gradient = np.empty(robot.n)
-        for i in range(robot.n):
-            offset = np.zeros(robot.n)
-            offset[i] = step
-            gradient[i] = (kinematics.jpinv_norm(q + offset) - kinematics.jpinv_norm(q - offset)) / (2.0 * step)
+        for i, value in enumerate(values):
+            values[i] = value + step
+            above = kinematics.measure(values)[2]
+            values[i] = value - step
+            below = kinematics.measure(values)[2]
+            values[i] = value
+            gradient[i] = (above - below) / (2.0 * step)
         J = state.J  # (2, n)
         pinv_t = np.linalg.solve(J @ J.T, J)  # (2, n) = (J^dagger)^T
         worst = max(worst, float(np.linalg.norm(pinv_t @ gradient)))

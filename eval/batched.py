@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from mobman.controllers.base import ModeCodes
 from mobman.eval.records import BatchRecorder, EpisodeRecord
 from mobman.eval.suite import InitialCondition
 
@@ -154,6 +155,15 @@ def _rows_of(observation: Any, index: np.ndarray) -> Any:
     return observation[index]
 
 
+def _reports_of_rows(descriptions: Sequence | ModeCodes | None, index: np.ndarray) -> Sequence | ModeCodes | None:
+    """The reports of rows ``index`` of a batch's mode reports."""
+    if descriptions is None:
+        return None
+    if isinstance(descriptions, ModeCodes):
+        return descriptions._replace(codes=descriptions.codes[index])
+    return [descriptions[r] for r in index.tolist()]
+
+
 def _rows_of_state(state: Any, num_envs: int) -> bool:
     """Whether ``state`` can be cut to a subset of rows: ``None``, or an array with one row per env."""
     return state is None or (isinstance(state, np.ndarray) and state.ndim >= 1 and state.shape[0] == num_envs)
@@ -181,7 +191,8 @@ def run_batch(
         The starts, in the order they are taken; records come back in the
         order their episodes end.
     describe:
-        ``policy.describe`` (per-row mode reports), or ``None`` for a policy without modes.
+        The policy's per-row mode reports of a ``state`` (:func:`mobman.eval.policies.batch_describer`:
+        ``policy.mode_codes`` or ``policy.describe``), or ``None`` for a policy without modes.
     """
     N = vector_env.num_envs
     pending = deque(conditions)
@@ -216,7 +227,7 @@ def run_batch(
             if live is not None:
                 actions[~is_running] = 0.0
                 chosen = chosen[live]
-                descriptions = None if descriptions is None else [descriptions[r] for r in live.tolist()]
+                descriptions = _reports_of_rows(descriptions, live)
         else:
             part = None if state is None else state[live]
             began = clock()

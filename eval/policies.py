@@ -240,3 +240,9 @@ def describer(policy: Any):
     """``policy.describe`` if the policy reports modes, else ``None``."""
     describe = getattr(policy, "describe", None)
     return describe if callable(describe) else None
+
+
+def batch_describer(policy: Any):
+    """A batch's mode reports: ``policy.mode_codes`` (codes into a table of reports), else :func:`describer`."""
+    codes = getattr(policy, "mode_codes", None)
+    return codes if callable(codes) else describer(policy)

@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from mobman.controllers.base import ModeCodes
+
 #: The hybrid controller's modes, in the order used for plots and tables.
 MODES = ("e", "m", "p", "t")
 _MODE_SET = frozenset(MODES)
@@ -199,6 +201,7 @@ class _ReportCodes(dict):
     def __init__(self) -> None:
         super().__init__()
         self._codes: dict[tuple[Any, bool, tuple[str, str] | None], int] = {}
+        self._last_table: tuple[Sequence, np.ndarray] | None = None
 
     def __missing__(self, key: tuple | None) -> int:
         description = None if key is None else dict(zip(("mode", "task_space", "transition"), key))
@@ -219,6 +222,15 @@ class _ReportCodes(dict):
             ]
         except TypeError:  # an unhashable entry (a transition given as a list): through mode_report
             return [self.code(mode_report(d)) for d in descriptions]
+
+    def of_table(self, reports: Sequence[Mapping[str, Any] | None]) -> np.ndarray:
+        """The code of each entry of a table of descriptions, as an array (the last table's is kept)."""
+        last = self._last_table
+        if last is not None and last[0] is reports:
+            return last[1]
+        codes = np.array(self.of(reports), dtype=np.intp)
+        self._last_table = (reports, codes)
+        return codes
 
     @property
     def reports(self) -> list[tuple[Any, bool, tuple[str, str] | None]]:
@@ -285,13 +297,14 @@ class BatchRecorder:
         self,
         rows: Sequence[int] | np.ndarray | None,
         actions: np.ndarray,
-        descriptions: Sequence[Mapping[str, Any] | None] | None,
+        descriptions: Sequence[Mapping[str, Any] | None] | ModeCodes | None,
         compute_ns: float,
     ) -> None:
         """Record the actions of ``rows`` (``None``: every row), shape ``(len(rows), width)``.
 
-        ``descriptions`` are the rows' entries of ``policy.describe(state)``
-        (``None``: a policy that reports no mode); ``compute_ns`` is each
+        ``descriptions`` are the rows' entries of ``policy.describe(state)``,
+        or the rows' :class:`~mobman.controllers.base.ModeCodes` from
+        ``policy.mode_codes(state)`` (``None``: a policy that reports no mode); ``compute_ns`` is each
         action's CPU time [ns].
         """
         index = self._all_rows if rows is None else np.asarray(rows, dtype=np.intp)
@@ -337,7 +350,7 @@ class BatchRecorder:
         self,
         rows: int | np.ndarray,
         actions: Any,
-        descriptions: Sequence[Mapping[str, Any] | None] | None,
+        descriptions: Sequence[Mapping[str, Any] | None] | ModeCodes | None,
         compute_ns: float,
     ) -> None:
         single = isinstance(rows, int)
@@ -352,6 +365,9 @@ class BatchRecorder:
         # a report is kept as a small code, so no description outlives its step
         if descriptions is None:
             self._report_codes[rows, j] = self._reports.code(NO_MODE)
+        elif isinstance(descriptions, ModeCodes):  # codes into a table: one lookup per table entry, not per row
+            codes = self._reports.of_table(descriptions.reports)[descriptions.codes]
+            self._report_codes[rows, j] = codes[0] if single else codes
         else:
             codes = self._reports.of(descriptions)
             self._report_codes[rows, j] = codes[0] if single else codes

@@ -93,7 +93,7 @@ VERSIONED_PACKAGES = (
 
 
 #: Episodes of one policy that one process steps as one batch, unless told otherwise.
-DEFAULT_BATCH_SIZE = 256
+DEFAULT_BATCH_SIZE = 1024
 
 
 class ResultsConflictError(ValueError):

@@ -1,4 +1,5 @@
-"""A batched ``predict`` (the compiled loops) equals one ``predict`` per row, and refuses batches of the wrong shape."""
+"""A batched ``predict`` (the compiled loops) equals one ``predict`` per row, its mode codes equal ``describe``,
+and it refuses batches of the wrong shape."""
 
 from __future__ import annotations
 
@@ -73,6 +74,8 @@ def drive(name: str, env_id: str, kwargs: dict) -> list[int]:
             np.testing.assert_allclose(actions[row], action, rtol=0.0, atol=1e-12)
             np.testing.assert_array_equal(state[row, :-1], row_states[row][0, :-1])  # modes and steps
             np.testing.assert_allclose(state[row], row_states[row][0], rtol=0.0, atol=1e-12)
+        coded = policy.mode_codes(state)  # the batch's mode reports as codes: the same reports as describe
+        assert [coded.reports[code] for code in coded.codes.tolist()] == policy.describe(state)
         modes.extend(state[:, 0].tolist())
         observations, _, terminated, truncated, _ = vector.step(actions)
         start = terminated | truncated
