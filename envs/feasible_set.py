@@ -24,8 +24,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from mobman.envs.robot import RobotDescription
-
 _GRADIENT_STEP = 1e-6
 _DYKSTRA_ITERATIONS = 2000
 _DYKSTRA_TOLERANCE = 1e-13
@@ -95,7 +93,8 @@ class FeasibleSet:
         self.box_upper = tuple(hi for _, _, hi in self._limited)
 
     @classmethod
-    def from_robot(cls, robot: RobotDescription) -> FeasibleSet:
+    def from_robot(cls, robot) -> FeasibleSet:
+        """``F`` of a robot description: its joints' limits, ``linear_A``, ``linear_b`` and ``constraint``."""
         lower = np.array([-math.inf if j.lower is None else j.lower for j in robot.joints])
         upper = np.array([math.inf if j.upper is None else j.upper for j in robot.joints])
         return cls(lower, upper, robot.linear_A, robot.linear_b, robot.constraint)

@@ -19,6 +19,10 @@ The formulas are module-level kernels over plain numbers (:func:`measure`,
 Python floats, for the handful of joints of a planar arm per-element numpy
 calls cost more than the arithmetic, and :mod:`mobman.envs.batched` compiles
 the same functions with numba for the vector env.
+
+The model is built from a robot description's fields (its joints, ``tips``
+and ``axle_offset``); :mod:`mobman.envs.robot` builds it, and this module
+imports nothing from there.
 """
 
 from __future__ import annotations
@@ -27,8 +31,6 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-
-from mobman.envs.robot import RobotDescription
 
 #: Below this ratio det / (xx yy) the Gram determinant is recomputed without cancellation.
 _CANCELLATION = 1e-4
@@ -307,7 +309,8 @@ class KinematicGeometry(NamedTuple):
     serial: bool
 
     @classmethod
-    def of(cls, robot: RobotDescription) -> KinematicGeometry:
+    def of(cls, robot) -> KinematicGeometry:
+        """The geometry of a :class:`~mobman.envs.robot.RobotDescription` (its ``joints`` and ``tips``)."""
         joints = robot.joints
         n = robot.n
         parent = tuple(-1 if i == 0 else (i - 1 if j.parent is None else j.parent) for i, j in enumerate(joints))
@@ -355,16 +358,17 @@ class KinematicGeometry(NamedTuple):
 
 
 class Kinematics:
-    """Forward kinematics and Jacobian of one :class:`RobotDescription`.
+    """Forward kinematics and Jacobian of one :class:`~mobman.envs.robot.RobotDescription`.
 
     Parameters
     ----------
     robot:
-        The validated description; its joint tree is compiled once here
-        into a :class:`KinematicGeometry`.
+        The validated description (its ``joints``, ``tips`` and
+        ``axle_offset``); its joint tree is compiled once here into a
+        :class:`KinematicGeometry`.
     """
 
-    def __init__(self, robot: RobotDescription) -> None:
+    def __init__(self, robot) -> None:
         self.robot = robot
         self.n = robot.n
         self.geometry = KinematicGeometry.of(robot)

@@ -21,6 +21,11 @@ Conventions (see the paper's nomenclature):
   the link frame's x axis.  A joint is mounted at a point of its parent's link
   frame, by default the end of the parent's link, so chains and trees (the
   dual-arm torso) share one description.
+
+The models built from a description, :mod:`mobman.envs.kinematics` and
+:mod:`mobman.envs.feasible_set`, read only its fields and import nothing from
+this module: the description builds them once (``kinematics``,
+``feasible_set``) and checks ``q*`` with them, so the imports run one way.
 """
 
 from __future__ import annotations
@@ -31,13 +36,12 @@ import numbers
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from mobman.envs.feasible_set import FeasibleSet
-    from mobman.envs.kinematics import Kinematics
+from mobman.envs.feasible_set import FeasibleSet
+from mobman.envs.kinematics import Kinematics
 
 JointKind = Literal["revolute", "prismatic"]
 
@@ -447,15 +451,11 @@ class RobotDescription:
     @cached_property
     def kinematics(self) -> Kinematics:
         """The shared kinematic model (forward kinematics, Jacobian, ||J^dagger||)."""
-        from mobman.envs.kinematics import Kinematics
-
         return Kinematics(self)
 
     @cached_property
     def feasible_set(self) -> FeasibleSet:
         """The feasible set ``F`` and its signed distance ``d(q, F^c)``."""
-        from mobman.envs.feasible_set import FeasibleSet
-
         return FeasibleSet.from_robot(self)
 
     def validate_q(self, q: Sequence[float] | np.ndarray, name: str = "q") -> np.ndarray:
