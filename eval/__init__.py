@@ -9,7 +9,8 @@ Modules, in the order data flows through them:
 * :mod:`mobman.eval.metrics` -- per-episode metrics (policy-agnostic);
 * :mod:`mobman.eval.stats` -- Wilson and bootstrap intervals, paired differences;
 * :mod:`mobman.eval.summary` -- ``summary.json`` (key names documented there);
-* :mod:`mobman.eval.report` -- ``report.md`` and a self-contained ``report.html``;
+* :mod:`mobman.eval.report` -- ``report.md`` and a self-contained ``report.html``, written with
+  :mod:`mobman.eval.document`, :mod:`mobman.eval.figures` and :mod:`mobman.eval.animation`;
 * :mod:`mobman.eval.reproduce` -- the paper's Section V example;
 * :mod:`mobman.eval.cli` -- ``mobman-eval`` / ``python -m mobman.eval``;
 * :mod:`mobman.eval.benchmark` -- ``python -m mobman.eval.benchmark``.

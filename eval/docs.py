@@ -320,7 +320,7 @@ def _plot_times(path: Path, times: dict[str, list[float]], envs: Sequence[str], 
     """Histogram of the time to goal of the successful starts, one panel per env id."""
     import numpy as np
 
-    from mobman.eval.report import COLORS, _figure, _save
+    from mobman.eval.figures import COLORS, _figure, _save
 
     figure = _figure(3.6 * len(envs), 2.8)
     for index, env_id in enumerate(envs):

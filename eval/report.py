@@ -30,33 +30,58 @@ report reuses the GIFs an earlier run wrote into ``DIR/figures``.
 
 PNGs and GIFs go to ``DIR/figures``; ``report.md`` links them and
 ``report.html`` embeds them as base64 data URIs, so the HTML file alone is the
-whole report.  Its tables sit in boxes that scroll sideways when they are
-wider than the page, so the page itself never does.  Drawing uses
-matplotlib's Agg canvas directly (no global backend is set) and the shared
-kinematic model for the arm.
+whole report.  :func:`write_report` builds the document section by section;
+the Markdown and HTML forms are :mod:`mobman.eval.document`'s, the figures
+:mod:`mobman.eval.figures`' and the animations :mod:`mobman.eval.animation`'s.
 """
 
 from __future__ import annotations
 
-import base64
-import html
-import inspect
-import io
 import math
 import os
-import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mobman.eval.animation import Replay, record_animation
+from mobman.eval.document import TABLE_BOX_CLASS, Document
+from mobman.eval.figures import (
+    PlotSetting,
+    plot_distributions,
+    plot_modes,
+    plot_path_traces,
+    plot_setting,
+    plot_success_vs_distance,
+    plot_tracking_times,
+    plot_trajectories,
+    stored_rho_prime,
+)
 from mobman.eval.metrics import PATH_METRICS
 from mobman.eval.records import trace_arrays
-from mobman.eval.storage import atomic_write_bytes, atomic_write_text, exclusive_lock, read_json
+from mobman.eval.storage import atomic_write_text, exclusive_lock, read_json
 from mobman.eval.summary import episode_table, write_summary
 
+__all__ = [
+    "FIGURES_DIR",
+    "HEADLINE",
+    "HEADLINE_GROUPS",
+    "METRIC_LABELS",
+    "TABLE_BOX_CLASS",
+    "Document",
+    "PlotSetting",
+    "Replay",
+    "fmt",
+    "fmt_interval",
+    "metric_label",
+    "plot_setting",
+    "stored_rho_prime",
+    "write_report",
+]
+
+#: Folder of a results folder that holds the report's PNGs and GIFs.
 FIGURES_DIR = "figures"
 #: Groups of the headline comparison, one table each so that every table fits a page: (title, metrics).
 HEADLINE_GROUPS = (
@@ -103,137 +128,6 @@ METRIC_LABELS = {
     "truncated": "truncated (rate)",
     "physics_error": "physics error (rate)",
 }
-#: Colour of the steps where the path parameter was held.
-HELD_COLOR = "#ff7f0e"
-#: Vertical position of each mode in the sigma(t) plot.
-MODE_LEVEL = {"p": 0, "m": 1, "t": 2, "e": 3}
-#: Frames of one animation at most (the episode is subsampled to fit).
-ANIMATION_FRAMES = 60
-#: Frame rate of the animations [1/s].
-ANIMATION_FPS = 12
-COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
-
-
-# ----------------------------------------------------------------- document
-class Document:
-    """Blocks rendered both as Markdown and as HTML."""
-
-    def __init__(self) -> None:
-        self.blocks: list[tuple[str, Any]] = []
-
-    def heading(self, text: str, level: int = 2) -> None:
-        self.blocks.append(("heading", (level, text)))
-
-    def paragraph(self, text: str) -> None:
-        self.blocks.append(("paragraph", text))
-
-    def table(self, header: Sequence[str], rows: Sequence[Sequence[str]], caption: str | None = None) -> None:
-        """A table with an optional caption (a bold line above it in Markdown, ``<caption>`` in HTML)."""
-        self.blocks.append(("table", (list(header), [list(r) for r in rows], caption)))
-
-    def image(self, path: Path, caption: str, mime: str = "image/png") -> None:
-        self.blocks.append(("image", (path, caption, mime)))
-
-    def code(self, text: str) -> None:
-        self.blocks.append(("code", text))
-
-    def markdown(self, base: Path) -> str:
-        """The document as Markdown; text that stored data put in it cannot open raw HTML or leave its block."""
-        out: list[str] = []
-        for kind, value in self.blocks:
-            if kind == "heading":
-                out.append("#" * value[0] + " " + _markdown_text(value[1]))
-            elif kind == "paragraph":
-                out.append(_markdown_text(value))
-            elif kind == "code":
-                longest = max((len(run) for run in re.findall(r"`+", value)), default=0)
-                fence = "`" * max(3, longest + 1)
-                out.append(f"{fence}\n{value}\n{fence}")
-            elif kind == "table":
-                header, rows, caption = value
-                if caption:
-                    out.append(f"**{_markdown_text(caption)}**\n")
-                out.append("| " + " | ".join(_markdown_cell(h) for h in header) + " |")
-                out.append("| " + " | ".join("---" for _ in header) + " |")
-                out.extend("| " + " | ".join(_markdown_cell(c) for c in row) + " |" for row in rows)
-            else:
-                path, caption, _ = value
-                caption = _markdown_text(caption)
-                out.append(f"![{caption}]({os.path.relpath(path, base).replace(os.sep, '/')})\n\n*{caption}*")
-            out.append("")
-        return "\n".join(out)
-
-    def html(self, title: str) -> str:
-        out = [
-            "<!DOCTYPE html>",
-            '<html lang="en"><head><meta charset="utf-8">',
-            f"<title>{html.escape(title)}</title>",
-            f"<style>{_STYLE}</style></head><body>",
-        ]
-        for kind, value in self.blocks:
-            if kind == "heading":
-                out.append(f"<h{value[0]}>{html.escape(value[1])}</h{value[0]}>")
-            elif kind == "paragraph":
-                out.append(f"<p>{_inline_html(value)}</p>")
-            elif kind == "code":
-                out.append(f"<pre>{html.escape(value)}</pre>")
-            elif kind == "table":
-                header, rows, caption = value
-                out.append(f'<div class="{TABLE_BOX_CLASS}"><table>')
-                if caption:
-                    out.append(f"<caption>{_inline_html(caption)}</caption>")
-                out.append("<tr>" + "".join(f"<th>{_inline_html(h)}</th>" for h in header) + "</tr>")
-                out.extend("<tr>" + "".join(f"<td>{_inline_html(c)}</td>" for c in row) + "</tr>" for row in rows)
-                out.append("</table></div>")
-            else:
-                path, caption, mime = value
-                data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
-                out.append(
-                    f'<figure><img src="data:{mime};base64,{data}" alt="{html.escape(caption)}">'
-                    f"<figcaption>{html.escape(caption)}</figcaption></figure>"
-                )
-        out.append("</body></html>")
-        return "\n".join(out)
-
-
-#: Class of the box around each HTML table: it scrolls sideways when the table is wider than the page.
-TABLE_BOX_CLASS = "table-box"
-#: Style sheet of ``report.html``: the body is at most 1200 px wide, long words and inline code break rather
-#: than widen the page, and a table wider than the body scrolls inside its own box.
-_STYLE = (
-    "body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222;"
-    "overflow-wrap:break-word}"
-    f".{TABLE_BOX_CLASS}{{overflow-x:auto;max-width:100%;margin:1em 0}}"
-    "table{border-collapse:collapse;font-size:0.85em}"
-    "caption{text-align:left;font-weight:bold;padding:0 0 0.3em}"
-    "th,td{border:1px solid #ccc;padding:3px 6px;text-align:right;white-space:nowrap}"
-    "th{background:#f0f0f0;white-space:normal;min-width:6em;vertical-align:bottom}"
-    "td:first-child,th:first-child{text-align:left}img{max-width:100%;height:auto}"
-    "p code{overflow-wrap:anywhere}"
-    "figure{margin:1em 0}figcaption{font-style:italic;color:#555}pre{background:#f6f6f6;padding:0.6em;"
-    "overflow-x:auto;font-size:0.8em}"
-)
-
-
-def _markdown_text(text: str) -> str:
-    """Text for one Markdown block: on one line, and no ``<`` that could open raw HTML (``<tag``, ``</``, ``<!``).
-
-    Labels and kwargs come from a results folder; a renderer that passes raw
-    HTML through must not meet a ``<script>`` there.  ``<`` before a space
-    (``d < ε``) cannot open a tag and stays as it is.
-    """
-    return re.sub(r"<(?=[A-Za-z/!?])", "&lt;", text.replace("\r", " ").replace("\n", " "))
-
-
-def _markdown_cell(text: str) -> str:
-    """A Markdown table cell: :func:`_markdown_text` with ``|`` escaped (``||J†||`` would split the cell)."""
-    return _markdown_text(text).replace("|", "\\|")
-
-
-def _inline_html(text: str) -> str:
-    escaped = html.escape(text)
-    parts = escaped.split("`")
-    return "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
 
 
 # ------------------------------------------------------------------ formats
@@ -317,422 +211,7 @@ def metric_label(name: str, joint_kinds: Sequence[str] | None = None) -> str:
     return name
 
 
-# ----------------------------------------------------------- stored setting
-@dataclass(frozen=True)
-class PlotSetting:
-    """What the figures draw besides the traces: the robot and the env's thresholds.
-
-    Attributes
-    ----------
-    robot:
-        The robot description of the env (a :mod:`mobman.envs.presets` preset).
-    rho:
-        Threshold on ``||J^dagger||`` of the env [1/m].
-    success_tolerance:
-        Distance under which the task counts as done [m].
-    """
-
-    robot: Any
-    rho: float
-    success_tolerance: float
-
-
-def plot_setting(env_id: str, env_kwargs: Mapping[str, Any]) -> PlotSetting:
-    """Resolve the robot and thresholds of a stored env configuration without building the env.
-
-    A results folder is data: building its env would run whatever its env id
-    names.  Here the id must be one of mobman's own registered ids, the robot
-    a preset name, and ``rho`` and ``success_tolerance`` numbers; a value the
-    kwargs do not set takes the env's default (read from the signature of
-    :class:`~mobman.envs.MobileManipulatorEnv`, so there is one copy of it).
-
-    Raises
-    ------
-    ValueError
-        For an env id that is not mobman's, a robot that is not a preset name,
-        or a threshold that is not a finite positive number, naming the value.
-    """
-    from mobman.envs import ENV_IDS, MobileManipulatorEnv, get_robot
-    from mobman.envs.robot import check_number
-
-    if env_id not in ENV_IDS:
-        raise ValueError(f"env {env_id!r} is not one of mobman's env ids {sorted(ENV_IDS)}")
-    kwargs = {**ENV_IDS[env_id][1], **dict(env_kwargs)}
-    defaults = inspect.signature(MobileManipulatorEnv.__init__).parameters
-
-    def value(name: str) -> Any:
-        return kwargs.get(name, defaults[name].default)
-
-    robot = value("robot")
-    if not isinstance(robot, str):
-        raise ValueError(f"stored env kwarg robot must be a preset name, got {robot!r}")
-    return PlotSetting(
-        get_robot(robot),
-        check_number("rho", value("rho")),
-        check_number("success_tolerance", value("success_tolerance")),
-    )
-
-
-def stored_rho_prime(spec) -> float | None:
-    """``rho'`` of a stored hybrid-controller recipe (its parameter, else the default), ``None`` for others.
-
-    Read from the recipe and :class:`~mobman.controllers.HybridParameters`
-    alone: no policy is built from a results folder.
-
-    Raises
-    ------
-    ValueError
-        If the stored ``rho_prime`` is not a finite positive number.
-    """
-    if spec.kind != "controller" or not spec.source.startswith("hybrid"):
-        return None
-    from mobman.controllers import HybridParameters
-    from mobman.envs.robot import check_number
-
-    return check_number(f"rho_prime of policy {spec.label!r}", spec.params.get("rho_prime", HybridParameters.rho_prime))
-
-
-# -------------------------------------------------------------------- plots
-def _figure(width: float, height: float):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(width, height), dpi=100)
-    FigureCanvasAgg(figure)
-    return figure
-
-
-def _save(figure, path: Path) -> Path:
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", bbox_inches="tight")
-    atomic_write_bytes(path, buffer.getvalue())
-    return path
-
-
-def draw_robot(ax, robot, base_pose: Sequence[float], q: Sequence[float], color: str, alpha: float = 1.0) -> None:
-    """Draw platform (chassis rectangle, heading tick) and arm at one state on a matplotlib axis.
-
-    Joint positions come from ``robot.kinematics.frames`` and
-    ``joint_position``, the model every other part of the package uses.
-    """
-    x, y, theta = (float(v) for v in base_pose)
-    c, s = math.cos(theta), math.sin(theta)
-    half_length, half_width = 0.5 * robot.platform.length, 0.5 * robot.platform.width
-    corners = [(-half_length, -half_width), (half_length, -half_width), (half_length, half_width)]
-    corners.append((-half_length, half_width))
-    xs = [x + c * a - s * b for a, b in corners] + [x + c * corners[0][0] - s * corners[0][1]]
-    ys = [y + s * a + c * b for a, b in corners] + [y + s * corners[0][0] + c * corners[0][1]]
-    ax.plot(xs, ys, color=color, alpha=alpha, lw=1.2)
-    ax.plot([x, x + c * half_length], [y, y + s * half_length], color=color, alpha=alpha, lw=1.0)
-    kinematics = robot.kinematics
-    jx, jy = kinematics.joint_position(x, y, theta)
-    origins, _, ends = kinematics.frames(q, theta)
-    for i, joint in enumerate(robot.joints):
-        ox, oy = origins[i]
-        ex, ey = ends[i]
-        if i > 0:
-            parent = i - 1 if joint.parent is None else joint.parent
-            px, py = ends[parent]
-            if (px, py) != (ox, oy):
-                ax.plot([jx + px, jx + ox], [jy + py, jy + oy], color=color, alpha=alpha, lw=1.0, ls=":")
-        ax.plot([jx + ox, jx + ex], [jy + oy, jy + ey], color=color, alpha=alpha, lw=2.2, solid_capstyle="round")
-        ax.plot([jx + ox], [jy + oy], "o", color=color, alpha=alpha, ms=3.5)
-    ee = kinematics.end_effector((x, y, theta), q)
-    ax.plot([ee[0]], [ee[1]], "s", color=color, alpha=alpha, ms=3.5)
-
-
-def instants(count: int, states: int) -> list[int]:
-    """``count`` state indices spread evenly over an episode of ``states`` states, the last one included."""
-    if states <= 0:
-        return []
-    return sorted({int(round(v)) for v in np.linspace(0, states - 1, max(1, count))})
-
-
-def plot_trajectory(ax, robot, trace: Mapping[str, Any], title: str, count: int = 4) -> None:
-    """Fig. 7 analogue: the robot at ``count`` instants (grey earlier, black last), EE path and set-point."""
-    pose, q, ee = trace["base_pose"], trace["q"], trace["ee_pos"]
-    picks = instants(count, len(pose))
-    for rank, k in enumerate(picks):
-        last = rank == len(picks) - 1
-        shade = "black" if last else str(0.45 + 0.4 * (1 - rank / max(1, len(picks) - 1)))
-        draw_robot(ax, robot, pose[k], q[k], color=shade)
-        ax.annotate(
-            f"t={trace['time'][k]:.1f}",
-            (pose[k][0], pose[k][1]),
-            fontsize=7,
-            color=shade,
-            xytext=(4, -10),
-            textcoords="offset points",
-        )
-    path = trace.get("path")
-    if path is not None:
-        ax.plot(path[:, 0], path[:, 1], color="0.6", lw=3.0, alpha=0.5, solid_capstyle="round", label="path")
-    ax.plot(ee[:, 0], ee[:, 1], color="#1f77b4", lw=1.0, label="end effector")
-    ax.plot(pose[:, 0], pose[:, 1], color="#2ca02c", lw=0.8, ls="--", label="platform")
-    goal = trace.get("goal")
-    if goal is not None:
-        ax.plot([goal[0]], [goal[1]], "x", color="#d62728", ms=9, mew=2, label="set-point")
-    _finish_plane(ax, title)
-
-
-def _finish_plane(ax, title: str) -> None:
-    """Equal-aspect x-y axes in metres with a title, grid and legend (the trajectory plots)."""
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title(title, fontsize=9)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
-
-
-def plot_modes_jpinv(ax, trace: Mapping[str, Any], rho: float, rho_prime: float | None, title: str) -> None:
-    """Fig. 8 analogue: ``sigma(t)`` (left axis, when reported) and ``||J^dagger||(t)`` (right axis)."""
-    time = trace["time"]
-    modes = trace["modes"]
-    jpinv = np.minimum(trace["jpinv_norm"], 1e3)
-    modal = any(m is not None for m in modes)
-    right = ax.twinx() if modal else ax
-    if modal:
-        levels = [MODE_LEVEL.get(m, np.nan) if m is not None else np.nan for m in modes]
-        ax.step(time[:-1], levels, where="post", color="black", lw=1.2, label="sigma")
-        ax.set_yticks(sorted(MODE_LEVEL.values()))
-        ax.set_yticklabels(sorted(MODE_LEVEL, key=MODE_LEVEL.get))
-        ax.set_ylim(-0.5, 3.5)
-        ax.set_ylabel("sigma")
-    right.plot(time, jpinv, color="#1f77b4", lw=1.2, label="||J†||")
-    right.axhline(rho, color="#d62728", lw=0.8, ls="--", label=f"rho = {rho:g}")
-    if rho_prime is not None:
-        right.axhline(rho_prime, color="#ff7f0e", lw=0.8, ls=":", label=f"rho' = {rho_prime:g}")
-    top = float(np.nanmax(jpinv)) if jpinv.size else rho
-    right.set_ylim(0, max(rho * 1.3, min(top * 1.05, 4 * rho)))
-    right.set_ylabel("||J†|| [1/m]")
-    ax.set_xlabel("t [s]")
-    ax.set_title(title, fontsize=9)
-    right.legend(fontsize=7, loc="upper right")
-
-
-def held_steps(path_rate: np.ndarray) -> np.ndarray:
-    """Indices ``k >= 1`` of the states reached by a step that held the path parameter (rate 0)."""
-    rate = np.asarray(path_rate, dtype=float)
-    return np.flatnonzero(rate[1:] == 0.0) + 1
-
-
-def intervals(indices: np.ndarray) -> list[tuple[int, int]]:
-    """Runs of consecutive integers as ``(first, last)`` pairs, e.g. ``[3, 4, 5, 9] -> [(3, 5), (9, 9)]``."""
-    runs: list[tuple[int, int]] = []
-    for k in (int(i) for i in indices):
-        if runs and k == runs[-1][1] + 1:
-            runs[-1] = (runs[-1][0], k)
-        else:
-            runs.append((k, k))
-    return runs
-
-
-def plot_path_tracking(ax, robot, trace: Mapping[str, Any], title: str) -> None:
-    """The path, the end-effector and platform traces, and the steps where the path parameter was held.
-
-    Held steps (path rate 0) are thick orange segments of the end-effector
-    and platform traces, with a dot on the end-effector trace where each held
-    interval begins; the robot is drawn at the last state.
-    """
-    from matplotlib.collections import LineCollection
-
-    path, ee, pose = trace["path"], trace["ee_pos"], trace["base_pose"]
-    ax.plot(path[:, 0], path[:, 1], color="0.55", lw=4.0, alpha=0.35, solid_capstyle="round", label="path r(s)")
-    ax.plot([path[0, 0]], [path[0, 1]], ">", color="0.35", ms=7, label="path start")
-    ax.plot([path[-1, 0]], [path[-1, 1]], "s", color="0.35", ms=6, mfc="none", mew=1.5, label="path end")
-    ax.plot(pose[:, 0], pose[:, 1], color="#2ca02c", lw=0.9, ls="--", label="platform")
-    ax.plot(ee[:, 0], ee[:, 1], color="#1f77b4", lw=1.0, label="end effector")
-    held = held_steps(trace["path_rate"])
-    if held.size:
-        # while the reference is held the platform repositions (modes m and p): mark both traces
-        for points, width, label in ((ee, 3.2, "path held (rate 0)"), (pose[:, :2], 2.6, None)):
-            segments = np.stack((points[held - 1], points[held]), axis=1)  # (k, 2, 2)
-            ax.add_collection(
-                LineCollection(segments, colors=HELD_COLOR, linewidths=width, capstyle="round", label=label, zorder=3)
-            )
-        starts = np.array([first for first, _ in intervals(held)]) - 1
-        ax.plot(
-            ee[starts, 0],
-            ee[starts, 1],
-            "o",
-            color=HELD_COLOR,
-            ms=5,
-            mec="black",
-            mew=0.6,
-            zorder=4,
-            label="hold begins",
-        )
-    draw_robot(ax, robot, pose[-1], trace["q"][-1], color="black", alpha=0.8)
-    _finish_plane(ax, title)
-
-
-def plot_tracking_against_time(ax, trace: Mapping[str, Any], tolerance: float, title: str) -> None:
-    """Tracking error (left axis) and path progress (right axis) against time, held intervals shaded."""
-    time = trace["time"]
-    right = ax.twinx()
-    for first, last in intervals(held_steps(trace["path_rate"])):
-        # state k was reached by the step over [t_{k-1}, t_k)
-        ax.axvspan(time[first - 1], time[last], color=HELD_COLOR, alpha=0.25, lw=0)
-    ax.plot(time, trace["distance"], color="#1f77b4", lw=1.1, label="tracking error")
-    ax.axhline(tolerance, color="#d62728", lw=0.8, ls="--", label=f"tolerance = {tolerance:g} m")
-    right.plot(time, trace["path_progress"], color="black", lw=1.0, ls=":", label="progress s / L")
-    right.set_ylim(-0.02, 1.05)
-    right.set_ylabel("s / L")
-    ax.set_ylim(bottom=0.0)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("||p_e - r(s)|| [m]")
-    ax.set_title(title, fontsize=9)
-    handles = ax.get_legend_handles_labels()[0] + right.get_legend_handles_labels()[0]
-    from matplotlib.patches import Patch
-
-    handles.append(Patch(color=HELD_COLOR, alpha=0.25, label="path held"))
-    ax.legend(handles=handles, fontsize=7, loc="center right")
-
-
-def plot_distributions(path: Path, table: Mapping[str, Mapping[str, np.ndarray]], names: Sequence[str]) -> Path | None:
-    """One panel per metric: a box per policy with the episodes as jittered points."""
-    labels = list(table)
-    shown = []
-    for name in names:
-        columns = [np.asarray(table[label].get(name, np.array([])), dtype=float) for label in labels]
-        finite = [c[np.isfinite(c)] for c in columns]
-        if any(f.size for f in finite):
-            shown.append((name, finite))
-    if not shown:
-        return None
-    cols = 5
-    rows = math.ceil(len(shown) / cols)
-    figure = _figure(3.2 * cols, 2.4 * rows)
-    rng = np.random.default_rng(0)
-    for i, (name, finite) in enumerate(shown):
-        ax = figure.add_subplot(rows, cols, i + 1)
-        data = [f if f.size else np.array([np.nan]) for f in finite]
-        ax.boxplot(data, showfliers=False, widths=0.5)
-        for k, values in enumerate(finite):
-            if values.size:
-                jitter = rng.uniform(-0.18, 0.18, values.size)
-                ax.plot(k + 1 + jitter, values, ".", ms=2, alpha=0.35, color=COLORS[k % len(COLORS)])
-        ax.set_xticks(range(1, len(labels) + 1))
-        ax.set_xticklabels(labels, fontsize=7, rotation=20)
-        ax.set_title(name, fontsize=8)
-        ax.tick_params(axis="y", labelsize=7)
-        positive = [f for f in finite if f.size]
-        if name.startswith("max_jpinv") and positive and min(float(f.min()) for f in positive) > 0.0:
-            ax.set_yscale("log")
-    figure.tight_layout()
-    return _save(figure, path)
-
-
-def plot_success_vs_distance(
-    path: Path, table: Mapping[str, Mapping[str, np.ndarray]], bins: int = 6, xlabel: str | None = None
-) -> Path | None:
-    """Success rate against the initial end-effector distance, binned, with Wilson intervals."""
-    from mobman.eval.stats import wilson_interval
-
-    distances = np.concatenate([np.asarray(c["initial_distance"]) for c in table.values() if "initial_distance" in c])
-    distances = distances[np.isfinite(distances)]
-    if distances.size == 0:
-        return None
-    edges = np.linspace(distances.min(), distances.max() + 1e-9, bins + 1)
-    centres = 0.5 * (edges[1:] + edges[:-1])
-    figure = _figure(6.4, 3.6)
-    ax = figure.add_subplot(1, 1, 1)
-    width = (edges[1] - edges[0]) * 0.7 / max(1, len(table))
-    for k, (label, columns) in enumerate(table.items()):
-        d, success = np.asarray(columns["initial_distance"]), np.asarray(columns["success"]) > 0.5
-        which = np.clip(np.digitize(d, edges) - 1, 0, bins - 1)
-        rates, lows, highs, xs = [], [], [], []
-        for b in range(bins):
-            inside = which == b
-            if inside.any():
-                n, s = int(inside.sum()), int(success[inside].sum())
-                low, high = wilson_interval(s, n)
-                rates.append(s / n)
-                lows.append(s / n - low)
-                highs.append(high - s / n)
-                xs.append(centres[b] + (k - (len(table) - 1) / 2) * width)
-        ax.errorbar(
-            xs, rates, yerr=[lows, highs], fmt="o-", ms=4, capsize=3, color=COLORS[k % len(COLORS)], label=label
-        )
-    ax.set_xlabel(xlabel or "initial distance ||p_e(0) - p*|| [m]")
-    ax.set_ylabel("success rate")
-    ax.set_ylim(-0.05, 1.05)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    return _save(figure, path)
-
-
-# ---------------------------------------------------------------- animation
-@dataclass(frozen=True)
-class Replay:
-    """What the animations may replay: an env and policies the user named on a command line.
-
-    Never built from a results folder, whose ``run.json`` is data that anyone
-    could have written; :func:`write_report` replays only these.
-
-    Attributes
-    ----------
-    env_id, env_kwargs:
-        The env of the run, as given on the command line.
-    policies:
-        The :class:`~mobman.eval.policies.PolicySpec` recipes given on the
-        command line (matched to the folder's policies by label).
-    """
-
-    env_id: str
-    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
-    policies: Sequence[Any] = ()
-
-
-def record_animation(
-    path: Path, env_id: str, env_kwargs: Mapping[str, Any], spec, condition, frames: int = ANIMATION_FRAMES
-) -> Path:
-    """Replay ``condition`` with the policy of ``spec`` and write a GIF of the env's ``rgb_array`` frames.
-
-    This builds the env and the policy, so ``env_id``, ``env_kwargs`` and
-    ``spec`` must come from the user's command line (a :class:`Replay`),
-    never from a results folder.
-
-    Raises
-    ------
-    ValueError
-        If the env cannot render or the policy cannot be built.
-    """
-    import imageio.v3 as iio
-
-    from mobman.eval.policies import build_policy, describer
-    from mobman.eval.runner import make_env
-
-    env = make_env(env_id, env_kwargs, render_mode="rgb_array")
-    try:
-        policy = build_policy(spec, env)
-        describe = describer(policy)
-        observation, _ = env.reset(seed=condition.seed, options=condition.reset_options())
-        images = [env.render()]
-        state, start = None, np.array([True])
-        while True:
-            action, state = policy.predict(observation, state=state, episode_start=start, deterministic=True)
-            if describe is not None:
-                describe(state)
-            start = np.array([False])
-            observation, _, terminated, truncated, _ = env.step(action)
-            images.append(env.render())
-            if terminated or truncated:
-                break
-    except ImportError as error:
-        raise ValueError(f"the env cannot render rgb_array frames ({error})") from None
-    finally:
-        env.close()
-    picks = instants(frames, len(images))
-    clip = np.stack([np.asarray(images[k])[::2, ::2] for k in picks])
-    buffer = io.BytesIO()
-    iio.imwrite(buffer, clip, extension=".gif", duration=1000.0 / ANIMATION_FPS, loop=0)
-    atomic_write_bytes(path, buffer.getvalue())
-    return path
-
-
-# ------------------------------------------------------------------- report
+# ------------------------------------------------------------ stored files
 def _load_traces(out_dir: Path, state) -> dict[str, dict[str, Any]]:
     """The stored trace of episode 0 of each policy that has one, as arrays, with its set-point.
 
@@ -775,18 +254,226 @@ def _is_gif(path: Path) -> bool:
         return False
 
 
-def _animations(doc: Document, figures_dir: Path, state, labels: Sequence[str], replay: Replay | None) -> list[Path]:
+# ----------------------------------------------------------------- sections
+@dataclass(frozen=True)
+class _Inputs:
+    """What the sections of a report read: the folder, its run and summary, the episodes, the plot setting.
+
+    ``setting`` is ``None`` when the stored env has none (``setting_error``
+    says why); ``path_names`` are the path-following metrics of the summary
+    (empty for a reaching env) and ``groups`` the headline groups without
+    ``path_ratio`` where there are path metrics.
+    """
+
+    out: Path
+    state: Any
+    summary: Mapping[str, Any]
+    table: Mapping[str, Mapping[str, np.ndarray]]
+    setting: PlotSetting | None
+    setting_error: str | None
+    path_names: list[str]
+    groups: list[tuple[str, list[str]]]
+
+    @property
+    def policies(self) -> Mapping[str, Any]:
+        return self.summary["policies"]
+
+    @property
+    def joint_kinds(self) -> list[str] | None:
+        return [joint.kind for joint in self.setting.robot.joints] if self.setting is not None else None
+
+    @property
+    def figures_dir(self) -> Path:
+        return self.out / FIGURES_DIR
+
+    @property
+    def title(self) -> str:
+        return f"Evaluation of {', '.join(self.table)} on {self.state.env_id}"
+
+
+def _inputs(out: Path, reference: str | None) -> _Inputs:
+    """Load the run, refresh ``summary.json`` and gather what the sections read.
+
+    Raises
+    ------
+    ValueError
+        If the folder holds no recorded episode.
+    """
+    from mobman.eval.runner import completed, load_run
+
+    state = load_run(out)
+    summary = write_summary(out, reference=reference)
+    lines = list(completed(out, state.suite).values())
+    table = episode_table(lines)
+    table = {label: table[label] for label in state.policies if label in table}
+    if not table:
+        raise ValueError(f"{out} holds no recorded episodes yet; run an evaluation into it first")
+    try:
+        setting, setting_error = plot_setting(state.env_id, state.env_kwargs), None
+    except ValueError as error:
+        setting, setting_error = None, str(error)
+    path_names = [name for name in PATH_METRICS if name in summary["metrics"]]
+    # path_ratio is undefined for path following (nan), so it leaves the headline there
+    groups = [
+        (group, [name for name in names if not (path_names and name == "path_ratio")])
+        for group, names in HEADLINE_GROUPS
+    ]
+    return _Inputs(out, state, summary, table, setting, setting_error, path_names, groups)
+
+
+def _run_section(doc: Document, inputs: _Inputs) -> None:
+    """The title and the run: env, kwargs, suite, intervals and the reference policy."""
+    state, summary = inputs.state, inputs.summary
+    doc.heading(inputs.title, 1)
+    doc.paragraph(
+        f"Env `{state.env_id}` with kwargs `{state.env_kwargs}`; suite seed {state.suite.seed}, "
+        f"{len(state.suite)} initial conditions (fingerprint `{state.suite.fingerprint}`). "
+        f"Intervals are {summary['confidence']:.0%}: Wilson for rates, percentile bootstrap for means. "
+        f"Reference of the paired differences: `{summary['reference']}`."
+    )
+
+
+def _comparison_section(doc: Document, inputs: _Inputs) -> None:
+    """The headline comparison: one table per group of metrics, the episodes and success rate first."""
+    policies = inputs.policies
+    doc.heading("Comparison")
+    doc.paragraph(
+        "Each cell: mean over episodes [95% interval]; `-` where the metric is undefined (no modes, "
+        "no success). One table per group of metrics; definitions: `mobman.eval.metrics`. "
+        "Cost: steps with ||J†|| > ρ or d(q, F^c) < ε."
+    )
+    lead = {
+        label: [label, str(entry["episodes"]), fmt_interval(entry["success_rate"], "value")]
+        for label, entry in policies.items()
+    }
+    _group_tables(
+        doc,
+        inputs.groups,
+        ["policy", "episodes", "success rate"],
+        lead,
+        lambda label, name: fmt_interval(policies[label]["aggregates"].get(name)),
+        inputs.joint_kinds,
+    )
+
+
+def _path_following_section(doc: Document, inputs: _Inputs) -> None:
+    """The path metrics per policy, with the count of episodes that completed the path (path envs only)."""
+    if not inputs.path_names:
+        return
+    doc.heading("Path following")
+    rows = []
+    for label, entry in inputs.policies.items():
+        row = [label, fmt_interval(entry["success_rate"], "value")]
+        row += [fmt_interval(entry["aggregates"].get(name)) for name in inputs.path_names]
+        row.append(str(entry["aggregates"].get("time_to_complete", {}).get("n", "-")))
+        rows.append(row)
+    header = ["policy", "success rate"] + [metric_label(name, inputs.joint_kinds) for name in inputs.path_names]
+    doc.table(header + ["episodes completed"], rows)
+    doc.paragraph(
+        "Tracking error `||p_e - r(s)||` [m] over the steps that advance the path parameter; "
+        "path held: path rate 0; time to complete [s]: when the path "
+        "parameter reaches the end (mean over the episodes that got there); success also asks for "
+        "the end effector within the tolerance at the end."
+    )
+
+
+def _paired_section(doc: Document, inputs: _Inputs) -> None:
+    """The paired differences against the reference policy, grouped like the comparison."""
+    reference = inputs.summary["reference"]
+    paired = {
+        label: entry["paired_vs_reference"]
+        for label, entry in inputs.policies.items()
+        if "paired_vs_reference" in entry
+    }
+    if not paired:
+        return
+    doc.heading(f"Paired differences against {reference}")
+    doc.paragraph("Mean of (policy - reference) over the episodes both ran from the same initial condition.")
+    outcome, *rest = inputs.groups
+    paired_groups = [(outcome[0], ["success", *outcome[1]]), ("Path following", inputs.path_names), *rest]
+
+    def difference(label: str, name: str) -> str:
+        entry = paired[label].get(name)
+        return "-" if entry is None else fmt_interval(entry, "mean_difference")
+
+    _group_tables(doc, paired_groups, ["policy"], {label: [label] for label in paired}, difference, inputs.joint_kinds)
+
+
+def _trace_sections(doc: Document, inputs: _Inputs) -> list[Path]:
+    """The Fig. 7 and Fig. 8 analogues and, for path following, the tracking figures, from stored traces."""
+    traces = _load_traces(inputs.out, inputs.state)
+    if not traces:
+        return []
+    setting = inputs.setting
+    if setting is None:
+        doc.paragraph(f"No trajectory figures: {inputs.setting_error}.")
+        return []
+    figures_dir = inputs.figures_dir
+    figures = [plot_trajectories(figures_dir / "trajectories.png", setting.robot, traces)]
+    doc.heading("Trajectories (Fig. 7 analogue)")
+    target = "path to follow (grey)" if inputs.path_names else "set-point (red x)"
+    doc.image(
+        figures[-1],
+        "The robot at four instants (black: last, grey: earlier), end-effector path (blue), "
+        f"platform path (green dashed), {target}.",
+    )
+
+    rho_primes = {label: stored_rho_prime(inputs.state.policies[label]) for label in traces}
+    figures.append(plot_modes(figures_dir / "modes_jpinv.png", traces, setting.rho, rho_primes))
+    doc.heading("Mode and ||J†|| against time (Fig. 8 analogue)")
+    doc.image(figures[-1], "sigma(t) (black steps, left axis; hybrid policies) and ||J†||(t) (blue, right axis).")
+
+    path_traces = {label: trace for label, trace in traces.items() if "path" in trace and "path_rate" in trace}
+    if not path_traces:
+        return figures
+    figures.append(plot_path_traces(figures_dir / "path_tracking.png", setting.robot, path_traces))
+    doc.heading("Path following: traces and held intervals")
+    doc.image(
+        figures[-1],
+        "Path r(s) (grey), end-effector trace (blue), platform trace (green dashed), "
+        "steps where the path parameter was held (thick orange on both traces, a dot "
+        "where each held interval begins), robot at the last state (black).",
+    )
+    figures.append(plot_tracking_times(figures_dir / "path_tracking_time.png", path_traces, setting.success_tolerance))
+    doc.image(
+        figures[-1],
+        "Tracking error (blue, left axis) and path progress s / L (black dotted, right "
+        "axis) against time; shaded: intervals where the path parameter was held.",
+    )
+    return figures
+
+
+def _metric_sections(doc: Document, inputs: _Inputs) -> list[Path]:
+    """The distribution of every metric per policy, and success against the initial distance."""
+    figures = []
+    path = plot_distributions(inputs.figures_dir / "distributions.png", inputs.table, list(inputs.summary["metrics"]))
+    if path is not None:
+        figures.append(path)
+        doc.heading("Distributions of every metric")
+        doc.image(path, "Box: quartiles and median over episodes; dots: episodes.")
+    xlabel = "initial tracking error ||p_e(0) - r(0)|| [m]" if inputs.path_names else None
+    path = plot_success_vs_distance(inputs.figures_dir / "success_vs_distance.png", inputs.table, xlabel=xlabel)
+    if path is not None:
+        figures.append(path)
+        doc.heading("Success against initial distance")
+        what = "tracking error" if inputs.path_names else "end-effector distance"
+        doc.image(path, f"Success rate per bin of initial {what}, with Wilson 95% intervals.")
+    return figures
+
+
+def _animation_section(doc: Document, inputs: _Inputs, replay: Replay | None) -> list[Path]:
     """The Animations section: fresh GIFs of the :class:`Replay` policies, else those an earlier run wrote."""
     doc.heading("Animations")
     doc.paragraph(
         "Animations: made by `mobman-eval run` from the policies named on its command line, "
         "not by `mobman-eval report`, which builds no policy from a results folder."
     )
+    state = inputs.state
     fresh = {spec.label: spec for spec in replay.policies} if replay is not None else {}
     gifs = []
-    for label in labels:
+    for label in inputs.table:
         spec = state.policies[label]
-        gif = figures_dir / f"animation_{spec.slug}.gif"
+        gif = inputs.figures_dir / f"animation_{spec.slug}.gif"
         if label in fresh:
             try:
                 record_animation(gif, replay.env_id, replay.env_kwargs, fresh[label], state.suite.conditions[0])
@@ -804,69 +491,33 @@ def _animations(doc: Document, figures_dir: Path, state, labels: Sequence[str], 
     return gifs
 
 
-# ------------------------------------------------------------------- report
-def _trace_figures(
-    doc: Document, figures_dir: Path, state, traces: Mapping[str, Mapping[str, Any]], setting: PlotSetting, path: bool
-) -> list[Path]:
-    """The Fig. 7 and Fig. 8 analogues and, for path following, the tracking figures, from stored traces."""
-    robot, figures = setting.robot, []
-    count = len(traces)
-    figure = _figure(5.0 * min(count, 3), 4.6 * math.ceil(count / 3))
-    for k, (label, trace) in enumerate(traces.items()):
-        ax = figure.add_subplot(math.ceil(count / 3), min(count, 3), k + 1)
-        plot_trajectory(ax, robot, trace, f"{label}, episode {trace['episode']}")
-    figure.tight_layout()
-    figures.append(_save(figure, figures_dir / "trajectories.png"))
-    doc.heading("Trajectories (Fig. 7 analogue)")
-    target = "path to follow (grey)" if path else "set-point (red x)"
-    doc.image(
-        figures[-1],
-        "The robot at four instants (black: last, grey: earlier), end-effector path (blue), "
-        f"platform path (green dashed), {target}.",
-    )
+def _all_metrics_section(doc: Document, inputs: _Inputs) -> None:
+    """Every metric's aggregate (rates and means with their intervals) per policy."""
+    doc.heading("All metrics")
+    header = ["metric", "key"] + list(inputs.table)
+    rows = []
+    for name in inputs.summary["metrics"]:
+        row = [metric_label(name, inputs.joint_kinds), f"`{name}`"]
+        for label in inputs.table:
+            entry = inputs.policies[label]
+            row.append(
+                fmt_interval(entry["rates"][name], "value")
+                if name in entry["rates"]
+                else fmt_interval(entry["aggregates"].get(name))
+            )
+        rows.append(row)
+    doc.table(header, rows)
 
-    figure = _figure(6.0 * min(count, 2), 3.4 * math.ceil(count / 2))
-    for k, (label, trace) in enumerate(traces.items()):
-        ax = figure.add_subplot(math.ceil(count / 2), min(count, 2), k + 1)
-        rho_prime = stored_rho_prime(state.policies[label])
-        plot_modes_jpinv(ax, trace, setting.rho, rho_prime, f"{label}, episode {trace['episode']}")
-    figure.tight_layout()
-    figures.append(_save(figure, figures_dir / "modes_jpinv.png"))
-    doc.heading("Mode and ||J†|| against time (Fig. 8 analogue)")
-    doc.image(figures[-1], "sigma(t) (black steps, left axis; hybrid policies) and ||J†||(t) (blue, right axis).")
 
-    path_traces = {label: trace for label, trace in traces.items() if "path" in trace and "path_rate" in trace}
-    if not path_traces:
-        return figures
-    count = len(path_traces)
-    rows, cols = math.ceil(count / 3), min(count, 3)
-    figure = _figure(5.2 * cols, 4.8 * rows)
-    for k, (label, trace) in enumerate(path_traces.items()):
-        ax = figure.add_subplot(rows, cols, k + 1)
-        held = float(np.mean(np.asarray(trace["path_rate"])[1:] == 0.0)) if len(trace["path_rate"]) > 1 else 0.0
-        plot_path_tracking(ax, robot, trace, f"{label}, episode {trace['episode']} (held {held:.0%} of steps)")
-    figure.tight_layout()
-    figures.append(_save(figure, figures_dir / "path_tracking.png"))
-    doc.heading("Path following: traces and held intervals")
-    doc.image(
-        figures[-1],
-        "Path r(s) (grey), end-effector trace (blue), platform trace (green dashed), "
-        "steps where the path parameter was held (thick orange on both traces, a dot "
-        "where each held interval begins), robot at the last state (black).",
-    )
+def _commands_section(doc: Document, inputs: _Inputs) -> None:
+    """The commands that wrote the folder, each with its start time and package versions."""
+    from mobman.eval.runner import RUN_FILE
 
-    figure = _figure(6.0 * min(count, 2), 3.4 * math.ceil(count / 2))
-    for k, (label, trace) in enumerate(path_traces.items()):
-        ax = figure.add_subplot(math.ceil(count / 2), min(count, 2), k + 1)
-        plot_tracking_against_time(ax, trace, setting.success_tolerance, f"{label}, episode {trace['episode']}")
-    figure.tight_layout()
-    figures.append(_save(figure, figures_dir / "path_tracking_time.png"))
-    doc.image(
-        figures[-1],
-        "Tracking error (blue, left axis) and path progress s / L (black dotted, right "
-        "axis) against time; shaded: intervals where the path parameter was held.",
-    )
-    return figures
+    doc.heading("Commands and versions")
+    run = read_json(inputs.out / RUN_FILE)
+    for command in run.get("commands", []):
+        versions = ", ".join(f"{k} {v}" for k, v in command.get("versions", {}).items() if v)
+        doc.code(" ".join(command.get("argv", [])) + f"\n# {command.get('started', '')}; {versions}")
 
 
 def _group_tables(
@@ -895,6 +546,7 @@ def _group_tables(
         width = 1
 
 
+# ------------------------------------------------------------------- report
 def write_report(
     out_dir: str | os.PathLike,
     reference: str | None = None,
@@ -935,136 +587,20 @@ def write_report(
 def _write_report(
     out_dir: str | os.PathLike, reference: str | None, animation: bool, replay: Replay | None
 ) -> dict[str, Path]:
-    from mobman.eval.runner import RUN_FILE, completed, load_run
-
     out = Path(out_dir)
-    state = load_run(out)
-    summary = write_summary(out, reference=reference)
-    lines = list(completed(out, state.suite).values())
-    table = episode_table(lines)
-    table = {label: table[label] for label in state.policies if label in table}
-    if not table:
-        raise ValueError(f"{out} holds no recorded episodes yet; run an evaluation into it first")
-    try:
-        setting, setting_error = plot_setting(state.env_id, state.env_kwargs), None
-    except ValueError as error:
-        setting, setting_error = None, str(error)
-    joint_kinds = [joint.kind for joint in setting.robot.joints] if setting is not None else None
-    figures_dir = out / FIGURES_DIR
-    figures: list[Path] = []
+    inputs = _inputs(out, reference)
     doc = Document()
-    title = f"Evaluation of {', '.join(table)} on {state.env_id}"
-    doc.heading(title, 1)
-    doc.paragraph(
-        f"Env `{state.env_id}` with kwargs `{state.env_kwargs}`; suite seed {state.suite.seed}, "
-        f"{len(state.suite)} initial conditions (fingerprint `{state.suite.fingerprint}`). "
-        f"Intervals are {summary['confidence']:.0%}: Wilson for rates, percentile bootstrap for means. "
-        f"Reference of the paired differences: `{summary['reference']}`."
-    )
-
-    path_names = [name for name in PATH_METRICS if name in summary["metrics"]]
-    # path_ratio is undefined for path following (nan), so it leaves the headline there
-    groups = [
-        (group, [name for name in names if not (path_names and name == "path_ratio")])
-        for group, names in HEADLINE_GROUPS
-    ]
-    policies = summary["policies"]
-    doc.heading("Comparison")
-    doc.paragraph(
-        "Each cell: mean over episodes [95% interval]; `-` where the metric is undefined (no modes, "
-        "no success). One table per group of metrics; definitions: `mobman.eval.metrics`. "
-        "Cost: steps with ||J†|| > ρ or d(q, F^c) < ε."
-    )
-    lead = {
-        label: [label, str(entry["episodes"]), fmt_interval(entry["success_rate"], "value")]
-        for label, entry in policies.items()
-    }
-    _group_tables(
-        doc,
-        groups,
-        ["policy", "episodes", "success rate"],
-        lead,
-        lambda label, name: fmt_interval(policies[label]["aggregates"].get(name)),
-        joint_kinds,
-    )
-
-    if path_names:
-        doc.heading("Path following")
-        rows = []
-        for label, entry in policies.items():
-            row = [label, fmt_interval(entry["success_rate"], "value")]
-            row += [fmt_interval(entry["aggregates"].get(name)) for name in path_names]
-            row.append(str(entry["aggregates"].get("time_to_complete", {}).get("n", "-")))
-            rows.append(row)
-        header = ["policy", "success rate"] + [metric_label(name, joint_kinds) for name in path_names]
-        doc.table(header + ["episodes completed"], rows)
-        doc.paragraph(
-            "Tracking error `||p_e - r(s)||` [m] over the steps that advance the path parameter; "
-            "path held: path rate 0; time to complete [s]: when the path "
-            "parameter reaches the end (mean over the episodes that got there); success also asks for "
-            "the end effector within the tolerance at the end."
-        )
-
-    paired = {
-        label: entry["paired_vs_reference"] for label, entry in policies.items() if "paired_vs_reference" in entry
-    }
-    if paired:
-        doc.heading(f"Paired differences against {summary['reference']}")
-        doc.paragraph("Mean of (policy - reference) over the episodes both ran from the same initial condition.")
-        outcome, *rest = groups
-        paired_groups = [(outcome[0], ["success", *outcome[1]]), ("Path following", path_names), *rest]
-
-        def difference(label: str, name: str) -> str:
-            entry = paired[label].get(name)
-            return "-" if entry is None else fmt_interval(entry, "mean_difference")
-
-        _group_tables(doc, paired_groups, ["policy"], {label: [label] for label in paired}, difference, joint_kinds)
-
-    traces = _load_traces(out, state)
-    if traces and setting is None:
-        doc.paragraph(f"No trajectory figures: {setting_error}.")
-    elif traces:
-        figures += _trace_figures(doc, figures_dir, state, traces, setting, bool(path_names))
-
-    names = [n for n in summary["metrics"]]
-    path = plot_distributions(figures_dir / "distributions.png", table, names)
-    if path is not None:
-        figures.append(path)
-        doc.heading("Distributions of every metric")
-        doc.image(path, "Box: quartiles and median over episodes; dots: episodes.")
-    xlabel = "initial tracking error ||p_e(0) - r(0)|| [m]" if path_names else None
-    path = plot_success_vs_distance(figures_dir / "success_vs_distance.png", table, xlabel=xlabel)
-    if path is not None:
-        figures.append(path)
-        doc.heading("Success against initial distance")
-        what = "tracking error" if path_names else "end-effector distance"
-        doc.image(path, f"Success rate per bin of initial {what}, with Wilson 95% intervals.")
-
+    _run_section(doc, inputs)
+    _comparison_section(doc, inputs)
+    _path_following_section(doc, inputs)
+    _paired_section(doc, inputs)
+    figures = _trace_sections(doc, inputs)
+    figures += _metric_sections(doc, inputs)
     if animation:
-        figures += _animations(doc, figures_dir, state, list(table), replay)
-
-    doc.heading("All metrics")
-    header = ["metric", "key"] + list(table)
-    rows = []
-    for name in summary["metrics"]:
-        row = [metric_label(name, joint_kinds), f"`{name}`"]
-        for label in table:
-            entry = policies[label]
-            row.append(
-                fmt_interval(entry["rates"][name], "value")
-                if name in entry["rates"]
-                else fmt_interval(entry["aggregates"].get(name))
-            )
-        rows.append(row)
-    doc.table(header, rows)
-
-    doc.heading("Commands and versions")
-    run = read_json(out / RUN_FILE)
-    for command in run.get("commands", []):
-        versions = ", ".join(f"{k} {v}" for k, v in command.get("versions", {}).items() if v)
-        doc.code(" ".join(command.get("argv", [])) + f"\n# {command.get('started', '')}; {versions}")
-
+        figures += _animation_section(doc, inputs, replay)
+    _all_metrics_section(doc, inputs)
+    _commands_section(doc, inputs)
     markdown, page = out / "report.md", out / "report.html"
     atomic_write_text(markdown, doc.markdown(out))
-    atomic_write_text(page, doc.html(title))
+    atomic_write_text(page, doc.html(inputs.title))
     return {"markdown": markdown, "html": page, "figures": figures}

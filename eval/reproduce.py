@@ -312,7 +312,7 @@ def run_example(example: Example) -> dict[str, Any]:
 
 
 def _figures(run: dict[str, Any], out: Path, suffix: str, title: str) -> tuple[Path, Path]:
-    from mobman.eval.report import _figure, _save, plot_modes_jpinv, plot_trajectory
+    from mobman.eval.figures import _figure, _save, plot_modes_jpinv, plot_trajectory
 
     record = run["record"]
     trace = record.trace()
@@ -338,7 +338,7 @@ def reproduce(out_dir: str | os.PathLike) -> dict[str, Any]:
     The top-level ``setting``, ``measured``, ``comparison`` and ``trace`` are
     the searched example's; ``equal_length`` holds the other's (no trace).
     """
-    from mobman.eval.report import Document
+    from mobman.eval.document import Document
     from mobman.eval.runner import package_versions
 
     out = Path(out_dir)
