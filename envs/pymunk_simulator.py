@@ -1,12 +1,9 @@
 """Rigid-body physics backend of System 1 on pymunk (Chipmunk 2D), top-down, zero gravity.
 
-The plant is a set of dynamic bodies with mass and inertia:
-
-* the **platform** (chassis box, ``Platform.mass``) whose body origin and
-  centre of gravity is the axle midpoint ``p_m``;
-* one **link** per joint (a rod of ``Joint.length`` and ``Joint.mass``,
-  centre of gravity at its middle); a revolute link's body origin is its
-  joint, a prismatic link's body origin is the inner end of its sliding rod.
+The robot is a mechanism of bodies, joints, motors and hard stops
+(:mod:`mobman.envs.pymunk_mechanism`); this module steps it, and its loop
+calls Chipmunk through the C functions behind pymunk's properties
+(:mod:`mobman.envs.pymunk_access`).
 
 Drive.  The unicycle of equation (7) is imposed the way pymunk's top-down
 ``tank`` example drives a vehicle: a kinematic control body drags the
@@ -23,112 +20,25 @@ every instant of the step, not only at its start (a nearly straight step,
 radius above :attr:`PymunkSimulator.STRAIGHT_RADIUS`, translates the control
 body along the mid-step heading instead).
 
-Joints.  A revolute joint is a pivot joint driven by a ``SimpleMotor`` at the
-commanded rate; a prismatic joint is a groove joint plus a gear joint that
-locks the relative rotation, driven along the groove by a pin joint used as a
-linear velocity servo (its bias, clamped to ``|u_q|`` by ``max_bias``, is the
-target relative speed).  Every motor has a finite ``max_force``.  A box-limited
-joint meets a hard stop ``stop_margin`` outside ``F``: a ``RotaryLimitJoint``
-for a revolute joint, a ``SlideJoint`` along the groove for a prismatic one.
-The bodies carry explicit masses and moments and no collision shapes: nothing
-in the Space collides with the robot and the robot does not collide with
-itself, so shapes would only cost collision detection every sub-step.
-
-Speed.  A control step is Python around ``substeps`` Chipmunk steps, so the
-loop talks to Chipmunk through :class:`_Access`: the C functions behind the
-pymunk properties it sets and reads (the public properties where this pymunk
-does not expose them), bound once per Space, on floats rather than ``Vec2d``.
-
-Everything is validated before the first pymunk object exists: Chipmunk
-aborts the process on a non-positive or non-finite mass instead of raising.
+Joints.  Each joint's motor is driven at the commanded rate of a set-point
+that integrates ``u_q`` and halts at the joint's hard stops; a prismatic
+joint's servo adds a position loop that takes out the drift of a
+velocity-level constraint in a turning frame.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar, NamedTuple
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import pymunk
 
-from mobman.envs.robot import RobotDescription, check_finite, check_integer, check_number, wrap_angle_scalar
-
-
-@dataclass(frozen=True)
-class PymunkOptions:
-    """Validated options of :class:`PymunkSimulator` (its ``**options``).
-
-    Attributes
-    ----------
-    substeps:
-        Physics sub-steps per control step (``dt / substeps`` each); 1 to :attr:`MAX_SUBSTEPS`.
-    iterations:
-        Chipmunk solver iterations per sub-step; 1 to :attr:`MAX_ITERATIONS`.
-    drive_force:
-        Largest force the wheels transmit to the ground [N]: traction along
-        the heading and lateral friction against side slip.
-    drive_torque:
-        Largest torque the differential drive applies about ``p_m`` [N m].
-    joint_torque:
-        Torque bound of every revolute joint motor [N m].
-    joint_force:
-        Force bound of every prismatic joint motor [N].
-    """
-
-    substeps: int = 4
-    iterations: int = 20
-    drive_force: float = 5000.0
-    drive_torque: float = 2000.0
-    joint_torque: float = 500.0
-    joint_force: float = 1000.0
-
-    #: Most sub-steps per control step accepted (each costs a Chipmunk step) [-].
-    MAX_SUBSTEPS: ClassVar[int] = 1000
-    #: Most solver iterations per sub-step accepted (Chipmunk stores them in a C int) [-].
-    MAX_ITERATIONS: ClassVar[int] = 10_000
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "substeps", check_integer("substeps", self.substeps, 1, self.MAX_SUBSTEPS))
-        object.__setattr__(self, "iterations", check_integer("iterations", self.iterations, 1, self.MAX_ITERATIONS))
-        for name in ("drive_force", "drive_torque", "joint_torque", "joint_force"):
-            object.__setattr__(self, name, check_number(name, getattr(self, name)))
-
-    @classmethod
-    def from_kwargs(cls, options: dict) -> PymunkOptions:
-        """Build from keyword options, naming unknown keys in a ``ValueError``."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(str(key) for key in options if key not in known)
-        if unknown:
-            raise ValueError(f"unknown pymunk backend options {unknown}; known: {sorted(known)}")
-        return cls(**options)
-
-
-@dataclass(frozen=True)
-class _JointPlan:
-    """Where joint ``i`` sits: carrier body (``-1`` = platform), anchor and axis in the carrier's body frame."""
-
-    index: int
-    revolute: bool
-    carrier: int
-    anchor: tuple[float, float]
-    axis: tuple[float, float]
-    stops: tuple[float, float] | None
-
-
-@dataclass(frozen=True)
-class _LinkGeometry:
-    """A link body as thin rods in its body frame: its own rod plus rods out to joints mounted off its end.
-
-    The link's mass is spread over the rods in proportion to their lengths,
-    so a torso whose arms are mounted off its axis (the dual-arm preset)
-    carries the inertia of the structure that reaches the shoulders.
-    """
-
-    segments: tuple[tuple[tuple[float, float], tuple[float, float]], ...]
-    mass: float
-    center_of_gravity: tuple[float, float]
-    moment: float
+from mobman.envs.pymunk_access import NATIVE_ACCESS as _NATIVE_ACCESS
+from mobman.envs.pymunk_access import PUBLIC_ACCESS as _PUBLIC_ACCESS
+from mobman.envs.pymunk_access import Handles, bind_handles
+from mobman.envs.pymunk_mechanism import MechanismLayout, PymunkOptions, build_mechanism, validate_physical
+from mobman.envs.robot import RobotDescription, check_number, wrap_angle_scalar
 
 
 class _Servo(NamedTuple):
@@ -153,128 +63,6 @@ class _Reader(NamedTuple):
     axis_y: float
     cog_x: float  # the carrier's centre of gravity in its frame [m]
     cog_y: float
-
-
-class _Access(NamedTuple):
-    """The pymunk operations of the step loop, each called as ``function(handle, *values)``.
-
-    Two bindings exist: :data:`_PUBLIC_ACCESS`, the property getters and
-    setters of pymunk's classes called with the pymunk objects themselves,
-    and :data:`_NATIVE_ACCESS`, the Chipmunk C functions those properties
-    wrap, called with the C pointers they hold.  The native binding skips a
-    Python frame (two for setters, which pass through pymunk's typing
-    ``__setattr__``) and a ``Vec2d`` per call; it is used only after
-    :func:`_native_access` has checked it against the public one.  Vector
-    getters return objects with ``.x`` and ``.y``; vector setters take
-    ``(x, y)`` tuples.  ``step`` bypasses ``Space.step``'s Python bookkeeping
-    (mass checks of newly added bodies, deferred additions and removals,
-    post-step callbacks), none of which this simulator uses: every mass and
-    moment is validated before it reaches pymunk and nothing is added,
-    removed or called back during a step.
-    """
-
-    step: Callable[[Any, float], None]
-    get_position: Callable[[Any], Any]
-    get_velocity: Callable[[Any], Any]
-    get_angle: Callable[[Any], float]
-    get_angular_velocity: Callable[[Any], float]
-    set_position: Callable[[Any, tuple[float, float]], None]
-    set_velocity: Callable[[Any, tuple[float, float]], None]
-    set_angle: Callable[[Any, float], None]
-    set_angular_velocity: Callable[[Any, float], None]
-    set_motor_rate: Callable[[Any, float], None]
-    set_max_bias: Callable[[Any, float], None]
-    set_pin_distance: Callable[[Any, float], None]
-    set_pivot_anchor_a: Callable[[Any, tuple[float, float]], None]
-    handle: Callable[[Any], Any]
-
-
-_PUBLIC_ACCESS = _Access(
-    step=pymunk.Space.step,
-    get_position=pymunk.Body.position.fget,
-    get_velocity=pymunk.Body.velocity.fget,
-    get_angle=pymunk.Body.angle.fget,
-    get_angular_velocity=pymunk.Body.angular_velocity.fget,
-    set_position=pymunk.Body.position.fset,
-    set_velocity=pymunk.Body.velocity.fset,
-    set_angle=pymunk.Body.angle.fset,
-    set_angular_velocity=pymunk.Body.angular_velocity.fset,
-    set_motor_rate=pymunk.SimpleMotor.rate.fset,
-    set_max_bias=pymunk.Constraint.max_bias.fset,
-    set_pin_distance=pymunk.PinJoint.distance.fset,
-    set_pivot_anchor_a=pymunk.PivotJoint.anchor_a.fset,
-    handle=lambda item: item,
-)
-
-
-def _native_handle(item: Any) -> Any:
-    """The Chipmunk pointer a pymunk Space, Body or Constraint wraps."""
-    if isinstance(item, pymunk.Space):
-        return item._space
-    if isinstance(item, pymunk.Body):
-        return item._body
-    return item._constraint
-
-
-def _native_access() -> _Access | None:
-    """Chipmunk's C functions behind the properties of :data:`_PUBLIC_ACCESS`, or ``None``.
-
-    ``None`` when this pymunk does not expose them as its 7.x releases do, or
-    when a probe Space read and written through them disagrees with the
-    public properties.
-    """
-    try:
-        from pymunk._chipmunk_cffi import lib
-
-        access = _Access(
-            step=lib.cpSpaceStep,
-            get_position=lib.cpBodyGetPosition,
-            get_velocity=lib.cpBodyGetVelocity,
-            get_angle=lib.cpBodyGetAngle,
-            get_angular_velocity=lib.cpBodyGetAngularVelocity,
-            set_position=lib.cpBodySetPosition,
-            set_velocity=lib.cpBodySetVelocity,
-            set_angle=lib.cpBodySetAngle,
-            set_angular_velocity=lib.cpBodySetAngularVelocity,
-            set_motor_rate=lib.cpSimpleMotorSetRate,
-            set_max_bias=lib.cpConstraintSetMaxBias,
-            set_pin_distance=lib.cpPinJointSetDist,
-            set_pivot_anchor_a=lib.cpPivotJointSetAnchorA,
-            handle=_native_handle,
-        )
-        space = pymunk.Space()
-        body = pymunk.Body(2.0, 3.0)
-        body.center_of_gravity = (0.25, -0.5)
-        anchor = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-        motor = pymunk.SimpleMotor(anchor, body, 0.0)
-        pin = pymunk.PinJoint(anchor, body)
-        pivot = pymunk.PivotJoint(anchor, body, (0.0, 0.0), (0.0, 0.0))
-        space.add(body, anchor, motor, pin, pivot)
-        h = access.handle
-        access.set_position(h(body), (1.5, -2.5))
-        access.set_velocity(h(body), (0.75, 0.125))
-        access.set_angle(h(body), 0.625)
-        access.set_angular_velocity(h(body), -1.25)
-        access.set_motor_rate(h(motor), 0.375)
-        access.set_max_bias(h(pin), 4.5)
-        access.set_pin_distance(h(pin), 2.25)
-        access.set_pivot_anchor_a(h(pivot), (0.5, 0.25))
-        access.step(h(space), 0.01)
-        position, velocity = access.get_position(h(body)), access.get_velocity(h(body))
-        native = (
-            (position.x, position.y, velocity.x, velocity.y),
-            (access.get_angle(h(body)), access.get_angular_velocity(h(body))),
-        )
-        public = (tuple(body.position) + tuple(body.velocity), (body.angle, body.angular_velocity))
-        written = (motor.rate, pin.max_bias, pin.distance, tuple(pivot.anchor_a))
-    except (ImportError, AttributeError, TypeError):
-        return None
-    if native != public or written != (0.375, 4.5, 2.25, (0.5, 0.25)):
-        return None
-    return access
-
-
-_NATIVE_ACCESS = _native_access()
 
 
 class PymunkSimulator:
@@ -306,42 +94,25 @@ class PymunkSimulator:
     SERVO_REACH = 1.0e3
     #: Turning radius above which a control step is driven as a straight line [m].
     STRAIGHT_RADIUS = 100.0
-    #: Largest speed at which the drive pivot pulls p_m back onto the commanded arc [m/s]; explicit
-    #: sub-steps along the tangent drift outwards by (u_v h)^2 / (2 r) each.
-    DRIVE_CORRECTION_SPEED = 0.05
     #: Gain of the prismatic servos' position loop on the integral of u_q [1/s].
     FOLLOWING_GAIN = 5.0
-    #: Fraction of a stop's penetration left uncorrected after one second [-] (Chipmunk's error_bias).
-    STOP_ERROR_BIAS = 1.0e-6
 
     def __init__(self, robot: RobotDescription, stop_margin: float = 0.1, **options) -> None:
         if not isinstance(robot, RobotDescription):
             raise ValueError(f"robot must be a RobotDescription, got {robot!r}")
         self.options = PymunkOptions.from_kwargs(options)
-        _validate_physical(robot)
+        validate_physical(robot)
         self.robot = robot
         self.stop_margin = check_number("stop_margin", stop_margin, positive=False)
-        self._revolute = tuple(j.is_revolute for j in robot.joints)
-        self._stops = tuple(
-            (j.lower - self.stop_margin, j.upper + self.stop_margin) if j.is_limited else None for j in robot.joints
-        )
-        self._parent = tuple(
-            -1 if i == 0 else (i - 1 if j.parent is None else j.parent) for i, j in enumerate(robot.joints)
-        )
-        self._plans = self._plan_joints()
-        self._geometry = tuple(self._link_geometry(i) for i in range(robot.n))
-        platform = robot.platform
-        self._platform_moment = check_number(
-            "platform moment of inertia",
-            platform.mass * (platform.length * platform.length + platform.width * platform.width) / 12.0,
-        )
+        self._layout = MechanismLayout.of(robot, self.stop_margin)
         self._input_size = 2 + robot.n
         self._rate_limits = tuple(self.BLOW_UP_FACTOR * float(b) for b in robot.input_bounds)
-        self._joint_bounds = tuple(float(b) for b in robot.input_bounds[2:])
+        joint_bounds = tuple(float(b) for b in robot.input_bounds[2:])
         self._servos = tuple(
-            _Servo(i, self._revolute[i], *(stops if stops is not None else (-math.inf, math.inf)), bound)
-            for i, (stops, bound) in enumerate(zip(self._stops, self._joint_bounds, strict=True))
+            _Servo(plan.index, plan.revolute, *(plan.stops if plan.stops is not None else (-math.inf, math.inf)), bound)
+            for plan, bound in zip(self._plans, joint_bounds, strict=True)
         )
+        links = self._layout.links
         self._readers = tuple(
             _Reader(
                 plan.index + 1,
@@ -349,7 +120,7 @@ class PymunkSimulator:
                 plan.revolute,
                 *plan.anchor,
                 *plan.axis,
-                *((0.0, 0.0) if plan.carrier < 0 else self._geometry[plan.carrier].center_of_gravity),
+                *((0.0, 0.0) if plan.carrier < 0 else links[plan.carrier].center_of_gravity),
             )
             for plan in self._plans
         )
@@ -359,88 +130,16 @@ class PymunkSimulator:
         self._links: tuple[pymunk.Body, ...] = ()
         self._motors: tuple[pymunk.Constraint, ...] = ()
         self._access = _NATIVE_ACCESS or _PUBLIC_ACCESS
-        self._handles: tuple = ()
+        self._handles: Handles | tuple = ()
         self._pose = (0.0, 0.0, 0.0)
         self._q: tuple[float, ...] = (0.0,) * robot.n
         self._raw: tuple[float, ...] = (0.0,) * (3 + robot.n)
         self.physics_error: str | None = None
 
-    # ---------------------------------------------------------- mechanism
-    def _carrier(self, i: int) -> int:
-        """Body that physically carries joint ``i``'s origin (``-1`` = platform).
-
-        A joint mounted by an explicit ``mount`` on a prismatic parent is fixed
-        to the body that carries that parent's origin: the mount is measured
-        from the parent's joint origin, which does not slide.
-        """
-        parent = self._parent[i]
-        while parent >= 0 and self.robot.joints[i].mount is not None and not self._revolute[parent]:
-            i, parent = parent, self._parent[parent]
-        return parent
-
-    def _body_poses(self, x: float, y: float, theta: float, q) -> list[tuple[float, float, float]]:
-        """World pose ``(x, y, angle)`` of every link body's origin from the shared kinematic model."""
-        kinematics = self.robot.kinematics
-        _, angles, ends = kinematics.frames(q, theta)
-        jx, jy = kinematics.joint_position(x, y, theta)
-        poses = []
-        for i, joint in enumerate(self.robot.joints):
-            # the joint (revolute) or the inner end of the sliding rod (prismatic): `length` behind the link end
-            angle = angles[i]
-            poses.append(
-                (
-                    jx + ends[i][0] - joint.length * math.cos(angle),
-                    jy + ends[i][1] - joint.length * math.sin(angle),
-                    angle,
-                )
-            )
-        return poses
-
-    def _plan_joints(self) -> tuple[_JointPlan, ...]:
-        """Carrier, anchor and axis of every joint, in the carrier's body frame (they do not depend on ``q``)."""
-        robot = self.robot
-        q = robot.q_star
-        origins, angles, _ = robot.kinematics.frames(q, 0.0)
-        jx, jy = robot.kinematics.joint_position(0.0, 0.0, 0.0)
-        poses = self._body_poses(0.0, 0.0, 0.0, q)
-        plans = []
-        for i in range(robot.n):
-            carrier = self._carrier(i)
-            cx, cy, carrier_angle = (0.0, 0.0, 0.0) if carrier < 0 else poses[carrier]
-            anchor = _rotate(jx + origins[i][0] - cx, jy + origins[i][1] - cy, -carrier_angle)
-            axis = _rotate(math.cos(angles[i]), math.sin(angles[i]), -carrier_angle)
-            plans.append(_JointPlan(i, self._revolute[i], carrier, anchor, axis, self._stops[i]))
-        return tuple(plans)
-
-    def _link_geometry(self, i: int) -> _LinkGeometry:
-        joint = self.robot.joints[i]
-        end = (joint.length, 0.0)
-        segments = [((0.0, 0.0), end)]
-        for plan in self._plans:
-            if plan.carrier != i:
-                continue
-            ax, ay = plan.anchor
-            off_end = math.hypot(ax - end[0], ay - end[1]) > 1e-9
-            if off_end and math.hypot(ax, ay) > 1e-9:
-                segments.append(((0.0, 0.0), (ax, ay)))
-        lengths = [math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in segments]
-        total = sum(lengths)
-        mass = joint.mass
-        cog_x = sum(w * 0.5 * (a[0] + b[0]) for w, (a, b) in zip(lengths, segments, strict=True)) / total
-        cog_y = sum(w * 0.5 * (a[1] + b[1]) for w, (a, b) in zip(lengths, segments, strict=True)) / total
-        moment = 0.0
-        for length, (a, b) in zip(lengths, segments, strict=True):
-            rod_mass = mass * length / total
-            mid_x, mid_y = 0.5 * (a[0] + b[0]) - cog_x, 0.5 * (a[1] + b[1]) - cog_y
-            # a thin rod about its middle, moved to the link's centre of gravity
-            moment += rod_mass * (length * length / 12.0 + mid_x * mid_x + mid_y * mid_y)
-        label = f"joints[{i}]"
-        return _LinkGeometry(
-            tuple(segments),
-            check_number(f"{label}.mass", mass),
-            (check_finite(f"{label} centre of gravity", cog_x), check_finite(f"{label} centre of gravity", cog_y)),
-            check_number(f"{label} moment of inertia", moment),
-        )
+    @property
+    def _plans(self):
+        """Carrier, anchor, axis and stops of every joint (:class:`~mobman.envs.pymunk_mechanism.JointPlan`)."""
+        return self._layout.plans
 
     # ------------------------------------------------------------- building
     def reset(self, base_pose: Sequence[float], q: Sequence[float]) -> None:
@@ -458,8 +157,8 @@ class PymunkSimulator:
             raise ValueError(f"base_pose must be three finite numbers (x, y, theta), got {list(base_pose)!r}")
         q_array = self.robot.validate_q(q)
         q_start = [self._clip_to_stop(i, float(v)) for i, v in enumerate(q_array)]
-        for i, value in enumerate(q_start):
-            if self._revolute[i] and self._stops[i] is None:
+        for i, (value, plan) in enumerate(zip(q_start, self._plans, strict=True)):
+            if plan.revolute and plan.stops is None:
                 q_start[i] = wrap_angle_scalar(value)
         self.close()
         self._build(pose[0], pose[1], pose[2], q_start)
@@ -488,95 +187,25 @@ class PymunkSimulator:
             setattr(self, name, value)
 
     def _clip_to_stop(self, i: int, value: float) -> float:
-        stop = self._stops[i]
+        stop = self._plans[i].stops
         if stop is None:
             return value
         return stop[0] if value < stop[0] else stop[1] if value > stop[1] else value
 
     def _build(self, x: float, y: float, theta: float, q: list[float]) -> None:
-        robot, options = self.robot, self.options
-        space = pymunk.Space(threaded=False)
-        space.gravity = (0.0, 0.0)
-        space.iterations = options.iterations
-
-        control = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-        control.position = (x, y)
-        platform = pymunk.Body(robot.platform.mass, self._platform_moment)
-        platform.angle = theta
-        platform.position = (x, y)
-        space.add(control, platform)
-        # the tank pattern: velocity-only constraints whose force bounds are the wheels' grip
-        drive = pymunk.PivotJoint(control, platform, (0.0, 0.0), (0.0, 0.0))
-        drive.max_bias = self.DRIVE_CORRECTION_SPEED
-        drive.max_force = options.drive_force
-        turn = pymunk.GearJoint(control, platform, 0.0, 1.0)
-        turn.max_bias = 0.0
-        turn.max_force = options.drive_torque
-        space.add(drive, turn)
-
-        links: list[pymunk.Body] = []
-        motors: list[pymunk.Constraint] = []
-        for plan, geometry, (bx, by, angle) in zip(
-            self._plans, self._geometry, self._body_poses(x, y, theta, q), strict=True
-        ):
-            body = pymunk.Body(geometry.mass, geometry.moment)
-            # centre of gravity and angle first: Chipmunk turns a body about its centre of gravity
-            body.center_of_gravity = geometry.center_of_gravity
-            body.angle = angle
-            body.position = (bx, by)
-            space.add(body)
-            links.append(body)
-            carrier = platform if plan.carrier < 0 else links[plan.carrier]
-            if plan.revolute:
-                motor = pymunk.SimpleMotor(carrier, body, 0.0)
-                motor.max_force = options.joint_torque
-                constraints = [pymunk.PivotJoint(carrier, body, plan.anchor, (0.0, 0.0)), motor]
-                if plan.stops is not None:
-                    stop = pymunk.RotaryLimitJoint(carrier, body, plan.stops[0], plan.stops[1])
-                    stop.error_bias = self.STOP_ERROR_BIAS
-                    constraints.append(stop)
-            else:
-                lower, upper = plan.stops
-                ax, ay = plan.axis
-                # motor and stop act along one line from a point behind the stroke, so their
-                # lengths never reach zero; the groove keeps the rod on that line
-                back = abs(lower) + abs(upper) + 1.0
-                behind = (plan.anchor[0] - back * ax, plan.anchor[1] - back * ay)
-                beyond = (plan.anchor[0] + (upper + back) * ax, plan.anchor[1] + (upper + back) * ay)
-                stop = pymunk.SlideJoint(carrier, body, behind, (0.0, 0.0), back + lower, back + upper)
-                stop.error_bias = self.STOP_ERROR_BIAS
-                # a linear motor: the pin's bias, clamped to the speed by max_bias, is its target speed
-                motor = pymunk.PinJoint(carrier, body, behind, (0.0, 0.0))
-                motor.max_bias = 0.0
-                motor.max_force = options.joint_force
-                constraints = [
-                    pymunk.GrooveJoint(carrier, body, behind, beyond, (0.0, 0.0)),
-                    pymunk.GearJoint(carrier, body, angle - carrier.angle, 1.0),
-                    stop,
-                    motor,
-                ]
-            for constraint in constraints:
-                constraint.collide_bodies = False
-                space.add(constraint)
-            motors.append(motor)
-
-        self._space = space
-        self._control = control
-        self._platform = platform
-        self._drive = drive
-        self._links = tuple(links)
-        self._motors = tuple(motors)
+        mechanism = build_mechanism(self.robot, self._layout, self.options, x, y, theta, q)
+        self._space = mechanism.space
+        self._control = mechanism.control
+        self._platform = mechanism.platform
+        self._drive = mechanism.drive
+        self._links = mechanism.links
+        self._motors = mechanism.motors
         self._handles = self._bind_handles()
 
-    def _bind_handles(self) -> tuple:
+    def _bind_handles(self) -> Handles:
         """Chipmunk handles of the Space, the drive and every body and motor, for :attr:`_access`."""
-        handle = self._access.handle
-        return (
-            handle(self._space),
-            handle(self._control),
-            handle(self._drive),
-            tuple(handle(body) for body in (self._platform, *self._links)),
-            tuple(handle(motor) for motor in self._motors),
+        return bind_handles(
+            self._access, self._space, self._control, self._drive, (self._platform, *self._links), self._motors
         )
 
     def __getstate__(self) -> dict:
@@ -827,33 +456,3 @@ class PymunkSimulator:
         self._space = None
         self._control = self._platform = self._drive = None
         self._links = self._motors = self._handles = ()
-
-
-def _rotate(x: float, y: float, angle: float) -> tuple[float, float]:
-    c, s = math.cos(angle), math.sin(angle)
-    return (c * x - s * y, s * x + c * y)
-
-
-def _validate_physical(robot: RobotDescription) -> None:
-    """Re-check what Chipmunk needs: a description can be altered after its own validation.
-
-    Chipmunk aborts the process (no Python exception) on a non-positive or
-    non-finite mass or moment, so nothing reaches pymunk unchecked.
-    """
-    platform = robot.platform
-    for name in ("mass", "length", "width", "max_speed", "max_turn_rate"):
-        check_number(f"Platform.{name}", getattr(platform, name))
-    check_finite("axle_offset", robot.axle_offset)
-    for i, joint in enumerate(robot.joints):
-        for name in ("mass", "length", "max_velocity"):
-            check_number(f"joints[{i}].{name}", getattr(joint, name))
-        if joint.is_limited:
-            lower = check_finite(f"joints[{i}].lower", joint.lower)
-            upper = check_finite(f"joints[{i}].upper", joint.upper)
-            if not lower < upper:
-                raise ValueError(f"joints[{i}] limits must satisfy lower < upper, got ({lower!r}, {upper!r})")
-        elif not joint.is_revolute:
-            raise ValueError(f"joints[{i}] is prismatic and must be bounded, got no limits")
-        if joint.mount is not None:
-            for value in joint.mount:
-                check_finite(f"joints[{i}].mount", value)
