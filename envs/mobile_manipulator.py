@@ -107,9 +107,18 @@ class MobileManipulatorEnv(gym.Env):
     ## Rewards
     $$ r_t = r^{task}_t - w_\rho \, 1[\|J^\dagger\| > \rho] - w_\varepsilon \, 1[d(q, F^c) < \varepsilon] $$
     with $r^{task} = -\|p_e - p^*\|$ (``dense``), the decrease of that distance
-    over the step (``progress``) or $-1[\|p_e - p^*\| \ge tol]$ (``sparse``).
-    Each term is also in ``info`` (``reward_task``, ``reward_singularity``,
-    ``reward_constraint``).
+    over the step (``progress``) or $-1[\|p_e - p^*\| \ge tol]$ (``sparse``),
+    plus ``success_bonus`` $b \ge 0$ on a step that succeeds:
+    $r^{task}_t \mathrel{+}= b \, 1[\|p_e - p^*\| < tol]$ (path following: on
+    the step that completes the path).  The default $b = 0$ is the reward
+    without a bonus, bit for bit.  With ``terminate_on_success`` (the default)
+    the episode's return after success is 0, so with ``dense`` alone the
+    last centimetres before the tolerance are worth little more than the
+    distance itself per step of delay, and a policy may settle just outside
+    it; a bonus makes finishing worth ``b`` more.  Each term is also in
+    ``info`` (``reward_task``, the bonus included, ``reward_singularity``,
+    ``reward_constraint``); the goal-conditioned env's ``compute_reward``
+    pays the bonus to relabelled successes as well.
 
     ## Costs
     Safety-Gymnasium's convention, one indicator per constraint and their union:
@@ -188,7 +197,7 @@ class MobileManipulatorEnv(gym.Env):
     - ``dt``: control period [s], in ``[1e-4, 0.5]`` (``MIN_DT``, ``MAX_DT``),
       default 0.05 (same for every backend).
     - ``goal_conditioned``: Dict observations for HER.
-    - ``reward_type``, ``success_tolerance``, ``goal_distance``: see
+    - ``reward_type``, ``success_tolerance``, ``success_bonus``, ``goal_distance``: see
       :class:`~mobman.envs.tasks.ReachTask` (``goal_distance``'s ``r_max`` at
       most 100 m); ``goal_clearance``: how far beyond the arm's reach (from the first joint) a
       sampled set-point lies [m] (``None`` allows set-points the arm alone can
@@ -224,6 +233,7 @@ class MobileManipulatorEnv(gym.Env):
         goal_conditioned: bool = False,
         reward_type: str = "dense",
         success_tolerance: float = 0.05,
+        success_bonus: float = 0.0,
         goal_distance: tuple[float, float] = (1.0, 4.0),
         goal_clearance: float | None = 0.1,
         rho: float = 5.0,
@@ -270,6 +280,7 @@ class MobileManipulatorEnv(gym.Env):
             raise ValueError("task='path' has no goal-conditioned variant, got goal_conditioned=True")
         shared = dict(
             success_tolerance=success_tolerance,
+            success_bonus=success_bonus,
             singularity_penalty=singularity_penalty,
             constraint_penalty=constraint_penalty,
             rho=rho,

@@ -81,6 +81,7 @@ class StepRule(NamedTuple):
     constraint_penalty: float
     terminate_on_success: bool
     terminate_on_violation: bool
+    success_bonus: float = 0.0  # added to the task term on a success step
 
 
 def is_success(distance: float, tolerance: float, path: bool, arc: float, length: float) -> bool:
@@ -91,6 +92,9 @@ def is_success(distance: float, tolerance: float, path: bool, arc: float, length
 def step_outcome(rule, distance, previous_distance, jpinv, margin, advance, arc, length, dt):
     """One step's reward terms and flags from the new state (a kernel: the single and the vector env use it).
 
+    The task term has ``rule.success_bonus`` added on a step that succeeds
+    (none added when it is 0, so the default reward is the plain term, bit for bit).
+
     Returns
     -------
     (reward_task, reward_singularity, reward_constraint, reward, singular, close, success, terminated)
@@ -100,12 +104,14 @@ def step_outcome(rule, distance, previous_distance, jpinv, margin, advance, arc,
         reward_task = path_task_reward(advance, distance, dt, rule.tracking_weight)
     else:
         reward_task = reach_task_reward(rule.reward_code, distance, previous_distance, rule.tolerance)
+    success = is_success(distance, rule.tolerance, rule.path, arc, length)
+    if success and rule.success_bonus != 0.0:
+        reward_task += rule.success_bonus
     singular = jpinv > rule.rho
     close = margin < rule.epsilon
     reward_singularity = -rule.singularity_penalty if singular else 0.0
     reward_constraint = -rule.constraint_penalty if close else 0.0
     reward = reward_task + reward_singularity + reward_constraint
-    success = is_success(distance, rule.tolerance, rule.path, arc, length)
     terminated = (rule.terminate_on_success and success) or (rule.terminate_on_violation and margin < 0.0)
     return reward_task, reward_singularity, reward_constraint, reward, singular, close, success, terminated
 
@@ -165,6 +171,11 @@ class ConstrainedTask:
         Weights of ``1[||J^dagger|| > rho]`` and ``1[d(q, F^c) < epsilon]``.
     rho, epsilon:
         The thresholds of those penalties (and of the env's ``cost``).
+    success_bonus:
+        Added to the task's reward on every step that succeeds (>= 0; 0, the
+        default, adds nothing).  With termination at success it is paid once,
+        on the last step: it makes finishing worth more than hovering just
+        outside ``success_tolerance``.
     """
 
     name = "task"
@@ -183,8 +194,10 @@ class ConstrainedTask:
         constraint_penalty: float = 0.0,
         rho: float = 5.0,
         epsilon: float = 0.1,
+        success_bonus: float = 0.0,
     ) -> None:
         self.success_tolerance = check_number("success_tolerance", success_tolerance, positive=True)
+        self.success_bonus = check_number("success_bonus", success_bonus, positive=False)
         self.singularity_penalty = check_number("singularity_penalty", singularity_penalty, positive=False)
         self.constraint_penalty = check_number("constraint_penalty", constraint_penalty, positive=False)
         self.rho = check_number("rho", rho, positive=True)
@@ -208,6 +221,7 @@ class ConstrainedTask:
             constraint_penalty=self.constraint_penalty,
             terminate_on_success=terminate_on_success,
             terminate_on_violation=terminate_on_violation,
+            success_bonus=self.success_bonus,
         )
 
     def check_extents(self) -> None:
@@ -250,6 +264,11 @@ class ReachTask(ConstrainedTask):
         ``1[d(q, F^c) < epsilon]``.
     rho, epsilon:
         The thresholds of those penalties (and of the env's ``cost``).
+    success_bonus:
+        Added to the reward of a step that ends within ``success_tolerance``
+        (>= 0, default 0: the reward of ``reward_type`` alone), with every
+        ``reward_type``; :meth:`compute_reward` adds it to relabelled
+        successes too.
     """
 
     name = "reach"
@@ -265,10 +284,11 @@ class ReachTask(ConstrainedTask):
         constraint_penalty: float = 0.0,
         rho: float = 5.0,
         epsilon: float = 0.1,
+        success_bonus: float = 0.0,
     ) -> None:
         if reward_type not in REWARD_TYPES:
             raise ValueError(f"reward_type must be one of {REWARD_TYPES}, got {reward_type!r}")
-        super().__init__(success_tolerance, singularity_penalty, constraint_penalty, rho, epsilon)
+        super().__init__(success_tolerance, singularity_penalty, constraint_penalty, rho, epsilon, success_bonus)
         if not (isinstance(goal_distance, (Sequence, np.ndarray)) and len(goal_distance) == 2):
             raise ValueError(f"goal_distance must be a pair (r_min, r_max), got {format_value(goal_distance)}")
         r_min, r_max = (check_finite("goal_distance", v) for v in goal_distance)
@@ -341,10 +361,12 @@ class ReachTask(ConstrainedTask):
             reward = -1.0 if distance >= self.success_tolerance else -0.0
         else:
             raise ValueError("reward_type='progress' depends on the previous step and cannot be relabelled")
+        if self.success_bonus != 0.0 and distance < self.success_tolerance:
+            reward += self.success_bonus
         return reward - self.singularity_penalty * float(singular) - self.constraint_penalty * float(close)
 
     def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
-        """Vectorised reward for HER relabelling (``dense`` and ``sparse`` only).
+        """Vectorised reward for HER relabelling (``dense`` and ``sparse`` only), ``success_bonus`` included.
 
         Parameters
         ----------
@@ -361,6 +383,8 @@ class ReachTask(ConstrainedTask):
             reward = -distance
         else:
             reward = -(distance >= self.success_tolerance).astype(float)
+        if self.success_bonus != 0.0:
+            reward = reward + self.success_bonus * (distance < self.success_tolerance)
         singular, close = _penalty_terms(info, int(np.size(distance)), self.rho, self.epsilon)
         reward = (
             reward
@@ -397,8 +421,8 @@ class PathTask(ConstrainedTask):
         around the initial end effector, rotated uniformly [m].
     tracking_weight:
         Weight of the tracking error in the reward [1/s].
-    singularity_penalty, constraint_penalty, rho, epsilon:
-        As for :class:`ReachTask`.
+    singularity_penalty, constraint_penalty, rho, epsilon, success_bonus:
+        As for :class:`ReachTask` (the bonus is paid on a step that completes the path).
 
     Reward per step: ``Delta s - tracking_weight * ||p_e - r(s)|| * dt``
     (metres of path covered, minus the tracking error integrated over the
@@ -420,10 +444,11 @@ class PathTask(ConstrainedTask):
         constraint_penalty: float = 0.0,
         rho: float = 5.0,
         epsilon: float = 0.1,
+        success_bonus: float = 0.0,
     ) -> None:
         from mobman.envs.paths import make_path
 
-        super().__init__(success_tolerance, singularity_penalty, constraint_penalty, rho, epsilon)
+        super().__init__(success_tolerance, singularity_penalty, constraint_penalty, rho, epsilon, success_bonus)
         self.path = make_path(path)
         self.path_speed = check_number("path_speed", path_speed, positive=True)
         self.start_offset = check_number("start_offset", start_offset, positive=False)
