@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 
 from mobman.eval.figures import instants
+from mobman.eval.policies import build_policy, describer
+from mobman.eval.runner import make_env
 from mobman.eval.storage import atomic_write_bytes
 
 #: Frames of one animation at most (the episode is subsampled to fit).
@@ -61,9 +63,6 @@ def record_animation(
         If the env cannot render or the policy cannot be built.
     """
     import imageio.v3 as iio
-
-    from mobman.eval.policies import build_policy, describer
-    from mobman.eval.runner import make_env
 
     env = make_env(env_id, env_kwargs, render_mode="rgb_array")
     try:

@@ -146,8 +146,8 @@ def _fail(message: str) -> int:
 
 def _run(argv: list[str]) -> int:
     from mobman.eval.policies import parse_policy
+    from mobman.eval.results import ResultsFolder
     from mobman.eval.runner import check_policies
-    from mobman.eval.storage import exclusive_lock
 
     parser = _run_parser()
     args = parser.parse_args(argv)
@@ -171,7 +171,7 @@ def _run(argv: list[str]) -> int:
     if Path(out).exists() and not Path(out).is_dir():
         raise ValueError(f"--out {out} exists and is not a directory")
     # one writer per results folder, from its first file to its report
-    with exclusive_lock(out, "results folder"):
+    with ResultsFolder(out).lock():
         return _evaluate_and_report(args, argv, specs, env_kwargs, out)
 
 
@@ -235,12 +235,12 @@ def _report(argv: list[str]) -> int:
 
 
 def _repair(argv: list[str]) -> int:
-    from mobman.eval.runner import repair
+    from mobman.eval.results import ResultsFolder
 
     args = _repair_parser().parse_args(argv)
     if not Path(args.dir).is_dir():
         raise ValueError(f"{args.dir} is not a results folder (no such directory)")
-    result = repair(args.dir)
+    result = ResultsFolder(args.dir).repair()
     moved = len(result["damaged"]) + int(result["partial_last_line"])
     if not moved:
         print(f"{args.dir}: no damaged lines; {result['kept']} episode lines kept")

@@ -61,7 +61,8 @@ from mobman.eval.figures import (
 )
 from mobman.eval.metrics import PATH_METRICS
 from mobman.eval.records import trace_arrays
-from mobman.eval.storage import atomic_write_text, exclusive_lock, read_json
+from mobman.eval.results import ResultsFolder
+from mobman.eval.storage import atomic_write_text, read_json
 from mobman.eval.summary import episode_table, write_summary
 
 __all__ = [
@@ -221,11 +222,10 @@ def _load_traces(out_dir: Path, state) -> dict[str, dict[str, Any]]:
         If a trace is not a regular file (reading a FIFO would block) or
         names an episode that is not in the suite.
     """
-    from mobman.eval.runner import trace_path
-
     traces = {}
+    folder = ResultsFolder(out_dir)
     for label, spec in state.policies.items():
-        path = trace_path(out_dir, spec, 0)
+        path = folder.trace_path(spec, 0)
         if path.exists() and not path.is_file():
             raise ValueError(f"{path} is not a regular file (a trace is a JSON file)")
         if path.exists():
@@ -299,11 +299,10 @@ def _inputs(out: Path, reference: str | None) -> _Inputs:
     ValueError
         If the folder holds no recorded episode.
     """
-    from mobman.eval.runner import completed, load_run
-
-    state = load_run(out)
+    folder = ResultsFolder(out)
+    state = folder.load()
     summary = write_summary(out, reference=reference)
-    lines = list(completed(out, state.suite).values())
+    lines = list(folder.completed(state.suite).values())
     table = episode_table(lines)
     table = {label: table[label] for label in state.policies if label in table}
     if not table:
@@ -511,10 +510,8 @@ def _all_metrics_section(doc: Document, inputs: _Inputs) -> None:
 
 def _commands_section(doc: Document, inputs: _Inputs) -> None:
     """The commands that wrote the folder, each with its start time and package versions."""
-    from mobman.eval.runner import RUN_FILE
-
     doc.heading("Commands and versions")
-    run = read_json(inputs.out / RUN_FILE)
+    run = read_json(ResultsFolder(inputs.out).run_file)
     for command in run.get("commands", []):
         versions = ", ".join(f"{k} {v}" for k, v in command.get("versions", {}).items() if v)
         doc.code(" ".join(command.get("argv", [])) + f"\n# {command.get('started', '')}; {versions}")
@@ -580,7 +577,7 @@ def write_report(
     """
     if not Path(out_dir).is_dir():
         raise ValueError(f"{out_dir} is not a results folder (there is no such folder)")
-    with exclusive_lock(out_dir, "results folder"):
+    with ResultsFolder(out_dir).lock():
         return _write_report(out_dir, reference, animation, replay)
 
 

@@ -15,35 +15,13 @@ Where the env id registers a native vector env and the policy takes batches
 time per action.  Traced episodes, other policies and other ids run one
 episode at a time, as does ``batch_size=1``.
 
-Results folder (every file but the log written atomically, see
-:mod:`mobman.eval.storage`)::
-
-    suite.json       the initial conditions (mobman.eval.suite)
-    run.json         env id, env kwargs, policy recipes, every command run
-                     into the folder with the package versions it ran with
-                     and, once its episodes are done, their wall and CPU
-                     time ("timing"; CPU time counts the worker processes)
-    episodes.jsonl   one line per (policy, episode): all metrics of
-                     mobman.eval.metrics plus "policy", "episode", "seed"
-    traces/          per-step traces of the traced episodes (for plots)
-    summary.json     aggregates (mobman.eval.summary)
-    .lock            the writer's lock (mobman.eval.storage.exclusive_lock)
-    episodes.damaged.jsonl
-                     log lines set aside by :func:`repair` (kept)
-
-A folder belongs to one env id, one env configuration and one suite seed;
-anything else is refused (:class:`ResultsConflictError`).  Re-running a command
-skips the episodes already in the log, so an interrupted run resumes where it
-stopped; a larger ``episodes`` extends the suite (its first conditions do not
-change).
-
+The results folder (its layout, lock and log) is
+:class:`mobman.eval.results.ResultsFolder`.  Re-running a command skips the
+episodes already in the log, so an interrupted run resumes where it stopped;
+a larger ``episodes`` extends the suite (its first conditions do not change).
 One process writes a folder at a time: :func:`evaluate`,
-:func:`~mobman.eval.summary.write_summary` and :func:`repair` hold its lock,
-and a second writer is refused before it writes anything.  A log line that
-cannot be read back stops every reader with an error naming the file and the
-line (:func:`completed`); :func:`repair` sets such lines aside so that the
-same command re-runs their episodes.  The env id is stored as given (a
-``module:id`` included); reading a folder back imports nothing it names.
+:func:`~mobman.eval.summary.write_summary` and ``mobman-eval repair`` hold its
+lock, and a second writer is refused before it writes anything.
 Worker processes end with the process that started them, however it ends.
 """
 
@@ -52,13 +30,11 @@ from __future__ import annotations
 import math
 import os
 import platform
-import shlex
 import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -68,16 +44,10 @@ import numpy as np
 from mobman.eval.metrics import MetricContext, episode_metrics
 from mobman.eval.policies import PolicySpec, build_policy, describer, predicts_batches, spec_predicts_batches
 from mobman.eval.records import EpisodeRecord, EpisodeRecorder
-from mobman.eval.storage import DamagedLogError, JsonLines, exclusive_lock, read_json, write_json
-from mobman.eval.suite import InitialCondition, Suite, canonical_env_kwargs, generate_suite
-
-SUITE_FILE = "suite.json"
-RUN_FILE = "run.json"
-EPISODES_FILE = "episodes.jsonl"
-#: Damaged lines moved out of the log by :func:`repair` (kept, never deleted).
-DAMAGED_FILE = "episodes.damaged.jsonl"
-SUMMARY_FILE = "summary.json"
-TRACES_DIR = "traces"
+from mobman.eval.results import ResultsConflictError, ResultsFolder
+from mobman.eval.storage import write_json
+from mobman.eval.suite import InitialCondition, canonical_env_kwargs
+from mobman.eval.summary import write_summary
 
 #: Packages whose versions are stored with every command.
 VERSIONED_PACKAGES = (
@@ -94,10 +64,6 @@ VERSIONED_PACKAGES = (
 
 #: Episodes of one policy that one process steps as one batch, unless told otherwise.
 DEFAULT_BATCH_SIZE = 1024
-
-
-class ResultsConflictError(ValueError):
-    """The results folder holds results of another env, configuration or suite."""
 
 
 def package_versions() -> dict[str, str | None]:
@@ -479,211 +445,6 @@ def execute(
         bar.close()
 
 
-# ----------------------------------------------------------- results folder
-@dataclass
-class RunState:
-    """What a results folder holds, loaded by :func:`open_results`."""
-
-    out_dir: Path
-    env_id: str
-    env_kwargs: dict[str, Any]
-    suite: Suite
-    policies: dict[str, PolicySpec]
-    commands: list[dict[str, Any]]
-
-    def save(self) -> None:
-        """Write ``suite.json`` and ``run.json``."""
-        self.suite.save(self.out_dir / SUITE_FILE)
-        self.save_run()
-
-    def save_run(self) -> None:
-        """Write ``run.json`` (the suite as stored)."""
-        write_json(
-            self.out_dir / RUN_FILE,
-            {
-                "env_id": self.env_id,
-                "env_kwargs": self.env_kwargs,
-                "suite_seed": self.suite.seed,
-                "suite_episodes": len(self.suite),
-                "policies": {label: spec.to_json() for label, spec in self.policies.items()},
-                "commands": self.commands,
-            },
-        )
-
-
-def load_run(out_dir: str | os.PathLike) -> RunState:
-    """Read ``run.json`` and ``suite.json`` of a results folder (``ValueError`` if missing or malformed)."""
-    out = Path(out_dir)
-    if not (out / RUN_FILE).is_file() or not (out / SUITE_FILE).is_file():
-        raise ValueError(f"{out} holds no evaluation results (no {RUN_FILE} and {SUITE_FILE})")
-    try:
-        data = read_json(out / RUN_FILE)
-        policies = {label: PolicySpec.from_json(spec) for label, spec in data["policies"].items()}
-        return RunState(
-            out,
-            str(data["env_id"]),
-            dict(data["env_kwargs"]),
-            Suite.load(out / SUITE_FILE),
-            policies,
-            list(data.get("commands", [])),
-        )
-    except (KeyError, TypeError, ValueError) as error:
-        raise ValueError(f"{out}/{RUN_FILE} is malformed: {error}") from None
-
-
-def open_results(
-    out_dir: str | os.PathLike,
-    env_id: str,
-    env_kwargs: Mapping[str, Any],
-    episodes: int,
-    seed: int,
-    specs: Sequence[PolicySpec],
-) -> RunState:
-    """Create or reopen a results folder for this env, configuration, suite seed and policies.
-
-    Raises
-    ------
-    ResultsConflictError
-        If the folder holds results of another env id, env configuration,
-        suite or policy recipe under the same label.
-    """
-    out = Path(out_dir)
-    kwargs = canonical_env_kwargs(env_kwargs)
-    if out.exists() and not out.is_dir():
-        raise ResultsConflictError(f"--out {out} exists and is not a directory")
-    has_results = (out / RUN_FILE).exists() or (out / SUITE_FILE).exists() or (out / EPISODES_FILE).exists()
-    if not has_results:
-        suite = generate_suite(env_id, episodes, seed, kwargs)
-        state = RunState(out, env_id, kwargs, suite, {}, [])
-    else:
-        state = load_run(out)
-        stored = state.suite
-        if state.env_id != env_id:
-            raise ResultsConflictError(f"{out} holds results of env {state.env_id}, not {env_id}; choose another --out")
-        if state.env_kwargs != kwargs:
-            raise ResultsConflictError(
-                f"{out} holds results with env kwargs {state.env_kwargs}, not {kwargs}; choose another --out"
-            )
-        if stored.seed != seed:
-            raise ResultsConflictError(
-                f"{out} holds results of a different suite (seed {stored.seed}, not {seed}); choose another --out"
-            )
-        if episodes > len(stored):
-            suite = generate_suite(env_id, episodes, seed, kwargs)
-            if suite.conditions[: len(stored)] != stored.conditions:
-                raise ResultsConflictError(
-                    f"{out} holds results of a different suite: its {len(stored)} stored initial conditions "
-                    "differ from those the env draws now from the same seed (env changed?); choose another --out"
-                )
-            state.suite = suite
-    for spec in specs:
-        known = state.policies.get(spec.label)
-        if known is not None and known != spec:
-            raise ResultsConflictError(
-                f"{out} holds results of another policy labelled {spec.label!r} ({known.kind} {known.source}); "
-                "choose another --out"
-            )
-        state.policies[spec.label] = spec
-    return state
-
-
-def episode_line_problem(line: Mapping[str, Any]) -> str | None:
-    """What is wrong with one parsed line of ``episodes.jsonl``, or ``None`` if it can be read back.
-
-    A line needs ``policy`` (a string), ``episode`` (an integer >= 0) and
-    ``seed`` (an integer); every other field is a metric: a number, ``null``
-    (``nan``), ``"inf"`` or ``"-inf"`` (:mod:`mobman.eval.storage`).
-    """
-    for key in ("policy", "episode", "seed"):
-        if key not in line:
-            return f"the record has no {key!r}"
-    if not isinstance(line["policy"], str) or not line["policy"]:
-        return f"'policy' is {line['policy']!r}, not a non-empty string"
-    for key in ("episode", "seed"):
-        value = line[key]
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            return f"{key!r} is {value!r}, not an integer >= 0"
-    for key, value in line.items():
-        if key in ("policy", "episode", "seed") or value is None or value in ("inf", "-inf"):
-            continue
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            return f"metric {key!r} is {value!r}, not a number, null, 'inf' or '-inf'"
-    return None
-
-
-def repair_advice(out_dir: str | os.PathLike) -> str:
-    """How to recover from damaged lines in ``out_dir/episodes.jsonl``, for error messages."""
-    return (
-        f"run 'mobman-eval repair {shlex.quote(str(out_dir))}' to move the damaged lines to {DAMAGED_FILE} "
-        "(kept) and then the same evaluation command again to re-run exactly those episodes"
-    )
-
-
-def completed(out_dir: str | os.PathLike, suite: Suite) -> dict[tuple[str, int], dict[str, Any]]:
-    """Episode lines of the log that belong to ``suite`` (index and reset seed match), by (policy, episode).
-
-    Raises
-    ------
-    DamagedLogError
-        If a complete line of the log cannot be read back (not JSON, not an
-        object, a missing or mistyped field): the message names the file,
-        the line and what is wrong, and tells how to repair the folder
-        (:func:`repair`).  A partial last line, left by a run killed
-        mid-write, is not damage: it is ignored, and the next run trims it.
-    """
-    log = JsonLines(Path(out_dir) / EPISODES_FILE)
-    lines, _ = log.scan(check=episode_line_problem)
-    damaged = [line for line in lines if line.problem is not None]
-    if damaged:
-        raise DamagedLogError(log.path, damaged, advice=repair_advice(out_dir))
-    done: dict[tuple[str, int], dict[str, Any]] = {}
-    for entry in lines:
-        line = entry.record
-        index = line["episode"]
-        if index < len(suite) and suite.conditions[index].seed == line["seed"]:
-            done[(line["policy"], index)] = line
-    return done
-
-
-def repair(out_dir: str | os.PathLike) -> dict[str, Any]:
-    """Move the damaged lines of ``out_dir/episodes.jsonl`` to ``episodes.damaged.jsonl``, under the folder lock.
-
-    The damaged lines (see :func:`completed`) and a partial last line are
-    appended to :data:`DAMAGED_FILE`, which keeps everything ever moved there,
-    and the log is rewritten atomically without them.  Running the same
-    evaluation command again then re-runs exactly the episodes whose lines
-    were moved; ``summary.json`` keeps its earlier figures until that run
-    rewrites it.  Nothing is imported or built from the folder's contents.
-
-    Returns
-    -------
-    dict
-        ``{"damaged": [line numbers], "partial_last_line": bool, "kept": int,
-        "moved_to": path}``.
-
-    Raises
-    ------
-    ValueError
-        If ``out_dir`` holds no evaluation results.
-    FolderLockedError
-        If another process is writing the folder.
-    """
-    out = Path(out_dir)
-    if not (out / RUN_FILE).is_file() or not (out / SUITE_FILE).is_file():
-        raise ValueError(f"{out} holds no evaluation results (no {RUN_FILE} and {SUITE_FILE})")
-    with exclusive_lock(out, "results folder"):
-        log = JsonLines(out / EPISODES_FILE)
-        lines, tail = log.scan(check=episode_line_problem)
-        damaged = [line for line in lines if line.problem is not None]
-        log.move_out(damaged, out / DAMAGED_FILE, tail=True)
-    return {
-        "damaged": [line.number for line in damaged],
-        "partial_last_line": bool(tail),
-        "kept": len(lines) - len(damaged),
-        "moved_to": str(out / DAMAGED_FILE),
-    }
-
-
 def check_policies(env_id: str, policies: Sequence[PolicySpec], env_kwargs: Mapping[str, Any] | None = None) -> None:
     """Build every policy once on a probe env, so bad input fails before any file or worker exists.
 
@@ -776,7 +537,7 @@ def evaluate(
     ValueError
         For bad input (named), damaged results
         (:class:`~mobman.eval.storage.DamagedLogError`) or results of another
-        configuration (:class:`ResultsConflictError`).
+        configuration (:class:`~mobman.eval.results.ResultsConflictError`).
     FolderLockedError
         If another process is writing ``out_dir``.
     """
@@ -804,7 +565,7 @@ def evaluate(
         raise ResultsConflictError(f"--out {out} exists and is not a directory")
     if not policies_checked:
         check_policies(env_id, specs, env_kwargs)
-    with exclusive_lock(out, "results folder"):
+    with ResultsFolder(out).lock():
         return _evaluate_locked(
             env_id,
             specs,
@@ -837,21 +598,19 @@ def _evaluate_locked(
     batch_size: int = 1,
     executor: Callable[..., Iterable[tuple[str, int, dict, dict | None]]] = execute,
 ) -> dict[str, Any]:
-    from mobman.eval.summary import write_summary
-
     labels = [s.label for s in specs]
-    state = open_results(out_dir, env_id, env_kwargs, episodes, seed, specs)
+    folder = ResultsFolder(out_dir)
+    state = folder.open(env_id, env_kwargs, episodes, seed, specs)
     # read (and check) the log before anything is written: a damaged log
     # is refused with the folder as it was
-    done = completed(state.out_dir, state.suite)
+    done = folder.completed(state.suite)
     conditions = state.suite.conditions[:episodes]
     traced = {int(i) for i in trace_episodes}
-    traces_dir = state.out_dir / TRACES_DIR
     tasks = []
     for spec in specs:
         for condition in conditions:
             index = condition.index
-            trace_missing = index in traced and not trace_path(state.out_dir, spec, index).exists()
+            trace_missing = index in traced and not folder.trace_path(spec, index).exists()
             if (spec.label, index) not in done or trace_missing:
                 tasks.append((spec.label, index, index in traced))
     if workers is None:
@@ -868,7 +627,7 @@ def _evaluate_locked(
     state.commands.append(record)
     state.save()
 
-    log = JsonLines(state.out_dir / EPISODES_FILE)
+    log = folder.log()
     log.open_for_append()
     clock = _Clock()
     try:
@@ -880,15 +639,15 @@ def _evaluate_locked(
                 log.append(line)
                 done[(label, index)] = line
             if trace is not None:
-                traces_dir.mkdir(exist_ok=True)
+                folder.traces_dir.mkdir(exist_ok=True)
                 spec = state.policies[label]
-                write_json(trace_path(state.out_dir, spec, index), {"policy": label, "episode": index, **trace})
+                write_json(folder.trace_path(spec, index), {"policy": label, "episode": index, **trace})
     finally:
         log.close()
     record["timing"] = {"episodes_run": len(tasks), **clock.read()}
     state.save_run()
     first = reference if reference is not None else labels[0]
-    return write_summary(state.out_dir, reference=first)
+    return write_summary(folder.path, reference=first)
 
 
 class _Clock:
@@ -909,8 +668,3 @@ class _Clock:
     def read(self) -> dict[str, float]:
         """``{"wall_s": .., "cpu_s": ..}``, rounded to milliseconds."""
         return {"wall_s": round(time.perf_counter() - self.wall, 3), "cpu_s": round(self._cpu() - self.cpu, 3)}
-
-
-def trace_path(out_dir: str | os.PathLike, spec: PolicySpec, index: int) -> Path:
-    """Where the trace of ``spec`` on episode ``index`` is stored."""
-    return Path(out_dir) / TRACES_DIR / f"{spec.slug}-{index:05d}.json"

@@ -75,8 +75,9 @@ from typing import Any
 import numpy as np
 
 from mobman.eval.metrics import RATE_METRICS
+from mobman.eval.results import ResultsFolder, RunState
 from mobman.eval.stats import CONFIDENCE, mean_summary, paired_difference, rate_summary
-from mobman.eval.storage import decode_float, exclusive_lock, write_json
+from mobman.eval.storage import decode_float, write_json
 
 SUMMARY_FORMAT = 1
 #: Keys of an episode line that are not metrics.
@@ -166,22 +167,20 @@ def write_summary(out_dir: str | os.PathLike, reference: str | None = None) -> d
     FolderLockedError
         If another process is writing the folder.
     """
-    from mobman.eval.runner import load_run
+    folder = ResultsFolder(out_dir)
+    state = folder.load()  # first: refuses (and creates nothing in) a folder without results
+    with folder.lock():
+        return _write_summary(folder, state, reference)
 
-    state = load_run(out_dir)  # first: refuses (and creates nothing in) a folder without results
-    with exclusive_lock(out_dir, "results folder"):
-        return _write_summary(out_dir, state, reference)
 
-
-def _write_summary(out_dir: str | os.PathLike, state: Any, reference: str | None) -> dict[str, Any]:
-    from mobman.eval.runner import SUMMARY_FILE, completed
-
-    lines = list(completed(out_dir, state.suite).values())
+def _write_summary(folder: ResultsFolder, state: RunState, reference: str | None) -> dict[str, Any]:
+    out_dir = folder.path
+    lines = list(folder.completed(state.suite).values())
     table = episode_table(lines)
     order = [label for label in state.policies if label in table]
     table = {label: table[label] for label in order}
     if reference is None:
-        reference = _previous_reference(Path(out_dir) / SUMMARY_FILE)
+        reference = _previous_reference(folder.summary_file)
     if reference is not None and reference not in table:
         if reference in state.policies:
             raise ValueError(f"reference {reference!r} has no recorded episodes in {out_dir}")
@@ -195,7 +194,7 @@ def _write_summary(out_dir: str | os.PathLike, state: Any, reference: str | None
         "suite": {"seed": state.suite.seed, "episodes": len(state.suite), "fingerprint": state.suite.fingerprint},
         **summarize(table, reference),
     }
-    write_json(Path(out_dir) / SUMMARY_FILE, summary)
+    write_json(folder.summary_file, summary)
     return summary
 
 

@@ -5,7 +5,8 @@ import pytest
 import mobman.eval.batched as batched
 from mobman.eval.cli import main
 from mobman.eval.policies import PolicySpec, parse_policy
-from mobman.eval.runner import EPISODES_FILE, evaluate
+from mobman.eval.results import EPISODES_FILE
+from mobman.eval.runner import evaluate
 from mobman.eval.storage import JsonLines, read_json
 
 REACH, PATH = "mobman/Reach3R-v0", "mobman/PathFollow3R-v0"

@@ -5,7 +5,8 @@ import pytest
 
 from mobman.eval.cli import main
 from mobman.eval.policies import parse_policy
-from mobman.eval.runner import DAMAGED_FILE, EPISODES_FILE, completed, evaluate, load_run, repair
+from mobman.eval.results import DAMAGED_FILE, EPISODES_FILE, ResultsFolder
+from mobman.eval.runner import evaluate
 from mobman.eval.storage import DamagedLogError, JsonLines
 from mobman.eval.summary import write_summary
 
@@ -77,7 +78,7 @@ def test_every_reader_names_the_file_the_line_and_the_damage(clean_folder, tmp_p
 
     before = files()
     readers = {
-        "completed": lambda: completed(out, load_run(out).suite),
+        "completed": lambda: ResultsFolder(out).completed(ResultsFolder(out).load().suite),
         "summary": lambda: write_summary(out),
         "resume": lambda: run(out),
     }
@@ -95,7 +96,7 @@ def test_every_reader_names_the_file_the_line_and_the_damage(clean_folder, tmp_p
 def test_repair_keeps_the_damaged_line_and_a_resume_reruns_exactly_that_episode(clean_folder, tmp_path, kind):
     out, raws = damaged_copy(clean_folder, tmp_path, kind)
     original = JsonLines(clean_folder / EPISODES_FILE).read()
-    result = repair(out)
+    result = ResultsFolder(out).repair()
     assert result["damaged"] == [2] and result["kept"] == EPISODES - 1
     assert (out / DAMAGED_FILE).read_bytes() == raws[1]
     assert (out / EPISODES_FILE).read_bytes() == b"".join(raws[:1] + raws[2:])
@@ -105,7 +106,7 @@ def test_repair_keeps_the_damaged_line_and_a_resume_reruns_exactly_that_episode(
     assert (out / EPISODES_FILE).read_bytes().startswith(b"".join(raws[:1] + raws[2:]))
     assert without_timing(resumed[-1]) == without_timing(original[1])
     # a second repair of a clean log moves nothing and keeps what was moved before
-    assert repair(out)["damaged"] == []
+    assert ResultsFolder(out).repair()["damaged"] == []
     assert (out / DAMAGED_FILE).read_bytes() == raws[1]
 
 
@@ -115,8 +116,8 @@ def test_a_partial_last_line_is_still_no_damage_and_repair_sets_it_aside(clean_f
     log = out / EPISODES_FILE
     raws = log.read_bytes().splitlines(keepends=True)
     log.write_bytes(b"".join(raws[:-1]) + raws[-1][:20])  # a run killed mid-write
-    assert len(completed(out, load_run(out).suite)) == EPISODES - 1
-    result = repair(out)
+    assert len(ResultsFolder(out).completed(ResultsFolder(out).load().suite)) == EPISODES - 1
+    result = ResultsFolder(out).repair()
     assert result == {**result, "damaged": [], "partial_last_line": True, "kept": EPISODES - 1}
     assert (out / DAMAGED_FILE).read_bytes() == raws[-1][:20] + b"\n"
     assert log.read_bytes() == b"".join(raws[:-1])

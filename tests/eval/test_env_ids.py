@@ -6,7 +6,8 @@ import pytest
 from mobman.envs.ids import resolve_env_id, split_env_id
 from mobman.eval.cli import main
 from mobman.eval.policies import parse_policy
-from mobman.eval.runner import EPISODES_FILE, completed, evaluate, load_run, make_env
+from mobman.eval.results import EPISODES_FILE, ResultsFolder
+from mobman.eval.runner import evaluate, make_env
 from mobman.eval.storage import JsonLines, read_json
 from mobman.eval.summary import write_summary
 from mobman.training.environment import check_env_id
@@ -87,8 +88,8 @@ def test_reading_a_results_folder_back_imports_no_module(user_module, tmp_path):
     assert marker.read_text().count("imported") == 1
     sys.modules.pop(name)
     marker.unlink()
-    state = load_run(tmp_path / "out")
+    state = ResultsFolder(tmp_path / "out").load()
     assert state.env_id == env_id
-    assert len(completed(tmp_path / "out", state.suite)) == 2
+    assert len(ResultsFolder(tmp_path / "out").completed(state.suite)) == 2
     write_summary(tmp_path / "out")
     assert name not in sys.modules and not marker.exists()

@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from mobman.eval.cli import main
-from mobman.eval.runner import EPISODES_FILE, RUN_FILE, SUITE_FILE, TRACES_DIR
+from mobman.eval.results import EPISODES_FILE, RUN_FILE, SUITE_FILE, TRACES_DIR
 from mobman.eval.storage import JsonLines, read_json
 from tests.cluster import LocalRayCluster
 

@@ -11,7 +11,8 @@ import pytest
 from mobman.eval.cli import main
 from mobman.eval.policies import PolicySpec, parse_policy
 from mobman.eval.report import Document, _is_gif, _load_traces, plot_setting, stored_rho_prime
-from mobman.eval.runner import evaluate, load_run
+from mobman.eval.results import ResultsFolder
+from mobman.eval.runner import evaluate
 from mobman.eval.storage import read_json, write_json
 
 ENV = "mobman/Reach3R-v0"
@@ -126,7 +127,7 @@ def test_a_trace_naming_an_episode_outside_the_suite_is_refused_by_name(crafted,
     trace = out / "traces" / "hybrid-00000.json"
     write_json(trace, {**read_json(trace), "episode": 7})
     with pytest.raises(ValueError, match="hybrid-00000.json names episode 7, not one of the suite's 0..1"):
-        _load_traces(out, load_run(out))
+        _load_traces(out, ResultsFolder(out).load())
 
 
 def test_report_help_says_it_makes_no_animations(capsys):
@@ -200,7 +201,7 @@ def test_a_trace_that_is_not_a_regular_file_is_refused_by_name(crafted, tmp_path
     trace.unlink()
     os.mkfifo(trace)
     with pytest.raises(ValueError, match="hybrid-00000.json is not a regular file"):
-        _load_traces(out, load_run(out))
+        _load_traces(out, ResultsFolder(out).load())
 
 
 def test_a_report_is_refused_while_another_process_writes_the_folder(crafted, tmp_path):

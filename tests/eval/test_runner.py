@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from mobman.eval.policies import PolicyError, PolicySpec, parse_policy
-from mobman.eval.runner import EPISODES_FILE, ResultsConflictError, evaluate
+from mobman.eval.results import EPISODES_FILE, ResultsConflictError
+from mobman.eval.runner import evaluate
 from mobman.eval.storage import JsonLines, read_json
 
 ENV = "mobman/Reach3R-v0"

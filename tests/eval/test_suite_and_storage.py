@@ -146,7 +146,8 @@ def test_a_second_process_cannot_take_a_held_folder_lock(tmp_path):
 
 def test_every_file_of_a_results_folder_gets_the_mode_the_umask_gives(tmp_path):
     from mobman.eval.policies import parse_policy
-    from mobman.eval.runner import EPISODES_FILE, evaluate, repair
+    from mobman.eval.results import EPISODES_FILE, ResultsFolder
+    from mobman.eval.runner import evaluate
 
     out = tmp_path / "out"
     previous = os.umask(0o027)
@@ -154,7 +155,7 @@ def test_every_file_of_a_results_folder_gets_the_mode_the_umask_gives(tmp_path):
         evaluate(ENV, [parse_policy("pinv")], 2, out, env_kwargs={"backend": "kinematic"}, workers=1, progress=False)
         with open(out / EPISODES_FILE, "ab") as stream:
             stream.write(b"null\n")
-        repair(out)  # writes episodes.damaged.jsonl and rewrites the log
+        ResultsFolder(out).repair()  # writes episodes.damaged.jsonl and rewrites the log
     finally:
         os.umask(previous)
     files = [p for p in out.rglob("*") if p.is_file()]
