@@ -3,7 +3,7 @@
 :func:`run_episode` plays one policy from one initial condition and returns its
 :class:`~mobman.eval.records.EpisodeRecord`.  :func:`evaluate` runs every
 (policy, episode) pair of a suite that a results folder does not hold yet, in
-``workers`` processes (``spawn`` start method: safe with torch), appends one
+``workers`` processes (forked, or spawned where torch or JAX is loaded), appends one
 line per finished episode to ``episodes.jsonl`` and finally writes
 ``summary.json``.
 
@@ -303,6 +303,64 @@ def _close_worker() -> None:
     _WORKER.clear()
 
 
+#: Modules whose threads or device state a forked process cannot inherit safely; with one of them
+#: imported, workers are spawned (a fresh interpreter each).
+FORK_UNSAFE_MODULES = ("torch", "jax", "tensorflow", "ray")
+
+
+#: Environment variable that chooses the workers' start method (``fork`` or ``spawn``) instead of :func:`start_method`.
+START_METHOD_VARIABLE = "MOBMAN_EVAL_START_METHOD"
+
+
+def start_method() -> str:
+    """``fork`` where the platform has it and no module of :data:`FORK_UNSAFE_MODULES` is imported, else ``spawn``.
+
+    A forked worker starts with this process's imports and compiled kernels
+    (no start-up to speak of); a spawned one imports everything again and is
+    safe with torch and JAX, which saved SB3 and SBX policies bring in.  The
+    environment variable :data:`START_METHOD_VARIABLE` overrides the choice
+    (``spawn`` for an env of your own whose module starts threads or holds a
+    device when it is imported).
+    """
+    import multiprocessing
+
+    chosen = os.environ.get(START_METHOD_VARIABLE)
+    if chosen:
+        if chosen not in ("fork", "spawn") or chosen not in multiprocessing.get_all_start_methods():
+            raise ValueError(
+                f"{START_METHOD_VARIABLE}={chosen!r}: must be 'spawn' or 'fork' (where this platform has it)"
+            )
+        return chosen
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return "spawn"
+    if any(name in sys.modules for name in FORK_UNSAFE_MODULES):
+        return "spawn"
+    return "fork"
+
+
+def _load_compiled_code(args: tuple, labels: Iterable[str]) -> None:
+    """Step each batched policy of ``labels`` once on a small vector env, so that its compiled kernels are loaded.
+
+    Forked workers then inherit the loaded code instead of each reading the
+    numba cache (about half a second per process).  ``args`` are the
+    workers' :func:`_init_worker` arguments; nothing is recorded.
+    """
+    from mobman.controllers.base import BATCH_THRESHOLD
+
+    _init_worker(*args[:4], ignore_interrupt=False, parent=None, batch_size=args[6])
+    try:
+        for label in labels:
+            policy = _worker_policy(label)
+            if not _batches(policy):
+                continue
+            vector_env = _worker_vector_env(BATCH_THRESHOLD)
+            observation, _ = vector_env.reset(seed=0)
+            action, _ = policy.predict(observation, episode_start=np.ones(BATCH_THRESHOLD, dtype=bool))
+            vector_env.step(action)
+    finally:
+        _close_worker()
+
+
 def _chunks(
     tasks: list[tuple[str, int, bool]],
     workers: int,
@@ -386,8 +444,9 @@ def execute(
     """Yield ``(label, episode, metrics, trace)`` for every task, as workers finish them.
 
     ``workers == 1`` runs in this process (no start-up cost), in the order
-    of ``tasks``; more use a ``spawn`` pool, whose workers return a chunk at
-    a time.  ``batch_size`` is the most
+    of ``tasks``; more use a pool of processes started by :func:`start_method`
+    (forked, with this process's compiled kernels loaded first, unless torch
+    or JAX is imported), whose workers return a chunk at a time.  ``batch_size`` is the most
     episodes of one policy a process steps as one batch (1: one at a time).
     """
     from tqdm.auto import tqdm
@@ -403,46 +462,56 @@ def execute(
         int(batch_size),
     )
     batched_labels = frozenset(spec.label for spec in specs if spec_predicts_batches(spec))
-    bar = tqdm(total=len(tasks), unit="ep", disable=not progress or not tasks, desc="episodes", dynamic_ncols=True)
-    try:
-        if workers <= 1 or len(tasks) <= 1:
-            _init_worker(*args[:4], ignore_interrupt=False, parent=None, batch_size=batch_size)
-            try:
-                for chunk in _chunks(tasks, 1, batch_size, batched_labels):
-                    for result in _iter_chunk(chunk):
-                        bar.update(1)
-                        yield result
-            finally:
-                _close_worker()
-            return
-        import multiprocessing
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-        from concurrent.futures.process import BrokenProcessPool
 
-        # an executor, not multiprocessing.Pool: a worker that dies (or fails
-        # to start) breaks the executor instead of being restarted for ever
-        executor = ProcessPoolExecutor(
-            max_workers=workers,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_init_worker,
-            initargs=args,
-        )
+    def progress_bar():
+        return tqdm(total=len(tasks), unit="ep", disable=not progress or not tasks, desc="episodes", dynamic_ncols=True)
+
+    if workers <= 1 or len(tasks) <= 1:
+        bar = progress_bar()
+        _init_worker(*args[:4], ignore_interrupt=False, parent=None, batch_size=batch_size)
         try:
-            chunks = _chunks(tasks, workers, batch_size, batched_labels)
-            pending = {executor.submit(_run_chunk, chunk) for chunk in chunks}
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in finished:
-                    for result in future.result():
-                        bar.update(1)
-                        yield result
-        except BrokenProcessPool as error:
-            message = f"a worker process died ({error}); finished episodes are kept, rerun to resume"
-            raise RuntimeError(message) from None
+            for chunk in _chunks(tasks, 1, batch_size, batched_labels):
+                for result in _iter_chunk(chunk):
+                    bar.update(1)
+                    yield result
         finally:
-            executor.shutdown(wait=True, cancel_futures=True)
+            _close_worker()
+            bar.close()
+        return
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    method = start_method()
+    if method == "fork" and batched_labels:
+        _load_compiled_code(args, batched_labels)  # once here, not once per worker
+    # an executor, not multiprocessing.Pool: a worker that dies (or fails
+    # to start) breaks the executor instead of being restarted for ever
+    executor = ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context(method),
+        initializer=_init_worker,
+        initargs=args,
+    )
+    bar = None
+    try:
+        chunks = _chunks(tasks, workers, batch_size, batched_labels)
+        pending = {executor.submit(_run_chunk, chunk) for chunk in chunks}
+        # the bar (and its monitor thread) only once the workers are forked
+        bar = progress_bar()
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                for result in future.result():
+                    bar.update(1)
+                    yield result
+    except BrokenProcessPool as error:
+        message = f"a worker process died ({error}); finished episodes are kept, rerun to resume"
+        raise RuntimeError(message) from None
     finally:
-        bar.close()
+        executor.shutdown(wait=True, cancel_futures=True)
+        if bar is not None:
+            bar.close()
 
 
 def check_policies(env_id: str, policies: Sequence[PolicySpec], env_kwargs: Mapping[str, Any] | None = None) -> None:

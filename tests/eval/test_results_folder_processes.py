@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from mobman.eval.runner import START_METHOD_VARIABLE
 from tests.eval.gated_env import GATE_VARIABLE, GATED_MODULE_ID
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -17,10 +18,13 @@ ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 
 
-def start(gate, out, *extra):
+def start(gate, out, *extra, start_method=None):
     command = [sys.executable, "-m", "mobman.eval", "--policy", "pinv", "--env", GATED_MODULE_ID]
     command += ["--env-kwargs", "backend=kinematic", "--out", str(out), "--no-report", "--no-progress", *extra]
     environment = {**os.environ, GATE_VARIABLE: str(gate), "PYTHONPATH": str(ROOT)}
+    environment.pop(START_METHOD_VARIABLE, None)
+    if start_method is not None:
+        environment[START_METHOD_VARIABLE] = start_method
     return subprocess.Popen(
         command, cwd=ROOT, env=environment, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -55,13 +59,14 @@ def children(pid):
 
 
 def alive(pid):
-    """Whether ``pid`` is still a running (not zombie) multiprocessing child of the test's run."""
+    """Whether ``pid`` is still a running (not zombie) child of the test's run: spawned (a multiprocessing
+    command line) or forked (the run's own command line)."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
         cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
     except OSError:
         return False
-    return stat[stat.rindex(")") + 2] != "Z" and b"multiprocessing" in cmdline
+    return stat[stat.rindex(")") + 2] != "Z" and (b"multiprocessing" in cmdline or b"mobman.eval" in cmdline)
 
 
 def test_a_second_writer_of_a_results_folder_is_refused_before_it_writes_anything(tmp_path):
@@ -92,15 +97,17 @@ def test_a_second_writer_of_a_results_folder_is_refused_before_it_writes_anythin
     assert sorted(keys) == [("pinv", 0), ("pinv", 1)]
 
 
-def test_workers_and_the_resource_tracker_end_when_mobman_eval_is_killed(tmp_path):
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_workers_and_the_resource_tracker_end_when_mobman_eval_is_killed(tmp_path, method):
     gate, out = tmp_path / "gate", tmp_path / "out"
     gate.mkdir()
-    parent = start(gate, out, "--episodes", "4", "--workers", "2")
+    parent = start(gate, out, "--episodes", "4", "--workers", "2", start_method=method)
     spawned = []
     try:
         wait_for(lambda: len(started_steppers(gate)) == 2, "both workers to step", process=parent)
         spawned = children(parent.pid)
-        assert len(spawned) >= 3  # two workers and the resource tracker
+        # two workers, and for spawned ones the resource tracker
+        assert len(spawned) >= (3 if method == "spawn" else 2)
         assert all(alive(pid) for pid in spawned)
         os.kill(parent.pid, signal.SIGKILL)
         parent.wait(timeout=10)
