@@ -655,6 +655,7 @@ def run_fidelity(recorder: Recorder, out: Path, starts: int | None) -> None:
 BATCHED_COMMANDS = (
     ("benchmarks/vector_env.py", ("--no-cold-compile",), "vector-env.txt"),
     ("benchmarks/batched_controllers.py", (), "batched-controllers.txt"),
+    ("benchmarks/harness.py", (), "harness.txt"),
 )
 #: Starts per id of the batched guarantee sweep.
 SWEEP_STARTS = 10_000
@@ -706,6 +707,15 @@ def page_batched(folder: Path) -> list[str]:
         "Each controller's `predict` one row at a time against one batched call on the same recorded rows.",
         "",
         *_verbatim(folder / "batched-controllers.txt"),
+        "",
+        "## The harness: whole `mobman-eval` commands",
+        "",
+        "1,000 hybrid episodes on the kinematic backend through `mobman-eval` as a user types it, each command a "
+        "fresh process into a fresh results folder (start-up, imports, the compiled kernels, the suite, the "
+        "episodes, the log and the summary), batched with the default and with 1 and 2 workers, against one "
+        "episode at a time (`--batch-size 1`, the peer); every run's records are checked equal.",
+        "",
+        *_verbatim(folder / "harness.txt"),
     ]
 
 

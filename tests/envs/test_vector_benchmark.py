@@ -2,25 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 from mobman.eval.storage import read_json
-
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "vector_env.py"
-
-
-def load_script():
-    spec = importlib.util.spec_from_file_location("vector_env_benchmark", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
+from tests.benchmark_scripts import load_benchmark
 
 
 def test_tiny_run_writes_positive_rates_under_the_expected_keys(tmp_path, capsys):
-    benchmark = load_script()
+    benchmark = load_benchmark("vector_env")
     out = tmp_path / "vector_env.json"
     env_id = "mobman/Reach3R-v0"
     settings = ["--steps", "5", "--repeats", "1", "--sizes", "2", "--ids", env_id, "--min-seconds", "0"]

@@ -2,27 +2,24 @@
 
 from __future__ import annotations
 
-import importlib
 import json
-from pathlib import Path
 
 import pytest
 
 from mobman.training.algorithms import get_algorithm
 from mobman.training.experiment import resolve_hyperparams
 from mobman.training.hyperparams import hyperparams_folder, load_hyperparams
+from tests.benchmark_scripts import load_benchmark
 from tests.training.helpers import fast_settings, train_fast
 
 ENV_ID = "mobman/Reach3R-v0"
 MANY_ENVS_FILE = hyperparams_folder() / "ppo_many_envs.yml"
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "ppo_many_envs.py"
 
 
 @pytest.fixture
-def benchmark(monkeypatch):
+def benchmark():
     """The benchmark script as a module (it lives outside the package)."""
-    monkeypatch.syspath_prepend(str(SCRIPT.parent))
-    return importlib.import_module(SCRIPT.stem)
+    return load_benchmark("ppo_many_envs")
 
 
 def test_many_env_file_loads_through_the_hyperparameter_loader():
