@@ -122,15 +122,16 @@ def hold_drifts(modes, ee_positions) -> dict[str, float]:
     """
     ee = np.asarray(ee_positions, dtype=float)
     worst = {"m": 0.0, "p": 0.0}
-    first = 0
-    for k in range(1, len(modes) + 1):
-        if k < len(modes) and modes[k] == modes[first]:
-            continue
+    if not len(modes):
+        return worst
+    labels = np.asarray(modes, dtype=object)
+    starts = [0, *(np.flatnonzero(labels[1:] != labels[:-1]) + 1).tolist()]
+    ends = [*starts[1:], len(modes)]
+    for first, last in zip(starts, ends):  # one interval: actions first .. last - 1
         mode = modes[first]
         if mode in worst:
-            segment = ee[first : k + 1]
+            segment = ee[first : last + 1]
             worst[mode] = max(worst[mode], float(np.max(np.linalg.norm(segment - segment[0], axis=1))))
-        first = k
     return worst
 
 

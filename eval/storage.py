@@ -204,7 +204,11 @@ def encode_floats(value: Any) -> Any:
             return "inf" if value > 0 else "-inf"
         return value
     if isinstance(value, Mapping):
-        return {str(k): encode_floats(v) for k, v in value.items()}
+        # a finite float stays as it is without a call: an episode line holds some sixty of them
+        return {
+            str(k): v if type(v) is float and math.isfinite(v) else encode_floats(v)  # noqa: E721 - not a subclass
+            for k, v in value.items()
+        }
     if isinstance(value, (list, tuple, set, frozenset)):
         return [encode_floats(v) for v in value]
     if hasattr(value, "tolist") and callable(value.tolist):  # numpy array or scalar
