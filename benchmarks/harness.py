@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -39,6 +38,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from mobman.eval.machine import available_cores
 from mobman.eval.storage import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
                 times[name].append((wall, float(run["commands"][-1]["timing"]["wall_s"])))
 
     peer = statistics.median(wall for wall, _ in times["one at a time"]) if not args.no_peer else None
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = available_cores()
     print(f"{args.env} (kinematic), policy {args.policy}, {args.episodes} episodes, {cores} cores, "
           f"{args.repeats} rounds")  # fmt: skip
     print(f"{'configuration':<24}{'whole command median':>22}{'fastest':>10}{'episode phase':>16}{'peer / this':>13}")

@@ -66,6 +66,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import unwrap_vec_normalize
 
 from mobman.envs.arguments import non_negative_int, positive_int
+from mobman.eval.machine import available_cores
 from mobman.eval.storage import read_json, write_json
 
 ENV_ID = "mobman/Reach3R-v0"
@@ -307,7 +308,7 @@ def machine() -> dict[str, Any]:
         "platform": platform.platform(),
         "python": platform.python_version(),
         "torch": torch.__version__,
-        "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
+        "cores": available_cores(),
         "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
     }
 

@@ -6,6 +6,7 @@ Modules, in the order data flows through them:
 * :mod:`mobman.eval.policies` -- controller names, saved SB3 runs, factories;
 * :mod:`mobman.eval.runner` -- the episode loop, worker processes, resumable runs;
 * :mod:`mobman.eval.results` -- the results folder: its layout, lock, log and repair;
+* :mod:`mobman.eval.machine` -- package versions and cores, recorded with every result;
 * :mod:`mobman.eval.records` -- per-step records from ``info`` and the reported mode;
 * :mod:`mobman.eval.metrics` -- per-episode metrics (policy-agnostic);
 * :mod:`mobman.eval.stats` -- Wilson and bootstrap intervals, paired differences;

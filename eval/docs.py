@@ -194,7 +194,7 @@ class Recorder:
         return result
 
     def provenance(self, study: str, started: str) -> dict[str, Any]:
-        from mobman.eval.runner import package_versions
+        from mobman.eval.machine import package_versions
 
         versions = package_versions()
         return {

@@ -339,7 +339,7 @@ def reproduce(out_dir: str | os.PathLike) -> dict[str, Any]:
     the searched example's; ``equal_length`` holds the other's (no trace).
     """
     from mobman.eval.document import Document
-    from mobman.eval.runner import package_versions
+    from mobman.eval.machine import package_versions
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -29,18 +29,17 @@ from __future__ import annotations
 
 import math
 import os
-import platform
 import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mobman.eval.machine import available_cores, package_versions
 from mobman.eval.metrics import MetricContext, episode_metrics
 from mobman.eval.policies import PolicySpec, build_policy, describer, predicts_batches, spec_predicts_batches
 from mobman.eval.records import EpisodeRecord, EpisodeRecorder
@@ -49,32 +48,8 @@ from mobman.eval.storage import write_json
 from mobman.eval.suite import InitialCondition, canonical_env_kwargs
 from mobman.eval.summary import write_summary
 
-#: Packages whose versions are stored with every command.
-VERSIONED_PACKAGES = (
-    "mobman",
-    "gymnasium",
-    "numpy",
-    "pymunk",
-    "stable-baselines3",
-    "sb3-contrib",
-    "torch",
-    "matplotlib",
-)
-
-
 #: Episodes of one policy that one process steps as one batch, unless told otherwise.
 DEFAULT_BATCH_SIZE = 1024
-
-
-def package_versions() -> dict[str, str | None]:
-    """Versions of Python, the platform and :data:`VERSIONED_PACKAGES` (``None`` if not installed)."""
-    versions: dict[str, str | None] = {"python": platform.python_version(), "platform": platform.platform()}
-    for name in VERSIONED_PACKAGES:
-        try:
-            versions[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            versions[name] = None
-    return versions
 
 
 def make_env(env_id: str, env_kwargs: Mapping[str, Any] | None = None, **extra: Any):
@@ -420,10 +395,7 @@ def default_workers(tasks: Sequence[tuple[str, int, bool]] | None = None, batche
     one process per :data:`BATCHED_EPISODES_PER_WORKER` of them is started,
     at least one and at most one per core.
     """
-    try:
-        cores = max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:
-        cores = max(1, os.cpu_count() or 1)
+    cores = available_cores()
     batched = frozenset(batched_labels)
     untraced = [label for label, _, traced in tasks or () if not traced]
     if not untraced or any(label not in batched for label in untraced):

@@ -36,8 +36,9 @@ from pathlib import Path
 import yaml
 
 from mobman.envs.arguments import non_negative_int, parse_assignments, positive_int
+from mobman.eval.machine import available_cores
 from mobman.training.algorithms import DEFAULT_FRAMEWORK, FRAMEWORKS, get_algorithm
-from mobman.training.experiment import Options, RunSettings, available_cores, start_run
+from mobman.training.experiment import Options, RunSettings, start_run
 from mobman.training.hyperparams import load_hyperparams
 from mobman.training.runs import read_run_info
 

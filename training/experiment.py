@@ -15,15 +15,12 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
-import platform
 import shlex
 import signal
 import sys
 import threading
 import time
 from dataclasses import asdict, dataclass, field
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +34,8 @@ from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckA
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
+from mobman.eval.machine import available_cores
+from mobman.eval.machine import package_versions as package_versions_of
 from mobman.eval.storage import LOCK_FILE, atomic_write_text, exclusive_lock, write_json
 from mobman.training import checkpoint, runs
 from mobman.training.algorithms import DEFAULT_FRAMEWORK, Algorithm, check_framework, get_algorithm, jax_settings
@@ -161,26 +160,15 @@ class Options:
     callbacks: list[Any] = field(default_factory=list)
 
 
-def available_cores() -> int:
-    """CPU cores this process may run on."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:
-        return max(1, os.cpu_count() or 1)
-
-
 def package_versions(framework: str = DEFAULT_FRAMEWORK) -> dict[str, str]:
     """Python, platform and :data:`RECORDED_PACKAGES` versions (``"not installed"`` where missing).
 
     A ``jax`` run adds :data:`JAX_PACKAGES`.
     """
-    versions = {"python": platform.python_version(), "platform": platform.platform()}
-    for name in RECORDED_PACKAGES + (JAX_PACKAGES if framework == "jax" else ()):
-        try:
-            versions[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            versions[name] = "not installed"
-    return versions
+    packages = RECORDED_PACKAGES + (JAX_PACKAGES if framework == "jax" else ())
+    return {
+        name: "not installed" if version is None else version for name, version in package_versions_of(packages).items()
+    }
 
 
 def _check_positive_int(value: Any, name: str, minimum: int = 1) -> int:
