@@ -24,7 +24,7 @@ feasible set, ``q*``, input bounds) and the env's control period ``dt``.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -308,7 +308,7 @@ class ScriptedPolicy:
     def initial_state(self) -> np.ndarray:
         return np.zeros(self.STATE_SIZE)
 
-    def describe_one(self, row: np.ndarray) -> dict[str, Any]:
+    def describe_one(self, row: Sequence[float] | np.ndarray) -> dict[str, Any]:
         return {"mode": None, "task_space": True, "transition": None}
 
     def control(self, obs: layout.DecodedObservation, row: np.ndarray, episode_start: bool) -> list[float]:

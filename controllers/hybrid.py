@@ -173,13 +173,13 @@ class HybridLaws(NamedTuple):
     The other fields are those of :class:`HybridParameters`.
     """
 
-    bounds: tuple
+    bounds: tuple | np.ndarray  # a tuple, or an array once arrays() made one
     path_following: bool
     axle_offset: float
     dt: float
     half_steps: int
-    q_star: tuple
-    wraps: tuple
+    q_star: tuple | np.ndarray
+    wraps: tuple | np.ndarray
     b_star: tuple
     beta_star: float
     designed: bool

@@ -31,7 +31,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -202,10 +202,11 @@ def run_batch(
         raise ValueError(f"a batch of {N} rows needs at least {N} conditions, got {len(pending)}")
     action_dim = vector_env.single_action_space.shape[0]
     recorder = BatchRecorder(N, capacity=getattr(vector_env, "max_episode_steps", None) or 64)
-    running: list[InitialCondition | None] = [pending.popleft() for _ in range(N)]
+    initial = [pending.popleft() for _ in range(N)]
+    running: list[InitialCondition | None] = list(initial)
     is_running = np.ones(N, dtype=np.bool_)
     resets = _RowResets(vector_env)
-    observation, infos = resets.reset(range(N), running, first=True)
+    observation, infos = resets.reset(range(N), initial, first=True)
     for rows, info in infos:
         recorder.observe_rows(info, rows)
     episode_start = np.ones(N, dtype=np.bool_)
@@ -251,7 +252,11 @@ def run_batch(
         if not ended:
             continue
         for row in ended:
-            yield running[row], recorder.finish_row(row, bool(terminated[row]), bool(truncated[row]))
+            # an ended row is a running one, so it has its condition
+            yield (
+                cast(InitialCondition, running[row]),
+                recorder.finish_row(row, bool(terminated[row]), bool(truncated[row])),
+            )
             running[row] = None
         is_running[ended] = False
         if pending:

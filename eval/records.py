@@ -121,7 +121,7 @@ class EpisodeRecord:
         if self.base_pose is None or self.q is None:
             raise ValueError("this record holds no trace; record it with EpisodeRecorder(trace=True)")
         path = {}
-        if self.path_following:
+        if self.path_progress is not None and self.path_rate is not None:  # path_following
             path = {"path_progress": self.path_progress.tolist(), "path_rate": self.path_rate.tolist()}
             if self.path is not None:
                 path["path"] = self.path.tolist()
@@ -338,7 +338,7 @@ class BatchRecorder:
             column[rows, k] = value if select is None else value[select]
         error = info.get("physics_error")
         if error is not None:
-            if single:
+            if isinstance(rows, int):
                 self._errors[rows] = (int(k), error)
             else:
                 flagged = rows[np.asarray(info["_physics_error"])[rows]]
@@ -375,7 +375,7 @@ class BatchRecorder:
 
     def _new_columns(self, info: Mapping[str, Any], single: bool) -> dict[str, np.ndarray]:
         """One column per recorded key; the path columns when ``info`` has ``path_rate``, the trace's when tracing."""
-        keys = (*STATE_KEYS, "ee_pos")
+        keys: tuple[str, ...] = (*STATE_KEYS, "ee_pos")
         if "path_rate" in info:
             keys += PATH_KEYS
         if self.trace:
@@ -390,10 +390,11 @@ class BatchRecorder:
     def _grow(self) -> None:
         """Double the length of every column."""
         old, self._capacity = self._capacity, 2 * self._capacity
-        for key, column in (self._columns or {}).items():
+        columns = self._columns if self._columns is not None else {}
+        for key, column in columns.items():
             grown = np.zeros((self.num_rows, self._capacity + 1, *column.shape[2:]))
             grown[:, : old + 1] = column
-            self._columns[key] = grown
+            columns[key] = grown
         if self._actions is not None:
             grown = np.zeros((self.num_rows, self._capacity, self._actions.shape[2]))
             grown[:, :old] = self._actions
@@ -424,17 +425,20 @@ class BatchRecorder:
             column = columns.get(key)
             return None if column is None else column[row, :states].copy()
 
+        def state_series(key: str) -> np.ndarray:  # one of STATE_KEYS or ee_pos: every record has it
+            return columns[key][row, :states].copy()
+
         path_progress, path_rate = series("path_progress"), series("path_rate")
         record = EpisodeRecord(
-            time=series("time"),
-            ee_pos=series("ee_pos"),  # (T + 1, 2)
-            distance=series("distance"),
-            jpinv_norm=series("jpinv_norm"),
-            joint_margin=series("joint_margin"),
-            cost=series("cost"),
+            time=state_series("time"),
+            ee_pos=state_series("ee_pos"),  # (T + 1, 2)
+            distance=state_series("distance"),
+            jpinv_norm=state_series("jpinv_norm"),
+            joint_margin=state_series("joint_margin"),
+            cost=state_series("cost"),
             is_success=columns["is_success"][row, :states] > 0.5,
             # (T, 2 + n), or (T, 3 + n) with the path rate
-            actions=self._actions[row, :steps].copy() if steps else np.zeros((0, 0)),
+            actions=self._actions[row, :steps].copy() if steps and self._actions is not None else np.zeros((0, 0)),
             modes=modes,
             task_space=np.array([report[1] for report in reports], dtype=bool)[codes],
             transitions=tuple(map([report[2] for report in reports].__getitem__, listed)),

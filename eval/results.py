@@ -275,6 +275,8 @@ class ResultsFolder:
         done: dict[tuple[str, int], dict[str, Any]] = {}
         for entry in lines:
             line = entry.record
+            if line is None:  # only a damaged line has none, and those raised above
+                continue
             index = line["episode"]
             if index < len(suite) and suite.conditions[index].seed == line["seed"]:
                 done[(line["policy"], index)] = line

@@ -313,7 +313,7 @@ def start_method() -> str:
     return "fork"
 
 
-def _load_compiled_code(args: tuple, labels: Iterable[str]) -> None:
+def _load_compiled_code(args: tuple[str, dict, list, list, bool, int, int], labels: Iterable[str]) -> None:
     """Step each batched policy of ``labels`` once on a small vector env, so that its compiled kernels are loaded.
 
     Forked workers then inherit the loaded code instead of each reading the
