@@ -65,6 +65,7 @@ nav:
       - Speed: results/speed.md
       - Physics fidelity: results/fidelity.md
       - The batched core: results/batched.md
+      - The evaluation harness: results/harness.md
       - Reinforcement learning: results/rl.md
       - PPO on many envs: results/ppo-many-envs.md
   - API reference:

@@ -655,7 +655,6 @@ def run_fidelity(recorder: Recorder, out: Path, starts: int | None) -> None:
 BATCHED_COMMANDS = (
     ("benchmarks/vector_env.py", ("--no-cold-compile",), "vector-env.txt"),
     ("benchmarks/batched_controllers.py", (), "batched-controllers.txt"),
-    ("benchmarks/harness.py", (), "harness.txt"),
 )
 #: Starts per id of the batched guarantee sweep.
 SWEEP_STARTS = 10_000
@@ -707,16 +706,39 @@ def page_batched(folder: Path) -> list[str]:
         "Each controller's `predict` one row at a time against one batched call on the same recorded rows.",
         "",
         *_verbatim(folder / "batched-controllers.txt"),
-        "",
-        "## The harness: whole `mobman-eval` commands",
-        "",
-        "1,000 hybrid episodes on the kinematic backend through `mobman-eval` as a user types it, each command a "
-        "fresh process into a fresh results folder (start-up, imports, the compiled kernels, the suite, the "
-        "episodes, the log and the summary), batched with the default and with 1 and 2 workers, against one "
-        "episode at a time (`--batch-size 1`, the peer); every run's records are checked equal.",
+    ]
+
+
+#: The harness benchmark's figures in its study's folder.
+HARNESS_RESULT = "harness.json"
+
+
+def run_harness(recorder: Recorder, out: Path, starts: int | None) -> None:
+    result = os.path.relpath(out / HARNESS_RESULT, recorder.root)
+    _script(recorder, "benchmarks/harness.py", ("--json", result), out, "harness.txt")
+
+
+def page_harness(folder: Path) -> list[str]:
+    return [
+        "1,000 hybrid-controller episodes on the kinematic backend through `mobman-eval` as a user types it, each "
+        "command a fresh process into a fresh results folder, so the times hold the interpreter's start-up, the "
+        "imports, the compiled kernels, the policy, the suite, the episodes, the log and the summary. Batched "
+        "(the default; then with 1 and 2 workers) against one episode at a time (`--batch-size 1`, the peer), "
+        "the rounds alternating; every run's per-episode records are checked equal to the first's.",
         "",
         *_verbatim(folder / "harness.txt"),
     ]
+
+
+def headline_harness(folder: Path) -> str:
+    path = folder / HARNESS_RESULT
+    with reading(path):
+        rows = stored_json(path)["rows"]
+        batched, peer = rows["batched"]["median_s"], rows["one at a time"]["median_s"]
+    return (
+        f"1,000 hybrid episodes through mobman-eval: {batched:.1f} s for the whole command batched, "
+        f"{peer:.1f} s one at a time ({peer / batched:.1f}x)"
+    )
 
 
 #: The many-env PPO benchmark's result file in its study's folder.
@@ -1015,6 +1037,7 @@ HEADLINES: dict[str, Callable[[Path], str]] = {
     "speed": _described("env steps/s beside Reacher-v5, µs per action beside np.linalg.pinv, harness overhead"),
     "fidelity": _described("pymunk against the exact kinematic model under the same actions; solver budgets"),
     "batched": _described("10,000 starts per id through the batched hybrid controller; vector env and batched predict"),
+    "harness": headline_harness,
     "rl": headline_rl,
     "ppo-many-envs": headline_ppo_many_envs,
 }
@@ -1074,6 +1097,7 @@ STUDIES: dict[str, Study] = {
         Study("speed", "Speed", run_speed, page_speed),
         Study("fidelity", "Physics fidelity", run_fidelity, page_fidelity),
         Study("batched", "The batched core", run_batched, page_batched, f"sweep starts per id ({SWEEP_STARTS})"),
+        Study("harness", "The evaluation harness", run_harness, page_harness),
         Study("rl", "Reinforcement learning", run_rl, page_rl),
         Study("ppo-many-envs", "PPO on many envs", run_ppo_many_envs, page_ppo_many_envs),
     )
