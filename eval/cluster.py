@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import socket
 import sys
 from collections import Counter
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -30,6 +31,8 @@ from mobman.eval.suite import InitialCondition
 INSTALL_HINT = 'pip install "mobman[cluster]"'
 #: ``ADDRESS`` that starts a Ray instance on this machine instead of joining a cluster.
 LOCAL_ADDRESS = "local"
+#: Seconds an address gets to accept a connection before it is called unreachable.
+CONNECT_TIMEOUT = 5.0
 #: Ray's switch between cluster addresses (``1``, Linux's default) and the loopback address only (``0``).
 LOOPBACK_ONLY_VARIABLE = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
@@ -53,15 +56,46 @@ def import_ray(address: str | None = None) -> Any:
     return ray
 
 
+def check_address(address: str, timeout: float = CONNECT_TIMEOUT) -> None:
+    """Refuse at once a ``HOST:PORT`` (or ``ray://HOST:PORT``) address where nothing accepts a connection.
+
+    ``ray.init`` keeps retrying an address that does not answer, for minutes;
+    this tries one TCP connection instead.  ``local`` and ``auto`` (the
+    cluster ``ray start`` last started on this machine, which Ray looks up
+    and refuses at once when there is none) are left to Ray.
+
+    Raises
+    ------
+    ValueError
+        For an address of another form, or one that does not answer within ``timeout`` seconds.
+    """
+    if address in (LOCAL_ADDRESS, "auto"):
+        return
+    host, colon, port = address.removeprefix("ray://").rpartition(":")
+    if not colon or not host or not port.isdigit():
+        raise ValueError(f"--ray {address!r} is not HOST:PORT, ray://HOST:PORT, auto or {LOCAL_ADDRESS}")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as error:
+        reason = error.strerror or type(error).__name__
+        raise ValueError(
+            f"no Ray cluster answers at --ray {address} ({reason}); start one there with `ray start --head` "
+            "or give the address `ray start` printed"
+        ) from None
+
+
 @contextlib.contextmanager
 def ray_connection(address: str) -> Iterator[Any]:
     """Connect this process to the Ray cluster at ``address`` (``ray.init``'s form) and disconnect at the end.
 
     ``"local"`` starts a Ray instance on this machine for the duration (no
     dashboard; on the loopback address where this process imports Ray first,
-    see :func:`import_ray`) and stops it afterwards.  Yields the ``ray`` module.
+    see :func:`import_ray`) and stops it afterwards.  An address where nothing
+    answers is refused at once (:func:`check_address`).  Yields the ``ray`` module.
     """
     ray = import_ray(address)
+    check_address(address)
     if address == LOCAL_ADDRESS:
         ray.init(include_dashboard=False, log_to_driver=False)
     else:

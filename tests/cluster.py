@@ -141,6 +141,42 @@ class LocalRayCluster:
             parts.append(f"--- {log.name}\n{log.read_text(errors='replace')[-2000:]}")
         return "\n".join(parts)
 
+    def kill_node(self, index: int, wait: float = 10.0) -> list[int]:
+        """SIGKILL every process of node ``index`` at once, as if its machine died; returns their ids.
+
+        The node's processes are its ``ray start`` process group and that
+        process's descendants (Ray's worker processes leave the group, and
+        the processes they start are theirs); no other node's process is
+        touched.  :meth:`stop` still ends the other nodes and checks that
+        nothing is left.
+
+        Raises
+        ------
+        RuntimeError
+            If one of them is still alive after ``wait`` seconds.
+        """
+        if index == 0:
+            raise ValueError("node 0 is the head; killing it ends the cluster (stop() does that)")
+        process = self.processes[index]
+        group = process.pid
+        # frozen first, so that none starts a process the kill would miss (its parent gone, it is nobody's)
+        victims: set[int] = set()
+        while True:
+            found = {group, *_descendants([group])} - victims
+            if not found:
+                break
+            for pid in found:
+                _signal(pid, signal.SIGSTOP)
+            victims |= found
+        _kill_group(group)
+        for pid in victims:
+            _kill(pid)
+        process.wait()
+        left = _left([group], sorted(victims), wait=wait)
+        if left:
+            raise RuntimeError(f"processes {left} of Ray node {index} are still alive")
+        return sorted(victims)
+
     def stop(self, grace: float = 10.0) -> None:
         """End every node and the processes in their process groups, then remove the temporary folder.
 
@@ -220,8 +256,12 @@ def _state(pid: int) -> tuple[str, int, int] | None:
 
 
 def _kill(pid: int) -> None:
+    _signal(pid, signal.SIGKILL)
+
+
+def _signal(pid: int, signum: int) -> None:
     try:
-        os.kill(pid, signal.SIGKILL)
+        os.kill(pid, signum)
     except ProcessLookupError:
         pass
 

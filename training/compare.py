@@ -12,7 +12,8 @@ Usage::
                                       [--env mobman/Reach3R-v0] [--env-kwargs backend=kinematic]
                                       [--vec-env dummy] [--controllers hybrid pinv] [--episodes 100]
                                       [--out results/compare] [--no-train] [--stochastic] [--parallel N]
-                                      [--no-report] [--no-animation]
+                                      [--save-freq N] [--hyperparams KEY=VALUE ...] [--no-report] [--no-animation]
+                                      [--ray ADDRESS [--storage ROOT] [--cpus-per-run N] [--retries N]]
 
 The full comparison (default budgets: 2M PPO steps, 300k for the others, per
 seed) takes hours on a few cores; ``--timesteps 500 --seeds 1`` checks the
@@ -29,6 +30,18 @@ are scored once: their policy is deterministic.  ``--no-report`` and
 of ``OUT/eval/report.md`` take most of its time when the suite is small, and
 ``mobman-eval report OUT/eval`` draws the figures later from the stored results (animations come
 only from ``mobman-eval run``: a report builds no policy from a results folder).
+
+``--ray ADDRESS`` trains the runs as tasks on a Ray cluster instead of this
+machine's processes (:class:`mobman.training.cluster.RayTrainer`; ``local``
+starts Ray on this machine): each run asks for the CPUs it needs, runs the
+same ``mobman-train`` command on a node, into ``ROOT/runs/<algo>_seed<seed>``
+under ``--storage ROOT`` (default ``--out``), a folder every node mounts at the
+same path, and is retried from its newest checkpoint when its node dies.
+The evaluation then runs as ``mobman-eval --ray ADDRESS`` (locally for
+``local``), and the tables are those of a local comparison.  Before anything
+starts, an address where no cluster answers, a storage root that a node cannot
+write and runs asking for more CPUs than the largest node has are refused.
+Without ``--ray`` nothing imports Ray.
 
 Every child (each ``mobman-train``, the ``mobman-eval`` call) ends with this
 script: Ctrl-C reaches them as it reaches the script, SIGTERM is handed on to
@@ -118,6 +131,10 @@ def train_command(algo: str, seed: int, run_dir: Path, args: argparse.Namespace)
         command += ["--n-envs", str(args.n_envs)]
     if args.eval_freq is not None:
         command += ["--eval-freq", str(args.eval_freq)]
+    if args.save_freq is not None:
+        command += ["--save-freq", str(args.save_freq)]
+    if args.hyperparams:
+        command += ["--hyperparams", *args.hyperparams]
     if args.vec_env:
         command += ["--vec-env", args.vec_env]
     return command
@@ -135,6 +152,11 @@ def evaluation_command(
     if args.env_kwargs:
         command += ["--env-kwargs", *args.env_kwargs]
     command += ["--episodes", str(args.episodes), "--seed", str(args.eval_seed), "--out", str(eval_dir)]
+    if args.ray is not None:
+        from mobman.eval.cluster import LOCAL_ADDRESS
+
+        if args.ray != LOCAL_ADDRESS:
+            command += ["--ray", args.ray]
     if args.no_report:
         command.append("--no-report")
     if args.no_animation:
@@ -473,6 +495,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--parallel", type=positive_int, default=1, help="runs trained at once, each with one torch thread (1)"
     )
     parser.add_argument("--eval-freq", type=non_negative_int, help="mobman-train --eval-freq")
+    parser.add_argument("--save-freq", type=non_negative_int, help="mobman-train --save-freq")
+    parser.add_argument(
+        "--hyperparams", nargs="+", metavar="KEY=VALUE", help="mobman-train --hyperparams, for every algorithm's runs"
+    )
     parser.add_argument("--vec-env", choices=VEC_ENVS, help="mobman-train --vec-env")
     parser.add_argument("--controllers", nargs="*", default=["hybrid", "pinv"], help="controllers scored beside")
     parser.add_argument("--episodes", type=positive_int, default=100, help="evaluation episodes (100)")
@@ -484,6 +510,27 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-train", action="store_true", help="score and tabulate finished runs only; train nothing")
     parser.add_argument(
         "--stochastic", action="store_true", help="also score every run with sampled actions (mobman-eval --stochastic)"
+    )
+    cluster = parser.add_argument_group('Ray cluster (pip install "mobman[cluster]")')
+    cluster.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        help="train the runs as tasks on the Ray cluster at ADDRESS (HOST:PORT, ray://HOST:PORT or auto, as "
+        "ray.init takes it; 'local' starts Ray on this machine) and evaluate there too",
+    )
+    cluster.add_argument(
+        "--storage",
+        metavar="ROOT",
+        help="folder of the run directories (ROOT/runs) and their logs (ROOT/logs), which every node mounts at the "
+        "same path (default: --out)",
+    )
+    cluster.add_argument(
+        "--cpus-per-run",
+        type=positive_int,
+        help="CPUs each run's task asks for (default 1; n_envs with --vec-env subproc)",
+    )
+    cluster.add_argument(
+        "--retries", type=non_negative_int, default=3, help="times a run is retried after its node died (3)"
     )
     return parser
 
@@ -500,30 +547,70 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.ray is None and args.cpus_per_run is not None:
+        parser.error("--cpus-per-run needs --ray")
+    if args.ray is not None and args.parallel != 1:
+        parser.error("--parallel is for runs on this machine; with --ray the cluster's CPUs set how many train at once")
     try:
         algorithms = [get_algorithm(name).name for name in args.algos]
         check_env_id(args.env)
         parse_assignments(args.env_kwargs, "--env-kwargs")
+        if args.hyperparams:
+            from mobman.training.hyperparams import load_hyperparams
+
+            overrides = parse_assignments(args.hyperparams, "--hyperparams")
+            for algo in algorithms:  # a key one of the algorithms refuses is named before any run starts
+                load_hyperparams(get_algorithm(algo), args.env, overrides)
+        from mobman.training.cluster import run_cpus, storage_root  # imports nothing of Ray
+
+        # the same path on every node: absolute for a cluster
+        root = storage_root(args.storage or args.out, absolute=args.ray is not None)
+        if args.ray is not None:
+            cpus = {algo: run_cpus(algo, args) for algo in algorithms}
     except ValueError as error:
         print(f"{PROG}: error: {error}", file=sys.stderr)
         return 2
     out = Path(args.out)
-    (out / "runs").mkdir(parents=True, exist_ok=True)
     log: dict = {"command": shlex.join([PROG, *(argv if argv is not None else sys.argv[1:])]), "runs": []}
+    if args.ray is None:
+        (root / "runs").mkdir(parents=True, exist_ok=True)
+        jobs = grid_jobs(algorithms, root, args)
+        with ChildProcesses() as children:
+            status = train_all(jobs, args.parallel, root / "logs", log, children=children)
+            if status != 0:
+                return status
+            return _evaluate(jobs, out, log, args, children)
+    from mobman.eval.cluster import ray_connection
+    from mobman.training.cluster import RayTrainer, check_cluster
+
+    try:
+        with ray_connection(args.ray) as ray:
+            # everything is checked before the first run starts: the address (ray_connection), storage, CPUs
+            check_cluster(ray, root, cpus, args.ray)
+            (root / "runs").mkdir(parents=True, exist_ok=True)
+            jobs = grid_jobs(algorithms, root, args)
+            status = RayTrainer(ray, args, cpus, retries=args.retries)(jobs, root / "logs", log)
+    except (ValueError, RuntimeError) as error:
+        print(f"{PROG}: error: {error}", file=sys.stderr)
+        return 2
+    if status != 0:
+        return status
+    with ChildProcesses() as children:
+        return _evaluate(jobs, out, log, args, children)
+
+
+def grid_jobs(algorithms: list[str], root: Path, args: argparse.Namespace) -> list[Job]:
+    """The (algorithm, seed) runs of the grid in ``root/runs``, each with its ``mobman-train`` command."""
     jobs: list[Job] = []
     for algo in algorithms:
         for seed in range(args.seeds):
-            run_dir = out / "runs" / f"{algo}_seed{seed}"
+            run_dir = root / "runs" / f"{algo}_seed{seed}"
             command = train_command(algo, seed, run_dir, args)
             if args.no_train and command:
                 print(f"{algo} seed {seed}: not trained or not finished, left out ({run_dir})")
                 continue
             jobs.append(Job(algo, seed, run_dir, command))
-    with ChildProcesses() as children:
-        status = train_all(jobs, args.parallel, out / "logs", log, children=children)
-        if status != 0:
-            return status
-        return _evaluate(jobs, out, log, args, children)
+    return jobs
 
 
 def _evaluate(jobs: list[Job], out: Path, log: dict, args: argparse.Namespace, children: ChildProcesses) -> int:
