@@ -10,6 +10,7 @@ Examples::
     mobman-train --resume runs/sac_1                      # after an interruption
     mobman-train --resume runs/sac_1 --timesteps 600000   # train a finished run further
     python -m mobman.training.hyperparams --algo ppo      # where the packaged YAML file is installed
+    mobman-train tune --algo sac --env mobman/Reach3R-v0 --trials 50   # Ray Tune search (see tune --help)
 
 Checkpoints are taken at rollout starts (after a training update), so a
 resume continues exactly.  Ctrl-C (SIGINT) lets the rollout in progress and
@@ -186,9 +187,13 @@ def _settings(args: argparse.Namespace, parser: argparse.ArgumentParser):
 
 def main(argv: list[str] | None = None, prog: str = "mobman-train") -> int:
     """Run the CLI; returns the exit status (0 done, 1 training failed, 2 bad input or run in use, 130 interrupted)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["tune"]:  # the hyper-parameter search (Ray Tune), mobman.training.tune
+        from mobman.training.tune import main as tune
+
+        return tune(argv[1:])
     parser = build_parser()
     parser.prog = prog
-    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     from mobman.training.experiment import Options, open_run, prepare_run
     from mobman.training.runs import read_run_info
