@@ -143,7 +143,7 @@ def check_cluster(ray: Any, root: Path, cpus: dict[str, int], address: str) -> l
         asked = ", ".join(f"{algo} {n}" for algo, n in too_big.items())
         raise ValueError(
             f"the runs ask for more CPUs than any node of the Ray cluster at {address} has ({asked}; the largest "
-            f"node has {largest}): lower --cpus-per-run or --n-envs, or add larger nodes"
+            f"node has {largest}): ask for fewer CPUs per run, or add larger nodes"
         )
     probe, token = f".mobman-probe-{secrets.token_hex(8)}", secrets.token_hex(16)
     try:

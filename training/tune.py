@@ -4,7 +4,8 @@ Usage::
 
     mobman-train tune --algo ALGO --env ID --trials N [--ray ADDRESS] [--timesteps T] [--env-kwargs K=V ...]
                       [--hyperparams K=V ...] [--n-envs N] [--report-every STEPS] [--grace-steps STEPS]
-                      [--episodes E] [--eval-seed S] [--seed S] [--cpus-per-trial C] [--out DIR]
+                      [--episodes E] [--eval-seed S] [--seed S] [--cpus-per-trial C] [--max-concurrent M]
+                      [--out DIR]
 
 Each trial draws hyper-parameters from the algorithm's search space
 (:data:`SEARCH_SPACES`; keys fixed with ``--hyperparams`` are not searched)
@@ -242,6 +243,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-seed", type=non_negative_int, default=0, help="seed of the scoring suite (0)")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="training seed and Optuna's seed (0)")
     parser.add_argument("--cpus-per-trial", type=positive_int, default=1, help="CPUs each trial asks for (1)")
+    parser.add_argument(
+        "--max-concurrent", type=positive_int, help="trials at once at most (default: as many as the CPUs allow)"
+    )
     parser.add_argument("--retries", type=non_negative_int, default=3, help="restarts of a failed trial (3)")
     parser.add_argument("--out", default="results/tune", help="study folder (results/tune)")
     return parser
@@ -257,10 +261,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: error: {error}", file=sys.stderr)
         return 2
     from mobman.eval.cluster import ray_connection
+    from mobman.training.cluster import check_cluster
 
     try:
         with ray_connection(args.ray) as ray:
-            _check_trial_cpus(ray, args)
+            # the trials' CPUs fit a node, and every node can write the study folder, before a trial starts
+            check_cluster(ray, Path(setup["out"]), {args.algo: args.cpus_per_trial}, args.ray)
             results = _search(args, setup, space, timesteps)
     except (ValueError, RuntimeError) as error:
         print(f"{PROG}: error: {error}", file=sys.stderr)
@@ -309,15 +315,6 @@ def _check(args: argparse.Namespace, argv: list[str]) -> tuple[dict[str, Any], d
     return setup, space, timesteps
 
 
-def _check_trial_cpus(ray: Any, args: argparse.Namespace) -> None:
-    largest = max((int(n.get("Resources", {}).get("CPU", 0)) for n in ray.nodes() if n.get("Alive")), default=0)
-    if args.cpus_per_trial > largest:
-        raise ValueError(
-            f"--cpus-per-trial {args.cpus_per_trial} is more than any node of the Ray cluster at {args.ray} has "
-            f"(the largest has {largest})"
-        )
-
-
 def _search(args: argparse.Namespace, setup: dict[str, Any], space: dict[str, Any], timesteps: int) -> Any:
     from ray import tune
     from ray.tune.schedulers import ASHAScheduler
@@ -339,6 +336,7 @@ def _search(args: argparse.Namespace, setup: dict[str, Any], space: dict[str, An
             search_alg=OptunaSearch(seed=args.seed),
             scheduler=scheduler,
             num_samples=args.trials,
+            max_concurrent_trials=args.max_concurrent,
         ),
         run_config=tune.RunConfig(
             name="study",
