@@ -92,17 +92,17 @@ def test_hyperparameter_value_the_algorithm_refuses_leaves_no_run_behind(capsys,
 
 
 def test_command_lines_answer_help_and_bad_algorithms_without_importing_torch():
-    """``--help`` and argument errors come back at once: SB3 and torch load only when a run is built."""
+    """``--help`` and argument errors come back at once: SB3 and torch load only when a run is built, Ray with --ray."""
     code = (
         "import contextlib, io, sys\n"
-        "from mobman.training import cli, compare, failures\n"
+        "from mobman.training import cli, cluster, compare, failures, tune\n"
         "for parser in (cli.build_parser(), compare.build_parser()):\n"
         "    with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
         "        parser.parse_args(['--help'])\n"
         "with contextlib.redirect_stderr(io.StringIO()) as err:\n"
         "    assert compare.main(['--algos', 'a3c']) == 2\n"
         "assert \"unknown algorithm 'a3c'\" in err.getvalue(), err.getvalue()\n"
-        "print(sorted(m for m in ('torch', 'stable_baselines3', 'sb3_contrib') if m in sys.modules))\n"
+        "print(sorted(m for m in ('torch', 'stable_baselines3', 'sb3_contrib', 'ray') if m in sys.modules))\n"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr

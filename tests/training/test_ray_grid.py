@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import re
-import subprocess
 import sys
 import threading
 import time
@@ -208,14 +207,3 @@ def test_ray_without_ray_installed_names_the_extra_to_install(monkeypatch, tmp_p
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
     error = _refused(capsys, [*GRID, "--ray", "local", "--out", str(tmp_path / "o")])
     assert 'pip install "mobman[cluster]"' in error and not (tmp_path / "o").exists()
-
-
-def test_without_ray_nothing_imports_ray():
-    code = (
-        "import sys\n"
-        "from mobman.training import cli, cluster, compare, tune\n"
-        "assert compare.main(['--algos', 'a3c']) == 2\n"
-        "assert 'ray' not in sys.modules, sorted(m for m in sys.modules if m.startswith('ray'))\n"
-    )
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stderr
