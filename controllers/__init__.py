@@ -146,14 +146,14 @@ def _model_source(env) -> tuple[Callable[..., Any], Callable[[Any], Any] | None]
             return [read(attribute, default) for read in readers]  # each env's own value, unviewed
 
         return _same_in_every_env(env, read_all), None
-    inner = env
-    while isinstance(inner, gym.Wrapper):
-        if isinstance(inner, gym.wrappers.NormalizeObservation):
+    layer = env
+    while isinstance(layer, gym.Wrapper):
+        if isinstance(layer, gym.wrappers.NormalizeObservation):
             raise ValueError(
                 f"env {env!r} normalises its observations (NormalizeObservation), which a controller cannot read: "
                 "build the controller from the env inside it (its .env) and pass that env's observations"
             )
-        inner = inner.env
+        layer = layer.env
     unwrapped = getattr(env, "unwrapped", env)
 
     def read(attribute: str, default: Any, view: Callable[[Any], Any] = lambda value: value) -> Any:

@@ -64,7 +64,7 @@ class ResolvedRateLaws(NamedTuple):
         Weighted least norm: the box-limited joints and their limits.
     """
 
-    bounds: tuple
+    bounds: tuple | np.ndarray
     path_following: bool
     axle_offset: float
     b_star: tuple
@@ -78,9 +78,9 @@ class ResolvedRateLaws(NamedTuple):
     damping: float
     adaptive: bool
     manipulability_threshold: float
-    limit_index: tuple
-    limit_lower: tuple
-    limit_upper: tuple
+    limit_index: tuple | np.ndarray
+    limit_lower: tuple | np.ndarray
+    limit_upper: tuple | np.ndarray
 
     def arrays(self) -> ResolvedRateLaws:
         """The same laws with numpy arrays for the sequences (one compiled signature for every robot)."""
@@ -233,7 +233,11 @@ class ResolvedRateController(ScriptedPolicy):
         """The :class:`ResolvedRateLaws` of this controller (built once)."""
         laws = self.__dict__.get("_laws")
         if laws is None:
-            limited = [(i, float(j.lower), float(j.upper)) for i, j in enumerate(self.robot.joints) if j.is_limited]
+            limited = [
+                (i, float(j.lower), float(j.upper))
+                for i, j in enumerate(self.robot.joints)
+                if j.lower is not None and j.upper is not None  # is_limited, once valid
+            ]
             laws = self._laws = ResolvedRateLaws(
                 bounds=self.bounds,
                 path_following=self.path_following,

@@ -27,6 +27,7 @@ from __future__ import annotations
 import hashlib
 import inspect
 import os
+import sys
 import time
 import warnings
 import weakref
@@ -81,7 +82,7 @@ KERNELS = (
 def _digest() -> str:
     sources = [inspect.getsource(kernel) for kernel in KERNELS]
     sources.append(inspect.getsource(laws.joint_margin))
-    sources.append(inspect.getsource(inspect.getmodule(_digest)))
+    sources.append(inspect.getsource(sys.modules[__name__]))
     sources.append(envs_batched.KERNEL_DIGEST)
     return hashlib.sha256("\n".join(sources).encode()).hexdigest()
 
@@ -123,9 +124,10 @@ def _cache_dir() -> str:
 
 
 _jit = numba.njit(cache=True, nogil=True)
-_model_cache_dir = numba.config.CACHE_DIR
+_model_cache_dir = numba.config.CACHE_DIR  # type: ignore[attr-defined]  # numba sets its config attributes at import
 if "NUMBA_CACHE_DIR" not in os.environ:
-    numba.config.CACHE_DIR = _cache_dir()  # read when each loop below is decorated
+    # read when each loop below is decorated
+    numba.config.CACHE_DIR = _cache_dir()  # type: ignore[attr-defined]  # numba sets its config attributes at import
 
 
 @_jit
@@ -185,7 +187,7 @@ def hybrid_rows(
         base.normalise_into(actions[i], u, controller_laws.bounds)
 
 
-numba.config.CACHE_DIR = _model_cache_dir
+numba.config.CACHE_DIR = _model_cache_dir  # type: ignore[attr-defined]  # numba sets its config attributes at import
 
 
 #: Per policy: its compiled loop and the arrays it reads, or ``()`` for the Python path (kept off the

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -24,12 +25,13 @@ import mobman.controllers as controllers
 import mobman.envs  # noqa: F401
 from mobman.envs import observation as layout
 from mobman.envs.arguments import positive_int
+from mobman.envs.mobile_manipulator import MobileManipulatorEnv
 
 
 def record_observations(env_id: str, steps: int, seed: int = 0) -> list:
     env = gym.make(env_id, backend="kinematic", init_margin=0.1)
     policy = controllers.make("hybrid", env)
-    observations = []
+    observations: list[tuple[Any, np.ndarray]] = []
     observation, _ = env.reset(seed=seed)
     state, start = None, np.array([True])
     episode = seed
@@ -77,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"unknown env id {args.env!r}")
     observations = record_observations(args.env, args.steps)
     env = gym.make(args.env, backend="kinematic")
-    robot = env.unwrapped.robot
+    robot = cast(MobileManipulatorEnv, env.unwrapped).robot
     jacobians = []
     for observation, _ in observations:
         decoded = layout.decode(observation, robot.n)

@@ -31,6 +31,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -38,6 +39,7 @@ import numpy as np
 import mobman.controllers as controllers
 import mobman.envs  # noqa: F401
 from mobman.envs.arguments import non_negative_int, positive_int
+from mobman.envs.mobile_manipulator import MobileManipulatorEnv
 from mobman.envs.robot import Joint, RobotDescription
 
 DEFAULT_ENVS = ("mobman/Reach3R-v0", "mobman/ReachRPR-v0", "mobman/ReachDualArm-v0")
@@ -65,8 +67,8 @@ def random_robot(rng: np.random.Generator, max_joints: int = 5) -> RobotDescript
             limit = float(rng.uniform(0.5, math.pi))
             joints.append(Joint("revolute", length, lower=-limit, upper=limit, parent=parent, mount=mount))
         else:
-            upper = float(rng.uniform(0.2, 1.0))
-            joints.append(Joint("prismatic", length, lower=0.0, upper=upper, parent=parent, mount=mount))
+            stroke = float(rng.uniform(0.2, 1.0))
+            joints.append(Joint("prismatic", length, lower=0.0, upper=stroke, parent=parent, mount=mount))
     parents = {(j.parent if j.parent is not None else k - 1) for k, j in enumerate(joints) if k > 0}
     leaves = [i for i in range(n) if i not in parents]
     tips = tuple((i, 1.0 / len(leaves)) for i in leaves)
@@ -171,12 +173,13 @@ def study(env_id: str, controller: str, starts: int, seed: int = 0, **env_kwargs
     env_kwargs.setdefault("backend", "kinematic")
     probe = gym.make(env_id, **env_kwargs)
     policy = controllers.make(controller, probe)
-    eps_e = getattr(policy, "params", None).eps_e if hasattr(policy, "params") else probe.unwrapped.epsilon
-    rho = policy.params.rho if hasattr(policy, "params") else probe.unwrapped.rho
+    params: Any = getattr(policy, "params", None)
+    eps_e = params.eps_e if hasattr(policy, "params") else cast(MobileManipulatorEnv, probe.unwrapped).epsilon
+    rho = params.rho if hasattr(policy, "params") else cast(MobileManipulatorEnv, probe.unwrapped).rho
     env = gym.make(env_id, init_margin=eps_e, **env_kwargs)
-    dt = env.unwrapped.dt
+    dt = cast(MobileManipulatorEnv, env.unwrapped).dt
     successes = margin_violations = jpinv_violations = cycling = stuck = 0
-    window = max(1, round(10.0 / env.unwrapped.dt))
+    window = max(1, round(10.0 / dt))
     min_margin, max_jpinv = math.inf, 0.0
     drifts = {"m": 0.0, "p": 0.0}
     times: list[float] = []

@@ -21,6 +21,7 @@ import hashlib
 import inspect
 import math
 import os
+import sys
 import time
 
 import numba
@@ -74,7 +75,7 @@ KERNELS = (
 
 def _digest() -> str:
     sources = [inspect.getsource(kernel) for kernel in KERNELS]
-    sources.append(inspect.getsource(inspect.getmodule(_digest)))
+    sources.append(inspect.getsource(sys.modules[__name__]))
     return hashlib.sha256("\n".join(sources).encode()).hexdigest()
 
 
@@ -99,7 +100,7 @@ def _cache_dir() -> str:
 
 
 if "NUMBA_CACHE_DIR" not in os.environ:
-    numba.config.CACHE_DIR = _cache_dir()
+    numba.config.CACHE_DIR = _cache_dir()  # type: ignore[attr-defined]  # numba sets its config attributes at import
 
 _jit = numba.njit(cache=True, nogil=True)
 

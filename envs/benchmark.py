@@ -33,12 +33,15 @@ import functools
 import math
 import sys
 import time
+from collections.abc import Callable
+from typing import cast
 
 import gymnasium as gym
 import numpy as np
 
 import mobman.envs
 from mobman.envs.arguments import non_negative_int, positive_int
+from mobman.envs.mobile_manipulator import MobileManipulatorEnv
 from mobman.envs.pymunk_simulator import PymunkOptions
 
 BACKENDS = ("kinematic", "pymunk")
@@ -47,6 +50,18 @@ FIDELITY_STEPS = 100
 FIDELITY_SEEDS = 5
 #: (substeps, iterations) of the solver-budget sweep; the first is the default.
 SOLVER_BUDGETS = ((4, 20), (4, 10), (2, 20), (2, 10), (1, 20))
+
+
+def base_env(env: gym.Env) -> MobileManipulatorEnv:
+    """The mobman env under ``env``'s wrappers."""
+    return cast(MobileManipulatorEnv, env.unwrapped)
+
+
+def action_shape(env: gym.Env) -> tuple[int, ...]:
+    """The shape of ``env``'s (Box) actions."""
+    shape = env.action_space.shape
+    assert shape is not None, "mobman envs and the reference envs have Box actions"
+    return shape
 
 
 def steps_per_second(make, steps: int, seed: int) -> float:
@@ -72,17 +87,17 @@ def steps_per_second(make, steps: int, seed: int) -> float:
 def throughput(steps: int, seed: int, repeats: int) -> None:
     """Best of ``repeats`` interleaved rounds per env: load from other processes only ever slows a round down."""
     print(f"throughput through gym.make (default wrappers), {steps} steps each, best of {repeats} interleaved rounds")
-    makers = {}
+    makers: dict[str, Callable[[], gym.Env]] = {}
     for env_id in REFERENCES:
         try:
             gym.make(env_id).close()
         except (gym.error.Error, ImportError) as error:
             print(f"  {env_id:<32} unavailable ({error})")
             continue
-        makers[env_id] = lambda env_id=env_id: gym.make(env_id)
+        makers[env_id] = functools.partial(gym.make, env_id)
     for env_id in sorted(mobman.envs.ENV_IDS):
         for backend in BACKENDS:
-            makers[f"{env_id} [{backend}]"] = lambda env_id=env_id, backend=backend: gym.make(env_id, backend=backend)
+            makers[f"{env_id} [{backend}]"] = functools.partial(gym.make, env_id, backend=backend)
     rates: dict[str, float] = {}
     for _ in range(repeats):
         for name, make in makers.items():
@@ -138,10 +153,10 @@ def breakdown(steps: int, seed: int, repeats: int) -> None:
     wrapped = gym.make(env_id)
     kinematic = gym.make(env_id, backend="kinematic")
     reacher = gym.make("Reacher-v5")
-    env = wrapped.unwrapped
+    env = base_env(wrapped)
     simulator = env.simulator
     rng = np.random.default_rng(seed)
-    actions = rng.uniform(-1.0, 1.0, (1024, *wrapped.action_space.shape)).astype(np.float32)
+    actions = rng.uniform(-1.0, 1.0, (1024, *action_shape(wrapped))).astype(np.float32)
     inputs = [env._scaled_action(action) for action in actions]  # what the env hands the simulator
     for item in (wrapped, kinematic, reacher):
         item.reset(seed=seed)
@@ -185,6 +200,7 @@ def rendering(frames: int, seed: int) -> None:
     env = gym.make("mobman/ReachDualArm-v0", render_mode="rgb_array")
     env.reset(seed=seed)
     image = env.render()
+    assert isinstance(image, np.ndarray), "rgb_array mode renders arrays"
     start = time.perf_counter()
     for k in range(frames):
         if k % 10 == 0:
@@ -215,7 +231,7 @@ def difference(env_id: str, kind: str, seed: int, steps: int, options=None) -> t
     """
     exact = gym.make(env_id, backend="kinematic")
     physics = gym.make(env_id, backend="pymunk", backend_options=options or {})
-    robot = exact.unwrapped.robot
+    robot = base_env(exact).robot
     start = {"base_pose": (0.3, -0.2, 0.4), "q": robot.q_star, "goal": (50.0, 50.0)}
     exact.reset(seed=seed, options=start)
     physics.reset(seed=seed, options=start)
@@ -228,7 +244,7 @@ def difference(env_id: str, kind: str, seed: int, steps: int, options=None) -> t
         ee = max(ee, float(np.linalg.norm(info["ee_pos"] - info_exact["ee_pos"])))
         base = max(base, float(np.linalg.norm(info["base_pose"][:2] - info_exact["base_pose"][:2])))
         joints = max(joints, float(np.max(np.abs(robot.wrap(info["q"] - info_exact["q"])))))
-        slip = max(slip, physics.unwrapped.simulator.lateral_slip_speed)
+        slip = max(slip, base_env(physics).simulator.lateral_slip_speed)
     exact.close()
     physics.close()
     return ee, base, joints, slip
@@ -272,7 +288,7 @@ def solver_budget(seed: int) -> None:
         }
         env = gym.make("mobman/Reach3R-v0", backend_options=options)
         env.reset(seed=seed)
-        simulator, dt = env.unwrapped.simulator, env.unwrapped.dt
+        simulator, dt = base_env(env).simulator, base_env(env).dt
         cost = microseconds(functools.partial(chipmunk_step, simulator, dt), 5000, 3)
         env.close()
         print(
@@ -289,7 +305,7 @@ def soak(total: int, seed: int) -> None:
     start = time.perf_counter()
     for env_id, backend in runs:
         env = gym.make(env_id, backend=backend)
-        pool = rng.uniform(-1.5, 1.5, (4096, *env.action_space.shape)).astype(np.float32)
+        pool = rng.uniform(-1.5, 1.5, (4096, *action_shape(env))).astype(np.float32)
         env.reset(seed=seed)
         for k in range(per_run):
             observation, reward, terminated, truncated, info = env.step(pool[k & 4095])

@@ -133,15 +133,17 @@ class FeasibleSet:
         return float(slack)
 
     def _constraint_margin(self, q: np.ndarray) -> float:
-        values = np.atleast_1d(np.asarray(self.g(q), dtype=float))
+        g = self.g
+        assert g is not None, "called by margin only when F has general constraints"
+        values = np.atleast_1d(np.asarray(g(q), dtype=float))
         best = math.inf
         for k, value in enumerate(values):
             gradient = np.empty(self.n)
             for i in range(self.n):
                 step = np.zeros(self.n)
                 step[i] = _GRADIENT_STEP
-                plus = np.atleast_1d(self.g(q + step))[k]
-                minus = np.atleast_1d(self.g(q - step))[k]
+                plus = np.atleast_1d(g(q + step))[k]
+                minus = np.atleast_1d(g(q - step))[k]
                 gradient[i] = (plus - minus) / (2.0 * _GRADIENT_STEP)
             norm = float(np.linalg.norm(gradient))
             estimate = -value / norm if norm > 0.0 else (math.inf if value <= 0.0 else -math.inf)

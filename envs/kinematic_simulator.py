@@ -120,7 +120,8 @@ class KinematicSimulator:
     @property
     def base_pose(self) -> tuple[float, float, float]:
         """``(x, y, theta)`` of the axle midpoint ``p_m`` [m, m, rad]."""
-        return tuple(self._pose)
+        x, y, theta = self._pose
+        return (x, y, theta)
 
     @property
     def q(self) -> tuple[float, ...]:

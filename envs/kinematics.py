@@ -277,7 +277,7 @@ def measure(q, theta: float, geometry, scratch) -> tuple[float, float, float]:
 
 
 class KinematicGeometry(NamedTuple):
-    """The joint tree of one robot as plain sequences, what the kernels read.
+    """The joint tree of one robot as plain sequences (tuples, or arrays: :meth:`arrays`), what the kernels read.
 
     Attributes
     ----------
@@ -298,14 +298,14 @@ class KinematicGeometry(NamedTuple):
         one-pass :func:`chain_measure` applies).
     """
 
-    revolute: tuple
-    length: tuple
-    parent: tuple
-    has_mount: tuple
-    mount_x: tuple
-    mount_y: tuple
-    tip_weight: tuple
-    descendant: tuple
+    revolute: tuple | np.ndarray
+    length: tuple | np.ndarray
+    parent: tuple | np.ndarray
+    has_mount: tuple | np.ndarray
+    mount_x: tuple | np.ndarray
+    mount_y: tuple | np.ndarray
+    tip_weight: tuple | np.ndarray
+    descendant: tuple | np.ndarray
     serial: bool
 
     @classmethod

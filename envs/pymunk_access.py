@@ -49,20 +49,30 @@ class Access(NamedTuple):
     handle: Callable[[Any], Any]
 
 
+def _getter(attribute: Any) -> Callable[[Any], Any]:
+    """The getter of a property read off its class (pymunk's typing presents its properties as their methods)."""
+    return attribute.fget
+
+
+def _setter(attribute: Any) -> Callable[[Any, Any], None]:
+    """The setter of a property read off its class."""
+    return attribute.fset
+
+
 PUBLIC_ACCESS = Access(
     step=pymunk.Space.step,
-    get_position=pymunk.Body.position.fget,
-    get_velocity=pymunk.Body.velocity.fget,
-    get_angle=pymunk.Body.angle.fget,
-    get_angular_velocity=pymunk.Body.angular_velocity.fget,
-    set_position=pymunk.Body.position.fset,
-    set_velocity=pymunk.Body.velocity.fset,
-    set_angle=pymunk.Body.angle.fset,
-    set_angular_velocity=pymunk.Body.angular_velocity.fset,
-    set_motor_rate=pymunk.SimpleMotor.rate.fset,
-    set_max_bias=pymunk.Constraint.max_bias.fset,
-    set_pin_distance=pymunk.PinJoint.distance.fset,
-    set_pivot_anchor_a=pymunk.PivotJoint.anchor_a.fset,
+    get_position=_getter(pymunk.Body.position),
+    get_velocity=_getter(pymunk.Body.velocity),
+    get_angle=_getter(pymunk.Body.angle),
+    get_angular_velocity=_getter(pymunk.Body.angular_velocity),
+    set_position=_setter(pymunk.Body.position),
+    set_velocity=_setter(pymunk.Body.velocity),
+    set_angle=_setter(pymunk.Body.angle),
+    set_angular_velocity=_setter(pymunk.Body.angular_velocity),
+    set_motor_rate=_setter(pymunk.SimpleMotor.rate),
+    set_max_bias=_setter(pymunk.Constraint.max_bias),
+    set_pin_distance=_setter(pymunk.PinJoint.distance),
+    set_pivot_anchor_a=_setter(pymunk.PivotJoint.anchor_a),
     handle=lambda item: item,
 )
 

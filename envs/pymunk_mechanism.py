@@ -151,7 +151,10 @@ class MechanismLayout:
             For a mass, centre of gravity or moment of inertia that Chipmunk would not take.
         """
         revolute = tuple(j.is_revolute for j in robot.joints)
-        stops = tuple((j.lower - stop_margin, j.upper + stop_margin) if j.is_limited else None for j in robot.joints)
+        stops = tuple(
+            (j.lower - stop_margin, j.upper + stop_margin) if j.lower is not None and j.upper is not None else None
+            for j in robot.joints
+        )
         plans = _plan_joints(robot, revolute, stops)
         links = tuple(_link_geometry(robot, plans, i) for i in range(robot.n))
         platform = robot.platform
@@ -297,6 +300,8 @@ def build_mechanism(
         space.add(body)
         links.append(body)
         carrier = platform if plan.carrier < 0 else links[plan.carrier]
+        motor: pymunk.Constraint
+        stop: pymunk.Constraint
         if plan.revolute:
             motor = pymunk.SimpleMotor(carrier, body, 0.0)
             motor.max_force = options.joint_torque
@@ -306,6 +311,7 @@ def build_mechanism(
                 stop.error_bias = STOP_ERROR_BIAS
                 constraints.append(stop)
         else:
+            assert plan.stops is not None, "a prismatic joint is bounded"
             lower, upper = plan.stops
             ax, ay = plan.axis
             # motor and stop act along one line from a point behind the stroke, so their

@@ -37,14 +37,20 @@ import pymunk
 from mobman.envs.pymunk_access import NATIVE_ACCESS as _NATIVE_ACCESS
 from mobman.envs.pymunk_access import PUBLIC_ACCESS as _PUBLIC_ACCESS
 from mobman.envs.pymunk_access import Handles, bind_handles
-from mobman.envs.pymunk_mechanism import MechanismLayout, PymunkOptions, build_mechanism, validate_physical
+from mobman.envs.pymunk_mechanism import (
+    JointPlan,
+    MechanismLayout,
+    PymunkOptions,
+    build_mechanism,
+    validate_physical,
+)
 from mobman.envs.robot import RobotDescription, check_number, wrap_angle_scalar
 
 
 class _Servo(NamedTuple):
     """One joint as the servo loop reads it (unpacked in that order)."""
 
-    index: int
+    joint: int
     revolute: bool
     lower: float  # the hard stops, -inf / inf where there are none [rad or m]
     upper: float
@@ -126,7 +132,9 @@ class PymunkSimulator:
         )
         self._set_points: list[float] = []
         self._space: pymunk.Space | None = None
-        self._control = self._platform = self._drive = None
+        self._control: pymunk.Body | None = None
+        self._platform: pymunk.Body | None = None
+        self._drive: pymunk.PivotJoint | None = None
         self._links: tuple[pymunk.Body, ...] = ()
         self._motors: tuple[pymunk.Constraint, ...] = ()
         self._access = _NATIVE_ACCESS or _PUBLIC_ACCESS
@@ -137,7 +145,7 @@ class PymunkSimulator:
         self.physics_error: str | None = None
 
     @property
-    def _plans(self):
+    def _plans(self) -> tuple[JointPlan, ...]:
         """Carrier, anchor, axis and stops of every joint (:class:`~mobman.envs.pymunk_mechanism.JointPlan`)."""
         return self._layout.plans
 
@@ -447,7 +455,7 @@ class PymunkSimulator:
         return {"joint_separation": separation, "prismatic_twist": twist, "stop_overshoot": overshoot}
 
     def _require_space(self) -> pymunk.Body:
-        if self._space is None:
+        if self._space is None or self._platform is None:
             raise ValueError("reset() must be called first")
         return self._platform
 

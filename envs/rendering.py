@@ -148,8 +148,8 @@ class Renderer:
         pygame.font.init()
         self._font = pygame.font.Font(None, max(14, height // 24))
         self._surface = pygame.Surface((width, height))
-        self._window = None
-        self._clock = None
+        self._window: pygame.Surface | None = None
+        self._clock: pygame.time.Clock | None = None
         if mode == "human":
             pygame.display.init()
             try:
@@ -210,6 +210,7 @@ class Renderer:
         self._draw_readout(surface, state, epsilon)
 
         if self.mode == "human":
+            assert self._window is not None and self._clock is not None, "opened with the renderer in 'human' mode"
             self._window.blit(surface, (0, 0))
             pygame.event.pump()
             pygame.display.flip()

@@ -360,15 +360,15 @@ class RobotDescription:
             return ((self.n - 1, 1.0),)
         if not _is_sequence(self.tips):
             raise ValueError(f"tips must be a sequence of (joint_index, weight) pairs, got {format_value(self.tips)}")
-        tips = []
+        pairs: list[tuple[int, float]] = []
         for tip in self.tips:
             if not _is_sequence(tip) or len(tip) != 2:
                 raise ValueError(f"tips must hold (joint_index, weight) pairs, got {format_value(tip)}")
             i, w = tip
             if isinstance(i, bool) or not isinstance(i, numbers.Integral) or not 0 <= i < self.n:
                 raise ValueError(f"tips joint index must be in 0..{self.n - 1}, got {format_value(i)}")
-            tips.append((int(i), check_number(f"tips weight of joint {i}", w)))
-        tips = tuple(tips)
+            pairs.append((int(i), check_number(f"tips weight of joint {i}", w)))
+        tips = tuple(pairs)
         if not tips:
             raise ValueError("tips must name at least one link end, got an empty sequence")
         total = sum(w for _, w in tips)
@@ -443,7 +443,9 @@ class RobotDescription:
         """Upper bound on ``||f(q)||`` over ``F`` [m] (sum of maximal link extents)."""
         total = 0.0
         for joint in self.joints:
-            extent = joint.length + (max(abs(joint.lower), abs(joint.upper)) if not joint.is_revolute else 0.0)
+            extent = joint.length
+            if not joint.is_revolute and joint.lower is not None and joint.upper is not None:  # always, once valid
+                extent += max(abs(joint.lower), abs(joint.upper))
             mount = 0.0 if joint.mount is None else math.hypot(*joint.mount)
             total += extent + mount
         return total
