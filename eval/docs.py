@@ -582,8 +582,8 @@ def _summary_tables(path: Path, summary: dict[str, Any], joint_kinds: Sequence[s
     lines: list[str] = []
     with reading(path):
         policies = summary["policies"]
-        for index, (title, names) in enumerate(HEADLINE_GROUPS):
-            names = [name for name in names if name in summary["metrics"]]
+        for index, (title, group) in enumerate(HEADLINE_GROUPS):
+            names = [name for name in group if name in summary["metrics"]]
             if not names:
                 continue
             header = ["policy"] + (["episodes", "success rate"] if index == 0 else [])

@@ -217,7 +217,7 @@ def plot_modes_jpinv(ax, trace: Mapping[str, Any], rho: float, rho_prime: float 
         levels = [MODE_LEVEL.get(m, np.nan) if m is not None else np.nan for m in modes]
         ax.step(time[:-1], levels, where="post", color="black", lw=1.2, label="sigma")
         ax.set_yticks(sorted(MODE_LEVEL.values()))
-        ax.set_yticklabels(sorted(MODE_LEVEL, key=MODE_LEVEL.get))
+        ax.set_yticklabels(sorted(MODE_LEVEL, key=MODE_LEVEL.__getitem__))
         ax.set_ylim(-0.5, 3.5)
         ax.set_ylabel("sigma")
     right.plot(time, jpinv, color="#1f77b4", lw=1.2, label="||J†||")
@@ -269,9 +269,16 @@ def plot_path_tracking(ax, robot, trace: Mapping[str, Any], title: str) -> None:
         # while the reference is held the platform repositions (modes m and p): mark both traces
         for points, width, label in ((ee, 3.2, "path held (rate 0)"), (pose[:, :2], 2.6, None)):
             segments = np.stack((points[held - 1], points[held]), axis=1)  # (k, 2, 2)
-            ax.add_collection(
-                LineCollection(segments, colors=HELD_COLOR, linewidths=width, capstyle="round", label=label, zorder=3)
+            # matplotlib's stub asks for a sequence of segments; an array of them is what it documents and takes
+            collection = LineCollection(
+                segments,  # type: ignore[arg-type]
+                colors=HELD_COLOR,
+                linewidths=width,
+                capstyle="round",
+                label=label,
+                zorder=3,
             )
+            ax.add_collection(collection)
         starts = np.array([first for first, _ in intervals(held)]) - 1
         ax.plot(
             ee[starts, 0],

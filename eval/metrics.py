@@ -301,12 +301,12 @@ def path_metrics(record: EpisodeRecord) -> dict[str, float]:
     ValueError
         If the record carries no path-following series.
     """
-    if not record.path_following:
+    path_rate, progress = record.path_rate, record.path_progress
+    if path_rate is None or progress is None:  # not record.path_following
         raise ValueError("the record carries no path_progress / path_rate series")
     nan = math.nan
     error = record.distance[1:]  # ||p_e - r(s)|| at s_1 .. s_T, (T,)
-    rate = record.path_rate[1:]  # rate applied over step k - 1 -> k, (T,)
-    progress = record.path_progress
+    rate = path_rate[1:]  # rate applied over step k - 1 -> k, (T,)
     advancing = (rate > 0.0) & (progress[:-1] < 1.0)
     ended = np.flatnonzero(progress >= 1.0)
     return {

@@ -42,7 +42,7 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -73,6 +73,7 @@ __all__ = [
     "Document",
     "PlotSetting",
     "Replay",
+    "ReportPaths",
     "fmt",
     "fmt_interval",
     "metric_label",
@@ -83,6 +84,16 @@ __all__ = [
 
 #: Folder of a results folder that holds the report's PNGs and GIFs.
 FIGURES_DIR = "figures"
+
+
+class ReportPaths(TypedDict):
+    """The files :func:`write_report` wrote."""
+
+    markdown: Path
+    html: Path
+    figures: list[Path]
+
+
 #: Groups of the headline comparison, one table each so that every table fits a page: (title, metrics).
 HEADLINE_GROUPS = (
     ("Outcome", ("time_to_goal", "final_error", "path_ratio")),
@@ -200,8 +211,8 @@ def metric_label(name: str, joint_kinds: Sequence[str] | None = None) -> str:
                 unit = "rad/s²"
             elif channel.startswith("q") and channel[1:].isdigit():
                 joint = int(channel[1:]) - 1
-                known = kinds is not None and 0 <= joint < len(kinds)
-                unit = _unit_of([kinds[joint]] if known else None, "rad/s²", "m/s²")
+                known = [kinds[joint]] if kinds is not None and 0 <= joint < len(kinds) else None
+                unit = _unit_of(known, "rad/s²", "m/s²")
             else:
                 return name
             return template.format(c=channel, unit=unit)
@@ -474,7 +485,7 @@ def _animation_section(doc: Document, inputs: _Inputs, replay: Replay | None) ->
     for label in inputs.table:
         spec = state.policies[label]
         gif = inputs.figures_dir / f"animation_{spec.slug}.gif"
-        if label in fresh:
+        if replay is not None and label in fresh:
             try:
                 record_animation(gif, replay.env_id, replay.env_kwargs, fresh[label], state.suite.conditions[0])
             except ValueError as error:
@@ -552,7 +563,7 @@ def write_report(
     reference: str | None = None,
     animation: bool = True,
     replay: Replay | None = None,
-) -> dict[str, Path]:
+) -> ReportPaths:
     """Refresh ``summary.json`` and write ``report.md``, ``report.html`` and the figures of a results folder.
 
     Only stored results are read: no policy and no env is built from the
@@ -586,7 +597,7 @@ def write_report(
 
 def _write_report(
     out_dir: str | os.PathLike, reference: str | None, animation: bool, replay: Replay | None
-) -> dict[str, Path]:
+) -> ReportPaths:
     out = Path(out_dir)
     inputs = _inputs(out, reference)
     doc = Document()

@@ -116,7 +116,7 @@ def example_condition(robot, heading: float = HEADING) -> InitialCondition:
     q_star = tuple(robot.q_star)
     offset = robot.kinematics.end_effector((0.0, 0.0, heading), q_star)  # p_e - p_m at this heading, (2,)
     base_pose = (P_E0[0] - float(offset[0]), P_E0[1] - float(offset[1]), heading)
-    return InitialCondition(0, 0, {"base_pose": base_pose, "q": q_star, "goal": GOAL})
+    return InitialCondition(0, 0, (("base_pose", base_pose), ("q", q_star), ("goal", GOAL)))
 
 
 def _intervals(modes: tuple, mode: str) -> list[tuple[int, int]]:
@@ -294,7 +294,7 @@ def run_example(example: Example) -> dict[str, Any]:
         "p_e0": P_E0,
         "q0": list(robot.q_star),
         "heading": example.heading,
-        "base_pose": list(condition.base_pose),
+        "base_pose": list(condition.get("base_pose")),
         "goal": GOAL,
         "controller": "hybrid",
         "params": params,

@@ -39,6 +39,7 @@ locks nothing.  Within one process the lock is re-entrant.
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import math
 import os
@@ -50,7 +51,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any, BinaryIO
+from typing import Any, BinaryIO
 
 try:  # POSIX; on other systems the lock is a no-op (see exclusive_lock)
     import fcntl
@@ -75,7 +76,7 @@ def current_umask() -> int:
     return mask
 
 
-def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> None:
+def atomic_write(path: str | os.PathLike, write: Callable[[io.BufferedWriter], Any]) -> None:
     """Write ``path`` through ``write(stream)`` into a temporary file in the same folder, then rename it.
 
     The temporary file gets the mode a plain ``open`` would give (``0o666 &
@@ -157,7 +158,7 @@ def exclusive_lock(folder: str | os.PathLike, what: str = "folder") -> Iterator[
         pid, depth = _HELD.get(key, (None, 0))
         nested = pid == os.getpid()
         if nested:
-            _HELD[key] = (pid, depth + 1)
+            _HELD[key] = (os.getpid(), depth + 1)
     if nested:
         try:
             yield root
@@ -307,7 +308,8 @@ def _json_kind(value: Any) -> str:
         return "boolean"
     if isinstance(value, (int, float)):
         return "number"
-    return {str: "string", list: "list"}.get(type(value), type(value).__name__)
+    names: dict[type, str] = {str: "string", list: "list"}
+    return names.get(type(value), type(value).__name__)
 
 
 class JsonLines:
@@ -385,7 +387,8 @@ class JsonLines:
         data = self.path.read_bytes()
         end = data.rfind(b"\n") + 1
         numbers = {line.number for line in lines}
-        kept, moved = [], []
+        kept: list[bytes] = []
+        moved: list[bytes] = []
         for number, raw in enumerate(data[:end].splitlines(keepends=True), start=1):
             (moved if number in numbers else kept).append(raw)
         if tail and data[end:]:

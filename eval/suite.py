@@ -143,7 +143,7 @@ class InitialCondition:
         """Rebuild a condition of format 2 (``options``) or format 1 (``base_pose``, ``q``, ``goal`` fields)."""
         if "options" in data:
             return cls(data["index"], data["seed"], data["options"])
-        return cls(data["index"], data["seed"], {name: data[name] for name in _FORMAT_1_OPTIONS})
+        return cls(data["index"], data["seed"], tuple((name, data[name]) for name in _FORMAT_1_OPTIONS))
 
     def _format_1_json(self) -> dict[str, Any]:
         # the layout format-1 fingerprints were computed from
