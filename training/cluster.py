@@ -269,23 +269,20 @@ class RayTrainer:
             while pending and not failure:
                 ready, _ = ray.wait(list(pending), num_returns=1)
                 index = pending.pop(ready[0])
-                job = jobs[index]
+                what = f"training {jobs[index].algo} seed {jobs[index].seed}"
                 try:
                     result = ray.get(ready[0])
                 except ray.exceptions.RayError as error:
-                    print(f"{PROG}: error: training {job.algo} seed {job.seed} failed on the cluster: {error}",
-                          file=sys.stderr)  # fmt: skip
                     failure = 1
+                    print(f"{PROG}: error: {what} failed on the cluster: {error}", file=sys.stderr)
                     continue
                 if result["status"] != 0:
                     failure = result["status"]
-                    print(f"{PROG}: error: training {job.algo} seed {job.seed} failed ({failure}); see its log",
-                          file=sys.stderr)  # fmt: skip
+                    print(f"{PROG}: error: {what} failed ({failure}); see its log", file=sys.stderr)
                     continue
                 finished[index] = result
                 whence = f", resumed from {result['resumed_from']}" if result["resumed_from"] else ""
-                print(f"{job.algo} seed {job.seed}: trained on node {result['node']} in {result['seconds']:.1f} s"
-                      f"{whence}", flush=True)  # fmt: skip
+                print(f"{what}: trained on node {result['node']} in {result['seconds']:.1f} s{whence}", flush=True)
         except KeyboardInterrupt as interrupt:
             failure = TERMINATED_STATUS if isinstance(interrupt, Terminated) else 130
         finally:

@@ -59,6 +59,12 @@ def storage(tmp_path_factory):
     return tmp_path_factory.mktemp("storage")
 
 
+@pytest.fixture(scope="module")
+def out(tmp_path_factory):
+    """The comparison's own folder (its evaluation, compare.json), kept between the module's commands."""
+    return tmp_path_factory.mktemp("out")
+
+
 def table(out):
     """The comparison's per-run rows (but for their training rate) and per-algorithm verdicts."""
     log = json.loads((out / "compare.json").read_text())
@@ -118,11 +124,10 @@ class WorkerKiller(threading.Thread):
 
 
 def test_a_grid_survives_the_death_of_its_worker_node_and_equals_the_local_grid(
-    ray_cluster, local_grid, head_node, storage, tmp_path, capsys
+    ray_cluster, local_grid, head_node, storage, out, capsys
 ):
     killer = WorkerKiller(ray_cluster, head_node, storage)
     killer.start()
-    out = tmp_path / "out"
     status = compare.main([*GRID, "--ray", ray_cluster.address, "--storage", str(storage), "--out", str(out)])
     killer.join(timeout=5)
     assert killer.error is None and killer.victim is not None, killer.error
@@ -154,11 +159,10 @@ def test_a_grid_survives_the_death_of_its_worker_node_and_equals_the_local_grid(
 
 
 def test_a_second_grid_on_the_same_storage_keeps_the_runs_instead_of_training_them_again(
-    ray_cluster, local_grid, head_node, storage, tmp_path, capsys
+    ray_cluster, local_grid, head_node, storage, out, capsys
 ):
     before = {name: (storage / "runs" / name / "command.txt").read_text() for name in NAMES}
     capsys.readouterr()
-    out = tmp_path / "again"
     assert compare.main([*GRID, "--ray", ray_cluster.address, "--storage", str(storage), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert all(f"{name.replace('_seed', ' seed ')}: finished run kept" in printed for name in NAMES)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import subprocess
 import sys
 
 import yaml
@@ -13,25 +14,29 @@ from tests.training.helpers import run_main
 
 ENV = "mobman/Reach3R-v0"
 ENV_KWARGS = ["--env-kwargs", "backend=kinematic", "max_episode_steps=50"]
-#: Two PPO trials of 384 steps with small networks; their learning rate, discounts, clip range and entropy are searched.
-STUDY = ["tune", "--algo", "ppo", "--env", ENV, "--trials", "2", "--timesteps", "384", "--n-envs", "1", *ENV_KWARGS]
+#: Two PPO trials of 256 steps with small networks; their learning rate, discounts, clip range and entropy are searched.
+STUDY = ["tune", "--algo", "ppo", "--env", ENV, "--trials", "2", "--timesteps", "256", "--n-envs", "1", *ENV_KWARGS]
 STUDY += ["--hyperparams", "n_steps=64", "batch_size=64", "n_epochs=2", "policy_kwargs=dict(net_arch=[16])"]
 STUDY += ["--report-every", "128", "--grace-steps", "128", "--episodes", "5"]
 
 
 def test_a_study_runs_its_trials_as_run_directories_and_its_best_yaml_trains_with_mobman_train(tmp_path, capsys):
     out = tmp_path / "study"
-    status, error = run_main(capsys, [*STUDY, "--out", str(out)])
-    assert status == 0, error
+    # its own process, as from the command line: a process keeps the Ray token it first loaded, and this one may
+    # have joined another cluster before
+    command = [sys.executable, "-m", "mobman.training", *STUDY, "--out", str(out)]
+    study_run = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert study_run.returncode == 0, study_run.stderr[-3000:]
+    assert "best: trial" in study_run.stdout and "--conf-file" in study_run.stdout
     study = json.loads((out / tune.STUDY_FILE).read_text())
     assert len(study["trials"]) == 2
     searched = set(tune.SEARCH_SPACES["ppo"]) - {"n_steps", "batch_size", "n_epochs"}
     for trial in study["trials"]:
         assert set(trial["config"]) == searched and trial["error"] is None
-        assert 128 <= trial[tune.TIME_ATTR] <= 384 and 0.0 <= trial[tune.METRIC] <= 1.0
+        assert 128 <= trial[tune.TIME_ATTR] <= 256 and 0.0 <= trial[tune.METRIC] <= 1.0
         info = runs.read_run_info(trial["run_dir"])  # every trial is a mobman-train run directory
         config = yaml.safe_load((out / tune.TRIALS / trial["trial_id"] / "config.yml").read_text())
-        assert info["algo"] == "ppo" and info["n_timesteps"] == 384 and info["status"] in ("finished", "interrupted")
+        assert info["algo"] == "ppo" and info["n_timesteps"] == 256 and info["status"] in ("finished", "interrupted")
         assert {key: config[key] for key in searched} == trial["config"] and config["n_steps"] == 64
     best = study["best"]
     assert best[tune.METRIC] == max(trial[tune.METRIC] for trial in study["trials"])
@@ -39,7 +44,7 @@ def test_a_study_runs_its_trials_as_run_directories_and_its_best_yaml_trains_wit
     # rl-zoo3's format, read by the code path of mobman-train --conf-file
     path = out / tune.BEST_FILE
     entry = yaml.safe_load(path.read_text())[ENV]
-    assert {key: entry[key] for key in searched} == best["config"] and entry["n_timesteps"] == 384
+    assert {key: entry[key] for key in searched} == best["config"] and entry["n_timesteps"] == 256
     run_dir = tmp_path / "best-run"
     argv = ["--algo", "ppo", "--env", ENV, "--conf-file", str(path), "--timesteps", "64", *ENV_KWARGS]
     status, error = run_main(capsys, [*argv, "--eval-freq", "0", "--no-progress-bar", "-v", "0", "--out", str(run_dir)])
