@@ -127,11 +127,12 @@ class Algorithm:
         for klass in self.cls.__mro__:
             if klass is object or "__init__" not in vars(klass):
                 continue
-            for name, parameter in inspect.signature(klass.__init__).parameters.items():
+            constructor = vars(klass)["__init__"]
+            for name, parameter in inspect.signature(constructor).parameters.items():
                 if parameter.kind in (parameter.POSITIONAL_OR_KEYWORD, parameter.KEYWORD_ONLY):
                     keys.add(name)
             # Stop at the first constructor without **kwargs: it defines what is accepted.
-            if not any(p.kind is p.VAR_KEYWORD for p in inspect.signature(klass.__init__).parameters.values()):
+            if not any(p.kind is p.VAR_KEYWORD for p in inspect.signature(constructor).parameters.values()):
                 break
         return frozenset(keys - _RESERVED)
 

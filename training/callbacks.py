@@ -7,7 +7,7 @@ import io
 import math
 from collections import deque
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
@@ -148,7 +148,7 @@ class RunEvalCallback(BaseCallback):
             if local_vars["done"]:
                 successes.append(bool(local_vars["info"].get("is_success", False)))
 
-        rewards, lengths = evaluate_policy(
+        episodes = evaluate_policy(
             self.model,
             self.eval_env,
             n_eval_episodes=self.n_eval_episodes,
@@ -156,6 +156,8 @@ class RunEvalCallback(BaseCallback):
             return_episode_rewards=True,
             callback=record_success,
         )
+        # return_episode_rewards: per-episode lists, not the means SB3's return type also allows
+        rewards, lengths = cast("tuple[list[float], list[int]]", episodes)
         mean_reward = float(np.mean(rewards))
         self.evaluations_timesteps.append(int(self.num_timesteps))
         self.evaluations_results.append([float(r) for r in rewards])

@@ -126,6 +126,7 @@ def restore_rng_states(states: dict[str, Any], venv: VecEnv, model: BaseAlgorith
     if stored_keys:
         import jax.numpy as jnp
 
+        assert model is not None, "JAX keys are a model's (checked above)"
         owners = {"model": model, "policy": model.policy}
         for name, value in stored_keys.items():
             owner, _, attribute = name.partition(".")
@@ -160,7 +161,9 @@ def save_checkpoint(run_dir: Path, model: BaseAlgorithm, state: dict[str, Any]) 
     save_model_files(temporary, model, manifest=False)
     if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
         atomic_write(temporary / runs.REPLAY_BUFFER_FILE, lambda file: pickle.dump(model.replay_buffer, file))
-    atomic_write_pickle(temporary / runs.RNG_FILE, rng_states(model.get_env(), model))
+    venv = model.get_env()
+    assert venv is not None, "a model in training has its env"
+    atomic_write_pickle(temporary / runs.RNG_FILE, rng_states(venv, model))
     write_json(temporary / runs.STATE_FILE, {"num_timesteps": int(model.num_timesteps), **state})
     runs.write_manifest(temporary)
     _fsync_directory(temporary)
@@ -175,12 +178,10 @@ def save_checkpoint(run_dir: Path, model: BaseAlgorithm, state: dict[str, Any]) 
 
 def _prune(root: Path, keep: Path) -> None:
     step = runs.checkpoint_step(keep)
-    earlier = sorted(
-        (p for p in root.iterdir() if p.is_dir() and (runs.checkpoint_step(p) or 0) < step and p != keep),
-        key=runs.checkpoint_step,
-        reverse=True,
-    )
-    earlier = [p for p in earlier if runs.checkpoint_step(p) is not None]
+    assert step is not None, f"{keep} is named as a checkpoint"
+    # other folders (a .step_<n>.tmp an interrupted save left) have no step to sort by
+    steps = {p: s for p in root.iterdir() if p.is_dir() and p != keep and (s := runs.checkpoint_step(p)) is not None}
+    earlier = sorted((p for p in steps if steps[p] < step), key=steps.__getitem__, reverse=True)
     kept = 1
     for folder in earlier:
         if kept < KEEP_CHECKPOINTS and runs.manifest_problem(folder, runs.CHECKPOINT_REQUIRED, legacy=True) is None:

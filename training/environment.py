@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import importlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
@@ -66,7 +66,7 @@ class EnvFactory:
         return Monitor(env, info_keywords=("is_success",) if _has_success(env) else ())
 
 
-def _has_success(env: gym.Env) -> bool:
+def _has_success(env: gym.Env | gym.vector.VectorEnv) -> bool:
     # The mobman envs report is_success on every step; other envs may not.
     return getattr(env.unwrapped, "__module__", "").startswith("mobman.")
 
@@ -152,7 +152,7 @@ def make_vec_env(
 
     if vec_env not in VEC_ENVS:
         raise ValueError(f"vec_env must be one of {', '.join(map(repr, VEC_ENVS))}, got {vec_env!r}")
-    factories = [EnvFactory(env_id, env_kwargs) for _ in range(n_envs)]
+    factories: list[Callable[[], gym.Env]] = [EnvFactory(env_id, env_kwargs) for _ in range(n_envs)]
     if vec_env == "native":
         venv: VecEnv = make_native_vec_env(env_id, n_envs, env_kwargs)
     elif vec_env == "subproc" and n_envs > 1:

@@ -263,7 +263,9 @@ def is_goal_conditioned(env_id: str, env_kwargs: dict[str, Any] | None = None) -
 
 def _action_noise(spec: tuple[str, float], venv: VecEnv):
     noise_type, std = spec
-    size = int(np.prod(venv.action_space.shape))
+    shape = venv.action_space.shape
+    assert shape is not None, "action noise is drawn for Box actions"
+    size = int(np.prod(shape))
     cls = NormalActionNoise if noise_type == "normal" else OrnsteinUhlenbeckActionNoise
     return cls(mean=np.zeros(size), sigma=std * np.ones(size))
 
@@ -387,7 +389,9 @@ class Experiment:
             verbose=self.options.verbose,
         )
         checkpoint.load_replay_buffer(folder, model)
-        checkpoint.restore_rng_states(checkpoint.load_rng_states(folder), model.get_env(), model)
+        loaded = model.get_env()
+        assert loaded is not None, "load was given the env"
+        checkpoint.restore_rng_states(checkpoint.load_rng_states(folder), loaded, model)
         return model
 
     # ------------------------------------------------------------ training
@@ -760,7 +764,7 @@ def prepare_run(settings: RunSettings, options: Options | None = None) -> Experi
     if runs.is_run_dir(run_dir):
         lock.close()
         raise ValueError(f"another process created a run in {str(run_dir)!r} meanwhile; choose another --out")
-    experiment = None
+    created: Experiment | None = None
     try:
         atomic_write_text(run_dir / "config.yml", yaml.safe_dump(_yaml_ready(config), sort_keys=True))
         atomic_write_text(run_dir / "args.yml", yaml.safe_dump(_yaml_ready(options.args), sort_keys=True))
@@ -768,12 +772,12 @@ def prepare_run(settings: RunSettings, options: Options | None = None) -> Experi
         atomic_write_text(run_dir / "versions.yml", yaml.safe_dump(versions, sort_keys=False))
         _append_command(run_dir, options.command)
         write_json(run_dir / runs.RUN_FILE, info)
-        experiment = Experiment(run_dir, info, config, options, lock=lock)
+        created = Experiment(run_dir, info, config, options, lock=lock)
     except BaseException:
-        if experiment is None:
+        if created is None:
             Experiment._discard_files(run_dir, lock)
         raise
-    return experiment
+    return created
 
 
 def _yaml_ready(value: Any) -> Any:
@@ -857,6 +861,7 @@ def open_run(run_dir: str | Path, timesteps: int | None = None, options: Options
             # Rollouts end past the total when it is no multiple of their length: the run has reached it then.
             total = max(total, done)
         if total < done:
+            assert choice.folder is not None, "steps done are read from a checkpoint"
             raise ValueError(
                 f"run {str(run_dir)!r} has trained {done} steps already (checkpoint {choice.folder.name}); "
                 f"--timesteps {total} is below that: pass a total of at least {done}"

@@ -212,8 +212,9 @@ def _evaluate(node: ast.AST, key: str, text: str, framework: str = DEFAULT_FRAME
         items = [_evaluate(item, key, text, framework) for item in node.elts]
         return items if isinstance(node, ast.List) else tuple(items)
     elif isinstance(node, ast.Dict):
-        if all(k is not None for k in node.keys):
-            pairs = zip(node.keys, node.values, strict=True)
+        keys = [k for k in node.keys if k is not None]  # None: a ** unpacking
+        if len(keys) == len(node.keys):
+            pairs = zip(keys, node.values, strict=True)
             return {_evaluate(k, key, text, framework): _evaluate(v, key, text, framework) for k, v in pairs}
     elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict" and not node.args:
         if all(keyword.arg is not None for keyword in node.keywords):

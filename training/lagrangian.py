@@ -298,8 +298,9 @@ class LagrangianPenalty(VecEnvWrapper):
 
 def find_lagrangian(venv: VecEnv) -> LagrangianPenalty | None:
     """The :class:`LagrangianPenalty` inside a stack of VecEnv wrappers, if any."""
-    while venv is not None:
-        if isinstance(venv, LagrangianPenalty):
-            return venv
-        venv = getattr(venv, "venv", None)
+    layer: VecEnv | None = venv
+    while layer is not None:
+        if isinstance(layer, LagrangianPenalty):
+            return layer
+        layer = getattr(layer, "venv", None)
     return None

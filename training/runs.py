@@ -248,13 +248,10 @@ def find_checkpoint(run_dir: str | Path) -> CheckpointChoice:
     run_dir = Path(run_dir)
     root = run_dir / CHECKPOINTS
     legacy = _legacy(run_dir)
-    folders = []
+    folders: list[Path] = []
     if root.is_dir():
-        folders = sorted(
-            (p for p in root.iterdir() if p.is_dir() and checkpoint_step(p) is not None),
-            key=checkpoint_step,
-            reverse=True,
-        )
+        steps = {p: step for p in root.iterdir() if p.is_dir() and (step := checkpoint_step(p)) is not None}
+        folders = sorted(steps, key=steps.__getitem__, reverse=True)
     choice = CheckpointChoice(None)
     for folder in folders:
         problem = manifest_problem(folder, CHECKPOINT_REQUIRED, legacy=legacy)
@@ -554,7 +551,7 @@ class TrainedPolicy:
         self.run_dir = run_dir
         self.observation_space = model.observation_space
         self.action_space = model.action_space
-        self._rng_state = None  # torch CPU generator state (jax: the policy's key) of the sampled draws
+        self._rng_state: Any = None  # torch CPU generator state (jax: the policy's key) of the sampled draws
 
     def normalize_obs(self, observation):
         """``observation`` as the model saw it in training."""
@@ -564,6 +561,7 @@ class TrainedPolicy:
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """Actions for one observation or a batch, as :meth:`BaseAlgorithm.predict`."""
+        stream: contextlib.AbstractContextManager[None]
         if not self.sample_actions:
             stream = contextlib.nullcontext()
         elif self.framework == "jax":

@@ -16,7 +16,7 @@ import time
 import warnings
 from collections.abc import Sequence
 from copy import deepcopy
-from typing import Any
+from typing import Any, Protocol, TypeGuard, cast
 
 import gymnasium as gym
 import numpy as np
@@ -110,7 +110,9 @@ class GymnasiumVecEnv(VecEnv):
 
     # ------------------------------------------------------------ stepping
     def reset(self) -> VecEnvObs:
-        observations, info = self.env.reset(seed=self._vector_seed(), options=self._vector_options())
+        # a per-row list of seeds is what Gymnasium's vector envs take, beyond VectorEnv.reset's annotation
+        seed: Any = self._vector_seed()
+        observations, info = self.env.reset(seed=seed, options=self._vector_options())
         self.reset_infos = [_row_info(info, index) for index in range(self.num_envs)]
         self._episode_returns[:] = 0.0
         self._episode_lengths[:] = 0
@@ -283,13 +285,21 @@ class GymnasiumVecEnv(VecEnv):
             return [None] * self.num_envs
         if isinstance(frames, np.ndarray) and frames.ndim == 3:
             return [frames]  # one picture of every row
-        return list(frames)
+        return list(cast(Sequence[np.ndarray], frames))  # one picture per row
 
     def close(self) -> None:
         self.env.close()
 
 
-def _has_row_attributes(env: VectorEnv) -> bool:
+class _RowAttributes(Protocol):
+    """Gymnasium's per-row attribute access of its sync and async vector envs."""
+
+    def get_attr(self, name: str) -> tuple[Any, ...]: ...
+
+    def set_attr(self, name: str, values: list[Any] | tuple[Any, ...] | Any) -> None: ...
+
+
+def _has_row_attributes(env: VectorEnv) -> TypeGuard[_RowAttributes]:
     """Whether ``env`` has Gymnasium's per-row ``get_attr(name)`` and ``set_attr(name, values)``."""
     return callable(getattr(env, "get_attr", None)) and callable(getattr(env, "set_attr", None))
 
