@@ -1,5 +1,5 @@
-# `pip install pre-commit && pre-commit install`: ruff checks and formats each commit with the
-# ruff of your environment (the test extra installs it), so the hooks need no download.
+# `pre-commit install`: ruff checks the lint and the format of each commit with the ruff of your environment
+# (the test extra installs both), so the hooks need no download; .ci/run runs them on every file.
 repos:
   - repo: local
     hooks:
