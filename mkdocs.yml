@@ -56,6 +56,7 @@ nav:
       - Environments: guide/environments.md
       - Controllers: guide/controllers.md
       - Training and evaluating agents: guide/training.md
+      - Running on a Ray cluster: guide/cluster.md
   - Results:
       - Overview: results/index.md
       - Convergence and the guarantee sweep: results/convergence.md
