@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import cast
 
 import gymnasium as gym
 import numpy as np
 
-import mobman.envs  # noqa: F401  (registers the ids)
+from mobman.envs import MobileManipulatorEnv  # (importing mobman.envs registers the ids)
 from mobman.envs.arguments import non_negative_int, positive_int
 
 
@@ -33,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     jpinv, margin, distance = [], [], []
     for _ in range(args.steps):
         _, reward, terminated, truncated, info = env.step(env.action_space.sample())
-        total_reward += reward
+        total_reward += float(reward)
         total_cost += info["cost"]
         jpinv.append(info["jpinv_norm"])
         margin.append(info["joint_margin"])
@@ -42,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
             episodes += 1
             env.reset()
     env.close()
-    unwrapped = env.unwrapped
+    unwrapped = cast(MobileManipulatorEnv, env.unwrapped)
     print(f"env {args.env} (robot {unwrapped.robot.name}, backend {unwrapped.backend}), {args.steps} random steps")
     print(f"  episodes started      {episodes}")
     print(f"  total reward          {total_reward:.3f}")

@@ -9,7 +9,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 from mobman.envs.robot import Joint, Platform, RobotDescription, format_value
 
@@ -30,12 +30,12 @@ def paper_3r(link_length: float = 0.5) -> RobotDescription:
     The first joint sits at the axle midpoint (``d = 0``), the case drawn in
     the paper's Figs. 5 and 6.
     """
-    limit = dict(lower=-TWO_THIRDS_PI, upper=TWO_THIRDS_PI)
+    lower, upper = -TWO_THIRDS_PI, TWO_THIRDS_PI
     return RobotDescription(
         joints=(
             Joint("revolute", link_length, name="q1", mass=1.0),
-            Joint("revolute", link_length, name="q2", mass=1.0, **limit),
-            Joint("revolute", link_length, name="q3", mass=1.0, **limit),
+            Joint("revolute", link_length, name="q2", mass=1.0, lower=lower, upper=upper),
+            Joint("revolute", link_length, name="q3", mass=1.0, lower=lower, upper=upper),
         ),
         q_star=(0.8, 1.5, 0.5),
         axle_offset=0.0,
@@ -75,15 +75,15 @@ def dual_arm(shoulder_half_width: float = 0.2) -> RobotDescription:
     hands' distance is not constrained).  Joint order: torso, left shoulder,
     left elbow, right shoulder, right elbow.
     """
-    half_pi = dict(lower=-math.pi / 2.0, upper=math.pi / 2.0)
+    lower, upper = -math.pi / 2.0, math.pi / 2.0
     w = float(shoulder_half_width)
     return RobotDescription(
         joints=(
             Joint("revolute", 0.2, name="torso", mass=2.0),
-            Joint("revolute", 0.4, parent=0, mount=(0.2, w), name="left shoulder", **half_pi),
-            Joint("revolute", 0.35, parent=1, name="left elbow", **half_pi),
-            Joint("revolute", 0.4, parent=0, mount=(0.2, -w), name="right shoulder", **half_pi),
-            Joint("revolute", 0.35, parent=3, name="right elbow", **half_pi),
+            Joint("revolute", 0.4, parent=0, mount=(0.2, w), name="left shoulder", lower=lower, upper=upper),
+            Joint("revolute", 0.35, parent=1, name="left elbow", lower=lower, upper=upper),
+            Joint("revolute", 0.4, parent=0, mount=(0.2, -w), name="right shoulder", lower=lower, upper=upper),
+            Joint("revolute", 0.35, parent=3, name="right elbow", lower=lower, upper=upper),
         ),
         q_star=(0.6, 1.0, 0.2, -1.0, -0.2),
         tips=((2, 0.5), (4, 0.5)),
@@ -92,7 +92,7 @@ def dual_arm(shoulder_half_width: float = 0.2) -> RobotDescription:
     )
 
 
-PRESETS = {"paper_3r": paper_3r, "rpr": rpr, "dual_arm": dual_arm}
+PRESETS: dict[str, Callable[[], RobotDescription]] = {"paper_3r": paper_3r, "rpr": rpr, "dual_arm": dual_arm}
 
 
 def get_robot(robot) -> RobotDescription:

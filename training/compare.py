@@ -388,11 +388,12 @@ def collect_results(eval_dir: Path, run_dirs: list[Path], sampled: list[Path] = 
     ValueError
         If ``eval_dir`` holds no evaluation or no results for one of ``run_dirs``.
     """
-    from mobman.eval.runner import load_run
+    from mobman.eval.results import ResultsFolder
     from mobman.eval.storage import read_json
 
-    state = load_run(eval_dir)
-    summary = read_json(eval_dir / "summary.json")
+    folder = ResultsFolder(eval_dir)
+    state = folder.load()
+    summary = read_json(folder.summary_file)
     labels = {
         (Path(spec.source).resolve(), "sampled" if spec.params.get("sample_actions") else "mode"): label
         for label, spec in state.policies.items()
