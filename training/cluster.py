@@ -48,6 +48,8 @@ DEFAULT_RETRIES = 3
 PROBE_TIMEOUT = 120.0
 #: Seconds the runs get to write a checkpoint and end after Ctrl-C.
 CANCEL_GRACE = 120.0
+#: Seconds between a task's looks at its training process.
+POLL_INTERVAL = 0.2
 
 _URI = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
 
@@ -215,7 +217,9 @@ def _train_on_node(algo: str, seed: int, run_dir: str, args: argparse.Namespace,
         with ChildProcesses() as children:
             process = children.start(command, stdout=output, stderr=subprocess.STDOUT)
             try:
-                code = children.wait(process)
+                # polled, not waited for: Ray's cancel raises KeyboardInterrupt only between bytecodes
+                while (code := children.waited(process, process.poll())) is None:
+                    time.sleep(POLL_INTERVAL)
             except KeyboardInterrupt:
                 process.send_signal(signal.SIGINT)
                 code = children.wait(process)
@@ -233,9 +237,13 @@ class RayTrainer:
     local ``parallel``), it returns 0 or the first failure's status and
     lists every finished run in ``log["runs"]``, in the jobs' order, with
     its wall time, the node it ended on and the checkpoint its last attempt
-    resumed from.  After a failure the other runs are cancelled: each gets
-    an interrupt, writes a checkpoint and ends, so the same command resumes
-    them; Ctrl-C does the same and returns 130 (143 after SIGTERM).
+    resumed from.  After a failure the other runs' tasks are cancelled (Ray's
+    cancel raises ``KeyboardInterrupt`` in a task, which hands SIGINT on to
+    its run: it writes a checkpoint and ends) and waited for up to
+    :data:`CANCEL_GRACE` seconds; a run still going then ends with the
+    driver and keeps its last periodic checkpoint.  Either way the same
+    command resumes them.  Ctrl-C does the same and returns 130 (143 after
+    SIGTERM).
     """
 
     def __init__(self, ray: Any, args: argparse.Namespace, cpus: dict[str, int], retries: int = DEFAULT_RETRIES):

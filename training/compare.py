@@ -584,7 +584,8 @@ def _main(argv: list[str] | None) -> int:
     from mobman.training.cluster import RayTrainer, check_cluster
 
     try:
-        with ray_connection(args.ray) as ray:
+        # ray.init installs a SIGTERM handler that aborts the driver: ours goes back on top of it
+        with ray_connection(args.ray) as ray, sigterm_as_interrupt():
             # everything is checked before the first run starts: the address (ray_connection), storage, CPUs
             check_cluster(ray, root, cpus, args.ray)
             (root / "runs").mkdir(parents=True, exist_ok=True)
