@@ -68,7 +68,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -247,7 +247,9 @@ class ChildProcesses:
 
     def wait(self, process: subprocess.Popen) -> int:
         """Wait for ``process`` and strike it off the watchdog's list; its exit status."""
-        return self.waited(process, process.wait())
+        code = process.wait()
+        self.waited(process, code)
+        return code
 
     def waited(self, process: subprocess.Popen, code: int | None) -> int | None:
         """Strike ``process`` off the watchdog's list once ``code`` (from ``poll``) says it has ended."""
@@ -263,7 +265,8 @@ class ChildProcesses:
     def close(self) -> None:
         """End the watchdog (the children still listed, if any, are killed)."""
         if self._watchdog is not None:
-            self._watchdog.stdin.close()
+            if self._watchdog.stdin is not None:
+                self._watchdog.stdin.close()
             self._watchdog.wait()
             self._watchdog = None
 
@@ -377,7 +380,7 @@ def train_all(
     return failure
 
 
-def collect_results(eval_dir: Path, run_dirs: list[Path], sampled: list[Path] = ()) -> list[dict]:
+def collect_results(eval_dir: Path, run_dirs: list[Path], sampled: Sequence[Path] = ()) -> list[dict]:
     """One row per run directory: its algorithm, seed, steps, last session's steps/s and success [95 % CI].
 
     ``actions`` is ``"mode"`` (deterministic actions); each run of
