@@ -17,8 +17,11 @@
   multiplier adapted toward a cost budget (``--lagrangian-budget 0.05``,
   :mod:`mobman.training.lagrangian`).
 * ``python -m mobman.training.compare`` trains every algorithm over several
-  seeds and scores them with ``mobman-eval``; ``python -m
-  mobman.training.benchmark`` prints training throughput.
+  seeds and scores them with ``mobman-eval``, on this machine or, with
+  ``--ray ADDRESS``, as tasks on a Ray cluster (:mod:`mobman.training.cluster`);
+  ``mobman-train tune`` searches hyper-parameters with Ray Tune, Optuna and
+  ASHA (:mod:`mobman.training.tune`); ``python -m mobman.training.benchmark``
+  prints training throughput.
 
 For the evaluation harness: :func:`load_policy` returns a policy whose
 ``predict`` takes raw env observations, and :func:`is_run_dir` recognises run
