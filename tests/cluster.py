@@ -4,7 +4,7 @@
 ``ray start --block`` process in its own process group with ``cpus_per_node``
 CPUs, sharing a short temporary folder for Ray's session files (Unix socket
 paths must stay under about 100 characters).  Everything listens on 127.0.0.1
-only, and the cluster takes a random token (Ray's token authentication), so
+only, and the clusters take a random token (Ray's token authentication; one per test process), so
 nothing beyond this machine can reach it or is reached.
 
 Ray 2.61 turns a loopback ``--node-ip-address`` or ``--address`` into the
@@ -55,6 +55,11 @@ def free_port() -> int:
         return probe.getsockname()[1]
 
 
+#: The token of every cluster this test process starts: a process keeps the first Ray token it loads, so a
+#: second cluster with a token of its own would refuse the test process (one module's cluster after another's).
+SESSION_TOKEN = secrets.token_hex(32)
+
+
 class LocalRayCluster:
     """``nodes`` Ray nodes (the first the head) on 127.0.0.1, started by :meth:`start`, ended by :meth:`stop`."""
 
@@ -62,7 +67,7 @@ class LocalRayCluster:
         self.nodes, self.cpus_per_node = nodes, cpus_per_node
         self.port = free_port()
         self.address = f"{LOOPBACK}:{self.port}"
-        self.token = secrets.token_hex(32)
+        self.token = SESSION_TOKEN
         self.temp_dir = Path(tempfile.mkdtemp(prefix="mobman-ray-"))
         self.processes: list[subprocess.Popen] = []
         self.node_ids: list[str] = []
