@@ -18,7 +18,7 @@ from mobman.envs.kinematic_simulator import KinematicSimulator
 from mobman.envs.kinematics import joint_position, measure
 from mobman.envs.observation import EXTENT_BOUND, WORKSPACE_BOUND, observation_layout
 from mobman.envs.presets import get_robot
-from mobman.envs.rendering import DEFAULT_SIZE, check_size
+from mobman.envs.rendering import DEFAULT_SIZE, Renderer, check_size
 from mobman.envs.robot import RobotDescription, check_flag, check_number, clip_scale, format_value
 from mobman.envs.tasks import (
     ConstrainedTask,
@@ -348,7 +348,7 @@ class MobileManipulatorEnv(gym.Env):
         self._time = 0.0
         self._distance = 0.0
         self._measure: tuple = ()
-        self._renderer = None
+        self._renderer: Renderer | None = None
         self._episode: Any = None  # the task's state this episode (tasks.ReachEpisode, tasks.PathEpisode)
         self._initial_condition: dict[str, Any] = {}
         # why step() needs a reset first (None while an episode runs)
@@ -377,7 +377,7 @@ class MobileManipulatorEnv(gym.Env):
             # a draw that finds no start (see goal_clearance): the robot was placed and the generator drawn from
             self.simulator.restore(simulator)
             self._np_random, self._np_random_seed, state = saved
-            if generator is not None:
+            if generator is not None and state is not None:
                 generator.bit_generator.state = state
             raise
         if self.render_mode == "human":
@@ -479,8 +479,6 @@ class MobileManipulatorEnv(gym.Env):
             return None
         state = self.render_state()
         if self._renderer is None:
-            from mobman.envs.rendering import Renderer
-
             self._renderer = Renderer(
                 self.robot,
                 mode=self.render_mode,

@@ -240,6 +240,14 @@ class ConstrainedTask:
         """The task's state for ``num_envs`` rows of a vector env."""
         raise NotImplementedError
 
+    def step_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, singular: bool, close: bool) -> float:
+        """The reward of one step of a goal-conditioned env from its goals; only a reach task has one."""
+        raise NotImplementedError(f"{type(self).__name__} has no goal-conditioned reward")
+
+    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
+        """Vectorised reward for HER relabelling; only a reach task has one."""
+        raise NotImplementedError(f"{type(self).__name__} has no goal-conditioned reward")
+
 
 class ReachTask(ConstrainedTask):
     """Bring the end effector to a set-point in the plane.
@@ -317,7 +325,7 @@ class ReachTask(ConstrainedTask):
                 return np.array((gx, gy))
         raise ValueError(
             f"goal_distance={self.goal_distance} leaves no set-point farther than reach + clearance "
-            f"({reach + self.min_goal_clearance:.3g} m) from the first joint"
+            f"({reach + (clearance or 0.0):.3g} m) from the first joint"
         )
 
     def check_extents(self) -> None:
@@ -482,7 +490,7 @@ class PathTask(ConstrainedTask):
             sampled_origin, sampled_angle = self.sample_placement(rng, ee)
             origin = sampled_origin if origin is None else origin
             angle = sampled_angle if angle is None else angle
-        return PathEpisode(self, PlacedPath(self.path, origin, float(angle)))
+        return PathEpisode(self, PlacedPath(self.path, (float(origin[0]), float(origin[1])), float(angle)))
 
     def batch(self, num_envs: int) -> PathBatch:
         return PathBatch(self, num_envs)

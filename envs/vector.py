@@ -119,6 +119,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
         self.single_observation_space = template.observation_space
         self.observation_layout = template.observation_layout
         self.single_action_space = template.action_space
+        self._action_size = int(np.prod(template.action_space.shape or ()))
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.robot = template.robot
@@ -339,7 +340,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
         raise ValueError(f"seed must be None, an integer or {N} integers, got {format_value(seed)}")
 
     def _row_options(self, options: Mapping[str, Any], row: int) -> dict[str, Any]:
-        picked = {}
+        picked: dict[str, Any] = {}
         for key, value in options.items():
             if value is None:
                 picked[key] = None
@@ -374,9 +375,11 @@ class MobileManipulatorVectorEnv(VectorEnv):
 
     def _row_generator(self, row: int, seed: int | None) -> np.random.Generator:
         """Row ``row``'s generator, seeded as ``gym.Env.reset(seed=seed)`` seeds a single env."""
-        if seed is not None or self._generators[row] is None:
-            self._generators[row], self._seeds[row] = seeding.np_random(seed)
-        return self._generators[row]
+        generator = self._generators[row]
+        if seed is not None or generator is None:
+            generator, self._seeds[row] = seeding.np_random(seed)
+            self._generators[row] = generator
+        return generator
 
     def _reset_kinematic_rows(self, rows, seeds, requests):
         """The single env's draws per row (its own ``draw_*`` methods, same order), placed and measured as a batch."""
@@ -460,12 +463,14 @@ class MobileManipulatorVectorEnv(VectorEnv):
 
     def _reset_simulated_rows(self, rows, seeds, requests):
         """Each row's start through the single env's own reset on that row's simulator."""
-        template = self._template
-        snapshots = [self._simulators[row].snapshot() for row in rows]
+        template, simulators = self._template, self._simulators
+        if simulators is None:
+            raise RuntimeError("the kinematic backend has no simulators to reset")
+        snapshots = [simulators[row].snapshot() for row in rows]
         starts = []
         try:
             for row in rows:
-                template.simulator = self._simulators[row]
+                template.simulator = simulators[row]
                 template._np_random, template._np_random_seed = self._generators[row], self._seeds[row]
                 if template._np_random is None and seeds[row] is None:
                     template._np_random, template._np_random_seed = seeding.np_random()
@@ -474,7 +479,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
                 starts.append((row, self._save_template(), info))
         except Exception:
             for row, snapshot in zip(rows, snapshots):
-                self._simulators[row].restore(snapshot)
+                simulators[row].restore(snapshot)
             raise
         measures = [state for _, state, _ in starts]
         poses, qs, ees, jpinvs, margins = zip(*(measure for measure, _, _ in measures))
@@ -540,7 +545,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
         template._time = float(self._time[row])
 
     def _scaled_actions(self, actions) -> np.ndarray:
-        size = self.single_action_space.shape[0]
+        size = self._action_size
         try:
             array = np.asarray(actions, dtype=np.float64)
         except (TypeError, ValueError, OverflowError):
@@ -615,20 +620,21 @@ class MobileManipulatorVectorEnv(VectorEnv):
             self._jpinv[index], self._margin[index],
         )  # fmt: skip
         self._tasks.write_tail(flat, index, self._n)
+        observation: np.ndarray | dict[str, np.ndarray] = flat
         if self.goal_conditioned:
             fields = self._template._flat_layout
-            flat = {
+            observation = {
                 "observation": flat[:, self.observation_layout.flat_indices],
                 "achieved_goal": flat[:, fields["ee_pos"]].copy(),
                 "desired_goal": flat[:, fields["goal"]].copy(),
             }
         if rows is None:
-            return flat
-        if isinstance(into, dict):
-            for key, value in flat.items():
+            return observation
+        if isinstance(into, dict) and isinstance(observation, dict):
+            for key, value in observation.items():
                 into[key][index] = value
         else:
-            into[index] = flat
+            into[index] = observation
         return into
 
     def _step_infos(self, stepped, reward_task, reward_singularity, reward_constraint, singular, close, success):
