@@ -77,7 +77,7 @@ def _run_parser() -> argparse.ArgumentParser:
         type=positive_int,
         default=None,
         metavar="W",
-        help="processes (default: one per core, and for batched episodes one per 1,000 of them, at most one per "
+        help="processes (default: one per core, and for batched episodes one per 500 of them, at most one per "
         "core); with --ray, the tasks a policy's episodes are split over (default: the cluster's CPUs)",
     )
     parser.add_argument(

@@ -369,12 +369,12 @@ def _chunks(
     return chunks
 
 
-#: Batched episodes a worker process gets before another one is started by default: a worker's start-up
-#: (imports, compiled kernels, its vector env) costs about the CPU time of 500 batched Reach3R episodes,
-#: and a second process splits the batch's stream of starts into chunks that each end with a tail of
-#: nearly idle rows (measured on 2 cores: mobman-eval of 1,000 hybrid episodes took about 7 s of CPU
-#: with one worker, 11 s with two).
-BATCHED_EPISODES_PER_WORKER = 1000
+#: Batched episodes a worker process gets before another one is started by default.  A forked worker
+#: starts with the compiled kernels loaded, so two of them split 1,000 hybrid Reach3R episodes for less
+#: wall time than one (measured on 2 cores, same run: 5.1-5.9 s for the whole mobman-eval command with
+#: two workers against 6.5-7.9 s with one); each chunk still ends with a tail of nearly idle rows, so
+#: small suites stay in one process.
+BATCHED_EPISODES_PER_WORKER = 500
 
 
 def _batched_labels(env_id: str, specs: Sequence[PolicySpec], batch_size: int) -> frozenset[str]:
