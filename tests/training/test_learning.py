@@ -37,17 +37,18 @@ def test_ppo_reaches_a_near_set_point(tmp_path):
         env_id="mobman/Reach3R-v0",
         run_dir=tmp_path / "easy",
         timesteps=100_000,
-        n_envs=4,
+        n_envs=64,  # rows of the native vector env, the many-env settings of ppo_many_envs.yml in small
         env_kwargs=dict(EASY),
         hyperparams={
-            "n_steps": 256,
+            "n_steps": 32,
+            "batch_size": 512,
             "n_epochs": 5,
             "learning_rate": 1e-3,
             "policy_kwargs": "dict(net_arch=[64, 64])",
         },
         eval_freq=0,
         save_freq=0,
-        vec_env="dummy",
+        vec_env="native",
     )
     start_run(settings, Options(progress_bar=False, verbose=0, torch_threads=1))
     policy = load_policy(tmp_path / "easy", "mobman/Reach3R-v0")
