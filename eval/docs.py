@@ -240,13 +240,13 @@ def _run_child(argv: Sequence[str], cwd: Path) -> str:
     return done.stdout
 
 
-def _benchmark(recorder: Recorder, module: str, arguments: Sequence[str], out: Path, name: str) -> None:
-    """Run ``python -m module arguments`` and keep its standard output verbatim in ``out/name``."""
-    command = " ".join(["python -m", module, *arguments])
+def _script(recorder: Recorder, script: str, arguments: Sequence[str], out: Path, name: str) -> None:
+    """Run ``python script arguments`` from the repository root and keep its standard output in ``out/name``."""
+    command = " ".join(["python", script, *arguments])
     text = recorder.timed(
         command,
-        "run as written; its standard output is kept verbatim",
-        lambda: _run_child([sys.executable, "-m", module, *arguments], recorder.root),
+        "run as written from the repository root; its standard output is kept verbatim",
+        lambda: _run_child([sys.executable, script, *arguments], recorder.root),
     )
     atomic_write_text(out / name, text)
 
@@ -635,20 +635,21 @@ def page_comparison(folder: Path) -> list[str]:
 
 
 # -------------------------------------------------------------- benchmarks
+#: The speed page's scripts (run from the repository root) and the file each one's output is kept in.
 SPEED_COMMANDS = (
-    ("mobman.envs.benchmark", ("--breakdown",), "envs-benchmark.txt"),
-    ("mobman.controllers.benchmark", (), "controllers-benchmark.txt"),
-    ("mobman.eval.benchmark", (), "eval-benchmark.txt"),
+    ("benchmarks/env_speed.py", ("--breakdown",), "envs-benchmark.txt"),
+    ("benchmarks/controller_speed.py", (), "controllers-benchmark.txt"),
+    ("benchmarks/harness_overhead.py", (), "eval-benchmark.txt"),
 )
 
 
 def run_speed(recorder: Recorder, out: Path, starts: int | None) -> None:
-    for module, arguments, name in SPEED_COMMANDS:
-        _benchmark(recorder, module, arguments, out, name)
+    for script, arguments, name in SPEED_COMMANDS:
+        _script(recorder, script, arguments, out, name)
 
 
 def run_fidelity(recorder: Recorder, out: Path, starts: int | None) -> None:
-    _benchmark(recorder, "mobman.envs.benchmark", ("--fidelity",), out, "fidelity.txt")
+    _script(recorder, "benchmarks/env_speed.py", ("--fidelity",), out, "fidelity.txt")
 
 
 #: The batched core's scripts (run from the repository root) and the file each one's output is kept in.
@@ -658,17 +659,6 @@ BATCHED_COMMANDS = (
 )
 #: Starts per id of the batched guarantee sweep.
 SWEEP_STARTS = 10_000
-
-
-def _script(recorder: Recorder, script: str, arguments: Sequence[str], out: Path, name: str) -> None:
-    """Run ``python script arguments`` from the repository root and keep its standard output in ``out/name``."""
-    command = " ".join(["python", script, *arguments])
-    text = recorder.timed(
-        command,
-        "run as written from the repository root; its standard output is kept verbatim",
-        lambda: _run_child([sys.executable, script, *arguments], recorder.root),
-    )
-    atomic_write_text(out / name, text)
 
 
 def run_batched(recorder: Recorder, out: Path, starts: int | None) -> None:

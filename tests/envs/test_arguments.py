@@ -7,10 +7,12 @@ import argparse
 import pytest
 
 import mobman.controllers.convergence as convergence
-import mobman.envs.benchmark as env_benchmark
 from mobman.envs.arguments import finite_float, non_negative_int, parse_assignments, parse_value, positive_int
 from mobman.eval import cli as eval_cli
 from mobman.training import cli as train_cli
+from tests.benchmark_scripts import load_benchmark
+
+env_speed = load_benchmark("env_speed")
 
 
 @pytest.mark.parametrize(
@@ -120,8 +122,8 @@ def test_argument_types_refuse_with_the_value(kind, text, message):
 @pytest.mark.parametrize(
     ("main", "argv", "message"),
     [
-        (env_benchmark.main, ["--steps", "0"], "--steps: must be a positive integer, got '0'"),
-        (env_benchmark.main, ["--soak-steps", "-1"], "--soak-steps: must be an integer >= 0, got '-1'"),
+        (env_speed.main, ["--steps", "0"], "--steps: must be a positive integer, got '0'"),
+        (env_speed.main, ["--soak-steps", "-1"], "--soak-steps: must be an integer >= 0, got '-1'"),
         (convergence.main, ["--starts", "ten"], "--starts: must be a positive integer, got 'ten'"),
         (convergence.main, ["--seed", "-2"], "--seed: must be an integer >= 0, got '-2'"),
         (eval_cli.main, ["--policy", "pinv", "--workers", "0"], "--workers: must be a positive integer, got '0'"),

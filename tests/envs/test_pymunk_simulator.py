@@ -13,10 +13,12 @@ import pymunk
 import pytest
 
 import mobman.envs  # noqa: F401  (registers the ids)
-from mobman.envs.benchmark import difference, scripted_actions
 from mobman.envs.kinematic_simulator import KinematicSimulator
 from mobman.envs.presets import PRESETS, get_robot
 from mobman.envs.pymunk_simulator import _NATIVE_ACCESS, _PUBLIC_ACCESS, PymunkSimulator
+from tests.benchmark_scripts import load_benchmark
+
+env_speed = load_benchmark("env_speed")
 
 DT = 0.05
 ROBOTS = sorted(PRESETS)
@@ -161,7 +163,7 @@ def test_same_actions_give_identical_trajectories():
     for _ in range(2):
         sim = PymunkSimulator(robot)
         sim.reset((0.0, 0.0, 0.0), robot.q_star)
-        for a in scripted_actions(robot.action_dim, 60, 3, "random"):
+        for a in env_speed.scripted_actions(robot.action_dim, 60, 3, "random"):
             sim.step(list(a * robot.input_bounds), DT)
         runs.append((sim.base_pose, sim.q))
     assert runs[0] == runs[1]
@@ -181,7 +183,7 @@ def test_native_and_public_access_give_identical_trajectories(name):
         sim._access = access
         sim.reset((0.3, -0.2, 0.4), robot.q_star)
         trajectory = []
-        for a in scripted_actions(robot.action_dim, 60, 5, "random"):
+        for a in env_speed.scripted_actions(robot.action_dim, 60, 5, "random"):
             sim.step(list(1.2 * a * robot.input_bounds), DT)
             trajectory.append((sim.base_pose, sim.q, sim.lateral_slip_speed))
         runs.append(trajectory)
@@ -193,7 +195,7 @@ def test_read_back_agrees_with_pymunk_body_properties():
     robot = get_robot("rpr")
     sim = PymunkSimulator(robot)
     sim.reset((0.3, -0.2, 0.4), robot.q_star)
-    for a in scripted_actions(robot.action_dim, 20, 2, "random"):
+    for a in env_speed.scripted_actions(robot.action_dim, 20, 2, "random"):
         sim.step(list(a * robot.input_bounds), DT)
     raw, rates = sim._read_raw(0.0)
     plan = sim._plans[1]
@@ -251,7 +253,7 @@ def test_wheels_do_not_slip_sideways():
     sim = PymunkSimulator(robot)
     sim.reset((0.0, 0.0, 0.0), robot.q_star)
     slip = []
-    for a in scripted_actions(robot.action_dim, 200, 0, "random"):
+    for a in env_speed.scripted_actions(robot.action_dim, 200, 0, "random"):
         sim.step(list(a * robot.input_bounds), DT)
         slip.append(sim.lateral_slip_speed)
     assert max(slip) < 0.06 * robot.platform.max_speed
@@ -266,7 +268,7 @@ def test_weak_drive_lets_the_platform_slip():
         sim = PymunkSimulator(robot, drive_force=force)
         sim.reset((0.0, 0.0, 0.0), robot.q_star)
         slip = 0.0
-        for a in scripted_actions(robot.action_dim, 100, 1, "random"):
+        for a in env_speed.scripted_actions(robot.action_dim, 100, 1, "random"):
             sim.step(list(a * robot.input_bounds), DT)
             slip = max(slip, sim.lateral_slip_speed)
         slips[force] = slip
@@ -372,7 +374,7 @@ FIDELITY_BOUNDS = {
 
 def rollout_difference(env_id: str, kind: str, seed: int, steps: int, options=None) -> dict[str, float]:
     """Largest end-effector, platform-position and joint differences between the backends [m, m, rad or m]."""
-    ee, base, joints, _ = difference(env_id, kind, seed, steps, options)
+    ee, base, joints, _ = env_speed.difference(env_id, kind, seed, steps, options)
     return {"ee": ee, "base": base, "q": joints}
 
 

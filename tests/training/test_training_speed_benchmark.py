@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from mobman.training import benchmark
+from tests.benchmark_scripts import load_benchmark
+
+benchmark = load_benchmark("training_speed")
 
 SMALL = ["--algos", "sac", "--timesteps", "60", "--learning-starts", "20"]
 

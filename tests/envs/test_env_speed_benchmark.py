@@ -1,4 +1,4 @@
-"""The env benchmark script: argument checks and the per-layer breakdown of a pymunk step."""
+"""The env speed benchmark: the per-layer breakdown of a pymunk step and the solver-budget sweep."""
 
 from __future__ import annotations
 
@@ -6,14 +6,9 @@ import re
 
 import pytest
 
-from mobman.envs import benchmark
+from tests.benchmark_scripts import load_benchmark
 
-
-def test_rejects_a_non_positive_step_count(capsys):
-    with pytest.raises(SystemExit) as raised:
-        benchmark.main(["--steps", "0"])
-    assert raised.value.code == 2
-    assert "--steps: must be a positive integer, got '0'" in capsys.readouterr().err
+benchmark = load_benchmark("env_speed")
 
 
 def test_breakdown_layers_add_up_to_the_whole_step(capsys):

@@ -1,6 +1,6 @@
 """Benchmark of the harness: wall time of a full evaluation and its overhead over the bare loop.
 
-``python -m mobman.eval.benchmark [--episodes 1000] [--workers 2] [--policy hybrid] [--env ID]``
+``python benchmarks/harness_overhead.py [--episodes 1000] [--workers 2] [--policy hybrid] [--env ID]``
 
 Two measurements, each against a peer measured in the same run:
 
@@ -114,7 +114,7 @@ def overhead(env_id: str, env_kwargs: dict, spec: PolicySpec, conditions, repeat
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mobman.eval.benchmark", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python benchmarks/harness_overhead.py", description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="mobman/Reach3R-v0")
     parser.add_argument("--env-kwargs", nargs="+", default=["backend=kinematic"], metavar="KEY=VALUE")
     parser.add_argument("--policy", default="hybrid")

@@ -8,7 +8,7 @@ Peers, timed on the Jacobians of the same states: ``np.linalg.pinv`` plus its
 ``np.linalg.svd(..., compute_uv=False)``; and the shared closed-form
 ``||J^dagger||``.
 
-Usage: ``python -m mobman.controllers.benchmark [--env ID] [--steps N] [--repeats R]``.
+Usage: ``python benchmarks/controller_speed.py [--env ID] [--steps N] [--repeats R]``.
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ def time_call(function, items, repeats: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mobman.controllers.benchmark", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python benchmarks/controller_speed.py", description=__doc__.split("\n")[0])
     parser.add_argument("--env", default="mobman/Reach3R-v0")
     parser.add_argument("--steps", type=positive_int, default=5000, help="recorded observations")
     parser.add_argument("--repeats", type=positive_int, default=5, help="timing repeats, best kept")

@@ -2,8 +2,8 @@
 
 Usage::
 
-    python -m mobman.envs.benchmark [--steps N] [--repeats N] [--frames N] [--breakdown] [--fidelity]
-                                    [--soak-steps N]
+    python benchmarks/env_speed.py [--steps N] [--repeats N] [--frames N] [--breakdown] [--fidelity]
+                                   [--soak-steps N]
 
 * Throughput: steps/s through ``gym.make`` with its default wrappers for every
   registered id on both backends, beside MuJoCo ``Reacher-v5`` and
@@ -331,7 +331,7 @@ def soak(total: int, seed: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mobman.envs.benchmark", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python benchmarks/env_speed.py", description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=positive_int, default=20_000, help="steps per throughput measurement")
     parser.add_argument("--repeats", type=positive_int, default=3, help="interleaved throughput rounds, best kept")
     parser.add_argument("--frames", type=positive_int, default=2_000, help="frames for the rendering rate")

@@ -8,7 +8,7 @@ the whole ``learn`` call (env steps and gradient updates); warm-up
 
 Usage::
 
-    python -m mobman.training.benchmark [--timesteps 3000] [--algos ppo sac td3 tqc]
+    python benchmarks/training_speed.py [--timesteps 3000] [--algos ppo sac td3 tqc]
                                         [--frameworks torch jax]
                                         [--env mobman/Reach3R-v0] [--env-kwargs backend=kinematic]
                                         [--hyperparams KEY=VALUE ...]
@@ -80,7 +80,7 @@ def measure(
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mobman.training.benchmark", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python benchmarks/training_speed.py", description=__doc__.split("\n\n")[0])
     parser.add_argument("--algos", nargs="+", default=["ppo", "sac", "td3", "tqc"])
     parser.add_argument(
         "--frameworks", nargs="+", choices=FRAMEWORKS, default=[DEFAULT_FRAMEWORK], help="torch (default), jax or both"
