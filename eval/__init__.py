@@ -14,6 +14,8 @@ Modules, in the order data flows through them:
 * :mod:`mobman.eval.report` -- ``report.md`` and a self-contained ``report.html``, written with
   :mod:`mobman.eval.document`, :mod:`mobman.eval.figures` and :mod:`mobman.eval.animation`;
 * :mod:`mobman.eval.reproduce` -- the paper's Section V example;
-* :mod:`mobman.eval.cli` -- ``mobman-eval`` / ``python -m mobman.eval``;
-* :mod:`mobman.eval.benchmark` -- ``python -m mobman.eval.benchmark``.
+* :mod:`mobman.eval.cli` -- ``mobman-eval`` / ``python -m mobman.eval``.
+
+The harness's own speed is measured by ``python benchmarks/harness_overhead.py`` (against a bare
+loop) and ``python benchmarks/harness.py`` (whole commands), from the repository root.
 """

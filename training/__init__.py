@@ -20,8 +20,8 @@
   seeds and scores them with ``mobman-eval``, on this machine or, with
   ``--ray ADDRESS``, as tasks on a Ray cluster (:mod:`mobman.training.cluster`);
   ``mobman-train tune`` searches hyper-parameters with Ray Tune, Optuna and
-  ASHA (:mod:`mobman.training.tune`); ``python -m mobman.training.benchmark``
-  prints training throughput.
+  ASHA (:mod:`mobman.training.tune`); ``python benchmarks/training_speed.py``
+  (from the repository root) prints training throughput.
 
 For the evaluation harness: :func:`load_policy` returns a policy whose
 ``predict`` takes raw env observations, and :func:`is_run_dir` recognises run

@@ -29,7 +29,7 @@ JAX_INSTALL = 'pip install "mobman[jax]"'
 
 #: Environment variables set before JAX is first imported, where the user has not set them: XLA on the CPU,
 #: each operation on one thread, so that a run takes one core and ``compare --parallel N`` runs side by side
-#: (measure a setting with ``python -m mobman.training.benchmark --frameworks jax``).
+#: (measure a setting with ``python benchmarks/training_speed.py --frameworks jax``).
 JAX_ENVIRONMENT = {
     "JAX_PLATFORMS": "cpu",
     "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",

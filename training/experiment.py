@@ -116,8 +116,8 @@ class RunSettings:
         ``"dummy"`` (every env in this process, SB3's and rl-zoo3's default),
         ``"subproc"`` (one process per env, for envs that cost more than
         the inter-process round trip or machines with many cores; on few
-        cores ``"dummy"`` is faster for these envs, see ``python -m
-        mobman.training.benchmark``) or ``"native"`` (one Gymnasium vector
+        cores ``"dummy"`` is faster for these envs, see ``python
+        benchmarks/training_speed.py``) or ``"native"`` (one Gymnasium vector
         env, the id's ``vector_entry_point`` where it has one, see
         :mod:`mobman.training.vector`); the algorithm is the same either way.
         ``None`` takes ``"native"`` for an id with a ``vector_entry_point``,

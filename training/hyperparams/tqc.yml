@@ -15,7 +15,7 @@ mobman/Reach3R-v0: &reach
   gradient_steps: 8
   ent_coef: auto
   # 10 quantiles per critic, the top one of each dropped (10 %, near the 2 of 25 in the TQC paper):
-  # 71 steps/s against 43 with 25 quantiles (`python -m mobman.training.benchmark --algos tqc`,
+  # 71 steps/s against 43 with 25 quantiles (`python benchmarks/training_speed.py --algos tqc`,
   # with and without `--hyperparams`), so a 300 k run takes about 1.5 h on one core, not 3 h.
   top_quantiles_to_drop_per_net: 1
   policy_kwargs: "dict(net_arch=[256, 256], n_critics=2, n_quantiles=10)"
