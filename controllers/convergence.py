@@ -39,6 +39,7 @@ import numpy as np
 import mobman.controllers as controllers
 import mobman.envs  # noqa: F401
 from mobman.envs.arguments import non_negative_int, positive_int
+from mobman.envs.kinematics import joint_parents
 from mobman.envs.mobile_manipulator import MobileManipulatorEnv
 from mobman.envs.robot import Joint, RobotDescription
 
@@ -69,7 +70,7 @@ def random_robot(rng: np.random.Generator, max_joints: int = 5) -> RobotDescript
         else:
             stroke = float(rng.uniform(0.2, 1.0))
             joints.append(Joint("prismatic", length, lower=0.0, upper=stroke, parent=parent, mount=mount))
-    parents = {(j.parent if j.parent is not None else k - 1) for k, j in enumerate(joints) if k > 0}
+    parents = set(joint_parents(joints))
     leaves = [i for i in range(n) if i not in parents]
     tips = tuple((i, 1.0 / len(leaves)) for i in leaves)
     axle_offset = float(rng.uniform(-0.3, 0.3))

@@ -276,6 +276,15 @@ def measure(q, theta: float, geometry, scratch) -> tuple[float, float, float]:
     return tree_measure(q, theta, geometry, scratch)
 
 
+def joint_parents(joints) -> tuple[int, ...]:
+    """Per joint, the index of the joint it is mounted on: ``-1`` for the first, else its ``parent``.
+
+    ``joints`` are :class:`~mobman.envs.robot.Joint` (anything with a
+    ``parent``); a ``parent`` of ``None`` is the previous joint, a serial chain.
+    """
+    return tuple(-1 if i == 0 else (i - 1 if joint.parent is None else joint.parent) for i, joint in enumerate(joints))
+
+
 class KinematicGeometry(NamedTuple):
     """The joint tree of one robot as plain sequences (tuples, or arrays: :meth:`arrays`), what the kernels read.
 
@@ -313,7 +322,7 @@ class KinematicGeometry(NamedTuple):
         """The geometry of a :class:`~mobman.envs.robot.RobotDescription` (its ``joints`` and ``tips``)."""
         joints = robot.joints
         n = robot.n
-        parent = tuple(-1 if i == 0 else (i - 1 if j.parent is None else j.parent) for i, j in enumerate(joints))
+        parent = joint_parents(joints)
         tip_weight = [0.0] * n
         for index, weight in robot.tips:
             tip_weight[index] += weight

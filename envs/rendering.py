@@ -140,9 +140,6 @@ class Renderer:
         feasible = robot.feasible_set
         self._lower = tuple(float(v) for v in feasible.lower)
         self._upper = tuple(float(v) for v in feasible.upper)
-        self._parent = tuple(
-            -1 if i == 0 else (i - 1 if j.parent is None else j.parent) for i, j in enumerate(robot.joints)
-        )
         platform = robot.platform
         self._frame_radius = robot.reach + math.hypot(platform.length, platform.width) / 2.0
         pygame.font.init()
@@ -306,10 +303,11 @@ class Renderer:
         jx, jy = kinematics.joint_position(x, y, theta)
         link_width = max(4, self._length(self.LINK_WIDTH))
         joints = self.robot.joints
+        parents = kinematics.geometry.parent
         for i, joint in enumerate(joints):
             origin = (jx + origins[i][0], jy + origins[i][1])
             end = (jx + ends[i][0], jy + ends[i][1])
-            parent = self._parent[i]
+            parent = parents[i]
             if joint.mount is not None and parent >= 0:
                 # structure of the parent link out to an offset mount
                 parent_origin = self._pixel(jx + origins[parent][0], jy + origins[parent][1])

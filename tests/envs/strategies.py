@@ -8,6 +8,7 @@ import numpy as np
 from hypothesis import assume
 from hypothesis import strategies as st
 
+from mobman.envs.kinematics import joint_parents
 from mobman.envs.robot import Joint, RobotDescription
 
 lengths = st.floats(0.1, 1.5, allow_nan=False, allow_infinity=False)
@@ -31,8 +32,8 @@ def robots(draw, max_joints: int = 5, allow_tree: bool = True) -> RobotDescripti
         else:
             upper = draw(st.floats(0.2, 1.0))
             joints.append(Joint("prismatic", draw(lengths), lower=0.0, upper=upper, parent=parent, mount=mount))
-    leaves = [i for i in range(n) if not any((j.parent if j.parent is not None else k - 1) == i for k, j in
-              enumerate(joints) if k > 0)]  # fmt: skip
+    parents = set(joint_parents(joints))
+    leaves = [i for i in range(n) if i not in parents]
     weights = np.full(len(leaves), 1.0 / len(leaves))
     tips = tuple(zip(leaves, weights.tolist()))
     axle_offset = draw(st.floats(-0.3, 0.3))

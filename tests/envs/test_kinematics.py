@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mobman.envs import presets
-from mobman.envs.kinematics import jpinv_norm_from_gram
-from mobman.envs.robot import wrap_angle, wrap_angle_scalar
+from mobman.envs.kinematics import joint_parents, jpinv_norm_from_gram
+from mobman.envs.robot import Joint, wrap_angle, wrap_angle_scalar
 from tests.envs.strategies import configurations, robots
 
 S = np.array([[0.0, -1.0], [1.0, 0.0]])
@@ -90,6 +90,12 @@ def test_dual_arm_operational_point_is_the_midpoint_of_the_hands():
     _, _, ends = robot.kinematics.frames(q, 0.3)
     midpoint = 0.5 * (np.array(ends[2]) + np.array(ends[4]))
     np.testing.assert_allclose(robot.kinematics.forward(q, 0.3), midpoint, atol=1e-12)
+
+
+def test_a_joint_without_parent_hangs_from_the_previous_one():
+    joints = [Joint("revolute", 0.5), Joint("revolute", 0.4), Joint("revolute", 0.3, parent=0, mount=(0.1, 0.2))]
+    joints.append(Joint("prismatic", 0.2, lower=0.0, upper=0.3))
+    assert joint_parents(joints) == (-1, 0, 0, 2)
 
 
 def test_end_effector_adds_the_axle_offset_on_the_platform_left():
