@@ -41,7 +41,14 @@ import numpy as np
 
 from mobman.eval.machine import available_cores, package_versions
 from mobman.eval.metrics import MetricContext, episode_metrics
-from mobman.eval.policies import PolicySpec, build_policy, describer, predicts_batches, spec_predicts_batches
+from mobman.eval.policies import (
+    PolicySpec,
+    batch_describer,
+    build_policy,
+    describer,
+    predicts_batches,
+    spec_predicts_batches,
+)
 from mobman.eval.records import EpisodeRecord, EpisodeRecorder
 from mobman.eval.results import ResultsConflictError, ResultsFolder
 from mobman.eval.storage import write_json
@@ -239,7 +246,7 @@ def _iter_chunk(tasks: list[tuple[str, int, bool]]) -> Iterable[tuple[str, int, 
 
             vector_env = _worker_vector_env(min(_WORKER["batch_size"], len(batch)))
             starts = [conditions[index] for index in batch]
-            stream = batched.in_order(batched.run_batch(vector_env, policy, starts, describer(policy)), starts)
+            stream = batched.in_order(batched.run_batch(vector_env, policy, starts, batch_describer(policy)), starts)
         for index, traced in episodes:
             if stream is not None and not traced:
                 _, record = next(stream)

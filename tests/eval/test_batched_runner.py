@@ -3,6 +3,7 @@
 import pytest
 
 import mobman.eval.batched as batched
+from mobman.controllers.base import ScriptedPolicy
 from mobman.eval.cli import main
 from mobman.eval.policies import PolicySpec, parse_policy
 from mobman.eval.results import EPISODES_FILE
@@ -56,9 +57,12 @@ def counting(monkeypatch):
 def test_batched_records_equal_sequential_records(tmp_path, monkeypatch, env_id):
     run(tmp_path / "one", env_id, [HYBRID, PINV], batch_size=1)
     counted = counting(monkeypatch)
+    described = []  # a batch records the controllers' modes as codes, not as a dict per row and step
+    monkeypatch.setattr(ScriptedPolicy, "describe", lambda self, state: described.append(state))
     # 7 episodes in batches of 3: rows take new starts as episodes end, and run out
     run(tmp_path / "batch", env_id, [HYBRID, PINV], batch_size=3)
     assert sorted(counted) == sorted(list(range(7)) * 2)
+    assert described == []
     sequential, batch = records(tmp_path / "one"), records(tmp_path / "batch")
     assert len(sequential) == 14
     assert batch == sequential
