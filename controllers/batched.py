@@ -16,7 +16,7 @@ whose ``F`` is a box (``FeasibleSet.box_only``); :func:`predict_rows` answers
 ``None`` for any other, and ``predict`` then takes the Python path.
 
 Compiled code is cached on disk in a folder keyed by :data:`KERNEL_DIGEST`, the
-SHA-256 of the controllers' kernels, this module and the model's
+SHA-256 of the source files of the controllers' kernels, this module and the model's
 :data:`~mobman.envs.batched.KERNEL_DIGEST`: an edited kernel is compiled
 afresh, never read stale.  :func:`compile_time` reports what the first use in
 a process costs.
@@ -24,10 +24,7 @@ a process costs.
 
 from __future__ import annotations
 
-import hashlib
-import inspect
 import os
-import sys
 import time
 import warnings
 import weakref
@@ -79,16 +76,10 @@ KERNELS = (
 )
 
 
-def _digest() -> str:
-    sources = [inspect.getsource(kernel) for kernel in KERNELS]
-    sources.append(inspect.getsource(laws.joint_margin))
-    sources.append(inspect.getsource(sys.modules[__name__]))
-    sources.append(envs_batched.KERNEL_DIGEST)
-    return hashlib.sha256("\n".join(sources).encode()).hexdigest()
-
-
 #: SHA-256 of the controllers' kernels, this module and the model's kernels: the key of the on-disk cache.
-KERNEL_DIGEST = _digest()
+KERNEL_DIGEST = envs_batched.source_digest(
+    (*KERNELS, laws.joint_margin), files=(__file__,), extra=envs_batched.KERNEL_DIGEST
+)
 
 #: Kernels numba inlines into their callers: the per-row orchestration of the hybrid step, whose calls
 #: would otherwise pass the laws and the geometry (over a hundred words) by value several times a row.

@@ -45,6 +45,7 @@ cosine used by the designed guards: ``bearing_rate T < eps^m'``.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
@@ -330,7 +331,10 @@ def estimate_rates(robot: RobotDescription, params: HybridParameters, samples: i
     """Estimate ``L_J`` by sampling ``F`` (cached per robot and thresholds).
 
     The gradient of ``||J^dagger||`` is a central difference of the shared
-    closed-form norm.  This is a sampled estimate, not a bound.
+    closed-form norm.  This is a sampled estimate, not a bound.  Where the
+    batched core (:mod:`mobman.envs.batched`) is loaded, the perturbed norms
+    come from its compiled loop over every sample at once, otherwise one at a
+    time: the same function on the same numbers, so the same estimate.
     """
     key = (robot, params.rho, params.rho_prime, samples, seed)
     if key in _RATE_CACHE:
@@ -338,29 +342,47 @@ def estimate_rates(robot: RobotDescription, params: HybridParameters, samples: i
     kinematics = robot.kinematics
     rng = np.random.default_rng(seed)
     step = 1e-6
-    worst, used = 0.0, 0
+    kept = []  # (q, its state) of the samples with ||J^dagger|| <= rho
     for _ in range(samples):
         q = robot.feasible_set.sample(rng)
         state = kinematics.evaluate(q)
-        norm = state.jpinv_norm
-        if not norm <= params.rho:
-            continue
-        values = q.tolist()
-        gradient = np.empty(robot.n)
-        for i, value in enumerate(values):
-            values[i] = value + step
-            above = kinematics.measure(values)[2]
-            values[i] = value - step
-            below = kinematics.measure(values)[2]
-            values[i] = value
-            gradient[i] = (above - below) / (2.0 * step)
-        J = state.J  # (2, n)
-        pinv_t = np.linalg.solve(J @ J.T, J)  # (2, n) = (J^dagger)^T
-        worst = max(worst, float(np.linalg.norm(pinv_t @ gradient)))
-        used += 1
-    rates = Rates(RATE_SAFETY * worst, used)
+        if state.jpinv_norm <= params.rho:
+            kept.append((q, state))
+    worst = 0.0
+    if kept:
+        gradients = _norm_gradients(robot, np.array([q for q, _ in kept]), step)  # (samples, n)
+        J = np.array([state.J for _, state in kept])  # (samples, 2, n)
+        pinv_t = np.linalg.solve(J @ J.transpose(0, 2, 1), J)  # (J^dagger)^T of each
+        worst = float(np.linalg.norm((pinv_t @ gradients[:, :, None])[:, :, 0], axis=1).max())
+    rates = Rates(RATE_SAFETY * worst, len(kept))
     _RATE_CACHE[key] = rates
     return rates
+
+
+def _norm_gradients(robot: RobotDescription, q: np.ndarray, step: float) -> np.ndarray:
+    """Central differences of ``||J^dagger||`` at each row of ``q`` (shape ``(samples, n)``), step ``step``."""
+    samples, n = q.shape
+    batched = sys.modules.get("mobman.envs.batched")
+    if batched is not None:
+        shifted = np.repeat(q[:, None, None, :], 2, axis=2).repeat(n, axis=1)  # (samples, n, 2, n)
+        for i in range(n):
+            shifted[:, i, 0, i] += step
+            shifted[:, i, 1, i] -= step
+        norms = np.empty(samples * n * 2)
+        batched.jpinv_norm_rows(shifted.reshape(-1, n), robot.kinematics.geometry.arrays(), norms)
+        above, below = norms.reshape(samples, n, 2).transpose(2, 0, 1)
+        return (above - below) / (2.0 * step)
+    kinematics = robot.kinematics
+    gradients = np.empty((samples, n))
+    for k, row in enumerate(q.tolist()):
+        for i, value in enumerate(row):
+            row[i] = value + step
+            above = kinematics.measure(row)[2]
+            row[i] = value - step
+            below = kinematics.measure(row)[2]
+            row[i] = value
+            gradients[k, i] = (above - below) / (2.0 * step)
+    return gradients
 
 
 def derive_parameters(robot: RobotDescription, dt: float, **overrides) -> HybridParameters:

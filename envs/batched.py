@@ -11,7 +11,7 @@ only walk the rows.
 Robot parameters enter as arrays (:meth:`KinematicGeometry.arrays`), so one
 compiled signature serves every robot.  Compiled code is cached on disk
 (numba's ``cache=True``) keyed by :data:`KERNEL_DIGEST`, the SHA-256 of the
-kernels' source: an edited kernel is compiled afresh, never read stale.
+kernels' source files: an edited kernel is compiled afresh, never read stale.
 :func:`compile_time` reports what the first use in a process costs.
 """
 
@@ -21,7 +21,6 @@ import hashlib
 import inspect
 import math
 import os
-import sys
 import time
 
 import numba
@@ -73,14 +72,23 @@ KERNELS = (
 )
 
 
-def _digest() -> str:
-    sources = [inspect.getsource(kernel) for kernel in KERNELS]
-    sources.append(inspect.getsource(sys.modules[__name__]))
-    return hashlib.sha256("\n".join(sources).encode()).hexdigest()
+def source_digest(functions, *, files=(), extra: str = "") -> str:
+    """SHA-256 of the source files of ``functions``, of ``files`` and of ``extra``: a key of compiled code.
+
+    Whole files: reading them costs less than cutting each function's lines
+    out (``inspect.getsource``), and an edit anywhere in them only means one
+    more compile.
+    """
+    digest = hashlib.sha256()
+    for path in sorted({inspect.getfile(function) for function in functions} | set(files)):
+        with open(path, "rb") as source:
+            digest.update(source.read())
+    digest.update(extra.encode())
+    return digest.hexdigest()
 
 
-#: SHA-256 of the kernels' source and of this module: the key of the on-disk cache.
-KERNEL_DIGEST = _digest()
+#: SHA-256 of the source files of the kernels and of this module: the key of the on-disk cache.
+KERNEL_DIGEST = source_digest(KERNELS, files=(__file__,))
 
 #: Kernels numba inlines into the row loops: called once or more a row, they would otherwise take the geometry
 #: (eight arrays) and the step rule by value at every call.
@@ -176,6 +184,14 @@ def measure_rows(
             jpinv[i] = norm
             if box:
                 margin[i] = box_margin(q[i], index, lower, upper)
+
+
+@_jit
+def jpinv_norm_rows(q, geometry, out):
+    """``||J^dagger||`` of every row of ``q`` into ``out`` (:func:`~mobman.envs.kinematics.measure` at heading 0)."""
+    scratch = np.empty((7, q.shape[1]))
+    for i in range(q.shape[0]):
+        out[i] = measure(q[i], 0.0, geometry, scratch)[2]
 
 
 @_jit

@@ -504,6 +504,13 @@ def check_policies(env_id: str, policies: Sequence[PolicySpec], env_kwargs: Mapp
         For a policy that cannot be built for this env.
     """
     probe = make_env(env_id, canonical_env_kwargs(env_kwargs))
+    if any(spec_predicts_batches(spec) for spec in policies):
+        from mobman.eval.batched import vector_entry_point
+
+        if vector_entry_point(env_id) is not None:
+            # the episodes will run on the batched core: loaded now, its compiled loops also serve
+            # the policies' set-up (the hybrid controller's sampled L_J)
+            import mobman.envs.batched  # noqa: F401
     try:
         for spec in policies:
             build_policy(spec, probe)

@@ -76,6 +76,32 @@ def test_rate_estimate_is_positive_and_cached():
     assert estimate_rates(ROBOT, params) is first
 
 
+@pytest.mark.parametrize("robot", [presets.paper_3r(), presets.dual_arm()], ids=["paper_3r", "dual_arm"])
+def test_rate_estimate_is_the_same_with_and_without_the_batched_core(robot, monkeypatch):
+    import sys
+
+    import mobman.controllers.parameters as parameters
+    import mobman.envs.batched as envs_batched
+
+    params = HybridParameters()
+    monkeypatch.setattr(parameters, "_RATE_CACHE", {})
+    compiled = estimate_rates(robot, params, samples=1000, seed=3)
+    monkeypatch.setattr(parameters, "_RATE_CACHE", {})
+    monkeypatch.delitem(sys.modules, "mobman.envs.batched")
+    one_at_a_time = estimate_rates(robot, params, samples=1000, seed=3)
+    assert compiled == one_at_a_time  # bit for bit: the same norm function on the same numbers
+    # and the central difference is the gradient of the norm the env reports
+    q = np.asarray(robot.feasible_set.sample(np.random.default_rng(0)))
+    gradient = parameters._norm_gradients(robot, q[None, :], 1e-6)[0]
+    monkeypatch.setitem(sys.modules, "mobman.envs.batched", envs_batched)
+    assert np.array_equal(parameters._norm_gradients(robot, q[None, :], 1e-6)[0], gradient)
+    for i in range(robot.n):
+        shifted = q.copy()
+        shifted[i] += 1e-4
+        change = robot.kinematics.jpinv_norm(shifted) - robot.kinematics.jpinv_norm(q)
+        assert change == pytest.approx(gradient[i] * 1e-4, rel=1e-2, abs=1e-8)
+
+
 def test_state_dependent_cap_shrinks_near_the_thresholds():
     params = derive_parameters(ROBOT, DT)
     rates = estimate_rates(ROBOT, params)
