@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Mapping
 from statistics import NormalDist
 from typing import Any
 
@@ -110,30 +111,53 @@ def bootstrap_mean_interval(
 
     One value gives a zero-width interval at it; none gives ``(nan, nan)``.
     """
-    confidence = _check_confidence(confidence)
-    if int(resamples) < 1:
-        raise ValueError(f"resamples must be >= 1, got {resamples!r}")
-    array = np.asarray(values, dtype=float).reshape(-1)
-    if array.size == 0:
-        return math.nan, math.nan
-    if array.size == 1 or np.all(array == array[0]):
-        return float(array[0]), float(array[0])
-    means = np.empty(int(resamples))
-    for start, index in _resample_blocks(array.size, int(resamples), seed):
-        means[start : start + index.shape[0]] = array[index].mean(axis=1)
-    alpha = 0.5 * (1.0 - confidence)
-    low, high = np.quantile(means, (alpha, 1.0 - alpha))
+    array = np.asarray(values, dtype=float).reshape(-1, 1)
+    low, high = bootstrap_mean_intervals(array, confidence, resamples, seed)[0]
     return float(low), float(high)
 
 
-#: Largest resample-index matrix kept for reuse (entries): every metric of a suite resamples the same
-#: episode indices (same seed, same count), so a summary draws them once.
-_KEPT_INDICES = 4_000_000
+def bootstrap_mean_intervals(
+    matrix: np.ndarray,
+    confidence: float = CONFIDENCE,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+) -> np.ndarray:
+    """:func:`bootstrap_mean_interval` of each column of a finite ``(n, m)`` matrix, shape ``(m, 2)``.
+
+    Every column is resampled with the same draws (the seeded generator's),
+    so the resamples' means of all columns are one product of the draw
+    counts with the matrix: a summary's metrics cost about one of them.
+    """
+    confidence = _check_confidence(confidence)
+    if int(resamples) < 1:
+        raise ValueError(f"resamples must be >= 1, got {resamples!r}")
+    matrix = np.asarray(matrix, dtype=float)
+    size, width = matrix.shape
+    out = np.full((width, 2), math.nan)
+    if size == 0:
+        return out
+    constant = np.all(matrix == matrix[0], axis=0)  # one value, or all equal: a zero-width interval at it
+    out[constant] = matrix[0, constant, None]
+    varying = matrix[:, ~constant]
+    if varying.shape[1] == 0:
+        return out
+    means = np.empty((int(resamples), varying.shape[1]))
+    for start, counts in _resample_blocks(size, int(resamples), seed):
+        # counts[r, i]: how often resample r drew episode i, so the resamples' means are one product
+        means[start : start + counts.shape[0]] = counts @ varying / size
+    alpha = 0.5 * (1.0 - confidence)
+    out[~constant] = np.quantile(means, (alpha, 1.0 - alpha), axis=0).T
+    return out
+
+
+#: Largest block of draw counts kept for reuse (entries): every metric of a suite resamples the same
+#: episodes (same seed, same count), so a summary draws them once.
+_KEPT_COUNTS = 4_000_000
 
 
 def _resample_blocks(size: int, resamples: int, seed: int):
-    """``(first resample, indices (k, size))`` blocks of the bootstrap's draws, in the generator's order."""
-    if size * resamples <= _KEPT_INDICES:
+    """``(first resample, counts (k, size))`` blocks of the bootstrap's draws, in the generator's order."""
+    if size * resamples <= _KEPT_COUNTS:
         return _kept_blocks(size, resamples, seed)
     return _drawn_blocks(size, resamples, seed)
 
@@ -141,8 +165,8 @@ def _resample_blocks(size: int, resamples: int, seed: int):
 @functools.lru_cache(maxsize=4)
 def _kept_blocks(size: int, resamples: int, seed: int) -> tuple[tuple[int, np.ndarray], ...]:
     blocks = tuple(_drawn_blocks(size, resamples, seed))
-    for _, index in blocks:
-        index.flags.writeable = False
+    for _, counts in blocks:
+        counts.flags.writeable = False
     return blocks
 
 
@@ -151,8 +175,18 @@ def _drawn_blocks(size: int, resamples: int, seed: int):
     # resample in blocks so memory stays bounded for thousands of episodes
     block = max(1, 2_000_000 // size)
     for start in range(0, resamples, block):
-        stop = min(resamples, start + block)
-        yield start, rng.integers(0, size, size=(stop - start, size))
+        rows = min(resamples, start + block) - start
+        index = rng.integers(0, size, size=(rows, size))
+        index += size * np.arange(rows)[:, None]  # row r's draws, counted in its own slice
+        yield start, np.bincount(index.reshape(-1), minlength=rows * size).reshape(rows, size).astype(float)
+
+
+def _finite(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(finite values, nan mask, inf mask)`` of a per-episode metric."""
+    array = np.asarray(values, dtype=float).reshape(-1)
+    missing = np.isnan(array)
+    infinite = np.isinf(array)
+    return array[~(missing | infinite)], missing, infinite
 
 
 def mean_summary(
@@ -167,24 +201,42 @@ def mean_summary(
         finite values), ``n`` (finite values), ``n_missing`` (``nan``),
         ``n_infinite`` and ``method = "bootstrap"``.
     """
-    array = np.asarray(values, dtype=float).reshape(-1)
-    missing = np.isnan(array)
-    infinite = np.isinf(array)
-    finite = array[~(missing | infinite)]
-    low, high = bootstrap_mean_interval(finite, confidence, resamples)
-    empty = finite.size == 0
-    return {
-        "mean": math.nan if empty else float(finite.mean()),
-        "ci_low": low,
-        "ci_high": high,
-        "median": math.nan if empty else float(np.median(finite)),
-        "min": math.nan if empty else float(finite.min()),
-        "max": math.nan if empty else float(finite.max()),
-        "n": int(finite.size),
-        "n_missing": int(missing.sum()),
-        "n_infinite": int(infinite.sum()),
-        "method": "bootstrap",
-    }
+    return mean_summaries({"": values}, confidence, resamples)[""]
+
+
+def mean_summaries(
+    columns: Mapping[str, np.ndarray], confidence: float = CONFIDENCE, resamples: int = BOOTSTRAP_RESAMPLES
+) -> dict[str, dict[str, Any]]:
+    """:func:`mean_summary` of each per-episode metric of ``columns`` (name: values).
+
+    Metrics finite in the same episodes are resampled together
+    (:func:`bootstrap_mean_intervals`).
+    """
+    parts = {name: _finite(values) for name, values in columns.items()}
+    groups: dict[bytes, list[str]] = {}
+    for name, (_, missing, infinite) in parts.items():
+        groups.setdefault((missing | infinite).tobytes(), []).append(name)
+    intervals: dict[str, np.ndarray] = {}
+    for names in groups.values():
+        matrix = np.column_stack([parts[name][0] for name in names])
+        for name, interval in zip(names, bootstrap_mean_intervals(matrix, confidence, resamples)):
+            intervals[name] = interval
+    out = {}
+    for name, (finite, missing, infinite) in parts.items():
+        empty = finite.size == 0
+        out[name] = {
+            "mean": math.nan if empty else float(finite.mean()),
+            "ci_low": float(intervals[name][0]),
+            "ci_high": float(intervals[name][1]),
+            "median": math.nan if empty else float(np.median(finite)),
+            "min": math.nan if empty else float(finite.min()),
+            "max": math.nan if empty else float(finite.max()),
+            "n": int(finite.size),
+            "n_missing": int(missing.sum()),
+            "n_infinite": int(infinite.sum()),
+            "method": "bootstrap",
+        }
+    return out
 
 
 def paired_difference(
@@ -207,17 +259,36 @@ def paired_difference(
         ``mean_difference``, ``ci_low``, ``ci_high``, ``n_pairs``,
         ``method = "paired-bootstrap"``.
     """
-    a = np.asarray(values, dtype=float).reshape(-1)
-    b = np.asarray(reference, dtype=float).reshape(-1)
-    if a.shape != b.shape:
-        raise ValueError(f"values and reference must be aligned, got shapes {a.shape} and {b.shape}")
-    keep = np.isfinite(a) & np.isfinite(b)
-    difference = a[keep] - b[keep]
-    low, high = bootstrap_mean_interval(difference, confidence, resamples)
-    return {
-        "mean_difference": float(difference.mean()) if difference.size else math.nan,
-        "ci_low": low,
-        "ci_high": high,
-        "n_pairs": int(difference.size),
-        "method": "paired-bootstrap",
-    }
+    return paired_differences({"": (values, reference)}, confidence, resamples)[""]
+
+
+def paired_differences(
+    pairs: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    confidence: float = CONFIDENCE,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+) -> dict[str, dict[str, Any]]:
+    """:func:`paired_difference` of each ``name: (values, reference)``; pairs finite in the same episodes are
+    resampled together (:func:`bootstrap_mean_intervals`)."""
+    kept: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    groups: dict[bytes, list[str]] = {}
+    for name, (values, reference) in pairs.items():
+        a = np.asarray(values, dtype=float).reshape(-1)
+        b = np.asarray(reference, dtype=float).reshape(-1)
+        if a.shape != b.shape:
+            raise ValueError(f"values and reference must be aligned, got shapes {a.shape} and {b.shape}")
+        keep = np.isfinite(a) & np.isfinite(b)
+        kept[name] = (keep, a[keep] - b[keep])
+        groups.setdefault(keep.tobytes(), []).append(name)
+    out: dict[str, dict[str, Any]] = {}
+    for names in groups.values():
+        matrix = np.column_stack([kept[name][1] for name in names])
+        for name, (low, high) in zip(names, bootstrap_mean_intervals(matrix, confidence, resamples)):
+            difference = kept[name][1]
+            out[name] = {
+                "mean_difference": float(difference.mean()) if difference.size else math.nan,
+                "ci_low": float(low),
+                "ci_high": float(high),
+                "n_pairs": int(difference.size),
+                "method": "paired-bootstrap",
+            }
+    return {name: out[name] for name in pairs}

@@ -76,7 +76,7 @@ import numpy as np
 
 from mobman.eval.metrics import RATE_METRICS
 from mobman.eval.results import ResultsFolder, RunState
-from mobman.eval.stats import CONFIDENCE, mean_summary, paired_difference, rate_summary
+from mobman.eval.stats import CONFIDENCE, mean_summaries, paired_differences, rate_summary
 from mobman.eval.storage import decode_float, write_json
 
 SUMMARY_FORMAT = 1
@@ -128,22 +128,19 @@ def summarize(
     policies: dict[str, Any] = {}
     for label, columns in table.items():
         entry: dict[str, Any] = {"episodes": int(columns["episode"].size), "rates": {}, "aggregates": {}}
-        for name in names:
-            if name not in columns:
-                continue
-            values = columns[name]
+        present = [name for name in names if name in columns]
+        for name in present:
             if name in RATE_METRICS:
+                values = columns[name]
                 entry["rates"][name] = rate_summary(values[np.isfinite(values)] > 0.5, confidence)
-            entry["aggregates"][name] = mean_summary(values, confidence)
+        entry["aggregates"] = mean_summaries({name: columns[name] for name in present}, confidence)
         entry["success_rate"] = entry["rates"].get("success")
         if reference is not None and label != reference:
             ref = table[reference]
             common, mine, theirs = np.intersect1d(columns["episode"], ref["episode"], return_indices=True)
-            entry["paired_vs_reference"] = {
-                name: paired_difference(columns[name][mine], ref[name][theirs], confidence)
-                for name in names
-                if name in columns and name in ref
-            }
+            entry["paired_vs_reference"] = paired_differences(
+                {name: (columns[name][mine], ref[name][theirs]) for name in present if name in ref}, confidence
+            )
             entry["paired_episodes"] = int(common.size)
         policies[label] = {"episodes": entry.pop("episodes"), "success_rate": entry.pop("success_rate"), **entry}
     return {"confidence": confidence, "reference": reference, "metrics": names, "policies": policies}

@@ -55,3 +55,49 @@ def test_paired_difference_uses_only_pairs_where_both_are_defined():
     with pytest.raises(ValueError, match="aligned"):
         paired_difference(np.zeros(3), np.zeros(4))
     assert math.isnan(paired_difference(np.array([np.nan]), np.array([1.0]))["mean_difference"])
+
+
+def test_metrics_resampled_together_get_the_intervals_each_gets_alone(monkeypatch):
+    import mobman.eval.stats as stats
+
+    rng = np.random.default_rng(5)
+    columns = {
+        "wide": rng.normal(0.0, 3.0, 400),
+        "narrow": rng.normal(1.0, 0.1, 400),
+        "constant": np.full(400, 2.5),
+        "gappy": np.where(rng.random(400) < 0.2, np.nan, rng.exponential(1.0, 400)),
+        "singular": np.where(rng.random(400) < 0.1, np.inf, rng.normal(size=400)),
+    }
+    together = stats.mean_summaries(columns)
+    assert list(together) == list(columns)
+    for name, values in columns.items():
+        alone = mean_summary(values)
+        assert together[name].keys() == alone.keys()
+        for key, value in alone.items():
+            assert together[name][key] == (value if isinstance(value, str) else pytest.approx(value, rel=1e-12)), key
+    assert together["constant"]["ci_low"] == together["constant"]["ci_high"] == 2.5
+    # the same draws whether their counts are kept or drawn block by block (more episodes than the cache takes)
+    kept = stats.bootstrap_mean_intervals(np.column_stack([columns["wide"], columns["narrow"]]))
+    monkeypatch.setattr(stats, "_KEPT_COUNTS", 0)
+    drawn = stats.bootstrap_mean_intervals(np.column_stack([columns["wide"], columns["narrow"]]))
+    np.testing.assert_allclose(drawn, kept, rtol=1e-12)
+    # and a resample's mean is the mean of the episodes it drew
+    index = np.random.default_rng(stats.BOOTSTRAP_SEED).integers(0, 400, size=(1, 400))
+    counts = next(iter(stats._drawn_blocks(400, 1, stats.BOOTSTRAP_SEED)))[1]
+    assert counts @ columns["wide"] / 400 == pytest.approx(columns["wide"][index[0]].mean(), rel=1e-12)
+
+
+def test_paired_differences_resampled_together_equal_each_alone():
+    from mobman.eval.stats import paired_differences
+
+    rng = np.random.default_rng(6)
+    a, b = rng.normal(size=(2, 300)), rng.normal(size=(2, 300))
+    a[1, :20] = np.nan
+    together = paired_differences({"x": (a[0], b[0]), "y": (a[1], b[1])})
+    for name, row in (("x", 0), ("y", 1)):
+        alone = paired_difference(a[row], b[row])
+        for key, value in alone.items():
+            assert together[name][key] == (value if isinstance(value, str) else pytest.approx(value, rel=1e-12))
+    assert together["y"]["n_pairs"] == 280
+    with pytest.raises(ValueError, match="aligned"):
+        paired_differences({"x": (np.zeros(3), np.zeros(4))})
