@@ -15,8 +15,9 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import unwrap_vec_normalize
 
 from mobman.eval.storage import atomic_write
-from mobman.training import checkpoint, runs
+from mobman.training import checkpoint
 from mobman.training.lagrangian import find_lagrangian
+from mobman.training.runs import RunLayout
 
 
 class ConstraintStatsCallback(BaseCallback):
@@ -173,7 +174,7 @@ class RunEvalCallback(BaseCallback):
         self._write_history()
         if mean_reward > self.best_mean_reward:
             self.best_mean_reward = mean_reward
-            folder = self.run_dir / runs.BEST
+            folder = RunLayout(self.run_dir).best
             folder.mkdir(exist_ok=True)
             checkpoint.save_model_files(folder, self.model)
         return mean_reward
@@ -191,7 +192,7 @@ class RunEvalCallback(BaseCallback):
             np.savez(buffer, **arrays)
             file.write(buffer.getvalue())
 
-        atomic_write(self.run_dir / "evaluations.npz", write)
+        atomic_write(RunLayout(self.run_dir).evaluations, write)
 
     def state_dict(self) -> dict[str, Any]:
         return {

@@ -25,6 +25,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from mobman.eval.storage import atomic_write, atomic_write_pickle, write_json
 from mobman.training import runs
+from mobman.training.runs import RunLayout
 
 #: Complete checkpoints kept per run (older ones are deleted once a newer one is in place).
 KEEP_CHECKPOINTS = 2
@@ -40,13 +41,13 @@ def save_model_files(folder: Path, model: BaseAlgorithm, manifest: bool = True) 
         caller adds more files and writes the manifest itself).
     """
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / runs.MANIFEST_FILE).unlink(missing_ok=True)  # the folder is incomplete until the new manifest
-    atomic_write(folder / runs.MODEL_FILE, model.save)
+    (folder / RunLayout.MANIFEST_FILE).unlink(missing_ok=True)  # the folder is incomplete until the new manifest
+    atomic_write(folder / RunLayout.MODEL_FILE, model.save)
     normalizer = model.get_vec_normalize_env()
     if normalizer is not None:
-        atomic_write_pickle(folder / runs.VECNORMALIZE_FILE, normalizer)
+        atomic_write_pickle(folder / RunLayout.VECNORMALIZE_FILE, normalizer)
     else:
-        (folder / runs.VECNORMALIZE_FILE).unlink(missing_ok=True)
+        (folder / RunLayout.VECNORMALIZE_FILE).unlink(missing_ok=True)
     if manifest:
         runs.write_manifest(folder)
 
@@ -148,39 +149,43 @@ def save_checkpoint(run_dir: Path, model: BaseAlgorithm, state: dict[str, Any]) 
     state:
         JSON-serialisable extra state (callbacks, Lagrangian multiplier).
     """
-    root = run_dir / runs.CHECKPOINTS
+    layout = RunLayout(run_dir)
+    root = layout.checkpoints
     root.mkdir(parents=True, exist_ok=True)
-    name = f"step_{model.num_timesteps:012d}"
-    final = root / name
+    final = layout.checkpoint(model.num_timesteps)
     if runs.manifest_problem(final, runs.CHECKPOINT_REQUIRED) is None:
         return final
-    temporary = root / f".{name}.tmp"
+    temporary = layout.temporary_checkpoint(model.num_timesteps)
     if temporary.exists():
         shutil.rmtree(temporary)
     temporary.mkdir()
     save_model_files(temporary, model, manifest=False)
     if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
-        atomic_write(temporary / runs.REPLAY_BUFFER_FILE, lambda file: pickle.dump(model.replay_buffer, file))
+        atomic_write(temporary / RunLayout.REPLAY_BUFFER_FILE, lambda file: pickle.dump(model.replay_buffer, file))
     venv = model.get_env()
     assert venv is not None, "a model in training has its env"
-    atomic_write_pickle(temporary / runs.RNG_FILE, rng_states(venv, model))
-    write_json(temporary / runs.STATE_FILE, {"num_timesteps": int(model.num_timesteps), **state})
+    atomic_write_pickle(temporary / RunLayout.RNG_FILE, rng_states(venv, model))
+    write_json(temporary / RunLayout.STATE_FILE, {"num_timesteps": int(model.num_timesteps), **state})
     runs.write_manifest(temporary)
     _fsync_directory(temporary)
     if final.exists():  # an incomplete folder of the same step (checked above)
         shutil.rmtree(final)
     os.replace(temporary, final)
     _fsync_directory(root)
-    write_json(root / runs.LATEST, {"checkpoint": name, "num_timesteps": int(model.num_timesteps)})
-    _prune(root, keep=final)
+    write_json(layout.latest, {"checkpoint": final.name, "num_timesteps": int(model.num_timesteps)})
+    _prune(layout, keep=final)
     return final
 
 
-def _prune(root: Path, keep: Path) -> None:
+def _prune(layout: RunLayout, keep: Path) -> None:
     step = runs.checkpoint_step(keep)
     assert step is not None, f"{keep} is named as a checkpoint"
-    # other folders (a .step_<n>.tmp an interrupted save left) have no step to sort by
-    steps = {p: s for p in root.iterdir() if p.is_dir() and p != keep and (s := runs.checkpoint_step(p)) is not None}
+    # other folders (the temporary one an interrupted save left) have no step to sort by
+    steps = {
+        p: s
+        for p in layout.checkpoints.iterdir()
+        if p.is_dir() and p != keep and (s := runs.checkpoint_step(p)) is not None
+    }
     earlier = sorted((p for p in steps if steps[p] < step), key=steps.__getitem__, reverse=True)
     kept = 1
     for folder in earlier:
@@ -188,7 +193,7 @@ def _prune(root: Path, keep: Path) -> None:
             kept += 1
             continue
         shutil.rmtree(folder, ignore_errors=True)
-    for leftover in root.glob(".step_*.tmp"):
+    for leftover in layout.temporary_checkpoints():
         shutil.rmtree(leftover, ignore_errors=True)
 
 
@@ -205,7 +210,7 @@ def load_vec_normalize(folder: Path, venv: VecEnv) -> VecNormalize | None:
 
     The caller verifies the checkpoint's manifest first (see :func:`mobman.training.runs.find_checkpoint`).
     """
-    path = folder / runs.VECNORMALIZE_FILE
+    path = folder / RunLayout.VECNORMALIZE_FILE
     if not path.is_file():
         return None
     return VecNormalize.load(str(path), venv)
@@ -213,7 +218,7 @@ def load_vec_normalize(folder: Path, venv: VecEnv) -> VecNormalize | None:
 
 def load_replay_buffer(folder: Path, model: BaseAlgorithm) -> bool:
     """Put the checkpoint's replay buffer into ``model``; ``False`` if it has none."""
-    path = folder / runs.REPLAY_BUFFER_FILE
+    path = folder / RunLayout.REPLAY_BUFFER_FILE
     if not path.is_file() or not isinstance(model, OffPolicyAlgorithm):
         return False
     # Truncating marks the episodes in progress at the checkpoint as ended,
@@ -224,5 +229,5 @@ def load_replay_buffer(folder: Path, model: BaseAlgorithm) -> bool:
 
 def load_rng_states(folder: Path) -> dict[str, Any]:
     """The RNG states of a (verified) checkpoint."""
-    with open(folder / runs.RNG_FILE, "rb") as file:
+    with open(folder / RunLayout.RNG_FILE, "rb") as file:
         return pickle.load(file)

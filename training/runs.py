@@ -1,20 +1,6 @@
 """Run directories: their layout, integrity checks, and loading a trained policy back.
 
-A run directory holds::
-
-    run.json              identity and status: framework (torch or jax), algo, env id, env kwargs,
-                          seed, timesteps, the observation and action spaces (plain JSON)
-    config.yml            the resolved hyper-parameters (rl-zoo3 level, as in the YAML file)
-    args.yml              the command-line arguments
-    command.txt           every command that trained this run (the first, then each --resume)
-    versions.yml          versions of Python and the packages that matter
-    tensorboard/<ALGO>_1  TensorBoard events (one run, continued across resumes)
-    checkpoints/          step_<n>/ {model.zip, vecnormalize.pkl, replay_buffer.pkl, rng.pkl, state.json,
-                          manifest.json} and latest.json naming the newest one written
-    final/                model.zip (+ vecnormalize.pkl, manifest.json) once training has finished
-    best/                 model.zip (+ vecnormalize.pkl, manifest.json) of the best periodic evaluation
-    evaluations.npz       the periodic evaluations (as SB3's EvalCallback writes them)
-    .lock                 held (``flock``) by the process training the run
+A run directory's files and folders are named by :class:`RunLayout`, and only there.
 
 Every file is written to a temporary name in its own folder and renamed
 (:func:`mobman.eval.storage.atomic_write`), and a checkpoint folder is
@@ -43,30 +29,157 @@ import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import yaml
 
 from mobman.envs.robot import check_flag
-from mobman.eval.storage import read_json, write_json
+from mobman.eval.storage import LOCK_FILE, read_json, write_json
 
-RUN_FILE = "run.json"
 RUN_FORMAT = "mobman-run"
 #: 1: no manifests, no spaces in run.json; 2: both.
 RUN_FORMAT_VERSION = 2
-CHECKPOINTS = "checkpoints"
-LATEST = "latest.json"
-FINAL = "final"
-BEST = "best"
-MODEL_FILE = "model.zip"
-VECNORMALIZE_FILE = "vecnormalize.pkl"
-REPLAY_BUFFER_FILE = "replay_buffer.pkl"
-RNG_FILE = "rng.pkl"
-STATE_FILE = "state.json"
-MANIFEST_FILE = "manifest.json"
 MANIFEST_FORMAT = "mobman-manifest"
-TENSORBOARD = "tensorboard"
+
+
+@dataclass(frozen=True)
+class RunLayout:
+    """Where everything in a run directory lives: the one place its file and folder names are defined.
+
+    A run directory holds::
+
+        run.json              identity and status: framework (torch or jax), algo, env id, env kwargs,
+                              seed, timesteps, the observation and action spaces (plain JSON)
+        config.yml            the resolved hyper-parameters (rl-zoo3 level, as in the YAML file)
+        args.yml              the command-line arguments
+        command.txt           every command that trained this run (the first, then each --resume)
+        versions.yml          versions of Python and the packages that matter
+        tensorboard/<ALGO>_1  TensorBoard events (one run, continued across resumes)
+        checkpoints/          step_<n>/ {model.zip, vecnormalize.pkl, replay_buffer.pkl, rng.pkl, state.json,
+                              manifest.json} and latest.json naming the newest one written
+        final/                model.zip (+ vecnormalize.pkl, manifest.json) once training has finished
+        best/                 model.zip (+ vecnormalize.pkl, manifest.json) of the best periodic evaluation
+        evaluations.npz       the periodic evaluations (as SB3's EvalCallback writes them)
+        .lock                 held (``flock``) by the process training the run
+
+    The class attributes are the names; an instance joins them to one run directory's ``root``.
+    """
+
+    root: Path
+
+    RUN_FILE: ClassVar[str] = "run.json"
+    CONFIG_FILE: ClassVar[str] = "config.yml"
+    ARGS_FILE: ClassVar[str] = "args.yml"
+    COMMAND_FILE: ClassVar[str] = "command.txt"
+    VERSIONS_FILE: ClassVar[str] = "versions.yml"
+    TENSORBOARD: ClassVar[str] = "tensorboard"
+    CHECKPOINTS: ClassVar[str] = "checkpoints"
+    LATEST: ClassVar[str] = "latest.json"
+    FINAL: ClassVar[str] = "final"
+    BEST: ClassVar[str] = "best"
+    EVALUATIONS_FILE: ClassVar[str] = "evaluations.npz"
+    #: The lock every folder that one process at a time writes has (:func:`mobman.eval.storage.exclusive_lock`).
+    LOCK_FILE: ClassVar[str] = LOCK_FILE
+    #: Files of a model folder (``final/``, ``best/``, a checkpoint).
+    MODEL_FILE: ClassVar[str] = "model.zip"
+    VECNORMALIZE_FILE: ClassVar[str] = "vecnormalize.pkl"
+    REPLAY_BUFFER_FILE: ClassVar[str] = "replay_buffer.pkl"
+    RNG_FILE: ClassVar[str] = "rng.pkl"
+    STATE_FILE: ClassVar[str] = "state.json"
+    MANIFEST_FILE: ClassVar[str] = "manifest.json"
+    #: A checkpoint folder is ``step_<n>``, ``n`` its step count (zero-padded to 12 digits when written).
+    CHECKPOINT_PREFIX: ClassVar[str] = "step_"
+    #: The files a new run writes before it trains (removed again if it cannot even start).
+    IDENTITY_FILES: ClassVar[tuple[str, ...]] = (RUN_FILE, CONFIG_FILE, ARGS_FILE, VERSIONS_FILE, COMMAND_FILE)
+
+    def __init__(self, root: str | Path) -> None:
+        object.__setattr__(self, "root", Path(root))
+
+    @property
+    def run_file(self) -> Path:
+        return self.root / self.RUN_FILE
+
+    @property
+    def config_file(self) -> Path:
+        return self.root / self.CONFIG_FILE
+
+    @property
+    def args_file(self) -> Path:
+        return self.root / self.ARGS_FILE
+
+    @property
+    def command_file(self) -> Path:
+        return self.root / self.COMMAND_FILE
+
+    @property
+    def versions_file(self) -> Path:
+        return self.root / self.VERSIONS_FILE
+
+    @property
+    def tensorboard(self) -> Path:
+        return self.root / self.TENSORBOARD
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.root / self.CHECKPOINTS
+
+    @property
+    def latest(self) -> Path:
+        """``checkpoints/latest.json``, naming the checkpoint written last."""
+        return self.checkpoints / self.LATEST
+
+    @property
+    def final(self) -> Path:
+        return self.root / self.FINAL
+
+    @property
+    def best(self) -> Path:
+        return self.root / self.BEST
+
+    @property
+    def evaluations(self) -> Path:
+        return self.root / self.EVALUATIONS_FILE
+
+    @classmethod
+    def checkpoint_name(cls, steps: int) -> str:
+        """The folder name of the checkpoint at ``steps`` steps."""
+        return f"{cls.CHECKPOINT_PREFIX}{int(steps):012d}"
+
+    @classmethod
+    def checkpoint_step(cls, name: str) -> int | None:
+        """The step count in a checkpoint folder's name, or ``None`` for another name."""
+        match = re.fullmatch(rf"{re.escape(cls.CHECKPOINT_PREFIX)}(\d+)", name)
+        return int(match.group(1)) if match else None
+
+    def checkpoint(self, steps: int) -> Path:
+        """The folder of the checkpoint at ``steps`` steps."""
+        return self.checkpoints / self.checkpoint_name(steps)
+
+    def temporary_checkpoint(self, steps: int) -> Path:
+        """The hidden folder a checkpoint is written into before it is renamed into place."""
+        return self.checkpoints / f".{self.checkpoint_name(steps)}.tmp"
+
+    def temporary_checkpoints(self) -> list[Path]:
+        """Temporary checkpoint folders an interrupted save left behind."""
+        if not self.checkpoints.is_dir():
+            return []
+        return sorted(self.checkpoints.glob(f".{self.CHECKPOINT_PREFIX}*.tmp"))
+
+
+#: The names of :class:`RunLayout`, kept under these module names for the modules that import them from here.
+RUN_FILE = RunLayout.RUN_FILE
+CHECKPOINTS = RunLayout.CHECKPOINTS
+LATEST = RunLayout.LATEST
+FINAL = RunLayout.FINAL
+BEST = RunLayout.BEST
+MODEL_FILE = RunLayout.MODEL_FILE
+VECNORMALIZE_FILE = RunLayout.VECNORMALIZE_FILE
+REPLAY_BUFFER_FILE = RunLayout.REPLAY_BUFFER_FILE
+RNG_FILE = RunLayout.RNG_FILE
+STATE_FILE = RunLayout.STATE_FILE
+MANIFEST_FILE = RunLayout.MANIFEST_FILE
+TENSORBOARD = RunLayout.TENSORBOARD
 
 #: Files a checkpoint cannot be resumed without (``vecnormalize.pkl`` and ``replay_buffer.pkl`` are optional).
 CHECKPOINT_REQUIRED = (MODEL_FILE, RNG_FILE, STATE_FILE)
@@ -74,8 +187,6 @@ CHECKPOINT_REQUIRED = (MODEL_FILE, RNG_FILE, STATE_FILE)
 #: JSON written atomically (:func:`mobman.eval.storage.write_json`); kept under this name for the modules that
 #: import it from here.
 atomic_write_json = write_json
-
-_CHECKPOINT_NAME = re.compile(r"^step_(\d+)$")
 
 
 # ------------------------------------------------------------------ manifests
@@ -200,8 +311,7 @@ def _legacy(run_dir: Path) -> bool:
 
 def checkpoint_step(folder: Path) -> int | None:
     """The step count in a checkpoint folder's name (``step_<n>``), or ``None`` for another name."""
-    match = _CHECKPOINT_NAME.match(folder.name)
-    return int(match.group(1)) if match else None
+    return RunLayout.checkpoint_step(folder.name)
 
 
 @dataclass
@@ -246,7 +356,8 @@ def find_checkpoint(run_dir: str | Path) -> CheckpointChoice:
     Nothing is unpickled.
     """
     run_dir = Path(run_dir)
-    root = run_dir / CHECKPOINTS
+    layout = RunLayout(run_dir)
+    root = layout.checkpoints
     legacy = _legacy(run_dir)
     folders: list[Path] = []
     if root.is_dir():
@@ -259,7 +370,7 @@ def find_checkpoint(run_dir: str | Path) -> CheckpointChoice:
             choice.folder = folder
             break
         choice.skipped.append((folder.name, problem))
-    pointer = root / LATEST
+    pointer = layout.latest
     if pointer.exists():
         try:
             name = str(read_json(pointer)["checkpoint"])
@@ -301,6 +412,7 @@ def model_folder(run_dir: str | Path, which: str = "last") -> Path:
     if which not in choices:
         raise ValueError(f"which must be one of {choices}, got {which!r}")
     legacy = _legacy(run_dir)
+    layout = RunLayout(run_dir)
 
     def complete(folder: Path) -> Path | None:
         if not (folder / MODEL_FILE).is_file() and not (folder / MANIFEST_FILE).is_file():
@@ -312,11 +424,11 @@ def model_folder(run_dir: str | Path, which: str = "last") -> Path:
 
     folder: Path | None
     if which == "last":
-        folder = complete(run_dir / FINAL) or latest_checkpoint(run_dir)
+        folder = complete(layout.final) or latest_checkpoint(run_dir)
     elif which == "final":
-        folder = complete(run_dir / FINAL)
+        folder = complete(layout.final)
     elif which == "best":
-        folder = complete(run_dir / BEST)
+        folder = complete(layout.best)
     else:
         folder = latest_checkpoint(run_dir)
     if folder is None:
