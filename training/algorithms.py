@@ -54,7 +54,7 @@ def _prepare_jax() -> None:
 
 
 #: Keys of an rl-zoo3 hyper-parameter entry that are not constructor arguments.
-ZOO_KEYS = frozenset({"n_timesteps", "policy", "n_envs", "normalize", "noise_type", "noise_std"})
+ZOO_KEYS = frozenset({"n_timesteps", "policy", "n_envs", "normalize", "noise_type", "noise_std", "env_kwargs"})
 
 #: rl-zoo3 keys that ``mobman-train`` refuses rather than silently ignores.
 UNSUPPORTED_ZOO_KEYS = frozenset(

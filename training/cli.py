@@ -145,23 +145,20 @@ def _settings(args: argparse.Namespace, parser: argparse.ArgumentParser):
 
     if args.algo is None or args.env is None:
         parser.error("--algo and --env are required (or --resume RUN_DIR)")
+    options = (
+        ("lagrangian_lr", "multiplier_lr"),
+        ("lagrangian_init", "initial_multiplier"),
+        ("lagrangian_max", "max_multiplier"),
+        ("lagrangian_interval", "update_interval"),
+    )
+    given = {name: getattr(args, option) for option, name in options if getattr(args, option) is not None}
     lagrangian = None
     if args.lagrangian_budget is not None:
-        lagrangian = LagrangianSettings(budget=args.lagrangian_budget)
-        for option, name in (
-            ("lagrangian_lr", "multiplier_lr"),
-            ("lagrangian_init", "initial_multiplier"),
-            ("lagrangian_max", "max_multiplier"),
-            ("lagrangian_interval", "update_interval"),
-        ):
-            if getattr(args, option) is not None:
-                setattr(lagrangian, name, getattr(args, option))
+        lagrangian = LagrangianSettings(budget=args.lagrangian_budget, **given)
     else:
-        given = [
-            o for o in ("lagrangian_lr", "lagrangian_init", "lagrangian_max", "lagrangian_interval") if getattr(args, o)
-        ]
-        if given:
-            parser.error(f"--{given[0].replace('_', '-')} needs --lagrangian-budget")
+        without_budget = [option for option, _ in options if getattr(args, option)]
+        if without_budget:
+            parser.error(f"--{without_budget[0].replace('_', '-')} needs --lagrangian-budget")
     seed = 0 if args.seed is None else args.seed
     framework = args.framework or DEFAULT_FRAMEWORK
     folder = args.algo if framework == DEFAULT_FRAMEWORK else f"{args.algo}_{framework}"
@@ -196,7 +193,7 @@ def main(argv: list[str] | None = None, prog: str = "mobman-train") -> int:
     parser.prog = prog
     args = parser.parse_args(argv)
     from mobman.training.experiment import Options, open_run, prepare_run
-    from mobman.training.runs import read_run_info
+    from mobman.training.runs import RunLayout, read_run_info
 
     options = Options(
         progress_bar=not args.no_progress_bar,
@@ -247,12 +244,12 @@ def main(argv: list[str] | None = None, prog: str = "mobman-train") -> int:
             traceback.print_exc()
         print(
             f"{prog}: error: training failed: {type(error).__name__}: {error}\n"
-            f"{prog}: the run is marked failed in {run_dir}/run.json; fix the cause and rerun the same command "
-            f"(or --resume {run_dir}); -v 2 prints the traceback",
+            f"{prog}: the run is marked failed in {run_dir}/{RunLayout.RUN_FILE}; fix the cause and rerun the same "
+            f"command (or --resume {run_dir}); -v 2 prints the traceback",
             file=sys.stderr,
         )
         return 1
-    print(f"run directory: {experiment.run_dir} ({experiment.info['num_timesteps']} steps)")
+    print(f"run directory: {experiment.run_dir} ({experiment.num_timesteps} steps)")
     return 0
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import inspect
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
 
@@ -71,8 +72,55 @@ def _has_success(env: gym.Env | gym.vector.VectorEnv) -> bool:
     return getattr(env.unwrapped, "__module__", "").startswith("mobman.")
 
 
-def check_env_kwargs(env_id: str, env_kwargs: Mapping[str, Any]) -> None:
+def env_keywords(env_id: str) -> frozenset[str] | None:
+    """The keyword arguments ``gym.make(env_id, ...)`` accepts: its own and the env's constructor's.
+
+    ``None`` when the env's constructor takes any keyword (``**kwargs``) or its
+    signature cannot be read; nothing is built.
+    """
+    from gymnasium.envs import registration
+
+    spec = check_env_id(env_id)
+    creator = spec.entry_point if callable(spec.entry_point) else registration.load_env_creator(str(spec.entry_point))
+    try:
+        parameters = inspect.signature(creator).parameters.values()
+    except (TypeError, ValueError):
+        return None
+    keyword_kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    if any(parameter.kind is inspect.Parameter.VAR_KEYWORD for parameter in parameters):
+        return None
+    own = {parameter.name for parameter in parameters if parameter.kind in keyword_kinds}
+    make = inspect.signature(registration.make).parameters.values()
+    return frozenset((own | {parameter.name for parameter in make if parameter.kind in keyword_kinds}) - {"id"})
+
+
+def check_env_kwarg_names(env_id: str, env_kwargs: Any, source: str) -> None:
+    """Refuse env keyword arguments that are not a mapping or name a key the env does not accept.
+
+    Raises
+    ------
+    ValueError
+        Naming ``source`` (where the keyword arguments came from) and the first offending key.
+    """
+    if not isinstance(env_kwargs, Mapping):
+        raise ValueError(f"{source} must be a mapping of the env's keyword arguments, got {env_kwargs!r}")
+    accepted = env_keywords(env_id)
+    for key in env_kwargs:
+        if not isinstance(key, str):
+            raise ValueError(f"{source}: env keyword {key!r} is not a string")
+        if accepted is not None and key not in accepted:
+            raise ValueError(
+                f"{source}: {env_id!r} takes no keyword argument {key!r}; it takes {', '.join(sorted(accepted))}"
+            )
+
+
+def check_env_kwargs(env_id: str, env_kwargs: Mapping[str, Any]) -> tuple[gym.Space, gym.Space]:
     """Build one env with ``env_kwargs`` and reset it, so bad kwargs fail here with a clear message.
+
+    Returns
+    -------
+    tuple
+        The env's observation and action spaces (the env itself is closed).
 
     Raises
     ------
@@ -88,6 +136,7 @@ def check_env_kwargs(env_id: str, env_kwargs: Mapping[str, Any]) -> None:
         raise ValueError(f"env {env_id!r}: {error}") from None
     try:
         env.reset(seed=0)
+        return env.observation_space, env.action_space
     except ValueError as error:
         raise ValueError(f"env {env_id!r} with {dict(env_kwargs)} cannot reset: {error}") from None
     finally:

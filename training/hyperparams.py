@@ -25,6 +25,13 @@ lists, numbers, strings, ``nn.<Activation>``, ``HerReplayBuffer``), never by
 the known keys are checked for type and range (:func:`check_values`) before a
 run directory is written, so a bad value is named at once instead of failing
 mid-training.
+
+An entry may hold rl-zoo3's ``env_kwargs``, a mapping of keyword arguments
+for the env (``env_kwargs: {success_bonus: 50.0}``): ``mobman-train`` builds
+the env with them, ``--env-kwargs`` taking precedence key by key, refuses a
+key the env does not accept, and records the merged arguments in the run's
+``run.json``, from which ``--resume`` and ``mobman-eval --policy RUN_DIR``
+build the env again.
 """
 
 from __future__ import annotations
@@ -386,6 +393,10 @@ VALUE_CHECKS: dict[str, tuple[Any, str]] = {
     "noise_std": _at_least_zero(),
     "noise_type": (lambda v: v in NOISE_TYPES, f"one of {NOISE_TYPES}"),
     "policy": (lambda v: isinstance(v, str) and bool(v), "a policy name such as 'MlpPolicy'"),
+    "env_kwargs": (
+        lambda v: isinstance(v, dict) and all(isinstance(k, str) for k in v),
+        "a mapping of the env's keyword arguments",
+    ),
 }
 
 

@@ -194,11 +194,12 @@ def _trial(config: dict[str, Any], setup: dict[str, Any]) -> None:
                 save_freq=setup["report_every"],
             )
             experiment = prepare_run(settings, options)
-        experiment.options.callbacks.append(_report_callback(score, experiment.info, run_dir, setup["report_every"]))
+        record = experiment.plan.record()
+        experiment.options.callbacks.append(_report_callback(score, record, run_dir, setup["report_every"]))
         # stopped by Tune, the run is marked interrupted at its last checkpoint (a resume continues it)
         with contextlib.suppress(KeyboardInterrupt):
             model = experiment.train()
-            report(model, score, experiment.info, run_dir)  # the finished run's final policy
+            report(model, score, record, run_dir)  # the finished run's final policy
     finally:
         score.close()
 
