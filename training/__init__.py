@@ -7,10 +7,14 @@
   the default) or ``--framework jax`` (SBX, ``pip install "mobman[jax]"``).
 * Hyper-parameters live in ``hyperparams/<algo>.yml``, keyed by env id, in
   rl-zoo3's format (:mod:`mobman.training.hyperparams`); unknown keys are refused.
-* A run directory (:mod:`mobman.training.runs`) stores the resolved config,
-  the CLI arguments, every command, package versions, TensorBoard logs,
-  periodic evaluations and atomic checkpoints (model, VecNormalize
-  statistics, replay buffer, RNG states); ``--resume RUN_DIR`` continues it.
+* The settings and the hyper-parameter file of a run are resolved once into a
+  frozen :class:`~mobman.training.plan.TrainingPlan` (:mod:`mobman.training.plan`),
+  which the experiment trains; an entry's ``env_kwargs`` go to the env.
+* A run directory (:mod:`mobman.training.runs`, laid out by ``RunLayout``)
+  stores the resolved config, the CLI arguments, every command, package
+  versions, TensorBoard logs, periodic evaluations and atomic checkpoints
+  (model, VecNormalize statistics, replay buffer, RNG states); ``--resume
+  RUN_DIR`` continues it.
 * Constraint-aware training: the env's penalty weights (``--env-kwargs
   singularity_penalty=... constraint_penalty=...``), termination on
   violation (``--env-kwargs terminate_on_violation=true``) and a Lagrangian
