@@ -535,7 +535,7 @@ def prepare_run(settings: RunSettings, options: Options | None = None) -> Experi
     plan = plan_run(settings)
     if _check_output_dir(layout, plan):
         error = runs.read_run_info(run_dir).get("error") or f"see {RunLayout.RUN_FILE}"
-        experiment = open_run(run_dir, None, options)
+        experiment = open_run(run_dir, None, options, plan=plan)
         experiment.notes.insert(0, f"run {str(run_dir)!r} failed earlier ({error}); taking it up again")
         return experiment
     record = {**plan.record(), "status": "created", "num_timesteps": 0, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
@@ -590,7 +590,9 @@ def start_run(settings: RunSettings, options: Options | None = None):
     return experiment.train()
 
 
-def open_run(run_dir: str | Path, timesteps: int | None = None, options: Options | None = None) -> Experiment:
+def open_run(
+    run_dir: str | Path, timesteps: int | None = None, options: Options | None = None, plan: TrainingPlan | None = None
+) -> Experiment:
     """The :class:`Experiment` of an existing run, ready to :meth:`~Experiment.train` from its newest checkpoint.
 
     The run's plan comes from its ``run.json`` and ``config.yml``
@@ -605,6 +607,9 @@ def open_run(run_dir: str | Path, timesteps: int | None = None, options: Options
     ----------
     timesteps:
         A new total; ``None`` keeps the run's own.  It may not be below the steps already trained.
+    plan:
+        The run's plan where the caller has it already (:func:`prepare_run` taking up a failed run
+        whose ``run.json`` and ``config.yml`` it has compared with its own); ``None`` reads it from the run.
 
     Raises
     ------
@@ -659,7 +664,7 @@ def open_run(run_dir: str | Path, timesteps: int | None = None, options: Options
                 "extend it"
             )
         pending = timesteps is not None and int(timesteps) != info["n_timesteps"]
-        plan = plan_of_run(info, {**config, "n_timesteps": total})
+        plan = plan_of_run(info, {**config, "n_timesteps": total}) if plan is None else plan.with_timesteps(total)
         record = {**info, "n_timesteps": total}
         experiment = Experiment(
             run_dir, plan, record, options, resume=True, checkpoint_folder=choice.folder, notes=choice.explain(),
