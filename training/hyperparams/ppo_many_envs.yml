@@ -8,8 +8,10 @@
 # ReLU instead of ppo.yml's Tanh: cheaper on the CPU and, in the short runs that chose these values,
 # no worse; 64-unit layers did not reach 90 % success within 3 M steps.  Tuned on Reach3R-v0 only.
 # Its figures against ppo.yml: docs/results/ppo-many-envs.md (python -m mobman.eval.docs run ppo-many-envs).
-# Deterministic success gains from the env's success bonus (--env-kwargs backend=kinematic success_bonus=50:
-# every seed of three over 90 % at 2 M steps; env keywords do not go in this file): docs/guide/training.md.
+# Deterministic success gains from the env's success bonus (success_bonus=50: every seed of three over
+# 90 % at 2 M steps, docs/guide/training.md).  This file keeps the default reward, so the page's figures
+# reproduce; train with the bonus by --env-kwargs success_bonus=50, or `env_kwargs: {success_bonus: 50.0}`
+# in an entry of your own copy.
 
 mobman/Reach3R-v0:
   n_timesteps: !!float 5e6
