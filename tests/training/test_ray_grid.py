@@ -16,14 +16,14 @@ from tests.cluster import free_port
 from tests.eval import test_ray_cluster
 
 TIMESTEPS = 1200
-#: 2 algorithms x 2 seeds of small SAC and TD3 runs (a gradient step every 8 steps from step 100), a checkpoint
-#: every 200 steps.
-GRID = ["--algos", "sac", "td3", "--seeds", "2", "--timesteps", str(TIMESTEPS), "--save-freq", "200"]
+#: Small SAC and TD3 runs, one seed each, so one runs on each node (a gradient step every 8 steps from step 100),
+#: a checkpoint every 200 steps; seeds are a grid axis like any other (tests/training/test_compare.py).
+GRID = ["--algos", "sac", "td3", "--seeds", "1", "--timesteps", str(TIMESTEPS), "--save-freq", "200"]
 GRID += ["--hyperparams", "buffer_size=2000", "learning_starts=100", "batch_size=32", "gradient_steps=1"]
 GRID += ["policy_kwargs=dict(net_arch=[16])"]
 GRID += ["--eval-freq", "0", "--env-kwargs", "backend=kinematic", "max_episode_steps=50"]
 GRID += ["--controllers", "hybrid", "pinv", "--episodes", "10", "--no-report", "--no-progress-bar"]
-NAMES = ["sac_seed0", "sac_seed1", "td3_seed0", "td3_seed1"]
+NAMES = ["sac_seed0", "td3_seed0"]
 #: Row fields that measure this machine's speed, not the run.
 TIMING_FIELDS = {"steps_per_second"}
 #: Evaluation summary fields that measure this machine's speed, not the episodes.
