@@ -367,12 +367,13 @@ def _chunks(
             batched.setdefault(task[0], []).append(task)
         else:
             single.append(task)
-    chunks = []
+    # the one-at-a-time chunks (traced episodes among them) first: a worker that ends them takes a batch, instead
+    # of one that ends its batch running them while the others idle
+    size = max(1, min(64, math.ceil(len(single) / (8 * workers))))
+    chunks = [single[i : i + size] for i in range(0, len(single), size)]
     for group in batched.values():
         size = max(1, min(batch_size, math.ceil(len(group) / workers)))
         chunks += [group[i : i + size] for i in range(0, len(group), size)]
-    size = max(1, min(64, math.ceil(len(single) / (8 * workers))))
-    chunks += [single[i : i + size] for i in range(0, len(single), size)]
     return chunks
 
 
