@@ -111,9 +111,9 @@ def main(argv: list[str] | None = None) -> int:
         walls = [wall for wall, _ in times[name]]
         phases = [phase for _, phase in times[name]]
         median = statistics.median(walls)
-        ratio = peer / median if peer is not None else float("nan")
         rows[name] = {"median_s": median, "fastest_s": min(walls), "episode_phase_median_s": statistics.median(phases)}
-        print(f"{name:<24}{median:>20.2f} s{min(walls):>8.2f} s{statistics.median(phases):>14.2f} s{ratio:>12.1f}x")
+        ratio = f"{peer / median:>12.1f}x" if peer is not None else f"{'-':>13}"  # no peer timed: no ratio
+        print(f"{name:<24}{median:>20.2f} s{min(walls):>8.2f} s{statistics.median(phases):>14.2f} s{ratio}")
     if args.json is not None:
         write_json(args.json, {"env": args.env, "episodes": args.episodes, "rows": rows})
     return 0

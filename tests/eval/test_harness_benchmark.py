@@ -17,6 +17,7 @@ def test_tiny_run_times_each_configuration_and_writes_the_figures(tmp_path, caps
         assert row["fastest_s"] <= row["median_s"] and 0.0 < row["episode_phase_median_s"] < row["median_s"]
     printed = capsys.readouterr().out
     assert "batched, 2 workers" in printed and "20 episodes" in printed
+    assert "nan" not in printed  # without the peer there is no ratio to print
 
 
 def test_bad_counts_are_refused_naming_the_option(capsys):
