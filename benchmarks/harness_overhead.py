@@ -32,9 +32,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from mobman.envs.arguments import non_negative_int, parse_assignments, positive_int
+from mobman.envs.ids import make_env
 from mobman.eval.metrics import MetricContext, episode_metrics
 from mobman.eval.policies import PolicySpec, build_policy, parse_policy
-from mobman.eval.runner import evaluate, make_env, run_episode
+from mobman.eval.runner import evaluate, run_episode
 from mobman.eval.suite import InitialCondition, generate_suite
 
 

@@ -16,7 +16,9 @@ a results folder is data, and reading it runs no code.
 from __future__ import annotations
 
 import importlib
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 #: Prefix of the ids mobman registers.
 MOBMAN_NAMESPACE = "mobman/"
@@ -100,3 +102,27 @@ def resolve_env_id(env_id: str):
             "an id of your own is given as 'module:id', the module registering it when imported"
         )
     return gym.spec(parts.name)
+
+
+def make_env(env_id: str, env_kwargs: Mapping[str, Any] | None = None, **extra: Any):
+    """``gym.make(env_id, **env_kwargs, **extra)`` of a registered id or a ``module:id`` (:func:`resolve_env_id`).
+
+    The one place an env is built from a user's id and keywords: the
+    harness, the training commands and the scripts take it.
+
+    Raises
+    ------
+    ValueError
+        For an unknown env id, a module that cannot be imported or keyword
+        arguments the env refuses (naming them).
+    """
+    import gymnasium as gym
+
+    spec = resolve_env_id(env_id)
+    kwargs = {**dict(env_kwargs or {}), **extra}
+    try:
+        return gym.make(spec.id, **kwargs)
+    except TypeError as error:
+        raise ValueError(f"env {env_id} refuses the keyword arguments {sorted(kwargs)}: {error}") from None
+    except gym.error.Error as error:
+        raise ValueError(f"env {env_id}: {error}") from None

@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from mobman.envs.ids import make_env
 from mobman.eval.figures import instants
 from mobman.eval.policies import build_policy, describer
-from mobman.eval.runner import make_env
 from mobman.eval.storage import atomic_write_bytes
 
 #: Frames of one animation at most (the episode is subsampled to fit).

@@ -269,8 +269,9 @@ def _yes(flag: bool) -> str:
 def run_example(example: Example) -> dict[str, Any]:
     """Run one example; returns ``setting``, ``measured``, ``comparison``, the traced record and the robot."""
     import mobman.controllers as controllers
+    from mobman.envs.ids import make_env
     from mobman.envs.presets import paper_3r
-    from mobman.eval.runner import make_env, run_episode
+    from mobman.eval.runner import run_episode
 
     robot = example.robot(paper_3r())
     probe = make_env(ENV_ID, {"backend": "kinematic", "robot": robot})

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from mobman.envs.ids import make_env
 from mobman.eval.machine import available_cores, package_versions
 from mobman.eval.metrics import MetricContext, episode_metrics
 from mobman.eval.policies import (
@@ -57,33 +58,6 @@ from mobman.eval.summary import write_summary
 
 #: Episodes of one policy that one process steps as one batch, unless told otherwise.
 DEFAULT_BATCH_SIZE = 1024
-
-
-def make_env(env_id: str, env_kwargs: Mapping[str, Any] | None = None, **extra: Any):
-    """``gym.make(env_id, **env_kwargs, **extra)`` with mobman's ids registered.
-
-    ``env_id`` is a registered id or Gymnasium's ``module:id`` form (the
-    module is imported first, as ``gym.make`` does), resolved by
-    :func:`mobman.envs.ids.resolve_env_id`.
-
-    Raises
-    ------
-    ValueError
-        For an unknown env id, a module that cannot be imported or keyword
-        arguments the env refuses.
-    """
-    import gymnasium as gym
-
-    from mobman.envs.ids import resolve_env_id
-
-    spec = resolve_env_id(env_id)
-    kwargs = {**dict(env_kwargs or {}), **extra}
-    try:
-        return gym.make(spec.id, **kwargs)
-    except TypeError as error:
-        raise ValueError(f"env {env_id} refuses the keyword arguments {sorted(kwargs)}: {error}") from None
-    except gym.error.Error as error:
-        raise ValueError(f"env {env_id}: {error}") from None
 
 
 def run_episode(

@@ -296,13 +296,11 @@ def generate_suite(env_id: str, episodes: int, seed: int, env_kwargs: Mapping[st
         Keyword arguments of ``gym.make``; backend choices are replaced by the
         kinematic backend (see the module docstring).
     """
-    import gymnasium as gym
-
-    from mobman.envs.ids import resolve_env_id
+    from mobman.envs.ids import make_env
 
     kwargs = suite_env_kwargs(env_kwargs)
     seeds = reset_seeds(seed, episodes)
-    env = gym.make(resolve_env_id(env_id).id, **kwargs, backend="kinematic")
+    env = make_env(env_id, kwargs, backend="kinematic")
     try:
         conditions = []
         for index, reset_seed in enumerate(seeds):

@@ -74,8 +74,9 @@ from pathlib import Path
 from typing import Any
 
 from mobman.envs.arguments import non_negative_int, parse_assignments, positive_int
+from mobman.envs.ids import resolve_env_id
 from mobman.training.algorithms import get_algorithm
-from mobman.training.environment import VEC_ENVS, check_env_id
+from mobman.training.environment import VEC_ENVS
 from mobman.training.runs import atomic_write_json, is_run_dir, read_run_info
 
 PROG = "python -m mobman.training.compare"
@@ -557,7 +558,7 @@ def _main(argv: list[str] | None) -> int:
         parser.error("--parallel is for runs on this machine; with --ray the cluster's CPUs set how many train at once")
     try:
         algorithms = [get_algorithm(name).name for name in args.algos]
-        check_env_id(args.env)
+        resolve_env_id(args.env)
         parse_assignments(args.env_kwargs, "--env-kwargs")
         if args.hyperparams:
             from mobman.training.hyperparams import load_hyperparams

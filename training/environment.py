@@ -9,6 +9,8 @@ from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 
+from mobman.envs.ids import make_env, resolve_env_id
+
 if TYPE_CHECKING:  # SB3 (and torch) are imported where an env is built, not by the command lines' checks
     from stable_baselines3.common.vec_env import VecEnv
 
@@ -26,22 +28,6 @@ def import_env_packages() -> None:
     """Import the packages that register env ids (here and in every worker process)."""
     for name in ENV_PACKAGES:
         importlib.import_module(name)
-
-
-def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
-    """The spec of a registered env id, or of a user's own ``module:id`` (its module imported first).
-
-    Raises
-    ------
-    ValueError
-        If the module of a ``module:id`` cannot be imported, or the id is not
-        registered (the message lists the mobman ids); see
-        :func:`mobman.envs.ids.resolve_env_id`.
-    """
-    from mobman.envs.ids import resolve_env_id
-
-    import_env_packages()
-    return resolve_env_id(env_id)
 
 
 class EnvFactory:
@@ -80,7 +66,7 @@ def env_keywords(env_id: str) -> frozenset[str] | None:
     """
     from gymnasium.envs import registration
 
-    spec = check_env_id(env_id)
+    spec = resolve_env_id(env_id)
     creator = spec.entry_point if callable(spec.entry_point) else registration.load_env_creator(str(spec.entry_point))
     try:
         parameters = inspect.signature(creator).parameters.values()
@@ -127,13 +113,7 @@ def check_env_kwargs(env_id: str, env_kwargs: Mapping[str, Any]) -> tuple[gym.Sp
     ValueError
         If the env refuses the keyword arguments.
     """
-    check_env_id(env_id)
-    try:
-        env = gym.make(env_id, **dict(env_kwargs))
-    except TypeError as error:
-        raise ValueError(f"env {env_id!r} refuses --env-kwargs {dict(env_kwargs)}: {error}") from None
-    except ValueError as error:
-        raise ValueError(f"env {env_id!r}: {error}") from None
+    env = make_env(env_id, env_kwargs)  # its errors name the env and the keywords
     try:
         env.reset(seed=0)
         return env.observation_space, env.action_space
@@ -145,7 +125,7 @@ def check_env_kwargs(env_id: str, env_kwargs: Mapping[str, Any]) -> tuple[gym.Sp
 
 def default_vec_env(env_id: str) -> str:
     """``"native"`` for an id registered with a ``vector_entry_point``, else ``"dummy"``."""
-    return "native" if check_env_id(env_id).vector_entry_point is not None else "dummy"
+    return "native" if resolve_env_id(env_id).vector_entry_point is not None else "dummy"
 
 
 def make_native_vec_env(env_id: str, n_envs: int, env_kwargs: Mapping[str, Any] | None = None) -> VecEnv:
@@ -159,7 +139,7 @@ def make_native_vec_env(env_id: str, n_envs: int, env_kwargs: Mapping[str, Any] 
 
     from mobman.training.vector import GymnasiumVecEnv
 
-    spec = check_env_id(env_id)
+    spec = resolve_env_id(env_id)
     kwargs = dict(env_kwargs or {})
     if spec.vector_entry_point is not None:
         vector = gym.make_vec(

@@ -145,8 +145,9 @@ def failures(
     """
     import torch
 
+    from mobman.envs.ids import make_env
     from mobman.eval.metrics import MetricContext, episode_metrics
-    from mobman.eval.runner import make_env, run_episode
+    from mobman.eval.runner import run_episode
     from mobman.eval.suite import generate_suite
 
     info = read_run_info(run_dir)

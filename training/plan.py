@@ -20,12 +20,11 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-import gymnasium as gym
-
+from mobman.envs.ids import make_env, resolve_env_id
 from mobman.envs.robot import check_integer
 from mobman.training import runs
 from mobman.training.algorithms import DEFAULT_FRAMEWORK, Algorithm, check_framework, get_algorithm, jax_settings
-from mobman.training.environment import VEC_ENVS, check_env_id, check_env_kwarg_names, check_env_kwargs, default_vec_env
+from mobman.training.environment import VEC_ENVS, check_env_kwarg_names, check_env_kwargs, default_vec_env
 from mobman.training.hyperparams import (
     LITERAL_KEYS,
     NOISE_TYPES,
@@ -216,8 +215,7 @@ def summary_is_goal_conditioned(summary: Mapping[str, Any]) -> bool:
 
 def is_goal_conditioned(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> bool:
     """Whether the env's observations are a ``Dict`` with ``desired_goal``; builds one env to see."""
-    check_env_id(env_id)
-    env = gym.make(env_id, **dict(env_kwargs or {}))
+    env = make_env(env_id, env_kwargs)
     try:
         return summary_is_goal_conditioned(runs.space_summary(env.observation_space))
     finally:
@@ -383,7 +381,7 @@ def plan_run(settings: RunSettings) -> TrainingPlan:
     """
     algorithm = get_algorithm(settings.algo, check_framework(settings.framework))
     algorithm.cls  # noqa: B018 - refuse a framework that is not installed before anything else
-    check_env_id(settings.env_id)
+    resolve_env_id(settings.env_id)
     if settings.timesteps is not None:
         check_integer("timesteps", settings.timesteps, 1)
     if settings.n_envs is not None:

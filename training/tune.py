@@ -101,8 +101,8 @@ class HarnessScore:
     """Success rate of a policy on one fixed seeded suite, played by the evaluation harness's episode loop."""
 
     def __init__(self, env_id: str, env_kwargs: dict[str, Any], episodes: int, seed: int) -> None:
+        from mobman.envs.ids import make_env
         from mobman.eval.metrics import MetricContext
-        from mobman.eval.runner import make_env
         from mobman.eval.suite import generate_suite
 
         self.env = make_env(env_id, env_kwargs)
@@ -277,13 +277,13 @@ def main(argv: list[str] | None = None) -> int:
 
 def _check(args: argparse.Namespace, argv: list[str]) -> tuple[dict[str, Any], dict[str, Any], int]:
     """Everything that can be checked before Ray starts: algorithm, env, values, storage."""
+    from mobman.envs.ids import resolve_env_id
     from mobman.eval.cluster import import_ray
     from mobman.training.algorithms import get_algorithm
     from mobman.training.cluster import storage_root
-    from mobman.training.environment import check_env_id
     from mobman.training.hyperparams import load_hyperparams
 
-    check_env_id(args.env)
+    resolve_env_id(args.env)
     env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")
     fixed = parse_assignments(args.hyperparams, "--hyperparams")
     entry = load_hyperparams(get_algorithm(args.algo), args.env, fixed)

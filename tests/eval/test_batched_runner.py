@@ -83,8 +83,8 @@ def test_a_batch_reports_its_cpu_time_per_action(tmp_path):
 def test_sb3_model_records_equal_sequential_records(tmp_path):
     from stable_baselines3 import PPO
 
+    from mobman.envs.ids import make_env
     from mobman.eval.policies import build_policy, predicts_batches
-    from mobman.eval.runner import make_env
 
     env = make_env(REACH, SHORT)
     PPO("MlpPolicy", env, n_steps=16, batch_size=16, policy_kwargs={"net_arch": [16]}, seed=0, device="cpu").save(

@@ -3,14 +3,14 @@ import uuid
 
 import pytest
 
-from mobman.envs.ids import resolve_env_id, split_env_id
+from mobman.envs.ids import make_env, resolve_env_id, split_env_id
 from mobman.eval.cli import main
 from mobman.eval.policies import parse_policy
 from mobman.eval.results import EPISODES_FILE, ResultsFolder
-from mobman.eval.runner import evaluate, make_env
+from mobman.eval.runner import evaluate
 from mobman.eval.storage import JsonLines, read_json
 from mobman.eval.summary import write_summary
-from mobman.training.environment import check_env_id
+from mobman.training.environment import check_env_kwargs, default_vec_env
 
 KINEMATIC = {"backend": "kinematic"}
 
@@ -48,7 +48,9 @@ def test_a_users_module_id_is_resolved_by_the_harness_and_by_training(user_modul
     name, env_name, _ = user_module
     spec = resolve_env_id(f"{name}:{env_name}")
     assert spec.id == env_name and spec.max_episode_steps == 40
-    assert check_env_id(f"{name}:{env_name}").id == env_name
+    assert default_vec_env(f"{name}:{env_name}") == "dummy"  # training resolves it too (no vector entry point)
+    observation_space, _ = check_env_kwargs(f"{name}:{env_name}", KINEMATIC)
+    assert observation_space.shape == make_env("mobman/Reach3R-v0", KINEMATIC).observation_space.shape
     env = make_env(f"{name}:{env_name}", KINEMATIC)
     assert env.spec.id == env_name
     env.close()
@@ -60,9 +62,9 @@ def test_bad_ids_name_the_module_or_the_id_and_list_the_mobman_ids(user_module):
     with pytest.raises(ValueError, match="module 'broken_envs_mod'.*boom in user code"):
         make_env("broken_envs_mod:my/Id-v0")
     with pytest.raises(ValueError, match="registers no such id.*mobman/Reach3R-v0"):
-        check_env_id("mobman.envs:my/Nope-v0")
+        default_vec_env("mobman.envs:my/Nope-v0")
     with pytest.raises(ValueError, match="unknown env id 'my/Nope-v0'.*mobman/Reach3R-v0"):
-        check_env_id("my/Nope-v0")
+        check_env_kwargs("my/Nope-v0", {})
     for bad in ("a:b:c", ":x", "x:", "", None):
         with pytest.raises(ValueError, match="env id"):
             split_env_id(bad)

@@ -66,7 +66,9 @@ def crafted(tmp_path_factory):
     built = []
     with pytest.MonkeyPatch.context() as patch:
         patch.syspath_prepend(str(modules))
-        for target in ("mobman.eval.runner.make_env", "mobman.eval.policies.build_policy"):
+        # every name the harness builds envs and policies by (the animation's own too)
+        targets = ("mobman.envs.ids.make_env", "mobman.eval.runner.make_env", "mobman.eval.animation.make_env")
+        for target in (*targets, "mobman.eval.policies.build_policy"):
             patch.setattr(target, lambda *args, _target=target, **kwargs: built.append(_target))
         status = main(["report", str(out)])
     sys.modules.pop(MARKER_MODULE, None)

@@ -98,8 +98,9 @@ PATH_ENV = "mobman/PathFollow3R-v0"
 
 
 def test_a_recorded_path_episode_holds_exactly_what_the_env_reported():
+    from mobman.envs.ids import make_env
     from mobman.eval.policies import build_policy
-    from mobman.eval.runner import make_env, run_episode
+    from mobman.eval.runner import run_episode
     from mobman.eval.suite import generate_suite
 
     condition = generate_suite(PATH_ENV, 1, seed=0).conditions[0]
@@ -165,8 +166,9 @@ class SleepingPolicy:
 
 
 def test_us_per_action_counts_the_cpu_time_of_predict_not_time_spent_off_the_cpu():
+    from mobman.envs.ids import make_env
     from mobman.eval.metrics import MetricContext, episode_metrics
-    from mobman.eval.runner import make_env, run_episode
+    from mobman.eval.runner import run_episode
     from mobman.eval.suite import generate_suite
 
     env = make_env(ENV, {**KINEMATIC, "max_episode_steps": 10})

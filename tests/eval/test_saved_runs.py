@@ -18,7 +18,7 @@ def run_dir(tmp_path_factory):
     """An untrained PPO model saved in mobman-train's run layout (what is loaded is real SB3)."""
     from stable_baselines3 import PPO
 
-    from mobman.eval.runner import make_env
+    from mobman.envs.ids import make_env
 
     folder = tmp_path_factory.mktemp("ppo-run")
     env = make_env(ENV, {"backend": "kinematic"})

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mobman.envs.ids import make_env
 from mobman.eval import storage
-from mobman.eval.runner import make_env
 from mobman.eval.storage import JsonLines, read_json, write_json
 from mobman.eval.suite import InitialCondition, Suite, generate_suite, reset_seeds
 
