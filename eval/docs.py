@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mobman.eval.results import RUN_FILE, SUMMARY_FILE
 from mobman.eval.storage import atomic_write_bytes, atomic_write_text, read_json, write_json
 
 PROVENANCE_FILE = "provenance.json"
@@ -570,7 +571,7 @@ def run_comparison(recorder: Recorder, out: Path, starts: int | None) -> None:
             ),
         )
         results = work / "comparison"
-        for name in ("summary.json", "run.json"):
+        for name in (SUMMARY_FILE, RUN_FILE):
             atomic_write_bytes(out / name, (results / name).read_bytes())
         atomic_write_bytes(out / COMPARISON_FIGURE, (results / "figures" / COMPARISON_FIGURE).read_bytes())
 
@@ -612,9 +613,9 @@ def _suite_sentence(path: Path, summary: dict[str, Any]) -> str:
 
 
 def page_comparison(folder: Path) -> list[str]:
-    path = folder / "summary.json"
+    path = folder / SUMMARY_FILE
     summary = stored_json(path)
-    stored_json(folder / "run.json")
+    stored_json(folder / RUN_FILE)
     lines = [
         "The hybrid controller (designed and literal variants) against the resolved-rate baselines, which share "
         "its end-effector law and platform inputs, on the default pymunk backend.",
