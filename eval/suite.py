@@ -216,10 +216,6 @@ class Suite:
             "conditions": [c.to_json() for c in self.conditions],
         }
 
-    def same_source(self, other: Suite) -> bool:
-        """Whether both suites were drawn by the same env id, seed and start-shaping kwargs."""
-        return (self.env_id, self.seed, dict(self.env_kwargs)) == (other.env_id, other.seed, dict(other.env_kwargs))
-
     def head(self, episodes: int) -> Suite:
         """The first ``episodes`` conditions."""
         if not 0 <= episodes <= len(self):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from mobman.eval.metrics import MetricContext, episode_metrics, metric_names
-from mobman.eval.records import records_from_sequences
+from tests.eval.sequences import records_from_sequences
 
 CONTEXT = MetricContext(
     dt=0.5, rho=5.0, epsilon=0.1, input_bounds=(1.0, 2.0, 2.0), success_tolerance=0.05, time_limit=10.0
