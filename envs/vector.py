@@ -63,6 +63,11 @@ class MobileManipulatorVectorEnv(VectorEnv):
     A dict of arrays with the ``_key`` masks of Gymnasium's vector envs;
     the keys are the single env's.
 
+    ## Held rows
+    :meth:`hold` stops rows until their next reset (neither stepped nor
+    autoreset): the evaluation harness holds the rows of a batch that have
+    no episode left to play.
+
     ## Arguments
     ``num_envs`` (a positive integer), ``max_episode_steps``,
     ``autoreset_mode``, ``render_envs`` (indices of the envs ``render()``
@@ -173,6 +178,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
         self._generators: list[np.random.Generator | None] = [None] * N
         self._seeds: list[int | None] = [None] * N
         self._autoreset = np.zeros(N, dtype=np.bool_)
+        self._held = np.zeros(N, dtype=np.bool_)  # rows hold() stopped until their next reset
         self._started = False
         # scratch arrays of a step
         self._inside = np.zeros(N, dtype=np.bool_)
@@ -207,6 +213,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
         infos = self._reset_rows(rows, seeds, requests)({})
         self._started = True
         self._autoreset[mask] = False
+        self._held[mask] = False
         observations = self._observations()
         return observations, infos
 
@@ -221,7 +228,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
             rows = np.flatnonzero(self._autoreset).tolist()
             raise ResetNeeded(f"envs {rows} ended their episodes: reset them (options['reset_mask']) before step()")
         stepped = self._stepped
-        np.logical_not(resetting, out=stepped)
+        np.logical_not(resetting | self._held, out=stepped)
         # NEXT_STEP: the rows that ended last step start again instead of stepping (nothing of theirs steps)
         pending = None
         if resetting.any():
@@ -265,6 +272,31 @@ class MobileManipulatorVectorEnv(VectorEnv):
             infos = pending(infos)
         self._autoreset = ended if self.autoreset_mode != AutoresetMode.SAME_STEP else np.zeros(N, np.bool_)
         return observations, reward, terminated, truncated, infos
+
+    def hold(self, rows: Sequence[int] | np.ndarray) -> None:
+        """Stop stepping ``rows`` until their next ``reset``: a batch whose rows have run out of episodes.
+
+        A held row is neither stepped nor autoreset: its observation stays
+        the last one, its reward is 0, its flags are false and its step info
+        is masked out.  The other rows step as before.
+
+        Raises
+        ------
+        ResetNeeded
+            Before the first ``reset``.
+        ValueError
+            For an index that is not an env's, naming it (nothing is held).
+        """
+        if not self._started:
+            raise ResetNeeded("hold() needs reset() first: there is no state yet")
+        index = np.asarray(rows)
+        if index.ndim != 1 or (index.size and not np.issubdtype(index.dtype, np.integer)):
+            raise ValueError(f"rows must be env indices, got {format_value(rows)}")
+        bad = [int(row) for row in index.tolist() if not 0 <= row < self.num_envs]
+        if bad:
+            raise ValueError(f"rows {bad} are not envs of this batch of {self.num_envs}")
+        self._held[index] = True
+        self._autoreset[index] = False
 
     def render(self):
         """Frames (``rgb_array``) of the envs in ``render_envs``, a tuple in that order."""

@@ -16,10 +16,11 @@ the vector env equals a single env for the same seed, options and actions,
 and the policies batched here compute each row alone.
 
 Rows whose episode ended and that have no condition left are not recorded
-any more; the vector env (``AutoresetMode.NEXT_STEP``) resets them by itself
-at the next step and they are then stepped with zero actions, and left out
-of ``predict`` where the policy's state allows (``None``, or an array with
-one row per env).
+any more: mobman's vector env holds them (``hold``: neither stepped nor
+reset again), another vector env resets them by itself at the next step
+(``AutoresetMode.NEXT_STEP``) and steps them with zero actions; either way
+they are left out of ``predict`` where the policy's state allows (``None``,
+or an array with one row per env).
 
 ``compute_ns`` of every action is the CPU time of the ``predict`` call that
 chose it divided by the number of rows that call served, so
@@ -215,6 +216,7 @@ def run_batch(
     # CPU time, as run_episode measures it
     clock = time.process_time_ns
     predict, step = policy.predict, vector_env.step
+    hold = getattr(vector_env.unwrapped, "hold", None)  # mobman's vector env; others step idle rows on
     live = None  # the running rows' indices; None: every row
     while True:
         if live is None or not _rows_of_state(state, N):
@@ -259,8 +261,8 @@ def run_batch(
             )
             running[row] = None
         is_running[ended] = False
-        if pending:
-            rows = ended[: len(pending)]
+        rows = ended[: len(pending)]
+        if rows:
             taken = [pending.popleft() for _ in rows]
             observation, infos = resets.reset(rows, taken)
             for reset_rows, info in infos:
@@ -269,6 +271,9 @@ def run_batch(
                 running[row] = condition
             is_running[rows] = True
             episode_start[rows] = True
+        idle = ended[len(rows) :]
+        if idle and hold is not None and is_running.any():
+            hold(idle)  # no episode left for them: the env neither steps nor autoresets them
         if is_running.all():
             live = None
             continue

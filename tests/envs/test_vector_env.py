@@ -282,3 +282,34 @@ def test_a_reset_that_finds_no_start_changes_nothing():
     template.task.goal_distance = (1.0, 4.0)
     after, *_ = native.step(np.zeros((3, 5)))
     np.testing.assert_allclose(after[:, :4], obs[:, :4], atol=1e-6)
+
+
+@pytest.mark.parametrize("backend", ["kinematic", "pymunk"])
+def test_held_rows_stand_still_and_the_others_step_as_without_them(backend):
+    kwargs = {**SHORT, "backend": backend}
+    held = gym.make_vec("mobman/Reach3R-v0", num_envs=3, vectorization_mode="vector_entry_point", **kwargs)
+    free = gym.make_vec("mobman/Reach3R-v0", num_envs=3, vectorization_mode="vector_entry_point", **kwargs)
+    with pytest.raises(ResetNeeded, match="hold"):
+        held.unwrapped.hold([0])
+    first, _ = held.reset(seed=7)
+    free.reset(seed=7)
+    with pytest.raises(ValueError, match=r"rows \[3\]"):
+        held.unwrapped.hold([1, 3])
+    actions = np.random.default_rng(0).uniform(-1.0, 1.0, (40, 3, 5))
+    held.unwrapped.hold([1])
+    ends = np.zeros(3, dtype=int)
+    for k in range(40):  # past the time limit: rows 0 and 2 end and autoreset, row 1 never does
+        obs, reward, terminated, truncated, info = held.step(actions[k])
+        free_obs, free_reward, free_terminated, free_truncated, free_info = free.step(actions[k])
+        np.testing.assert_array_equal(obs[1], first[1])
+        assert reward[1] == 0.0 and not terminated[1] and not truncated[1]
+        assert not info["_distance"][1] and not info.get("_initial_condition", np.zeros(3, bool))[1]
+        for row in (0, 2):
+            np.testing.assert_array_equal(obs[row], free_obs[row])
+            assert reward[row] == free_reward[row] and truncated[row] == free_truncated[row]
+        ends += terminated | truncated
+    assert ends[1] == 0 and ends[0] >= 1 and ends[2] >= 1
+    # a reset of the row takes it up again
+    obs, _ = held.reset(seed=[None, 11, None], options={"reset_mask": np.array([False, True, False])})
+    obs, reward, *_ = held.step(np.zeros((3, 5)))
+    assert not np.array_equal(obs[1], first[1])
