@@ -54,7 +54,7 @@ from mobman.eval.records import EpisodeRecord, EpisodeRecorder
 from mobman.eval.results import ResultsConflictError, ResultsFolder
 from mobman.eval.storage import write_json
 from mobman.eval.suite import InitialCondition, canonical_env_kwargs
-from mobman.eval.summary import write_summary
+from mobman.eval.summary import write_run_summary
 
 #: Episodes of one policy that one process steps as one batch, unless told otherwise.
 DEFAULT_BATCH_SIZE = 1024
@@ -677,7 +677,8 @@ def _evaluate_locked(
     record["timing"] = {"episodes_run": len(tasks), **clock.read()}
     state.save_run()
     first = reference if reference is not None else labels[0]
-    return write_summary(folder.path, reference=first)
+    # the suite and every line of the log are in memory (the lines as appended): no need to read them back
+    return write_run_summary(folder, state, done, reference=first)
 
 
 class _Clock:

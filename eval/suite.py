@@ -28,6 +28,7 @@ rewritten as format 2 when the suite is saved again.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -202,7 +203,7 @@ class Suite:
     def __len__(self) -> int:
         return len(self.conditions)
 
-    @property
+    @functools.cached_property
     def fingerprint(self) -> str:
         """SHA-256 (hex, 16 characters) of env id, seed, env kwargs and conditions."""
         text = json.dumps(self._identity(), sort_keys=True, separators=(",", ":"))

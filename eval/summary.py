@@ -167,12 +167,25 @@ def write_summary(out_dir: str | os.PathLike, reference: str | None = None) -> d
     folder = ResultsFolder(out_dir)
     state = folder.load()  # first: refuses (and creates nothing in) a folder without results
     with folder.lock():
-        return _write_summary(folder, state, reference)
+        return write_run_summary(folder, state, folder.completed(state.suite), reference)
 
 
-def _write_summary(folder: ResultsFolder, state: RunState, reference: str | None) -> dict[str, Any]:
+def write_run_summary(
+    folder: ResultsFolder,
+    state: RunState,
+    done: Mapping[tuple[str, int], Mapping[str, Any]],
+    reference: str | None = None,
+) -> dict[str, Any]:
+    """:func:`write_summary` for a writer that holds the folder's lock and has what it would read back.
+
+    ``state`` is the folder's :class:`~mobman.eval.results.RunState` and
+    ``done`` its log's lines of the suite by (policy, episode), as
+    :meth:`~mobman.eval.results.ResultsFolder.completed` gives them: the
+    evaluation that just wrote them passes its own, instead of reading its
+    suite and log back.
+    """
     out_dir = folder.path
-    lines = list(folder.completed(state.suite).values())
+    lines = list(done.values())
     table = episode_table(lines)
     order = [label for label in state.policies if label in table]
     table = {label: table[label] for label in order}

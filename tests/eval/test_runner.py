@@ -8,6 +8,7 @@ from mobman.eval.policies import PolicyError, PolicySpec, parse_policy
 from mobman.eval.results import EPISODES_FILE, ResultsConflictError
 from mobman.eval.runner import evaluate
 from mobman.eval.storage import JsonLines, read_json
+from mobman.eval.summary import write_summary
 
 ENV = "mobman/Reach3R-v0"
 KINEMATIC = {"backend": "kinematic"}
@@ -52,6 +53,11 @@ def test_resume_skips_recorded_episodes_and_extends_the_suite(tmp_path):
     second = lines(tmp_path)
     assert [line["episode"] for line in second] == [0, 1, 2, 3, 4]
     assert second[:2] == first[:2]
+    # the summary the resumed run computed from what it holds (lines read at its start, lines it wrote) is the
+    # one its folder gives when read back
+    written = (tmp_path / "summary.json").read_bytes()
+    write_summary(tmp_path)
+    assert (tmp_path / "summary.json").read_bytes() == written
     evaluate(ENV, [PINV], 5, tmp_path, seed=0, env_kwargs=KINEMATIC, workers=1, progress=False)
     assert lines(tmp_path) == second
 
