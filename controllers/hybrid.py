@@ -372,20 +372,31 @@ def hybrid_law_m(u, q, jpinv_norm, gain, laws, geometry, work, inputs) -> tuple[
         u_q[i] = -laws.joint_gain * delta
     if laws.designed:
         u_q[0], bx, by = bearing_rate_q1(q, u_q, laws, geometry, work)
-        # shaping: (18) divides by cos beta, so the joints slow as (cos beta / c_s)^2 below c_s
         squared = bx * bx + by * by
-        factor = 0.0
-        if squared > 0.0:
-            factor = bx * bx / (squared * laws.shaping_cosine_squared)
-            factor = factor if factor < 1.0 else 1.0
-        # and near stretched shapes, where the radial speed of p_e turns fast, as rho' / ||J^dagger||
+        # near stretched shapes, where the radial speed of p_e turns fast, the joints slow as rho' / ||J^dagger||
+        factor = 1.0
         if jpinv_norm > laws.stretch_jpinv:
             stretch = laws.stretch_jpinv / jpinv_norm
-            factor *= stretch if stretch > laws.min_stretch_factor else laws.min_stretch_factor
+            factor = stretch if stretch > laws.min_stretch_factor else laws.min_stretch_factor
         # and on folded shapes (p_e near p_m), whose bearing the joints turn fast, as ||b|| / fold_radius
         fold = math.sqrt(squared) / laws.fold_radius
         if fold < 1.0:
             factor *= fold if fold > laws.min_fold_factor else laws.min_fold_factor
+        # then within the joints' bounds, so that the shaping below scales rates no larger than the bounds:
+        # an unbounded law shaped by (cos beta / c_s)^2 changes at that factor's relative rate, large near
+        # cos beta = 0, and the hold's saturation hides it only while it saturates (RPR: u_v 0.89 -> 0.58)
+        largest = 0.0
+        for i in range(n):
+            ratio = abs(factor * u_q[i]) / laws.bounds[2 + i]
+            largest = ratio if ratio > largest else largest
+        if largest > 1.0:
+            factor /= largest
+        # shaping: (18) divides by cos beta, so the joints slow as (cos beta / c_s)^2 below c_s
+        if squared > 0.0:
+            shaping = bx * bx / (squared * laws.shaping_cosine_squared)
+            factor *= shaping if shaping < 1.0 else 1.0
+        else:
+            factor = 0.0
         if factor < 1.0:
             for i in range(n):
                 u_q[i] = factor * u_q[i]
