@@ -165,6 +165,9 @@ class HybridLaws(NamedTuple):
         ``shaping_cosine^2``.
     fold_radius:
         ``fold_fraction`` times the arm's reach [m].
+    p_error_width:
+        Designed p: within this distance of ``beta*`` the turn rate falls
+        linearly to 0 (:func:`p_error_width`) [rad].
     track:
         ``platform_law == "track"``.
     per_jpinv, per_margin:
@@ -198,6 +201,7 @@ class HybridLaws(NamedTuple):
     bearing_gain: float
     bearing_rate: float
     platform_turn_rate: float
+    p_error_width: float
     shaping_cosine_squared: float
     min_stretch_factor: float
     stretch_jpinv: float
@@ -225,6 +229,13 @@ def offset_in_p_region(bx: float, by: float, threshold: float, relative: bool) -
     """``|b_x| / ||b|| <= threshold`` (``relative``, designed) or ``|b_x| <= threshold`` (paper)."""
     value = abs(bx) / planar_norm(bx, by) if relative else abs(bx)
     return value <= threshold
+
+
+def p_error_width(beta_star: float, delta_p: float) -> float:
+    """Half the smallest ``|beta - beta*|`` over the p region ``|cos beta| <= delta^p`` [rad] (designed p-law)."""
+    edge = math.acos(delta_p)
+    nearest = min(abs(wrap_angle_scalar(angle - beta_star)) for angle in (edge, -edge, math.pi - edge, edge - math.pi))
+    return 0.5 * nearest
 
 
 def distance_to_q_star(q, q_star, wraps) -> float:
@@ -423,7 +434,11 @@ def hybrid_law_p(u, q, c, s, p_em_x, p_em_y, laws, geometry, work) -> None:
         # dbeta/dq1 = <b, f> / ||b||^2 ; beta' = -dbeta/dq1 * u_omega
         slope = bx * fx + by * fy
         error = wrap_angle_scalar(math.atan2(by, bx) - laws.beta_star)
-        u_omega = laws.platform_turn_rate * math.copysign(1.0, error) * math.copysign(1.0, slope)
+        # sgn(error), continued linearly within p_error_width of beta*: p itself never comes that close (the
+        # whole p region lies at least twice as far), but the ramp-down of p -> t -> m may turn past beta*
+        turn = error / laws.p_error_width
+        turn = 1.0 if turn > 1.0 else (-1.0 if turn < -1.0 else turn)
+        u_omega = laws.platform_turn_rate * turn * math.copysign(1.0, slope)
     else:
         lateral = -s * p_em_x + c * p_em_y  # <p_em, R e2>
         u_omega = laws.platform_turn_rate * abs(lateral)
@@ -631,6 +646,8 @@ class HybridController(ScriptedPolicy):
             bearing_gain=params.bearing_gain,
             bearing_rate=params.bearing_rate,
             platform_turn_rate=params.platform_turn_rate,
+            # the paper's p-law turns by |<p_em, R e2>|, and its delta^p is a length
+            p_error_width=p_error_width(self.beta_star, params.delta_p) if params.relative_thresholds else math.inf,
             shaping_cosine_squared=params.shaping_cosine**2,
             min_stretch_factor=params.min_stretch_factor,
             stretch_jpinv=params.stretch_jpinv,
