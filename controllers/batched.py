@@ -56,6 +56,7 @@ KERNELS = (
     laws.task_space_kernel,
     laws.resolved_rate_into,
     laws.held_inputs,
+    parameters.transition_gain,
     parameters.residual_cap,
     baselines.adaptive_damping_squared,
     baselines.limit_gradient_into,

@@ -125,7 +125,13 @@ from mobman.controllers.laws import (
     resolved_rate_into,
     task_space_kernel,
 )
-from mobman.controllers.parameters import HybridParameters, derive_parameters, estimate_rates, residual_cap
+from mobman.controllers.parameters import (
+    HybridParameters,
+    derive_parameters,
+    estimate_rates,
+    residual_cap,
+    transition_gain,
+)
 from mobman.envs.kinematics import jpinv_norm_from_gram, measure
 from mobman.envs.robot import RobotDescription, wrap_angle_scalar
 
@@ -545,7 +551,7 @@ def hybrid_control(
             row[_MODE], row[_STEPS], row[_FROM], row[_TO] = target, 0, -1, -1
         else:
             law = source if steps < half else target
-            gain = abs(1.0 - steps / half)
+            gain = transition_gain(steps, half)
             # Remark 3: the reference holds in the second half, so e -> t's e-law feeds none of its velocity
             held = 0.0 if laws.path_following and law == target else 1.0
             hybrid_law(law, u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, gain, held,

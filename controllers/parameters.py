@@ -58,8 +58,27 @@ VARIANTS = ("designed", "paper")
 #: Factor applied to sampled rate estimates before they are used [-].
 RATE_SAFETY = 1.25
 
+#: ``c`` of the eased ramp up of mode t, ``y + c (y - y^3) / 2`` (:func:`transition_gain`) [-].
+RAMP_EASE = 0.6
+
 #: Smallest ``|cos beta(q*)|`` the designed variant accepts (see :func:`derive_parameters`) [-].
 MIN_COS_BETA_STAR = 0.15
+
+
+def transition_gain(steps: int, half: int) -> float:
+    """``g`` of equation (23) after ``steps`` of the ``2 half`` periods of mode t [-].
+
+    Down linearly, ``1 - steps / half``, over the outgoing law (the exposure
+    time below assumes it); up eased, ``y + c (y - y^3) / 2`` with
+    ``y = steps / half - 1`` and ``c =`` :data:`RAMP_EASE`: slope ``1 + c / 2``
+    from 0 and ``1 - c`` into 1, so the ramp steps least where the incoming
+    law's own change adds in full (the rate bound of :mod:`.hybrid`).  A kernel
+    (see :mod:`mobman.controllers.batched`).
+    """
+    if steps <= half:
+        return 1.0 - steps / half
+    y = steps / half - 1.0
+    return y + RAMP_EASE * 0.5 * (y - y * y * y)
 
 
 def residual_cap(
@@ -78,6 +97,11 @@ def residual_cap(
     if by_margin < cap:
         cap = by_margin
     return cap if cap > 0.0 else 0.0
+
+
+def transition_exposure(half: int, dt: float) -> float:
+    """``dt sum_{j < K} g_j``: the full-speed time of the outgoing law over the ramp-down of t [s]."""
+    return dt * sum(transition_gain(j, half) for j in range(half))
 
 
 @dataclass(frozen=True)
@@ -201,8 +225,11 @@ class HybridParameters:
         return steps
 
     def exposure_time(self, dt: float) -> float:
-        """Full-speed time the outgoing law still acts after a predictive guard fires, ``(K + 1) dt / 2`` [s]."""
-        return 0.5 * (self.steps_in_half_transition(dt) + 1) * dt
+        """Full-speed time the outgoing law still acts after a predictive guard fires [s].
+
+        ``dt sum_{j < K} g_j`` with ``g_j`` the ramp of t (:func:`transition_gain`) ``j`` periods after the switch.
+        """
+        return transition_exposure(self.steps_in_half_transition(dt), dt)
 
     def cap_coefficients(self, rates: Rates, dt: float) -> tuple[float, float]:
         """``(1 / (L_J T), 1 / (rho T))`` of the cap on ``||w||`` (module docstring) [1/s]."""
@@ -412,7 +439,7 @@ def derive_parameters(robot: RobotDescription, dt: float, **overrides) -> Hybrid
     base = HybridParameters(**overrides)
     steps = max(1, round(base.delta_tau_t / dt))
     base = replace(base, delta_tau_t=steps * dt)
-    exposure = 0.5 * (steps + 1) * dt
+    exposure = transition_exposure(steps, dt)
     margin_star = robot.feasible_set.margin(robot.q_star)
     # eps^e' - eps^e must leave min_guard_speed at the guard (validate_for), and derived it takes at most half the room
     gap = base.min_guard_speed * base.rho * exposure
