@@ -166,7 +166,7 @@ def resolved_rate_control(
     _, _, c, s, p_em_x, p_em_y, p_e_x, p_e_y, gram_xx, gram_xy, gram_yy, gram_det = frame_into(
         x, y, theta, q, geometry, laws.axle_offset, jx, jy, work
     )
-    u_v, u_omega, w_x, w_y, rate = task_space_kernel(
+    u_v, u_omega, w_x, w_y, rate, _ = task_space_kernel(
         c, s, p_em_x, p_em_y, (p_e_x, p_e_y), (x, y), goal, feedforward, velocity, laws.b_star,
         laws.ee_gain, laws.ee_speed, laws.track, laws.platform_gain, laws.platform_speed, laws.w_max,
     )  # fmt: skip

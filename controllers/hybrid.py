@@ -24,8 +24,11 @@ p (platform)
     ``u_v = d u_omega``, ``u_q = -u_omega e1``, ``q2..qn`` still (19-22).
 t (transition)
     ``u^t = g(s) u^sigma`` for ``s <= Delta tau^t`` and ``g(s) u^varsigma``
-    after, ``g(s) = |1 - s / Delta tau^t|`` (23): Lipschitz, ``g(0) = 1``,
-    ``g(Delta tau^t) = 0``, ``g(2 Delta tau^t) = 1``.
+    after (23), ``g`` Lipschitz with ``g(0) = 1``, ``g(Delta tau^t) = 0``,
+    ``g(2 Delta tau^t) = 1``: ``1 - s / Delta tau^t`` down, and up an eased
+    ``y + c (y - y^3) / 2`` of ``y = s / Delta tau^t - 1``
+    (:func:`~mobman.controllers.parameters.transition_gain`).  Leaving e, the
+    ramp scales the e-law's scale at the switch (see the rate bound below).
 
 Switches: only ``e -> t -> m``, ``m -> t -> e``, ``m -> t -> p``,
 ``p -> t -> m``, with the guards (12), (16), (17) and (21).  Guards (12) and
@@ -65,28 +68,49 @@ effector advances by a fixed amount per cycle.
 
 Rate bound (designed variant)
 -----------------------------
-The normalised action ``a = u / U`` is Lipschitz in time with constant
+The normalised action ``a = u / U`` changes by at most ``L_a dt = 0.3`` per
+step at ``dt = 0.05 s`` (``L_a = 6 /s``), in every mode and across switches.
+Within a mode that is the law's own change; in t, with ``|a| <= 1``,
+``|g' a' - g a| <= |g' - g| + g |a' - a|``, so the ramp must step least where
+the law it scales moves most:
 
-    L_a = 1 / Delta tau^t + L_law = 4 + 2 = 6 /s  (default Delta tau^t = 0.25 s),
+* the ramp down is linear, ``1 / K = 0.2`` a step (``K = Delta tau^t / dt``),
+  as the exposure time of :mod:`.parameters` assumes;
+* the ramp up is eased, ``c = RAMP_EASE = 0.6``: steps 0.26, 0.24, 0.21,
+  0.17, 0.11 at ``K = 5``, largest from ``g = 0``, where nothing of the law's
+  change adds, and smallest into the target mode, where all of it does
+  (linear, ``t -> m`` was 0.2 plus the m-law's 0.15);
+* leaving e, the output is ``min(s, g s_0) v``: ``v`` the uncapped command,
+  ``s`` the e-law's own scale on it (the cap's factor times the bounds'),
+  ``s_0`` that scale at the switch.  Near the guards the cap is small and
+  ``||w||`` grows against it, so ``s`` can drop by a third in one step; a
+  ramp on the e-law's output added that to its own 0.2 (0.36), a ramp on
+  ``s_0`` steps by the larger of the two alone.  The residual never exceeds
+  the cap at its own state, so the argument of :mod:`.parameters` holds, and
+  the path rate keeps the ramp it had in e.
 
-so ``|a(t + dt) - a(t)| <= L_a dt = 0.3`` per step at ``dt = 0.05 s``, in
-every mode and across switches.  The ramp (23) contributes
-``|g(s + dt) - g(s)| |a| <= dt / Delta tau^t``; ``L_law = 2 /s`` bounds the
-laws themselves: in e the saturated proportional law and the cap on ``w``
-(:mod:`.parameters`); in p a constant turn rate; in m the linear law toward
-``q*`` (gain ``joint_gain``) with two shapings of the joint rates that keep
-the platform inputs of (18), which divide by ``cos beta``, Lipschitz --
-``(cos beta / shaping_cosine)^2`` below ``shaping_cosine`` (so they vanish
-continuously where ``cos beta`` crosses 0: m begun inside the p region by
-``e -> t -> m`` hands over to p through (17) without a jump) and
+The laws themselves: in e the saturated proportional law and the cap on
+``w`` (:mod:`.parameters`); in p a constant turn rate, continued linearly
+within ``p_error_width`` of ``beta*`` (half the distance of the nearest
+point of the p region, so p itself turns at the full rate, while the ramp
+down of ``p -> t -> m``, which can turn past ``beta*``, does not reverse
+with a jump); in m the linear law toward ``q*`` (gain ``joint_gain``) with
+shapings of the joint rates that keep the platform inputs of (18), which
+divide by ``cos beta``, Lipschitz:
 ``max(min_stretch_factor, stretch_jpinv / ||J^dagger||)`` toward stretched
 shapes, where the radial speed of the end effector changes sign within a
-step -- and ``max(min_fold_factor, ||b|| / (fold_fraction reach))`` on
-folded shapes, where ``p_e`` lies near ``p_m`` and the joints turn its
-bearing fast, so q1's bearing law, which undoes that, stays Lipschitz (a
-start in m with a folded arm).  In t toward e while
-following a path the reference holds and nothing of its velocity is fed
-forward, so e begins its feed-forward ramp from zero.  ``L_law`` is a sampled bound (tests and
+step, and ``max(min_fold_factor, ||b|| / (fold_fraction reach))`` on folded
+shapes, where ``p_e`` lies near ``p_m`` and the joints turn its bearing
+fast, so q1's bearing law, which undoes that, stays Lipschitz (a start in m
+with a folded arm); then the rates are brought within the joints' bounds
+and scaled by ``(cos beta / shaping_cosine)^2`` below ``shaping_cosine``, so
+they vanish continuously where ``cos beta`` crosses 0 (m begun inside the p
+region by ``e -> t -> m`` hands over to p through (17) without a jump) and
+that factor, whose relative rate ``2 |d cos beta| / |cos beta|`` is large
+there, scales bounded rates, never an unbounded law whose size the hold's
+saturation hides.  In t toward e while following a path the reference
+holds and nothing of its velocity is fed forward, so e begins its
+feed-forward ramp from zero.  The bound is sampled (tests and
 ``benchmarks/guarantee_sweep.py`` measure it), not a proof; a smaller ``dt``
 or a longer ``Delta tau^t`` lowers the per-step change.
 
@@ -113,7 +137,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from mobman.controllers.base import ModeCodes, ScriptedPolicy, scale_into
+from mobman.controllers.base import ModeCodes, ScriptedPolicy, bound_factor, scale_into
 from mobman.controllers.laws import (
     body_offset,
     body_offset_into,
@@ -141,7 +165,7 @@ E, M, P, T = range(4)
 ALLOWED_SWITCHES = frozenset({(E, M), (M, E), (M, P), (P, M)})
 
 # columns of one env's state row
-_MODE, _STEPS, _FROM, _TO, _TIME = range(5)
+_MODE, _STEPS, _FROM, _TO, _TIME, _SCALE, _RAMP = range(7)
 
 #: Rows of ``n`` numbers the kernels work in: 0-4 the kinematic scratch, 5-6 its Jacobian rows, 7-8 ``J`` at
 #: ``theta``, 9-10 ``J`` at ``theta = 0``, 11 ``u_q`` of m, 12 ``q + u_q dt``, 13 scaled ``u_q``.
@@ -255,17 +279,22 @@ def distance_to_q_star(q, q_star, wraps) -> float:
     return math.sqrt(total)
 
 
-def hybrid_law_e(u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, path_ramp, laws, jx, jy) -> None:
+def hybrid_law_e(
+    u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, path_ramp, scale_limit, laws, jx, jy
+) -> float:  # fmt: skip
     """Mode e (13, 14) into ``u``: the task-space command under the state-dependent cap, within the bounds.
 
     ``path_ramp`` in ``[0, 1]`` scales the path rate and its feed-forward.
+    The command is the uncapped, unbounded one times a scale in ``[0, 1]``
+    (the cap's factor times the bounds'); a scale above ``scale_limit`` is
+    lowered to it.  Returns the scale before that limit.
     """
     _, _, c, s, p_em_x, p_em_y, p_e_x, p_e_y, gram_xx, gram_xy, gram_yy, _ = frame
     if feedforward and path_ramp != 1.0:
         # the reference moves at path_ramp times its speed: feed forward that much (e' = -gain e still)
         velocity = (path_ramp * velocity[0], path_ramp * velocity[1])
     cap = residual_cap(jpinv_norm, margin, laws.w_max, laws.rho, laws.eps_e, laws.per_jpinv, laws.per_margin)
-    u_v, u_omega, w_x, w_y, rate = task_space_kernel(
+    u_v, u_omega, w_x, w_y, rate, factor = task_space_kernel(
         c, s, p_em_x, p_em_y, (p_e_x, p_e_y), (x, y), goal, feedforward, velocity, laws.b_star,
         laws.ee_gain, laws.ee_speed, laws.track, laws.platform_gain, laws.platform_speed, cap,
     )  # fmt: skip
@@ -273,11 +302,18 @@ def hybrid_law_e(u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, veloc
     if not resolved_rate_into(u, 2, jx, jy, gram_xx, gram_xy, gram_yy, w_x, w_y):
         for i in range(count):  # singular: only reachable from a start outside the e region
             u[i] = 0.0
-        return
+        return 0.0
     u[0], u[1] = u_v, u_omega
     if laws.path_following:
         u[2 + len(q)] = path_ramp * rate
-    scale_into(u, count, laws.bounds)
+    within = bound_factor(u, count, laws.bounds)
+    scale = factor * within
+    if scale > scale_limit:
+        within *= scale_limit / scale
+    if within < 1.0:
+        for i in range(count):
+            u[i] = within * u[i]
+    return scale
 
 
 def bearing_rate_q1(q, u_q, laws, geometry, work) -> tuple[float, float, float]:
@@ -457,25 +493,26 @@ def hybrid_law_p(u, q, c, s, p_em_x, p_em_y, laws, geometry, work) -> None:
 
 
 def hybrid_law(
-    mode, u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, gain, path_ramp,
+    mode, u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, gain, path_ramp, scale_limit,
     laws, geometry, work, inputs,
-) -> tuple[float, float, float, float]:  # fmt: skip
-    """The inputs of ``mode``'s law into ``u``, scaled by the ramp ``gain`` of (23); ``(b, b_next)`` of m.
+) -> tuple[float, float, float, float, float]:  # fmt: skip
+    """The inputs of ``mode``'s law into ``u``, scaled by the ramp ``gain`` of (23).
 
+    Returns ``(b, b_next)`` of m and the e-law's own scale (:func:`hybrid_law_e`), 1 in m and p.
     The e- and p-laws scale as a whole (they are linear in their inputs);
     the m-law scales its joint rates and solves for the platform inputs
     that hold the end effector over the period at that scale.
     """
     if mode == E:
-        hybrid_law_e(u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, path_ramp, laws,
-                     work[7], work[8])  # fmt: skip
+        scale = hybrid_law_e(u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, path_ramp,
+                             scale_limit, laws, work[7], work[8])  # fmt: skip
         if gain != 1.0:
             for i in range(len(laws.bounds)):
                 u[i] = gain * u[i]
-        return 0.0, 0.0, 0.0, 0.0
-    bearings = (0.0, 0.0, 0.0, 0.0)
+        return 0.0, 0.0, 0.0, 0.0, scale
+    bx, by, nx, ny = 0.0, 0.0, 0.0, 0.0
     if mode == M:
-        bearings = hybrid_law_m(u, q, jpinv_norm, gain, laws, geometry, work, inputs)
+        bx, by, nx, ny = hybrid_law_m(u, q, jpinv_norm, gain, laws, geometry, work, inputs)
     else:
         hybrid_law_p(u, q, frame[2], frame[3], frame[4], frame[5], laws, geometry, work)
         if gain != 1.0:
@@ -483,7 +520,7 @@ def hybrid_law(
                 u[i] = gain * u[i]
     if laws.path_following:
         u[2 + len(laws.q_star)] = 0.0  # the path parameter holds in m and p
-    return bearings
+    return bx, by, nx, ny, 1.0
 
 
 def leave_e(q, jpinv_norm, margin, u, laws, geometry, feasible_set, work) -> bool:
@@ -504,7 +541,7 @@ def hybrid_guard(mode, q, jpinv_norm, margin, u, bearings, laws, geometry, feasi
     if mode == M:
         if distance_to_q_star(q, laws.q_star, laws.wraps) <= laws.delta_m_prime:  # (16)
             return E
-        bx, by, nx, ny = bearings  # b(q) and b(q + u_q dt), left by the m-law of this step
+        bx, by, nx, ny, _ = bearings  # b(q) and b(q + u_q dt), left by the m-law of this step
         eps = laws.eps_m_prime
         relative = laws.relative_thresholds
         if offset_in_p_region(bx, by, eps, relative) or offset_in_p_region(nx, ny, eps, relative):
@@ -522,7 +559,9 @@ def hybrid_control(
 ) -> None:
     """One env's step: the inputs into ``u`` (physical units, within the bounds); updates the state ``row``.
 
-    ``row`` is ``[mode, steps in mode, from, to, time]``; ``fresh`` starts an
+    ``row`` is ``[mode, steps in mode, from, to, time, scale, path ramp]``
+    (the last two: the e-law's scale and path ramp at the last switch out of
+    e, which the first half of ``e -> t -> m`` ramps down); ``fresh`` starts an
     episode.  ``goal``: the set-point (or reference point); ``velocity``: the
     path velocity, fed forward when ``feedforward``.  ``work``:
     :data:`WORK_ROWS` rows of ``n`` numbers; ``inputs``: :data:`INPUT_ROWS`
@@ -534,8 +573,9 @@ def hybrid_control(
     half = laws.half_steps
     if fresh:
         row[_MODE], row[_STEPS], row[_FROM], row[_TO], row[_TIME] = E, 0.0, -1.0, -1.0, 0.0
+        row[_SCALE], row[_RAMP] = 1.0, 1.0
         initial = inputs[1]
-        hybrid_law_e(initial, x, y, q, frame, jpinv_norm, margin, goal, False, (0.0, 0.0), 1.0, laws,
+        hybrid_law_e(initial, x, y, q, frame, jpinv_norm, margin, goal, False, (0.0, 0.0), 1.0, 1.0, laws,
                      work[7], work[8])  # fmt: skip
         if leave_e(q, jpinv_norm, margin, initial, laws, geometry, feasible_set, work):
             bx, by = body_offset_of(q, geometry, laws.axle_offset, work)
@@ -552,10 +592,16 @@ def hybrid_control(
         else:
             law = source if steps < half else target
             gain = transition_gain(steps, half)
-            # Remark 3: the reference holds in the second half, so e -> t's e-law feeds none of its velocity
-            held = 0.0 if laws.path_following and law == target else 1.0
-            hybrid_law(law, u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, gain, held,
-                       laws, geometry, work, inputs)  # fmt: skip
+            path_ramp, scale_limit = 1.0, 1.0
+            if law == E and source == E:
+                # the ramp acts on the scale e had at the switch (the e-law's own, capped scale when lower), and
+                # the path rate keeps e's ramp: the e-law's cap factor can fall by a third in one step near
+                # the guard, which a ramp on the e-law's output would add to its own step
+                path_ramp, scale_limit, gain = row[_RAMP], gain * row[_SCALE], 1.0
+            elif laws.path_following and law == target:
+                path_ramp = 0.0  # Remark 3: the reference holds in the second half: e -> t's e-law feeds none
+            hybrid_law(law, u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, gain, path_ramp,
+                       scale_limit, laws, geometry, work, inputs)  # fmt: skip
             if laws.path_following and law == target:
                 # Remark 3: the path parameter moves only in e and the first half of e -> t -> m
                 u[len(laws.bounds) - 1] = 0.0
@@ -566,11 +612,12 @@ def hybrid_control(
     if laws.path_following and mode == E:
         ramp = (steps + 1) / half
         ramp = ramp if ramp < 1.0 else 1.0
-    bearings = hybrid_law(mode, u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, 1.0, ramp,
+    bearings = hybrid_law(mode, u, x, y, q, frame, jpinv_norm, margin, goal, feedforward, velocity, 1.0, ramp, 1.0,
                           laws, geometry, work, inputs)  # fmt: skip
     target = hybrid_guard(mode, q, jpinv_norm, margin, u, bearings, laws, geometry, feasible_set, work)
     if target >= 0:
         row[_MODE], row[_STEPS], row[_FROM], row[_TO] = T, 1, mode, target
+        row[_SCALE], row[_RAMP] = bearings[4], ramp  # what the first half of e -> t -> m ramps down from
         return  # g(0) = 1: the outgoing law still acts in full at the switch
     row[_STEPS] = steps + 1
 
@@ -593,11 +640,13 @@ class HybridController(ScriptedPolicy):
     **overrides:
         Passed to :func:`derive_parameters` when ``params`` is ``None``.
 
-    The state row of one env is ``[mode, steps in mode, from, to, time]``
-    (``from``/``to`` are ``-1`` outside t); see :meth:`describe`.
+    The state row of one env is ``[mode, steps in mode, from, to, time, scale,
+    path ramp]`` (``from``/``to`` are ``-1`` outside t; the last two are what
+    the first half of ``e -> t -> m`` ramps down, see :func:`hybrid_control`);
+    see :meth:`describe`.
     """
 
-    STATE_SIZE = 5
+    STATE_SIZE = 7
     name = "hybrid"
 
     def __init__(
@@ -670,7 +719,7 @@ class HybridController(ScriptedPolicy):
 
     # ------------------------------------------------------------ protocol
     def initial_state(self) -> np.ndarray:
-        return np.array((E, 0.0, -1.0, -1.0, 0.0))
+        return np.array((E, 0.0, -1.0, -1.0, 0.0, 1.0, 1.0))
 
     def describe_one(self, row) -> dict[str, Any]:
         mode = int(row[_MODE])

@@ -182,8 +182,11 @@ def task_space_kernel(
     platform_gain: float,
     platform_speed: float,
     cap: float,
-) -> tuple[float, float, float, float, float]:
-    """Kernel of :func:`task_space_command`: ``(u_v, u_omega, w_x, w_y, rate)``."""
+) -> tuple[float, float, float, float, float, float]:
+    """Kernel of :func:`task_space_command`: ``(u_v, u_omega, w_x, w_y, rate, factor)``.
+
+    ``factor`` in ``(0, 1]`` is the one by which the cap ``cap`` on ``||w||`` scaled all of them.
+    """
     rate = 1.0
     if feedforward:
         u_e, rate = tracking_velocity(p_e, goal, velocity, ee_gain, ee_speed)
@@ -194,10 +197,11 @@ def task_space_kernel(
     )
     w_x, w_y = residual(c, s, p_em_x, p_em_y, u_e, u_v, u_omega)
     norm = planar_norm(w_x, w_y)
+    factor = 1.0
     if norm > cap:
         factor = cap / norm
         u_v, u_omega, w_x, w_y, rate = factor * u_v, factor * u_omega, factor * w_x, factor * w_y, factor * rate
-    return u_v, u_omega, w_x, w_y, rate
+    return u_v, u_omega, w_x, w_y, rate, factor
 
 
 def resolved_rate_into(
@@ -353,7 +357,7 @@ def task_space_command(
     c, s = geo.heading
     feedforward = reference_velocity is not None
     velocity = (reference_velocity[0], reference_velocity[1]) if feedforward else (0.0, 0.0)
-    u_v, u_omega, w_x, w_y, rate = task_space_kernel(
+    u_v, u_omega, w_x, w_y, rate, _ = task_space_kernel(
         c, s, geo.p_em[0], geo.p_em[1], geo.p_e, geo.p_m, goal, feedforward, velocity, b_star,
         ee_gain, ee_speed, platform_law == "track", platform_gain, platform_speed, cap,
     )  # fmt: skip
