@@ -80,6 +80,26 @@ def test_a_start_in_m_with_a_folded_arm_keeps_the_rate_bound(env_id, seed):
     assert record.success
 
 
+@pytest.mark.parametrize(
+    ("env_id", "seed", "mode"),
+    [
+        ("mobman/ReachRPR-v0", 2232, "t"),  # e -> t: the e-law's cap factor fell by a third under the ramp (0.359)
+        ("mobman/ReachDualArm-v0", 6307, "m"),  # t -> m: the ramp's last 0.2 plus the m-law's own change (0.311)
+        ("mobman/ReachRPR-v0", 8001, "m"),  # in m: the shaping scaled an unbounded joint law (u_v 0.89 -> 0.58)
+        ("mobman/PathFollow3R-v0", 5628, "t"),  # e -> t two steps into e: the path rate lost e's ramp (0.358)
+    ],
+)
+def test_starts_that_broke_the_rate_bound_keep_it(env_id, seed, mode):
+    """Starts of the 10,000-start sweep whose largest one-step change of a normalised action exceeded 0.3."""
+    env = make_env(env_id, init_margin=0.1)
+    policy = make_policy("hybrid", env)
+    record = run(policy, env, seed=seed)
+    jumps = np.abs(np.diff(record.array("actions"), axis=0)).max(axis=1)
+    assert mode in record.modes[1:]
+    assert jumps.max() <= ACTION_RATE_BOUND
+    assert record.success
+
+
 @pytest.mark.parametrize("seed", [86, 241, 276])
 def test_e_to_m_ending_inside_the_p_region_goes_on_to_p_without_a_jump(seed):
     """Starts whose e -> t -> m ends with |cos beta| < eps^m' (cos beta crossed 0 under the m-law: u_v jumped)."""
