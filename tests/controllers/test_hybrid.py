@@ -362,6 +362,25 @@ def in_p_region(policy, shape, cosine=0.05):
     return q
 
 
+@pytest.mark.parametrize("env_id", PRESET_IDS)
+def test_p_turns_at_its_full_rate_over_the_whole_p_region(env_id):
+    """The p-law's turn falls off only within p_error_width of beta*, which no bearing in the p region reaches."""
+    env = make_env(env_id)
+    policy = make_policy("hybrid", env)
+    delta_p = policy.params.delta_p
+    checked = 0
+    for shape in np.random.default_rng(0).uniform(-1.0, 1.0, size=(10, policy.n - 1)):
+        for q1 in np.linspace(-math.pi, math.pi, 721):
+            q = np.array([q1, *shape])
+            bx, by = body_offset(policy.kinematics, q)
+            if abs(bx) > delta_p * math.hypot(bx, by):
+                continue
+            checked += 1
+            u = policy._law_p(geometry(policy.kinematics, (0.0, 0.0, 0.3), q), q)
+            assert abs(u[1]) == pytest.approx(policy.params.platform_turn_rate)
+    assert checked > 100
+
+
 def test_platform_mode_ends_even_with_a_folded_arm():
     """A start in the p region with ||f|| far below the paper's length threshold still returns to e."""
     env = make_env()

@@ -15,6 +15,7 @@ from mobman.controllers.parameters import (
     cos_beta_at_q_star,
     derive_parameters,
     estimate_rates,
+    transition_gain,
 )
 from mobman.envs import presets
 
@@ -159,3 +160,16 @@ def test_singular_q_star_is_refused_naming_q_star():
     with pytest.raises(ValueError, match=r"q\*=\(0\.8, 0\.3, 0\.2\) is too close to a singular configuration: "
                        r"need \|\|J\^dagger\(q\*\)\|\| < rho'"):  # fmt: skip
         derive_parameters(robot, DT)
+
+
+@pytest.mark.parametrize("half", [1, 2, 5, 8])
+def test_transition_ramp_is_linear_down_and_eases_up_into_the_incoming_law(half):
+    """g = 1, 0, 1 at the ends and the middle; down by 1/K a step (the exposure time), up steps shrinking toward 1."""
+    gains = [transition_gain(steps, half) for steps in range(2 * half + 1)]
+    assert gains[0] == 1.0 and gains[half] == 0.0 and gains[-1] == pytest.approx(1.0)
+    assert np.allclose(np.diff(gains[: half + 1]), -1.0 / half)
+    steps_up = np.diff(gains[half:])
+    assert np.all(steps_up > 0.0) and np.all(np.diff(steps_up) < 0.0)
+    dt = 0.05
+    params = HybridParameters(delta_tau_t=half * dt)
+    assert params.exposure_time(dt) == pytest.approx(0.5 * (half + 1) * dt)
