@@ -40,6 +40,13 @@ form; it is estimated by sampling ``F`` (an estimate with a safety factor, not
 a proof).  In mode m the bearing of the end effector in the platform frame
 turns at most at ``bearing_rate`` [rad/s], which bounds the rate of the
 cosine used by the designed guards: ``bearing_rate T < eps^m'``.
+
+The first half of ``e -> t -> m`` ramps down the e-law's scale at the switch
+(:mod:`.hybrid`), and the e-law keeps its own cap at every state, so where its
+own scale is the smaller it acts in full for a step.  The cap still closes
+the margins: with ``||w|| <= (rho - ||J^dagger||) / (L_J T)`` a step closes at
+most ``dt / T`` of the gap ``rho - ||J^dagger||`` that is left (and likewise of
+``d(q, F^c) - eps^e``), so neither is reached, whatever the ramp.
 """
 
 from __future__ import annotations
