@@ -80,6 +80,26 @@ def test_a_start_in_m_with_a_folded_arm_keeps_the_rate_bound(env_id, seed):
     assert record.success
 
 
+@pytest.mark.parametrize(
+    ("env_id", "seed", "mode"),
+    [
+        ("mobman/ReachRPR-v0", 2232, "t"),  # e -> t: the e-law's cap factor fell by a third under the ramp (0.359)
+        ("mobman/ReachDualArm-v0", 6307, "m"),  # t -> m: the ramp's last 0.2 plus the m-law's own change (0.311)
+        ("mobman/ReachRPR-v0", 8001, "m"),  # in m: the shaping scaled an unbounded joint law (u_v 0.89 -> 0.58)
+        ("mobman/PathFollow3R-v0", 5628, "t"),  # e -> t two steps into e: the path rate lost e's ramp (0.358)
+    ],
+)
+def test_starts_that_broke_the_rate_bound_keep_it(env_id, seed, mode):
+    """Starts of the 10,000-start sweep whose largest one-step change of a normalised action exceeded 0.3."""
+    env = make_env(env_id, init_margin=0.1)
+    policy = make_policy("hybrid", env)
+    record = run(policy, env, seed=seed)
+    jumps = np.abs(np.diff(record.array("actions"), axis=0)).max(axis=1)
+    assert mode in record.modes[1:]
+    assert jumps.max() <= ACTION_RATE_BOUND
+    assert record.success
+
+
 @pytest.mark.parametrize("seed", [86, 241, 276])
 def test_e_to_m_ending_inside_the_p_region_goes_on_to_p_without_a_jump(seed):
     """Starts whose e -> t -> m ends with |cos beta| < eps^m' (cos beta crossed 0 under the m-law: u_v jumped)."""
@@ -340,6 +360,25 @@ def in_p_region(policy, shape, cosine=0.05):
     bx, by = body_offset(policy.kinematics, q)
     q[0] = math.acos(cosine) - math.atan2(by, bx)
     return q
+
+
+@pytest.mark.parametrize("env_id", PRESET_IDS)
+def test_p_turns_at_its_full_rate_over_the_whole_p_region(env_id):
+    """The p-law's turn falls off only within p_error_width of beta*, which no bearing in the p region reaches."""
+    env = make_env(env_id)
+    policy = make_policy("hybrid", env)
+    delta_p = policy.params.delta_p
+    checked = 0
+    for shape in np.random.default_rng(0).uniform(-1.0, 1.0, size=(10, policy.n - 1)):
+        for q1 in np.linspace(-math.pi, math.pi, 721):
+            q = np.array([q1, *shape])
+            bx, by = body_offset(policy.kinematics, q)
+            if abs(bx) > delta_p * math.hypot(bx, by):
+                continue
+            checked += 1
+            u = policy._law_p(geometry(policy.kinematics, (0.0, 0.0, 0.3), q), q)
+            assert abs(u[1]) == pytest.approx(policy.params.platform_turn_rate)
+    assert checked > 100
 
 
 def test_platform_mode_ends_even_with_a_folded_arm():
