@@ -660,12 +660,15 @@ BATCHED_COMMANDS = (
 )
 #: Starts per id of the batched guarantee sweep.
 SWEEP_STARTS = 10_000
+#: Random robots of the sweep (2-5 joints, revolute and prismatic, offset mounts) and starts per robot.
+SWEEP_ROBOTS, SWEEP_ROBOT_STARTS = 20, 200
 
 
 def run_batched(recorder: Recorder, out: Path, starts: int | None) -> None:
     for script, arguments, name in BATCHED_COMMANDS:
         _script(recorder, script, arguments, out, name)
-    sweep = ("--batched", "--starts", str(starts or SWEEP_STARTS), "--robots", "0")
+    sweep = ("--batched", "--starts", str(starts or SWEEP_STARTS), "--robots", str(SWEEP_ROBOTS))
+    sweep += ("--robot-starts", str(SWEEP_ROBOT_STARTS))
     _script(recorder, "benchmarks/guarantee_sweep.py", sweep, out, "guarantee-sweep.txt")
 
 
@@ -680,7 +683,9 @@ def page_batched(folder: Path) -> list[str]:
         "Every start of an id runs as one batch (native vector env, batched hybrid `predict`; on 200 starts the "
         "same rows as one episode at a time). Starts are the env's own with d(q, F^c) ≥ ε^e; *reached* is the "
         "set-point (reach ids) or the end of the path (path ids) within the tolerance; *forbidden* counts mode "
-        "changes that skip t or that the paper does not allow.",
+        "changes that skip t or that the paper does not allow. Then random robots "
+        f"({SWEEP_ROBOTS}, {SWEEP_ROBOT_STARTS} starts each): each is refused at construction with a message "
+        "naming q*, or driven.",
         "",
         *_verbatim(folder / "guarantee-sweep.txt"),
         "",
@@ -1016,6 +1021,29 @@ def headline_rl(folder: Path) -> str:
     return "; ".join(parts)
 
 
+def headline_batched(folder: Path) -> str:
+    """The sweep's worst one-step action change per mode, drifts and random robots, from its stored output."""
+    path = folder / "guarantee-sweep.txt"
+    text = stored_text(path)
+    with reading(path):
+        rows = [line.split(" | ") for line in text.splitlines() if line.startswith("| mobman/")]
+        if not rows:
+            raise ValueError("no sweep rows")
+        reached = [cell.split("/") for cell in (row[1] for row in rows)]
+        changes = [[float(value) for value in row[2].split(" / ")] for row in rows]
+        drifts = [[float(value) for value in row[3].split(" / ")] for row in rows]
+        worst = [max(column) for column in zip(*changes)]
+        robots = next((line for line in text.splitlines() if line.startswith("random robots:")), None)
+    parts = [
+        f"{sum(int(a) for a, _ in reached):,}/{sum(int(b) for _, b in reached):,} starts over {len(rows)} ids reached",
+        "max one-step action change e / m / p / t " + " / ".join(f"{value:.3f}" for value in worst),
+        f"max p_e drift per m- / p-interval {max(d[0] for d in drifts):.2g} / {max(d[1] for d in drifts):.2g} mm",
+    ]
+    if robots is not None:
+        parts.append(robots.split(" (")[0])  # "random robots: R of N refused; driven starts reaching ... a/b"
+    return "; ".join(parts)
+
+
 def _described(text: str) -> Callable[[Path], str]:
     return lambda folder: text
 
@@ -1027,7 +1055,7 @@ HEADLINES: dict[str, Callable[[Path], str]] = {
     "path-following": headline_path_following,
     "speed": _described("env steps/s beside Reacher-v5, µs per action beside np.linalg.pinv, harness overhead"),
     "fidelity": _described("pymunk against the exact kinematic model under the same actions; solver budgets"),
-    "batched": _described("10,000 starts per id through the batched hybrid controller; vector env and batched predict"),
+    "batched": headline_batched,
     "harness": headline_harness,
     "rl": headline_rl,
     "ppo-many-envs": headline_ppo_many_envs,

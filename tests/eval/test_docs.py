@@ -64,6 +64,24 @@ def test_a_damaged_stored_file_is_named(copy: Path, study: str, name: str, conte
         site.render_page(copy, study)
 
 
+def test_the_batched_headline_states_the_sweeps_worst_figures(copy: Path):
+    header = "| env | reached | max one-step action change e / m / p / t | max p_e drift per m- / p-interval [mm] |"
+    rows = [
+        "| mobman/A-v0 | 9/10 | 0.100 / 0.250 / 0.050 / 0.290 | 1e-05 / 2e-12 | ... |",
+        "| mobman/B-v0 | 10/10 | 0.200 / 0.150 / 0.060 / 0.280 | 3e-05 / 1e-12 | ... |",
+    ]
+    robots = "random robots: 2 of 5 refused; driven starts reaching the set-point 599/600 (99.8 %, ...): PASS"
+    sweep = copy / "results" / "batched" / "guarantee-sweep.txt"
+    sweep.write_text("\n".join([header, *rows, "", robots, ""]))
+    headline = site.headline_batched(sweep.parent)
+    assert headline.startswith("19/20 starts over 2 ids reached")
+    assert "e / m / p / t 0.200 / 0.250 / 0.060 / 0.290" in headline and "3e-05 / 2e-12 mm" in headline
+    assert headline.endswith("random robots: 2 of 5 refused; driven starts reaching the set-point 599/600")
+    sweep.write_text("the sweep printed no table\n")
+    with pytest.raises(site.StoredResultsError, match=r"batched/guarantee-sweep\.txt: stored .*damaged"):
+        site.render_overview(copy)
+
+
 def test_section_v_without_its_equal_length_example_is_named_damaged(copy: Path):
     path = copy / "results" / "section-v" / "reproduce.json"
     data = json.loads(path.read_text(encoding="utf-8"))
