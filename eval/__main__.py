@@ -2,6 +2,6 @@
 
 import sys
 
-from mobman.eval.cli import main
+from mobman.eval.cli import console_main
 
-sys.exit(main())
+sys.exit(console_main())

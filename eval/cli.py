@@ -23,6 +23,7 @@ into the same results folder; without it nothing imports Ray.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import sys
 from collections.abc import Sequence
@@ -282,5 +283,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(str(error))
 
 
+def console_main() -> int:
+    """``mobman-eval`` as a command (the console script, ``python -m mobman.eval``): :func:`main`, then exit.
+
+    Its work done and its files closed, the process has nothing left for the
+    interpreter's last garbage collections but the compiled kernels' numba
+    objects, which they would traverse for about 0.15 s; frozen
+    (:func:`gc.freeze`), those objects end with the process.
+    """
+    status = main()
+    gc.freeze()
+    return status
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console_main())
