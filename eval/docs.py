@@ -667,8 +667,10 @@ SWEEP_ROBOTS, SWEEP_ROBOT_STARTS = 20, 200
 def run_batched(recorder: Recorder, out: Path, starts: int | None) -> None:
     for script, arguments, name in BATCHED_COMMANDS:
         _script(recorder, script, arguments, out, name)
-    sweep = ("--batched", "--starts", str(starts or SWEEP_STARTS), "--robots", str(SWEEP_ROBOTS))
-    sweep += ("--robot-starts", str(SWEEP_ROBOT_STARTS))
+    sweep = (
+        *("--batched", "--starts", str(starts or SWEEP_STARTS)),
+        *("--robots", str(SWEEP_ROBOTS), "--robot-starts", str(SWEEP_ROBOT_STARTS)),
+    )
     _script(recorder, "benchmarks/guarantee_sweep.py", sweep, out, "guarantee-sweep.txt")
 
 
