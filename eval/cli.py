@@ -168,7 +168,7 @@ def _run(argv: list[str]) -> int:
         raise ValueError(f"--reference {args.reference!r} is not one of the --policy values {labels}")
     out = args.out or os.path.join("results", f"{args.env.replace('/', '-').replace(':', '-')}-seed{args.seed}")
     # every policy is built once before the folder is touched, so bad input leaves no trace in it
-    check_policies(args.env, specs, env_kwargs)
+    check_policies(args.env, specs, env_kwargs, args.batch_size)
     if Path(out).exists() and not Path(out).is_dir():
         raise ValueError(f"--out {out} exists and is not a directory")
     # one writer per results folder, from its first file to its report

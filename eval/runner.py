@@ -468,8 +468,18 @@ def execute(
             bar.close()
 
 
-def check_policies(env_id: str, policies: Sequence[PolicySpec], env_kwargs: Mapping[str, Any] | None = None) -> None:
+def check_policies(
+    env_id: str,
+    policies: Sequence[PolicySpec],
+    env_kwargs: Mapping[str, Any] | None = None,
+    batch_size: int | None = None,
+) -> None:
     """Build every policy once on a probe env, so bad input fails before any file or worker exists.
+
+    ``batch_size`` is the run's (``None``: :data:`DEFAULT_BATCH_SIZE`): where
+    its episodes will run on the batched core, the core is loaded first, and
+    its compiled loops also serve the policies' set-up (the hybrid
+    controller's sampled ``L_J``).
 
     Raises
     ------
@@ -479,13 +489,8 @@ def check_policies(env_id: str, policies: Sequence[PolicySpec], env_kwargs: Mapp
         For a policy that cannot be built for this env.
     """
     probe = make_env(env_id, canonical_env_kwargs(env_kwargs))
-    if any(spec_predicts_batches(spec) for spec in policies):
-        from mobman.eval.batched import vector_entry_point
-
-        if vector_entry_point(env_id) is not None:
-            # the episodes will run on the batched core: loaded now, its compiled loops also serve
-            # the policies' set-up (the hybrid controller's sampled L_J)
-            import mobman.envs.batched  # noqa: F401
+    if _batched_labels(env_id, policies, DEFAULT_BATCH_SIZE if batch_size is None else batch_size):
+        import mobman.envs.batched  # noqa: F401
     try:
         for spec in policies:
             build_policy(spec, probe)
@@ -594,7 +599,7 @@ def evaluate(
     if out.exists() and not out.is_dir():
         raise ResultsConflictError(f"--out {out} exists and is not a directory")
     if not policies_checked:
-        check_policies(env_id, specs, env_kwargs)
+        check_policies(env_id, specs, env_kwargs, batch_size)
     with ResultsFolder(out).lock():
         return _evaluate_locked(
             env_id,

@@ -213,14 +213,8 @@ def mean_summaries(
     (:func:`bootstrap_mean_intervals`).
     """
     parts = {name: _finite(values) for name, values in columns.items()}
-    groups: dict[bytes, list[str]] = {}
-    for name, (_, missing, infinite) in parts.items():
-        groups.setdefault((missing | infinite).tobytes(), []).append(name)
-    intervals: dict[str, np.ndarray] = {}
-    for names in groups.values():
-        matrix = np.column_stack([parts[name][0] for name in names])
-        for name, interval in zip(names, bootstrap_mean_intervals(matrix, confidence, resamples)):
-            intervals[name] = interval
+    kept = {name: (~(missing | infinite), finite) for name, (finite, missing, infinite) in parts.items()}
+    intervals = _intervals_by_episodes(kept, confidence, resamples)
     out = {}
     for name, (finite, missing, infinite) in parts.items():
         empty = finite.size == 0
@@ -270,7 +264,6 @@ def paired_differences(
     """:func:`paired_difference` of each ``name: (values, reference)``; pairs finite in the same episodes are
     resampled together (:func:`bootstrap_mean_intervals`)."""
     kept: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    groups: dict[bytes, list[str]] = {}
     for name, (values, reference) in pairs.items():
         a = np.asarray(values, dtype=float).reshape(-1)
         b = np.asarray(reference, dtype=float).reshape(-1)
@@ -278,17 +271,32 @@ def paired_differences(
             raise ValueError(f"values and reference must be aligned, got shapes {a.shape} and {b.shape}")
         keep = np.isfinite(a) & np.isfinite(b)
         kept[name] = (keep, a[keep] - b[keep])
-        groups.setdefault(keep.tobytes(), []).append(name)
+    intervals = _intervals_by_episodes(kept, confidence, resamples)
     out: dict[str, dict[str, Any]] = {}
+    for name, (_, difference) in kept.items():
+        out[name] = {
+            "mean_difference": float(difference.mean()) if difference.size else math.nan,
+            "ci_low": float(intervals[name][0]),
+            "ci_high": float(intervals[name][1]),
+            "n_pairs": int(difference.size),
+            "method": "paired-bootstrap",
+        }
+    return out
+
+
+def _intervals_by_episodes(
+    kept: Mapping[str, tuple[np.ndarray, np.ndarray]], confidence: float, resamples: int
+) -> dict[str, np.ndarray]:
+    """Bootstrap interval of each ``name: (mask of the episodes kept, their values)``.
+
+    The metrics kept in the same episodes are resampled together, as the
+    columns of one matrix (:func:`bootstrap_mean_intervals`).
+    """
+    groups: dict[bytes, list[str]] = {}
+    for name, (mask, _) in kept.items():
+        groups.setdefault(mask.tobytes(), []).append(name)
+    intervals: dict[str, np.ndarray] = {}
     for names in groups.values():
         matrix = np.column_stack([kept[name][1] for name in names])
-        for name, (low, high) in zip(names, bootstrap_mean_intervals(matrix, confidence, resamples)):
-            difference = kept[name][1]
-            out[name] = {
-                "mean_difference": float(difference.mean()) if difference.size else math.nan,
-                "ci_low": float(low),
-                "ci_high": float(high),
-                "n_pairs": int(difference.size),
-                "method": "paired-bootstrap",
-            }
-    return {name: out[name] for name in pairs}
+        intervals.update(zip(names, bootstrap_mean_intervals(matrix, confidence, resamples)))
+    return intervals
