@@ -396,27 +396,19 @@ def estimate_rates(robot: RobotDescription, params: HybridParameters, samples: i
 def _norm_gradients(robot: RobotDescription, q: np.ndarray, step: float) -> np.ndarray:
     """Central differences of ``||J^dagger||`` at each row of ``q`` (shape ``(samples, n)``), step ``step``."""
     samples, n = q.shape
+    shifted = np.repeat(q[:, None, None, :], 2, axis=2).repeat(n, axis=1)  # (samples, n, 2, n)
+    for i in range(n):
+        shifted[:, i, 0, i] += step
+        shifted[:, i, 1, i] -= step
+    rows = shifted.reshape(-1, n)
     batched = sys.modules.get("mobman.envs.batched")
-    if batched is not None:
-        shifted = np.repeat(q[:, None, None, :], 2, axis=2).repeat(n, axis=1)  # (samples, n, 2, n)
-        for i in range(n):
-            shifted[:, i, 0, i] += step
-            shifted[:, i, 1, i] -= step
-        norms = np.empty(samples * n * 2)
-        batched.jpinv_norm_rows(shifted.reshape(-1, n), robot.kinematics.geometry.arrays(), norms)
-        above, below = norms.reshape(samples, n, 2).transpose(2, 0, 1)
-        return (above - below) / (2.0 * step)
-    kinematics = robot.kinematics
-    gradients = np.empty((samples, n))
-    for k, row in enumerate(q.tolist()):
-        for i, value in enumerate(row):
-            row[i] = value + step
-            above = kinematics.measure(row)[2]
-            row[i] = value - step
-            below = kinematics.measure(row)[2]
-            row[i] = value
-            gradients[k, i] = (above - below) / (2.0 * step)
-    return gradients
+    if batched is not None:  # the compiled loop over every row at once
+        norms = np.empty(len(rows))
+        batched.jpinv_norm_rows(rows, robot.kinematics.geometry.arrays(), norms)
+    else:  # the same function, a row at a time
+        norms = np.array([robot.kinematics.measure(row)[2] for row in rows.tolist()])
+    above, below = norms.reshape(samples, n, 2).transpose(2, 0, 1)
+    return (above - below) / (2.0 * step)
 
 
 def derive_parameters(robot: RobotDescription, dt: float, **overrides) -> HybridParameters:
