@@ -415,7 +415,7 @@ def execute(
         os.getpid(),
         int(batch_size),
     )
-    batched_labels = frozenset(spec.label for spec in specs if spec_predicts_batches(spec))
+    batched_labels = _batched_labels(env_id, specs, batch_size)
 
     def progress_bar():
         return tqdm(total=len(tasks), unit="ep", disable=not progress or not tasks, desc="episodes", dynamic_ncols=True)
