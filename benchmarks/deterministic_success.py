@@ -55,6 +55,9 @@ from mobman.eval.storage import read_json, write_json  # noqa: E402
 ALGOS = {
     "ppo": ("torch", "ppo_many_envs.yml", "native"),
     "sac": ("jax", "jax/sac.yml", None),
+    "tqc": ("jax", "jax/tqc.yml", None),
+    "td3": ("jax", "jax/td3.yml", None),
+    "crossq": ("jax", "jax/crossq.yml", None),
 }
 
 
@@ -72,6 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         metavar="KEY=VALUE",
         help="more training env keywords for every case, e.g. terminate_on_success=False (the suite keeps the default)",
+    )
+    parser.add_argument(
+        "--conf-file",
+        help="hyper-parameter YAML instead of the packaged one (recorded in the case's settings)",
     )
     parser.add_argument("--seeds", type=non_negative_int, nargs="+", default=[0], help="training seeds (0)")
     parser.add_argument("--milestones", type=positive_int, nargs="+", required=True, help="steps to evaluate at")
@@ -154,13 +161,15 @@ def run_case(algo: str, bonus: float, seed: int, args: argparse.Namespace, case:
                 timesteps=timesteps,
                 seed=seed,
                 env_kwargs={**ENV_KWARGS, **extra, "success_bonus": bonus},
-                hyperparams_file=str(HYPERPARAMS_FOLDER / hyperparams_file),
+                hyperparams_file=str(Path(args.conf_file) if args.conf_file else HYPERPARAMS_FOLDER / hyperparams_file),
                 eval_freq=0,
                 save_freq=args.save_freq,
                 vec_env=vec_env,
                 framework=framework,
             )
-            print(f"{algo} {case_label(bonus, extra)} seed {seed}: {hyperparams_file} ({framework})", flush=True)
+            print(
+                f"{algo} {case_label(bonus, extra)} seed {seed}: {settings.hyperparams_file} ({framework})", flush=True
+            )
             experiment = prepare_run(settings, options)
             model = experiment.train()
     finally:
@@ -196,6 +205,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "timesteps": args.timesteps,
         "eval_episodes": args.eval_episodes,
         "suite_seed": args.suite_seed,
+        "conf_file": args.conf_file,
     }
     out = Path(args.out)
     result: dict[str, Any] = {"cases": {}}

@@ -184,7 +184,9 @@ def check_cluster(ray: Any, root: Path, cpus: dict[str, int], address: str) -> l
 
 
 # ---------------------------------------------------------------- one run, on a node
-def _train_on_node(algo: str, seed: int, run_dir: str, args: argparse.Namespace, log_path: str) -> dict[str, Any]:
+def _train_on_node(
+    algo: str, seed: int, run_dir: str, args: argparse.Namespace, log_path: str, backend: str | None = None
+) -> dict[str, Any]:
     """The Ray task of one run: train (create, resume or keep) it as ``mobman-train`` does; what happened.
 
     The command is worked out here, when the task starts, so a retry after a
@@ -201,7 +203,7 @@ def _train_on_node(algo: str, seed: int, run_dir: str, args: argparse.Namespace,
 
     node = ray.get_runtime_context().get_node_id()
     run_dir_path = Path(run_dir)
-    command = train_command(algo, seed, run_dir_path, args)
+    command = train_command(algo, seed, run_dir_path, args, backend)
     result: dict[str, Any] = {"node": node, "status": 0, "seconds": 0.0, "resumed_from": None, "command": command}
     if not command:
         return result
@@ -224,7 +226,8 @@ def _train_on_node(algo: str, seed: int, run_dir: str, args: argparse.Namespace,
                 process.send_signal(signal.SIGINT)
                 code = children.wait(process)
     if code < 0:
-        raise RunKilledError(f"training {algo} seed {seed} was killed by signal {-code} on node {node}")
+        where = f" ({backend})" if backend else ""
+        raise RunKilledError(f"training {algo} seed {seed}{where} was killed by signal {-code} on node {node}")
     result.update(status=code, seconds=time.perf_counter() - started)
     return result
 
@@ -262,22 +265,22 @@ class RayTrainer:
         args_ref = ray.put(self.args)
         for index, job in enumerate(jobs):
             if not job.command:
-                print(f"{job.algo} seed {job.seed}: finished run kept ({job.run_dir})")
+                print(f"{job.name}: finished run kept ({job.run_dir})")
                 finished[index] = {"seconds": 0.0, "node": None, "resumed_from": None}
                 continue
-            path = log_dir / f"{job.algo}_seed{job.seed}.log"
+            path = log_dir / f"{job.log_name}.log"
             options = task.options(
                 num_cpus=self.cpus[job.algo], max_retries=self.retries, retry_exceptions=[RunKilledError]
             )
-            ref = options.remote(job.algo, job.seed, str(job.run_dir), args_ref, str(path))
+            ref = options.remote(job.algo, job.seed, str(job.run_dir), args_ref, str(path), job.backend)
             pending[ref] = index
-            print(f"training {job.algo} seed {job.seed} on the cluster (output in {path})", flush=True)
+            print(f"training {job.name} on the cluster (output in {path})", flush=True)
         failure = 0
         try:
             while pending and not failure:
                 ready, _ = ray.wait(list(pending), num_returns=1)
                 index = pending.pop(ready[0])
-                what = f"training {jobs[index].algo} seed {jobs[index].seed}"
+                what = f"training {jobs[index].name}"
                 try:
                     result = ray.get(ready[0])
                 except ray.exceptions.RayError as error:
@@ -299,14 +302,7 @@ class RayTrainer:
                 if failure in (130, TERMINATED_STATUS):
                     print(f"{PROG}: training interrupted; run the same command to resume it", file=sys.stderr)
             log["runs"] = [
-                {
-                    "algo": job.algo,
-                    "seed": job.seed,
-                    "run_dir": str(job.run_dir),
-                    "seconds": finished[index]["seconds"],
-                    "node": finished[index]["node"],
-                    "resumed_from": finished[index]["resumed_from"],
-                }
+                job.record(**{key: finished[index][key] for key in ("seconds", "node", "resumed_from")})
                 for index, job in enumerate(jobs)
                 if index in finished
             ]

@@ -8,12 +8,24 @@ model-based controllers on the same seeded suite, into ``OUT/eval``.
 
 Usage::
 
-    python -m mobman.training.compare [--algos ppo sac td3 tqc] [--seeds 3] [--timesteps N]
-                                      [--env mobman/Reach3R-v0] [--env-kwargs backend=kinematic]
+    python -m mobman.training.compare [--algos ppo sac td3 tqc crossq ppo-penalty ppo-lagrangian] [--seeds 3]
+                                      [--framework jax ppo=torch] [--conf-file ppo=FILE] [--timesteps N]
+                                      [--env mobman/Reach3R-v0] [--env-kwargs KEY=VALUE ...]
+                                      [--backends kinematic pymunk]
                                       [--vec-env dummy] [--controllers hybrid pinv] [--episodes 100]
                                       [--out results/compare] [--no-train] [--stochastic] [--parallel N]
                                       [--save-freq N] [--hyperparams KEY=VALUE ...] [--no-report] [--no-animation]
                                       [--ray ADDRESS [--storage ROOT] [--cpus-per-run N] [--retries N]]
+
+``--algos`` also takes the :data:`VARIANTS`, PPO with the constraint-aware
+options (``ppo-penalty``: the env's penalty weights; ``ppo-lagrangian``: a
+Lagrangian multiplier on the cost), trained into ``<variant>_seed<seed>``
+and tabulated under their own names.  ``--framework`` and ``--conf-file``
+take one value for every run or ``ALGO=VALUE`` items (``--framework jax
+ppo=torch``: SBX for all but PPO).  ``--backends kinematic pymunk`` trains
+and scores the whole grid once per backend (``backend=<b>`` added to the env
+keywords), into ``OUT/runs/<backend>/`` and ``OUT/eval/<backend>/``, in one
+table with a backend column.
 
 The full comparison (default budgets: 2M PPO steps, 300k for the others, per
 seed) takes hours on a few cores; ``--timesteps 500 --seeds 1`` checks the
@@ -75,7 +87,7 @@ from typing import Any
 
 from mobman.envs.arguments import non_negative_int, parse_assignments, positive_int
 from mobman.envs.ids import resolve_env_id
-from mobman.training.algorithms import get_algorithm
+from mobman.training.algorithms import DEFAULT_FRAMEWORK, get_algorithm
 from mobman.training.environment import VEC_ENVS
 from mobman.training.runs import atomic_write_json, is_run_dir, read_run_info
 
@@ -104,7 +116,66 @@ for pid in alive:
 """
 
 #: Success targets: algorithm -> (success rate on the harness's suite, steps within which to reach it).
-TARGETS = {"ppo": (0.90, 2_000_000), "sac": (0.90, 300_000), "tqc": (0.90, 300_000)}
+TARGETS = {"ppo": (0.90, 2_000_000), "sac": (0.90, 300_000), "tqc": (0.90, 300_000), "crossq": (0.90, 300_000)}
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A named run of the grid beside the algorithms: an algorithm trained with more options."""
+
+    algo: str
+    #: env keywords added to ``--env-kwargs`` for training (the evaluation env keeps the grid's own)
+    env_kwargs: tuple[str, ...] = ()
+    #: more ``mobman-train`` arguments
+    train_args: tuple[str, ...] = ()
+
+
+#: Variants ``--algos`` takes beside the algorithms: the constraint-aware PPO options of the training guide
+#: (the env's penalties; a Lagrangian multiplier on ``info["cost"]`` with a budget of 5 % of steps).
+VARIANTS = {
+    "ppo-penalty": Variant("ppo", env_kwargs=("singularity_penalty=1.0", "constraint_penalty=1.0")),
+    "ppo-lagrangian": Variant("ppo", train_args=("--lagrangian-budget", "0.05")),
+}
+
+
+def base_algorithm(name: str) -> str:
+    """The ``mobman-train --algo`` of a grid name (an algorithm, or a :data:`VARIANTS` name)."""
+    return VARIANTS[name].algo if name in VARIANTS else name
+
+
+def per_algorithm(
+    values: Sequence[str] | None, option: str, names: Sequence[str], strict: bool = True
+) -> dict[str, str]:
+    """``VALUE`` (every name) and ``NAME=VALUE`` items of ``option`` as name -> value for the grid ``names``.
+
+    A ``NAME`` is a grid name or its algorithm (``ppo=torch`` also reaches
+    ``ppo-penalty``); a grid name wins over its algorithm, which wins over a
+    bare value.  ``strict=False`` looks one run up in the whole grid's items
+    without checking them (done once for the grid).
+
+    Raises
+    ------
+    ValueError
+        Naming the item, for two bare values or a ``NAME`` the grid lacks (``strict``).
+    """
+    default: str | None = None
+    named: dict[str, str] = {}
+    for item in values or ():
+        name, sep, value = item.partition("=")
+        if not sep:
+            if default is not None and strict:
+                raise ValueError(f"{option}: two values for every algorithm ({default!r}, {item!r})")
+            default = item
+            continue
+        if strict and name not in names and name not in {base_algorithm(n) for n in names}:
+            raise ValueError(f"{option}: {item!r} names {name!r}, which is not in --algos ({' '.join(names)})")
+        named[name] = value
+    chosen = {}
+    for name in names:
+        value = named.get(name, named.get(base_algorithm(name), default))
+        if value is not None:
+            chosen[name] = value
+    return chosen
 
 
 def eval_command() -> list[str]:
@@ -113,8 +184,14 @@ def eval_command() -> list[str]:
     return [script] if script else [sys.executable, "-m", "mobman.eval"]
 
 
-def train_command(algo: str, seed: int, run_dir: Path, args: argparse.Namespace) -> list[str]:
-    """The ``mobman-train`` command that creates, resumes or skips one run (``[]``: already finished)."""
+def train_command(
+    algo: str, seed: int, run_dir: Path, args: argparse.Namespace, backend: str | None = None
+) -> list[str]:
+    """The ``mobman-train`` command that creates, resumes or skips one run (``[]``: already finished).
+
+    ``algo`` is a grid name (an algorithm or a :data:`VARIANTS` name);
+    ``backend`` adds ``backend=<backend>`` to the env keywords (``--backends``).
+    """
     base = [sys.executable, "-m", "mobman.training", *(["--no-progress-bar"] if args.no_progress_bar else [])]
     if is_run_dir(run_dir):
         info = read_run_info(run_dir)
@@ -123,11 +200,19 @@ def train_command(algo: str, seed: int, run_dir: Path, args: argparse.Namespace)
             return []
         extra = ["--timesteps", str(args.timesteps)] if args.timesteps else []
         return [*base, "--resume", str(run_dir), *extra]
-    command = [*base, "--algo", algo, "--env", args.env, "--seed", str(seed), "--out", str(run_dir)]
+    variant = VARIANTS.get(algo, Variant(algo))
+    command = [*base, "--algo", variant.algo, "--env", args.env, "--seed", str(seed), "--out", str(run_dir)]
+    framework = per_algorithm(args.framework, "--framework", [algo], strict=False).get(algo)
+    if framework:
+        command += ["--framework", framework]
+    conf_file = per_algorithm(args.conf_file, "--conf-file", [algo], strict=False).get(algo)
+    if conf_file:
+        command += ["--conf-file", conf_file]
     if args.timesteps:
         command += ["--timesteps", str(args.timesteps)]
-    if args.env_kwargs:
-        command += ["--env-kwargs", *args.env_kwargs]
+    env_kwargs = [*(args.env_kwargs or ()), *variant.env_kwargs, *([f"backend={backend}"] if backend else [])]
+    if env_kwargs:
+        command += ["--env-kwargs", *env_kwargs]
     if args.n_envs:
         command += ["--n-envs", str(args.n_envs)]
     if args.eval_freq is not None:
@@ -138,20 +223,24 @@ def train_command(algo: str, seed: int, run_dir: Path, args: argparse.Namespace)
         command += ["--hyperparams", *args.hyperparams]
     if args.vec_env:
         command += ["--vec-env", args.vec_env]
-    return command
+    return [*command, *variant.train_args]
 
 
 def evaluation_command(
-    run_dirs: list[Path], sampled: list[Path], eval_dir: Path, args: argparse.Namespace
+    run_dirs: list[Path], sampled: list[Path], eval_dir: Path, args: argparse.Namespace, backend: str | None = None
 ) -> list[str]:
-    """The ``mobman-eval`` call that scores ``run_dirs`` (``sampled`` also with sampled actions) and the controllers."""
+    """The ``mobman-eval`` call that scores ``run_dirs`` (``sampled`` also with sampled actions) and the controllers.
+
+    ``backend`` adds ``backend=<backend>`` to the env keywords, as for the runs' training.
+    """
     command = [*eval_command(), "--env", args.env]
     for run_dir in run_dirs:
         command += ["--policy", str(run_dir), *(["--stochastic", str(run_dir)] if run_dir in sampled else [])]
     for name in args.controllers:
         command += ["--policy", name]
-    if args.env_kwargs:
-        command += ["--env-kwargs", *args.env_kwargs]
+    env_kwargs = [*(args.env_kwargs or ()), *([f"backend={backend}"] if backend else [])]
+    if env_kwargs:
+        command += ["--env-kwargs", *env_kwargs]
     command += ["--episodes", str(args.episodes), "--seed", str(args.eval_seed), "--out", str(eval_dir)]
     if args.ray is not None:
         from mobman.eval.cluster import LOCAL_ADDRESS
@@ -169,7 +258,11 @@ def evaluation_command(
 
 def wants_sampled(run_dir: Path, args: argparse.Namespace) -> bool:
     """Whether ``run_dir`` is also scored with sampled actions (``--stochastic``, and a stochastic policy)."""
-    return bool(args.stochastic) and get_algorithm(read_run_info(run_dir)["algo"]).stochastic_policy
+    info = read_run_info(run_dir)
+    return (
+        bool(args.stochastic)
+        and get_algorithm(info["algo"], info.get("framework", DEFAULT_FRAMEWORK)).stochastic_policy
+    )
 
 
 class Terminated(KeyboardInterrupt):
@@ -295,12 +388,28 @@ def interrupt_and_wait(
 
 @dataclass
 class Job:
-    """One (algorithm, seed) run of the comparison and the command that trains it (``[]``: kept as it is)."""
+    """One (grid name, seed[, backend]) run of the comparison and the command that trains it (``[]``: kept as it is)."""
 
     algo: str
     seed: int
     run_dir: Path
     command: list[str]
+    backend: str | None = None
+
+    @property
+    def name(self) -> str:
+        """How messages name the run: ``ppo seed 0``, with ``--backends`` ``ppo seed 0 (pymunk)``."""
+        return f"{self.algo} seed {self.seed}" + (f" ({self.backend})" if self.backend else "")
+
+    @property
+    def log_name(self) -> str:
+        """The stem of the run's log file: ``ppo_seed0``, with ``--backends`` ``pymunk_ppo_seed0``."""
+        return (f"{self.backend}_" if self.backend else "") + f"{self.algo}_seed{self.seed}"
+
+    def record(self, **fields: Any) -> dict[str, Any]:
+        """The run's entry of ``compare.json``'s ``runs``, with ``fields``."""
+        entry = {"algo": self.algo, "seed": self.seed, "run_dir": str(self.run_dir)}
+        return {**entry, **({"backend": self.backend} if self.backend else {}), **fields}
 
 
 def train_all(
@@ -341,24 +450,24 @@ def train_all(
             return
         failure = failure or code
         if code == 130:
-            print(f"{PROG}: training {job.algo} seed {job.seed} interrupted; run the same command to resume it")
+            print(f"{PROG}: training {job.name} interrupted; run the same command to resume it")
         else:
-            print(f"{PROG}: error: training {job.algo} seed {job.seed} failed ({code})", file=sys.stderr)
+            print(f"{PROG}: error: training {job.name} failed ({code})", file=sys.stderr)
 
     try:
         while running or (pending and not failure):
             while pending and not failure and len(running) < parallel:
                 index, job = pending.pop(0)
                 if not job.command:
-                    print(f"{job.algo} seed {job.seed}: finished run kept ({job.run_dir})")
+                    print(f"{job.name}: finished run kept ({job.run_dir})")
                     seconds[index] = 0.0
                     continue
                 output, where = None, ""
                 if parallel > 1:
                     log_dir.mkdir(parents=True, exist_ok=True)
-                    path = log_dir / f"{job.algo}_seed{job.seed}.log"
+                    path = log_dir / f"{job.log_name}.log"
                     output, where = open(path, "a"), f" (output in {path})"
-                print(f"training {job.algo} seed {job.seed}: {shlex.join(job.command[1:])}{where}", flush=True)
+                print(f"training {job.name}: {shlex.join(job.command[1:])}{where}", flush=True)
                 process = children.start(job.command, stdout=output, stderr=subprocess.STDOUT if output else None)
                 running[process] = (index, time.perf_counter(), output)
             for process in list(running):
@@ -373,19 +482,24 @@ def train_all(
             finish(process, code)
         failure = TERMINATED_STATUS if isinstance(interrupt, Terminated) else 130
     finally:
-        log["runs"] = [
-            {"algo": job.algo, "seed": job.seed, "run_dir": str(job.run_dir), "seconds": seconds[index]}
-            for index, job in enumerate(jobs)
-            if index in seconds
-        ]
+        log["runs"] = [job.record(seconds=seconds[index]) for index, job in enumerate(jobs) if index in seconds]
     return failure
 
 
-def collect_results(eval_dir: Path, run_dirs: list[Path], sampled: Sequence[Path] = ()) -> list[dict]:
+def collect_results(
+    eval_dir: Path,
+    run_dirs: list[Path],
+    sampled: Sequence[Path] = (),
+    names: dict[Path, str] | None = None,
+    backend: str | None = None,
+) -> list[dict]:
     """One row per run directory: its algorithm, seed, steps, last session's steps/s and success [95 % CI].
 
     ``actions`` is ``"mode"`` (deterministic actions); each run of
-    ``sampled`` has a second row, ``"sampled"``, for its score with sampled actions.
+    ``sampled`` has a second row, ``"sampled"``, for its score with sampled
+    actions.  A row's ``algo`` is the run's grid name from ``names`` (a
+    :data:`VARIANTS` name), else the algorithm it trained; ``backend``, when
+    given, is added to every row.
 
     Raises
     ------
@@ -416,7 +530,8 @@ def collect_results(eval_dir: Path, run_dirs: list[Path], sampled: Sequence[Path
         rate = summary["policies"][label]["success_rate"]
         rows.append(
             {
-                "algo": info["algo"],
+                **({"backend": backend} if backend else {}),
+                "algo": (names or {}).get(Path(run_dir), info["algo"]),
                 "seed": info["seed"],
                 "actions": actions,
                 "label": label,
@@ -432,7 +547,7 @@ def collect_results(eval_dir: Path, run_dirs: list[Path], sampled: Sequence[Path
 
 
 def target_verdicts(rows: list[dict]) -> list[dict]:
-    """Per algorithm (and kind of actions): seeds, mean success, and against :data:`TARGETS` the seeds meeting it.
+    """Per algorithm, kind of actions and backend: seeds, mean success, and the seeds meeting :data:`TARGETS`.
 
     A seed meets the target when its success rate reaches it and the run was
     asked for no more steps than the budget (SB3 may finish its last rollout
@@ -440,11 +555,16 @@ def target_verdicts(rows: list[dict]) -> list[dict]:
     the mean over seeds misses it by (0 when met), ``None`` for an algorithm
     without a target or with a run asked for more steps.
     """
+
+    def key(row: dict) -> tuple:
+        return row.get("backend"), row["algo"], row.get("actions", "mode")
+
     verdicts = []
-    for algo, actions in dict.fromkeys((row["algo"], row.get("actions", "mode")) for row in rows):
-        own = [row for row in rows if row["algo"] == algo and row.get("actions", "mode") == actions]
+    for backend, algo, actions in dict.fromkeys(key(row) for row in rows):
+        own = [row for row in rows if key(row) == (backend, algo, actions)]
         mean = sum(row["success"] for row in own) / len(own)
         verdict = {
+            **({"backend": backend} if backend else {}),
             "algo": algo,
             "actions": actions,
             "seeds": len(own),
@@ -464,16 +584,22 @@ def target_verdicts(rows: list[dict]) -> list[dict]:
 
 
 def format_results(rows: list[dict], verdicts: list[dict]) -> str:
-    """The per-run and per-algorithm tables as text."""
-    lines = [f"{'algo':<6} {'seed':>4} {'actions':<8} {'steps':>10} {'steps/s':>8}  success [95 % CI]"]
+    """The per-run and per-algorithm tables as text (a backend column with ``--backends``)."""
+    width = max([6, *(len(row["algo"]) for row in rows)])
+    backends = any("backend" in row for row in rows)
+    lead = f"{'backend':<10} " if backends else ""
+    lines = [f"{lead}{'algo':<{width}} {'seed':>4} {'actions':<8} {'steps':>10} {'steps/s':>8}  success [95 % CI]"]
     for row in rows:
         rate = "-" if row["steps_per_second"] is None else f"{row['steps_per_second']:,.0f}"
+        lead = f"{row.get('backend', '-'):<10} " if backends else ""
         lines.append(
-            f"{row['algo']:<6} {row['seed']:>4} {row.get('actions', 'mode'):<8} {row['steps']:>10,} {rate:>8}  "
-            f"{row['success']:.3f} [{row['ci_low']:.3f}, {row['ci_high']:.3f}]"
+            f"{lead}{row['algo']:<{width}} {row['seed']:>4} {row.get('actions', 'mode'):<8} {row['steps']:>10,} "
+            f"{rate:>8}  {row['success']:.3f} [{row['ci_low']:.3f}, {row['ci_high']:.3f}]"
         )
     for verdict in verdicts:
         name = verdict["algo"] + (" (sampled actions)" if verdict.get("actions") == "sampled" else "")
+        if verdict.get("backend"):
+            name = f"{verdict['backend']}: {name}"
         text = f"{name}: mean success {verdict['mean_success']:.3f} over {verdict['seeds']} seed(s)"
         target = verdict["target"]
         if target is not None:
@@ -490,7 +616,30 @@ def format_results(rows: list[dict], verdicts: list[dict]) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    parser.add_argument("--algos", nargs="+", default=["ppo", "sac", "td3", "tqc"])
+    parser.add_argument(
+        "--algos",
+        nargs="+",
+        default=["ppo", "sac", "td3", "tqc"],
+        help=f"algorithms, and variants: {', '.join(VARIANTS)} (ppo sac td3 tqc)",
+    )
+    parser.add_argument(
+        "--framework",
+        nargs="+",
+        metavar="[ALGO=]FRAMEWORK",
+        help="mobman-train --framework for every run (jax), or per algorithm (ppo=torch); default torch",
+    )
+    parser.add_argument(
+        "--conf-file",
+        nargs="+",
+        metavar="[ALGO=]FILE",
+        help="mobman-train --conf-file for every run, or per algorithm (ppo=training/hyperparams/ppo_many_envs.yml)",
+    )
+    parser.add_argument(
+        "--backends",
+        nargs="+",
+        metavar="BACKEND",
+        help="train and score the grid once per backend (kinematic pymunk), into OUT/runs/BACKEND and OUT/eval/BACKEND",
+    )
     parser.add_argument("--seeds", type=positive_int, default=3, help="seeds per algorithm: 0 .. N-1 (3)")
     parser.add_argument("--timesteps", type=positive_int, help="steps per run (default: n_timesteps of each YAML)")
     parser.add_argument("--env", default="mobman/Reach3R-v0")
@@ -557,21 +706,13 @@ def _main(argv: list[str] | None) -> int:
     if args.ray is not None and args.parallel != 1:
         parser.error("--parallel is for runs on this machine; with --ray the cluster's CPUs set how many train at once")
     try:
-        algorithms = [get_algorithm(name).name for name in args.algos]
-        resolve_env_id(args.env)
-        parse_assignments(args.env_kwargs, "--env-kwargs")
-        if args.hyperparams:
-            from mobman.training.hyperparams import load_hyperparams
-
-            overrides = parse_assignments(args.hyperparams, "--hyperparams")
-            for algo in algorithms:  # a key one of the algorithms refuses is named before any run starts
-                load_hyperparams(get_algorithm(algo), args.env, overrides)
+        algorithms = check_grid(args)
         from mobman.training.cluster import run_cpus, storage_root  # imports nothing of Ray
 
         # the same path on every node: absolute for a cluster
         root = storage_root(args.storage or args.out, absolute=args.ray is not None)
         if args.ray is not None:
-            cpus = {algo: run_cpus(algo, args) for algo in algorithms}
+            cpus = {algo: run_cpus(base_algorithm(algo), args) for algo in algorithms}
     except ValueError as error:
         print(f"{PROG}: error: {error}", file=sys.stderr)
         return 2
@@ -584,7 +725,7 @@ def _main(argv: list[str] | None) -> int:
             status = train_all(jobs, args.parallel, root / "logs", log, children=children)
             if status != 0:
                 return status
-            return _evaluate(jobs, out, log, args, children)
+            return _evaluate_all(jobs, out, log, args, children)
     from mobman.eval.cluster import ray_connection
     from mobman.training.cluster import RayTrainer, check_cluster
 
@@ -602,30 +743,93 @@ def _main(argv: list[str] | None) -> int:
     if status != 0:
         return status
     with ChildProcesses() as children:
-        return _evaluate(jobs, out, log, args, children)
+        return _evaluate_all(jobs, out, log, args, children)
+
+
+def check_grid(args: argparse.Namespace) -> list[str]:
+    """The grid names of ``--algos``, after checking every option a run takes; raises ``ValueError`` naming the bad one.
+
+    The algorithms (in their framework), the env id and its keywords, the
+    backends, the per-algorithm ``--framework`` and ``--conf-file`` and the
+    ``--hyperparams`` every algorithm's file must accept are checked before
+    any run starts.
+    """
+    from mobman.envs.mobile_manipulator import BACKENDS
+    from mobman.training.hyperparams import load_hyperparams
+
+    names = [name if name in VARIANTS else name.lower() for name in args.algos]
+    if len(set(names)) < len(names):
+        raise ValueError(f"--algos names an algorithm twice: {' '.join(args.algos)}")
+    frameworks = per_algorithm(args.framework, "--framework", names)
+    conf_files = per_algorithm(args.conf_file, "--conf-file", names)
+    resolve_env_id(args.env)
+    env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")
+    for backend in args.backends or ():
+        if backend not in BACKENDS:
+            raise ValueError(f"--backends: unknown backend {backend!r}; the envs have {', '.join(BACKENDS)}")
+    if args.backends and "backend" in env_kwargs:
+        raise ValueError("--backends and --env-kwargs backend=... both choose the backend: give one")
+    overrides = parse_assignments(args.hyperparams, "--hyperparams")
+    for name in names:  # each run's algorithm and hyper-parameter file, named before any run starts
+        algorithm = get_algorithm(base_algorithm(name), frameworks.get(name, DEFAULT_FRAMEWORK))
+        if conf_files.get(name) and not Path(conf_files[name]).is_file():
+            raise ValueError(f"--conf-file: {conf_files[name]!r} (for {name}) is not a file")
+        load_hyperparams(algorithm, args.env, overrides, path=conf_files.get(name))
+    return names
 
 
 def grid_jobs(algorithms: list[str], root: Path, args: argparse.Namespace) -> list[Job]:
-    """The (algorithm, seed) runs of the grid in ``root/runs``, each with its ``mobman-train`` command."""
+    """The (grid name, seed) runs in ``root/runs`` (per backend in ``root/runs/<backend>``), each with its command."""
     jobs: list[Job] = []
-    for algo in algorithms:
-        for seed in range(args.seeds):
-            run_dir = root / "runs" / f"{algo}_seed{seed}"
-            command = train_command(algo, seed, run_dir, args)
-            if args.no_train and command:
-                print(f"{algo} seed {seed}: not trained or not finished, left out ({run_dir})")
-                continue
-            jobs.append(Job(algo, seed, run_dir, command))
+    for backend in args.backends or [None]:
+        folder = root / "runs" / backend if backend else root / "runs"
+        for algo in algorithms:
+            for seed in range(args.seeds):
+                run_dir = folder / f"{algo}_seed{seed}"
+                command = train_command(algo, seed, run_dir, args, backend)
+                job = Job(algo, seed, run_dir, command, backend)
+                if args.no_train and command:
+                    print(f"{job.name}: not trained or not finished, left out ({run_dir})")
+                    continue
+                jobs.append(job)
     return jobs
 
 
-def _evaluate(jobs: list[Job], out: Path, log: dict, args: argparse.Namespace, children: ChildProcesses) -> int:
-    """Score the runs and the controllers with one ``mobman-eval`` child, then tabulate."""
+def _evaluate_all(jobs: list[Job], out: Path, log: dict, args: argparse.Namespace, children: ChildProcesses) -> int:
+    """Score each backend's runs (one ``mobman-eval`` each, into ``OUT/eval[/<backend>]``), then tabulate them all."""
+    rows: list[dict] = []
+    for backend in args.backends or [None]:
+        own = [job for job in jobs if job.backend == backend]
+        eval_dir = out / "eval" / backend if backend else out / "eval"
+        code = _evaluate(own, eval_dir, out, log, args, children, rows)
+        if code != 0:
+            return code
+    verdicts = target_verdicts(rows)
+    log.update(results=rows, targets=verdicts)
+    atomic_write_json(out / "compare.json", log)
+    print(format_results(rows, verdicts))
+    return 0
+
+
+def _evaluate(
+    jobs: list[Job],
+    eval_dir: Path,
+    out: Path,
+    log: dict,
+    args: argparse.Namespace,
+    children: ChildProcesses,
+    rows: list[dict],
+) -> int:
+    """Score one backend's runs and the controllers with one ``mobman-eval`` child; their rows go to ``rows``."""
     run_dirs = [job.run_dir for job in jobs]
+    backend = jobs[0].backend if jobs else None
     sampled = [run_dir for run_dir in run_dirs if wants_sampled(run_dir, args)]
-    command = evaluation_command(run_dirs, sampled, out / "eval", args)
+    command = evaluation_command(run_dirs, sampled, eval_dir, args, backend)
     print(f"evaluating: {shlex.join(command)}", flush=True)
-    log["eval_command"] = command
+    if backend:
+        log.setdefault("eval_commands", {})[backend] = command
+    else:
+        log["eval_command"] = command
     atomic_write_json(out / "compare.json", log)
     process = children.start(command)
     try:
@@ -637,11 +841,8 @@ def _evaluate(jobs: list[Job], out: Path, log: dict, args: argparse.Namespace, c
     if code != 0:
         print(f"{PROG}: error: mobman-eval failed (status {code})", file=sys.stderr)
         return code
-    rows = collect_results(out / "eval", run_dirs, sampled=sampled)
-    verdicts = target_verdicts(rows)
-    log.update(results=rows, targets=verdicts)
-    atomic_write_json(out / "compare.json", log)
-    print(format_results(rows, verdicts))
+    names = {job.run_dir: job.algo for job in jobs}
+    rows += collect_results(eval_dir, run_dirs, sampled=sampled, names=names, backend=backend)
     return 0
 
 

@@ -7,6 +7,7 @@ import json
 import pytest
 
 from mobman.training import compare, runs
+from tests.training.conftest import FAST_ENV_KWARGS
 from tests.training.helpers import fast_settings, train_fast
 
 
@@ -122,3 +123,104 @@ def test_a_failed_run_stops_the_next_from_starting(tmp_path, capsys):
     assert compare.main(argv) == 2
     assert "training td3 seed 0 failed (2)" in capsys.readouterr().err
     assert not (tmp_path / "runs" / "sac_seed0").exists() and not (tmp_path / "eval").exists()
+
+
+def test_per_algorithm_values_reach_variants_through_their_algorithm():
+    names = ["ppo", "ppo-penalty", "sac", "tqc"]
+    chosen = compare.per_algorithm(["jax", "ppo=torch", "tqc=torch"], "--framework", names)
+    assert chosen == {"ppo": "torch", "ppo-penalty": "torch", "sac": "jax", "tqc": "torch"}
+    # the grid name wins over its algorithm
+    assert compare.per_algorithm(["ppo=a", "ppo-penalty=b"], "--conf-file", names) == {"ppo": "a", "ppo-penalty": "b"}
+    assert compare.per_algorithm(None, "--framework", names) == {}
+    with pytest.raises(ValueError, match=r"--framework: 'td3=jax' names 'td3', which is not in --algos"):
+        compare.per_algorithm(["td3=jax"], "--framework", names)
+    with pytest.raises(ValueError, match=r"two values for every algorithm \('jax', 'torch'\)"):
+        compare.per_algorithm(["jax", "torch"], "--framework", names)
+
+
+def test_variant_backend_and_framework_reach_the_training_command(tmp_path):
+    argv = ["--algos", "ppo-penalty", "ppo-lagrangian", "sac", "--framework", "jax", "ppo=torch"]
+    argv += ["--conf-file", "ppo=mine.yml", "--env-kwargs", "success_bonus=10", "--backends", "kinematic", "pymunk"]
+    args = compare.build_parser().parse_args(argv)
+    penalty = compare.train_command("ppo-penalty", 0, tmp_path / "a", args, "pymunk")
+    assert penalty[penalty.index("--algo") + 1] == "ppo" and penalty.count("--env-kwargs") == 1
+    kwargs = penalty[penalty.index("--env-kwargs") + 1 :]
+    assert kwargs == ["success_bonus=10", "singularity_penalty=1.0", "constraint_penalty=1.0", "backend=pymunk"]
+    assert (
+        penalty[penalty.index("--framework") + 1] == "torch" and penalty[penalty.index("--conf-file") + 1] == "mine.yml"
+    )
+    lagrangian = compare.train_command("ppo-lagrangian", 0, tmp_path / "b", args, "kinematic")
+    assert lagrangian[-2:] == ["--lagrangian-budget", "0.05"] and "backend=kinematic" in lagrangian
+    sac = compare.train_command("sac", 0, tmp_path / "c", args, "kinematic")
+    assert sac[sac.index("--framework") + 1] == "jax" and "--conf-file" not in sac
+    evaluation = compare.evaluation_command([tmp_path / "c"], [], tmp_path / "eval", args, "pymunk")
+    assert evaluation[evaluation.index("--env-kwargs") + 1 :][:2] == ["success_bonus=10", "backend=pymunk"]
+
+
+def test_backends_give_each_run_its_own_folder_and_log(tmp_path):
+    args = compare.build_parser().parse_args(
+        ["--algos", "ppo", "ppo-penalty", "--seeds", "2", "--backends", "kinematic", "pymunk"]
+    )
+    jobs = compare.grid_jobs(["ppo", "ppo-penalty"], tmp_path, args)
+    assert [job.run_dir.relative_to(tmp_path).as_posix() for job in jobs[:3]] == [
+        "runs/kinematic/ppo_seed0",
+        "runs/kinematic/ppo_seed1",
+        "runs/kinematic/ppo-penalty_seed0",
+    ]
+    assert (
+        len(jobs) == 8 and len({job.log_name for job in jobs}) == 8 and jobs[-1].log_name == "pymunk_ppo-penalty_seed1"
+    )
+    assert jobs[-1].name == "ppo-penalty seed 1 (pymunk)" and jobs[-1].record(seconds=1.0)["backend"] == "pymunk"
+    plain = compare.grid_jobs(["ppo"], tmp_path, compare.build_parser().parse_args(["--seeds", "1"]))
+    assert plain[0].run_dir == tmp_path / "runs" / "ppo_seed0" and "backend" not in plain[0].record()
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--backends", "mujoco"], "--backends: unknown backend 'mujoco'; the envs have kinematic, pymunk"),
+        (["--backends", "pymunk", "--env-kwargs", "backend=kinematic"], "both choose the backend"),
+        (["--algos", "ppo", "PPO"], "--algos names an algorithm twice"),
+        (["--algos", "ppo", "--conf-file", "ppo=missing.yml"], "--conf-file: 'missing.yml' (for ppo) is not a file"),
+        (
+            ["--algos", "crossq", "--framework", "jax", "--hyperparams", "tau=0.1"],
+            "unknown hyper-parameter 'tau' for crossq",
+        ),
+        (["--algos", "ppo-penalty", "--framework", "tf"], "unknown framework 'tf'"),
+    ],
+)
+def test_bad_grid_options_are_refused_before_anything_runs(tmp_path, capsys, argv, message):
+    assert compare.main([*argv, "--out", str(tmp_path / "out")]) == 2
+    assert message in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
+def test_backends_score_each_backend_and_tabulate_variants_by_name(tmp_path, capsys):
+    for backend in ("kinematic", "pymunk"):
+        for name in ("ppo", "ppo-penalty"):
+            env_kwargs = {**FAST_ENV_KWARGS, "backend": backend}
+            run_dir = tmp_path / "runs" / backend / f"{name}_seed0"
+            train_fast(fast_settings("ppo", "mobman/Reach3R-v0", run_dir, timesteps=64, env_kwargs=env_kwargs))
+    argv = ["--algos", "ppo", "ppo-penalty", "--seeds", "1", "--backends", "kinematic", "pymunk"]
+    argv += ["--env-kwargs", "max_episode_steps=20", "--controllers", "hybrid", "--episodes", "2"]
+    argv += ["--out", str(tmp_path), "--no-train", "--no-progress-bar", "--no-report"]
+    assert compare.main(argv) == 0
+    out = capsys.readouterr().out
+    log = json.loads((tmp_path / "compare.json").read_text())
+    assert [(r["backend"], r["algo"]) for r in log["results"]] == [
+        ("kinematic", "ppo"),
+        ("kinematic", "ppo-penalty"),
+        ("pymunk", "ppo"),
+        ("pymunk", "ppo-penalty"),
+    ]
+    assert [(v["backend"], v["algo"], v["target"] is None) for v in log["targets"]][:2] == [
+        ("kinematic", "ppo", False),
+        ("kinematic", "ppo-penalty", True),
+    ]
+    for backend in ("kinematic", "pymunk"):
+        command = log["eval_commands"][backend]
+        assert f"backend={backend}" in command and command[command.index("--out") + 1] == str(
+            tmp_path / "eval" / backend
+        )
+        summary = json.loads((tmp_path / "eval" / backend / "summary.json").read_text())
+        assert {"sb3:ppo_seed0", "sb3:ppo-penalty_seed0", "hybrid"} <= set(summary["policies"])
+    assert "pymunk: ppo-penalty: mean success" in out and out.count("kinematic  ppo-penalty") == 1
