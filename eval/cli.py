@@ -4,8 +4,8 @@ Usage::
 
     mobman-eval --policy hybrid --policy pinv [--policy RUN_DIR ...] [--stochastic RUN_DIR ...] [--env ID]
                 [--env-kwargs backend=kinematic dt=0.05 ...] [--episodes N] [--seed S]
-                [--workers W] [--batch-size B] [--ray ADDRESS] [--out DIR] [--reference NAME] [--no-report]
-                [--no-animation]
+                [--workers W] [--batch-size B] [--batch-models] [--ray ADDRESS] [--out DIR] [--reference NAME]
+                [--no-report] [--no-animation]
     mobman-eval report DIR [--reference NAME] [--no-animation]
     mobman-eval repair DIR
     mobman-eval reproduce [--out DIR]
@@ -91,6 +91,12 @@ def _run_parser() -> argparse.ArgumentParser:
         "batches run one at a time",
     )
     parser.add_argument(
+        "--batch-models",
+        action="store_true",
+        help="step saved models' deterministic actions as batches too (for thousands of starts: each action within "
+        "about one float32 ulp of one episode at a time; sampled actions stay one at a time)",
+    )
+    parser.add_argument(
         "--ray",
         default=None,
         metavar="ADDRESS",
@@ -146,7 +152,7 @@ def _fail(message: str) -> int:
 
 
 def _run(argv: list[str]) -> int:
-    from mobman.eval.policies import parse_policy
+    from mobman.eval.policies import batch_models, parse_policy
     from mobman.eval.results import ResultsFolder
     from mobman.eval.runner import check_policies
 
@@ -161,6 +167,8 @@ def _run(argv: list[str]) -> int:
     env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")
     specs = [parse_policy(text) for text in args.policy]
     specs += [parse_policy(text, sample_actions=True) for text in args.stochastic]
+    if args.batch_models:
+        specs = batch_models(specs)
     labels = [spec.label for spec in specs]
     if len(set(labels)) != len(labels):
         raise ValueError(f"--policy names the same policy twice: {labels}")

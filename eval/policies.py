@@ -8,7 +8,9 @@ policy from it next to their own env.  Five kinds:
 * ``"sb3"``: a ``mobman-train`` run directory, loaded by
   ``mobman.training.runs.load_policy(run_dir, env_id, **params)``
   (``params={"sample_actions": True}`` scores actions drawn from the
-  policy's distribution, seeded per episode, instead of its mode);
+  policy's distribution, seeded per episode, instead of its mode;
+  ``params={"batched": True}`` steps its mode as a batch, see
+  :func:`predicts_batches`);
 * ``"sb3-zip"``: a bare SB3 model file (``model.save("agent")`` ->
   ``agent.zip``), loaded by ``mobman.training.runs.load_zip_policy``;
 * ``"rl-zoo3"``: an rl-zoo3 run directory (``logs/<algo>/<env name>_<n>``),
@@ -33,7 +35,8 @@ its mode per step, the others count as policies without modes.
 that sets the attribute ``predicts_batches = True`` (its ``predict`` then
 takes a batch of observations with one row of ``state`` per env and gives
 each row exactly what it gives that row alone).  Saved SB3 models run one
-episode at a time: see :func:`predicts_batches`.
+episode at a time unless their spec asks for batches (``mobman-eval
+--batch-models``): see :func:`predicts_batches`.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from __future__ import annotations
 import importlib
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -186,8 +189,13 @@ def build_policy(spec: PolicySpec, env: Any) -> Any:
         if spec.kind == "sb3" and not runs.is_run_dir(spec.source):
             raise PolicyError(f"policy {spec.source!r}: the directory holds no saved model")
         loader = {"sb3": runs.load_policy, "sb3-zip": runs.load_zip_policy, "rl-zoo3": runs.load_zoo_policy}
+        params = dict(spec.params)
+        batched = params.pop("batched", False)
         try:
-            return loader[spec.kind](spec.source, env_id, env=env, **spec.params)
+            policy = loader[spec.kind](spec.source, env_id, env=env, **params)
+            if batched:
+                policy.take_batches()
+            return policy
         except (ValueError, FileNotFoundError, TypeError) as error:
             raise PolicyError(f"policy {spec.source!r}: {error}") from None
     module_name, _, attribute = spec.source.partition(":")
@@ -201,14 +209,28 @@ def build_policy(spec: PolicySpec, env: Any) -> Any:
 def spec_predicts_batches(spec: PolicySpec) -> bool | None:
     """Whether the policy of ``spec`` is stepped as a batch, as far as the recipe tells (``None``: build it to see).
 
-    Controllers are, saved policies are not (:func:`predicts_batches`); a
-    factory's policy decides by its attribute.
+    Controllers are, saved policies are where their spec asks for it
+    (``params["batched"]``, :func:`batch_models`); a factory's policy
+    decides by its attribute.
     """
     if spec.kind == "controller":
         return True
     if spec.kind in SAVED_KINDS:
-        return False
+        return bool(spec.params.get("batched"))
     return None
+
+
+def batch_models(specs: Sequence[PolicySpec]) -> list[PolicySpec]:
+    """``specs`` with every saved policy that scores its mode asked to take batches (``mobman-eval --batch-models``).
+
+    Sampled actions stay one episode at a time (see :func:`predicts_batches`).
+    """
+    return [
+        PolicySpec(spec.label, spec.kind, spec.source, {**spec.params, "batched": True})
+        if spec.kind in SAVED_KINDS and not spec.params.get("sample_actions")
+        else spec
+        for spec in specs
+    ]
 
 
 def predicts_batches(policy: Any) -> bool:
@@ -218,13 +240,17 @@ def predicts_batches(policy: Any) -> bool:
     state reset by ``episode_start``) and for any policy whose attribute
     ``predicts_batches`` is ``True``.
 
-    Saved SB3 models are not batched: torch computes a batch of
+    Saved SB3 models are not batched by default: torch computes a batch of
     observations with a matrix product whose sums round differently from
     those of one observation (measured with torch 2.13 on CPU: actions
     differ by about one float32 ulp, 1e-9 to 1e-7), so a batch's records
-    would not equal those of one episode at a time.  Sampled actions could
-    not be batched anyway: one random stream per policy, reseeded at every
-    episode start, would draw other actions in a batch.
+    would not equal those of one episode at a time.  A spec that asks for
+    batches (``mobman-eval --batch-models``, for thousands of starts) gets
+    them: its records are then those of the batched forward passes, the same
+    for the same command, within about one float32 ulp per action of one
+    episode at a time.  Sampled actions are never batched: one random stream
+    per policy, reseeded at every episode start, would draw other actions in
+    a batch.
     """
     declared = getattr(policy, "predicts_batches", None)
     if isinstance(declared, bool):

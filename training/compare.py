@@ -13,7 +13,8 @@ Usage::
                                       [--env mobman/Reach3R-v0] [--env-kwargs KEY=VALUE ...]
                                       [--backends kinematic pymunk]
                                       [--vec-env dummy] [--controllers hybrid pinv] [--episodes 100]
-                                      [--out results/compare] [--no-train] [--stochastic] [--parallel N]
+                                      [--out results/compare] [--no-train] [--stochastic] [--batch-models]
+                                      [--parallel N]
                                       [--save-freq N] [--hyperparams KEY=VALUE ...] [--no-report] [--no-animation]
                                       [--ray ADDRESS [--storage ROOT] [--cpus-per-run N] [--retries N]]
 
@@ -247,6 +248,8 @@ def evaluation_command(
 
         if args.ray != LOCAL_ADDRESS:
             command += ["--ray", args.ray]
+    if args.batch_models:
+        command.append("--batch-models")
     if args.no_report:
         command.append("--no-report")
     if args.no_animation:
@@ -658,6 +661,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--episodes", type=positive_int, default=100, help="evaluation episodes (100)")
     parser.add_argument("--eval-seed", type=non_negative_int, default=0, help="suite seed of mobman-eval (0)")
     parser.add_argument("--out", default="results/compare")
+    parser.add_argument(
+        "--batch-models",
+        action="store_true",
+        help="mobman-eval --batch-models: the runs' deterministic actions stepped as batches (for thousands of starts)",
+    )
     parser.add_argument("--no-report", action="store_true", help="mobman-eval --no-report: the results only")
     parser.add_argument("--no-animation", action="store_true", help="mobman-eval --no-animation")
     parser.add_argument("--no-progress-bar", action="store_true")

@@ -617,6 +617,10 @@ def saved_policy_kind(path: str | Path) -> str | None:
     return None
 
 
+#: Fewest rows a JAX policy's batch is padded to (:meth:`TrainedPolicy.take_batches`).
+PAD_ROWS = 8
+
+
 class TrainedPolicy:
     """A trained SB3 model that takes raw env observations.
 
@@ -637,6 +641,10 @@ class TrainedPolicy:
     random stream is left as it was, and two such policies stepped in turn
     draw as they would alone.  A ``jax`` run's policy draws from its JAX key
     instead, which is seeded and kept per policy in the same way.
+
+    :meth:`take_batches` lets the evaluation harness step its mode as a
+    batch of envs (``predicts_batches``; see
+    :func:`mobman.eval.policies.predicts_batches` for what that changes).
 
     Attributes
     ----------
@@ -664,6 +672,18 @@ class TrainedPolicy:
         self.observation_space = model.observation_space
         self.action_space = model.action_space
         self._rng_state: Any = None  # torch CPU generator state (jax: the policy's key) of the sampled draws
+        self.predicts_batches = False
+
+    def take_batches(self) -> None:
+        """Let the harness step this policy's mode as a batch (``predicts_batches``); refused for sampled actions.
+
+        A JAX policy then pads each batch to the next power of two rows
+        (at least :data:`PAD_ROWS`), so that a batch whose running rows
+        shrink compiles its forward pass a few times instead of once per size.
+        """
+        if self.sample_actions:
+            raise ValueError("sampled actions are seeded per episode and cannot be stepped as a batch")
+        self.predicts_batches = True
 
     def normalize_obs(self, observation):
         """``observation`` as the model saw it in training."""
@@ -680,10 +700,16 @@ class TrainedPolicy:
             stream, deterministic = self._own_jax_stream(observation, episode_start), False
         else:
             stream, deterministic = self._own_torch_stream(observation, episode_start), False
+        observation = self.normalize_obs(observation)
+        rows = len(observation) if self.predicts_batches and np.ndim(observation) == 2 else 0
+        if rows and self.framework == "jax":
+            padded = max(PAD_ROWS, 1 << (rows - 1).bit_length())
+            observation = np.concatenate([observation, np.repeat(observation[-1:], padded - rows, axis=0)])
         with stream:
-            return self.model.predict(
-                self.normalize_obs(observation), state=state, episode_start=episode_start, deterministic=deterministic
+            action, state = self.model.predict(
+                observation, state=state, episode_start=episode_start, deterministic=deterministic
             )
+        return (action[:rows], state) if rows else (action, state)
 
     @contextlib.contextmanager
     def _own_torch_stream(self, observation, episode_start):

@@ -270,3 +270,37 @@ def test_a_zip_whose_schedules_need_an_absent_package_loads_for_prediction(tmp_p
     action, _ = policy.predict(env.reset(seed=0)[0])
     assert env.action_space.shape == action.shape
     env.close()
+
+
+def test_batch_models_steps_a_saved_run_as_a_batch_close_to_one_at_a_time(capsys, tmp_path, run_dir):
+    """--batch-models: the same episodes, one predict call per step for the rows, actions within float32 rounding."""
+    from mobman.eval.policies import batch_models, parse_policy, spec_predicts_batches
+    from mobman.eval.results import ResultsFolder
+
+    argv = ["--policy", str(run_dir), "--stochastic", str(run_dir), "--episodes", "6", "--workers", "1"]
+    argv += ["--env-kwargs", "backend=kinematic", "max_episode_steps=30", "--no-report", "--no-progress"]
+    assert main([*argv, "--out", str(tmp_path / "single")]) == 0
+    assert main([*argv, "--out", str(tmp_path / "batched"), "--batch-models", "--batch-size", "4"]) == 0
+    capsys.readouterr()
+    specs = ResultsFolder(tmp_path / "batched").load().policies
+    assert specs["sb3:ppo-run0"].params == {"batched": True} and spec_predicts_batches(specs["sb3:ppo-run0"])
+    assert not spec_predicts_batches(specs["sb3:ppo-run0:sampled"])  # sampled actions stay one at a time
+    single, batched = (JsonLines(tmp_path / name / "episodes.jsonl").read() for name in ("single", "batched"))
+    key = lambda line: (line["policy"], line["episode"])  # noqa: E731
+    single, batched = sorted(single, key=key), sorted(batched, key=key)
+    assert [key(line) for line in single] == [key(line) for line in batched]
+    for one, many in zip(single, batched):
+        assert (one["seed"], one["success"], one["steps"]) == (many["seed"], many["success"], many["steps"])
+        np.testing.assert_allclose(many["final_error"], one["final_error"], rtol=1e-4)
+        if one["policy"].endswith(":sampled"):
+            assert one["final_error"] == many["final_error"]
+    # the bad combination is refused where it enters
+    (sampled,) = batch_models([parse_policy(str(run_dir), sample_actions=True)])
+    assert "batched" not in sampled.params
+    from mobman.envs.ids import make_env
+    from mobman.training.runs import load_policy
+
+    env = make_env(ENV, {"backend": "kinematic"})
+    with pytest.raises(ValueError, match="sampled actions are seeded per episode and cannot be stepped as a batch"):
+        load_policy(run_dir, ENV, sample_actions=True, env=env).take_batches()
+    env.close()

@@ -42,9 +42,9 @@ def test_report_flags_reach_the_evaluation_command_only_when_given(tmp_path):
     assert "--no-report" not in plain and "--no-animation" not in plain and plain[-1] == "--no-progress"
     assert plain.count("--stochastic") == 1 and plain[plain.index("--stochastic") + 1] == str(runs_[1])
     assert plain[plain.index("--out") + 1] == str(tmp_path / "eval")
-    quiet = parser.parse_args(["--no-report", "--no-animation"])
+    quiet = parser.parse_args(["--no-report", "--no-animation", "--batch-models"])
     command = compare.evaluation_command(runs_, [], tmp_path / "eval", quiet)
-    assert command[-2:] == ["--no-report", "--no-animation"] and "--stochastic" not in command
+    assert command[-3:] == ["--batch-models", "--no-report", "--no-animation"] and "--stochastic" not in command
 
 
 def test_unknown_algorithm_is_refused(capsys, tmp_path):

@@ -210,3 +210,30 @@ def test_each_sbx_algorithm_trains_into_a_run_directory(capsys, tmp_path, algo):
     assert main(["--resume", str(run_dir), "--no-progress-bar"]) == 2
     err = capsys.readouterr().err
     assert "has finished its 60 steps" in err and "below" not in err
+
+
+def test_a_jax_policy_pads_its_batches_to_powers_of_two_and_keeps_each_rows_action(sac_run):
+    """take_batches: a batch of any size compiles for a few padded sizes, and each row's mode is its own."""
+    import gymnasium as gym
+
+    from mobman.training.runs import PAD_ROWS, load_policy
+
+    run_dir, _, _ = sac_run
+    env = gym.make(ENV_ID, **FAST_ENV_KWARGS)
+    policy = load_policy(run_dir, ENV_ID, env=env)
+    observations = np.stack([env.reset(seed=seed)[0] for seed in range(11)])
+    policy.take_batches()
+    seen = []
+    forward = policy.model.predict
+
+    def counting(observation, **kwargs):
+        seen.append(len(observation))
+        return forward(observation, **kwargs)
+
+    policy.model.predict = counting
+    actions = {rows: policy.predict(observations[:rows])[0] for rows in (1, 3, 8, 9, 11)}
+    assert seen == [PAD_ROWS, PAD_ROWS, PAD_ROWS, 16, 16]
+    for rows, action in actions.items():
+        assert action.shape == (rows, *env.action_space.shape)
+        np.testing.assert_allclose(action, actions[11][:rows], atol=1e-6)
+    env.close()
