@@ -28,6 +28,8 @@ and scores the whole grid once per backend (``backend=<b>`` added to the env
 keywords), into ``OUT/runs/<backend>/`` and ``OUT/eval/<backend>/``, in one
 table with a backend column.
 
+``--timesteps`` too takes one value or ``ALGO=N`` items.
+
 The full comparison (default budgets: 2M PPO steps, 300k for the others, per
 seed) takes hours on a few cores; ``--timesteps 500 --seeds 1`` checks the
 pipeline end to end in minutes.  ``--parallel N`` trains N runs at once (each
@@ -194,12 +196,13 @@ def train_command(
     ``backend`` adds ``backend=<backend>`` to the env keywords (``--backends``).
     """
     base = [sys.executable, "-m", "mobman.training", *(["--no-progress-bar"] if args.no_progress_bar else [])]
+    timesteps = per_algorithm(args.timesteps, "--timesteps", [algo], strict=False).get(algo)
     if is_run_dir(run_dir):
         info = read_run_info(run_dir)
-        target = args.timesteps or info["n_timesteps"]
+        target = positive_int(timesteps) if timesteps else info["n_timesteps"]
         if info.get("status") == "finished" and info["num_timesteps"] >= target:
             return []
-        extra = ["--timesteps", str(args.timesteps)] if args.timesteps else []
+        extra = ["--timesteps", timesteps] if timesteps else []
         return [*base, "--resume", str(run_dir), *extra]
     variant = VARIANTS.get(algo, Variant(algo))
     command = [*base, "--algo", variant.algo, "--env", args.env, "--seed", str(seed), "--out", str(run_dir)]
@@ -209,8 +212,8 @@ def train_command(
     conf_file = per_algorithm(args.conf_file, "--conf-file", [algo], strict=False).get(algo)
     if conf_file:
         command += ["--conf-file", conf_file]
-    if args.timesteps:
-        command += ["--timesteps", str(args.timesteps)]
+    if timesteps:
+        command += ["--timesteps", timesteps]
     env_kwargs = [*(args.env_kwargs or ()), *variant.env_kwargs, *([f"backend={backend}"] if backend else [])]
     if env_kwargs:
         command += ["--env-kwargs", *env_kwargs]
@@ -644,7 +647,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="train and score the grid once per backend (kinematic pymunk), into OUT/runs/BACKEND and OUT/eval/BACKEND",
     )
     parser.add_argument("--seeds", type=positive_int, default=3, help="seeds per algorithm: 0 .. N-1 (3)")
-    parser.add_argument("--timesteps", type=positive_int, help="steps per run (default: n_timesteps of each YAML)")
+    parser.add_argument(
+        "--timesteps",
+        nargs="+",
+        metavar="[ALGO=]N",
+        help="steps per run, for every run or per algorithm (ppo=2000000); default: n_timesteps of each YAML",
+    )
     parser.add_argument("--env", default="mobman/Reach3R-v0")
     parser.add_argument("--env-kwargs", nargs="+", metavar="KEY=VALUE", help="for training and evaluation")
     parser.add_argument("--n-envs", type=positive_int, help="override n_envs of the YAML")
@@ -769,6 +777,11 @@ def check_grid(args: argparse.Namespace) -> list[str]:
     if len(set(names)) < len(names):
         raise ValueError(f"--algos names an algorithm twice: {' '.join(args.algos)}")
     frameworks = per_algorithm(args.framework, "--framework", names)
+    for name, steps in per_algorithm(args.timesteps, "--timesteps", names).items():
+        try:
+            positive_int(steps)
+        except argparse.ArgumentTypeError as error:
+            raise ValueError(f"--timesteps ({name}): {error}") from None
     conf_files = per_algorithm(args.conf_file, "--conf-file", names)
     resolve_env_id(args.env)
     env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")

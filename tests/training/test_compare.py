@@ -224,3 +224,23 @@ def test_backends_score_each_backend_and_tabulate_variants_by_name(tmp_path, cap
         summary = json.loads((tmp_path / "eval" / backend / "summary.json").read_text())
         assert {"sb3:ppo_seed0", "sb3:ppo-penalty_seed0", "hybrid"} <= set(summary["policies"])
     assert "pymunk: ppo-penalty: mean success" in out and out.count("kinematic  ppo-penalty") == 1
+
+
+def test_timesteps_per_algorithm_reach_new_and_resumed_runs(tmp_path):
+    args = compare.build_parser().parse_args(["--algos", "ppo", "sac", "--timesteps", "300000", "ppo=2e6"])
+    ppo = compare.train_command("ppo-lagrangian", 0, tmp_path / "p", args)
+    sac = compare.train_command("sac", 0, tmp_path / "s", args)
+    assert ppo[ppo.index("--timesteps") + 1] == "2e6" and sac[sac.index("--timesteps") + 1] == "300000"
+    run_dir = tmp_path / "ppo_seed0"
+    train_fast(fast_settings("ppo", "mobman/Reach3R-v0", run_dir, timesteps=64))
+    assert (
+        compare.train_command("ppo", 0, run_dir, compare.build_parser().parse_args(["--timesteps", "sac=9", "ppo=64"]))
+        == []
+    )
+    longer = compare.train_command("ppo", 0, run_dir, compare.build_parser().parse_args(["--timesteps", "ppo=128"]))
+    assert longer[-4:] == ["--resume", str(run_dir), "--timesteps", "128"]
+
+
+def test_a_bad_step_count_is_refused_naming_the_algorithm(tmp_path, capsys):
+    assert compare.main(["--algos", "ppo", "sac", "--timesteps", "sac=-5", "--out", str(tmp_path / "o")]) == 2
+    assert "--timesteps (sac): must be a positive integer, got '-5'" in capsys.readouterr().err
