@@ -864,6 +864,19 @@ EARLIER_RL = "earlier-measurements.md"
 COMPARE_KEYS = ("command", "runs", "results", "targets")
 
 
+def _compare_summaries(folder: Path, log: dict[str, Any]) -> dict[str, Path]:
+    """A compare folder's evaluation summaries: ``{"": eval/summary.json}``, with ``--backends`` one per backend."""
+    backends = list(log.get("eval_commands") or {}) if isinstance(log, dict) else []
+    if backends:
+        return {backend: folder / "eval" / backend / "summary.json" for backend in backends}
+    return {"": folder / "eval" / "summary.json"}
+
+
+def _summary_name(backend: str) -> str:
+    """The stored name of a compare folder's summary (``summary-<backend>.json`` with ``--backends``)."""
+    return f"summary-{backend}.json" if backend else "summary.json"
+
+
 def run_rl(recorder: Recorder, out: Path, starts: int | None, sources: Sequence[str] = ()) -> None:
     """Store each finished ``python -m mobman.training.compare --out DIR`` given, under ``out/<DIR's name>``."""
     if not sources:
@@ -873,22 +886,25 @@ def run_rl(recorder: Recorder, out: Path, starts: int | None, sources: Sequence[
         )
     for source in sources:
         folder = Path(source)
-        needed = [folder / "compare.json", folder / "eval" / "summary.json"]
-        for path in needed:
-            if not path.is_file():
-                raise ValueError(f"{path} is missing: {source} is not a finished compare results folder")
+        if not (folder / "compare.json").is_file():
+            raise ValueError(f"{folder / 'compare.json'} is missing: {source} is not a finished compare results folder")
         log = stored_json(folder / "compare.json")
         if not isinstance(log, dict) or any(key not in log for key in COMPARE_KEYS):
             raise ValueError(f"{folder / 'compare.json'} holds no results: the compare run has not finished")
+        summaries = _compare_summaries(folder, log)
+        for path in summaries.values():
+            if not path.is_file():
+                raise ValueError(f"{path} is missing: {source} is not a finished compare results folder")
         target = out / folder.name
         write_json(target / "compare.json", {key: log[key] for key in COMPARE_KEYS})
         # eval/run.json is left behind: it names the run directories by their absolute paths
-        atomic_write_bytes(target / "summary.json", (folder / "eval" / "summary.json").read_bytes())
+        for backend, path in summaries.items():
+            atomic_write_bytes(target / _summary_name(backend), path.read_bytes())
         recorder.commands.append(
             {
                 "command": str(log["command"]),
-                "how": f"run before `run rl`, which stored its compare.json and eval/summary.json into {folder.name}/; "
-                "wall time: the training runs'",
+                "how": f"run before `run rl`, which stored its compare.json and evaluation summaries into "
+                f"{folder.name}/; wall time: the training runs'",
                 "wall_s": round(sum(float(r.get("seconds") or 0.0) for r in log["runs"]), 1),
                 "load_before": None,
                 "load_after": load_average(),
@@ -899,12 +915,13 @@ def run_rl(recorder: Recorder, out: Path, starts: int | None, sources: Sequence[
 def _compare_section(results: Path) -> list[str]:
     from mobman.training.compare import format_results
 
-    log_path, summary_path = results / "compare.json", results / "summary.json"
-    log, summary = stored_json(log_path), stored_json(summary_path)
+    log_path = results / "compare.json"
+    log = stored_json(log_path)
     with reading(log_path):
         table = format_results(log["results"], log["targets"])
         command = str(log["command"])
-    return [
+        backends = sorted({str(row["backend"]) for row in log["results"] if row.get("backend")})
+    lines = [
         f"### {results.name}",
         "",
         "```bash",
@@ -918,10 +935,14 @@ def _compare_section(results: Path) -> list[str]:
         table.rstrip("\n"),
         "```",
         "",
-        _suite_sentence(summary_path, summary),
-        "",
-        *_summary_tables(summary_path, summary),
     ]
+    for backend in backends or [""]:
+        summary_path = results / _summary_name(backend)
+        summary = stored_json(summary_path)
+        if backend:
+            lines += [f"#### The {backend} backend", ""]
+        lines += [_suite_sentence(summary_path, summary), "", *_summary_tables(summary_path, summary)]
+    return lines
 
 
 def page_rl(folder: Path) -> list[str]:

@@ -211,3 +211,29 @@ def test_the_site_builds_with_warnings_as_errors(tmp_path: Path):
     )
     assert done.returncode == 0, done.stderr[-3000:]
     assert (tmp_path / "site" / "results" / "section-v" / "index.html").is_file()
+
+
+def test_a_compare_folder_with_backends_is_stored_and_paged_per_backend(copy: Path, tmp_path: Path):
+    """``run rl --compare DIR`` of a ``compare --backends`` folder: one summary per backend, one section each."""
+    stored = copy / "results" / "rl" / "compare-ppo-50k-kinematic"
+    log = json.loads((stored / "compare.json").read_text())
+    folder = tmp_path / "compare-backends"
+    rows, targets = [], []
+    for backend in ("kinematic", "pymunk"):
+        (folder / "eval" / backend).mkdir(parents=True)
+        shutil.copy(stored / "summary.json", folder / "eval" / backend / "summary.json")
+        rows += [{**row, "backend": backend} for row in log["results"]]
+        targets += [{**target, "backend": backend} for target in log["targets"]]
+    commands = {backend: ["mobman-eval", f"backend={backend}"] for backend in ("kinematic", "pymunk")}
+    compare_log = {**log, "command": "python -m mobman.training.compare --backends kinematic pymunk"}
+    compare_log.update(results=rows, targets=targets, eval_commands=commands)
+    (folder / "compare.json").write_text(json.dumps(compare_log))
+    site.run_rl(site.Recorder(ROOT), copy / "results" / "rl", None, [str(folder)])
+    target = copy / "results" / "rl" / "compare-backends"
+    assert sorted(p.name for p in target.iterdir()) == ["compare.json", "summary-kinematic.json", "summary-pymunk.json"]
+    page = "\n".join(site.page_rl(copy / "results" / "rl"))
+    assert "#### The kinematic backend" in page and "#### The pymunk backend" in page
+    assert "pymunk     ppo" in page and "--backends kinematic pymunk" in page
+    (folder / "eval" / "pymunk" / "summary.json").unlink()
+    with pytest.raises(ValueError, match=r"pymunk/summary\.json is missing"):
+        site.run_rl(site.Recorder(ROOT), copy / "results" / "rl", None, [str(folder)])
