@@ -896,15 +896,20 @@ def run_rl(recorder: Recorder, out: Path, starts: int | None, sources: Sequence[
             if not path.is_file():
                 raise ValueError(f"{path} is missing: {source} is not a finished compare results folder")
         target = out / folder.name
-        write_json(target / "compare.json", {key: log[key] for key in COMPARE_KEYS})
+        stored = {key: log[key] for key in COMPARE_KEYS}
+        # the folder's own path, where the command or the runs name it absolutely, as results/<name>
+        where, shown = str(folder.resolve()), f"results/{folder.name}"
+        stored["command"] = str(stored["command"]).replace(where, shown)
+        stored["runs"] = [{**run, "run_dir": str(run["run_dir"]).replace(where, shown)} for run in stored["runs"]]
+        write_json(target / "compare.json", stored)
         # eval/run.json is left behind: it names the run directories by their absolute paths
         for backend, path in summaries.items():
             atomic_write_bytes(target / _summary_name(backend), path.read_bytes())
         recorder.commands.append(
             {
-                "command": str(log["command"]),
+                "command": stored["command"],
                 "how": f"run before `run rl`, which stored its compare.json and evaluation summaries into "
-                f"{folder.name}/; wall time: the training runs'",
+                f"{folder.name}/ (its path shown as {shown}); wall time: the training runs'",
                 "wall_s": round(sum(float(r.get("seconds") or 0.0) for r in log["runs"]), 1),
                 "load_before": None,
                 "load_after": load_average(),
@@ -1279,7 +1284,9 @@ def run(
         if name == "rl":
             # each stored compare folder keeps its own entry: a later store adds to them
             if (out / PROVENANCE_FILE).is_file():
-                recorder.commands += stored_json(out / PROVENANCE_FILE).get("commands", [])
+                kept = [f"into {path.parent.name}/" for path in out.glob("*/compare.json")]
+                earlier = stored_json(out / PROVENANCE_FILE).get("commands", [])
+                recorder.commands += [c for c in earlier if any(name in str(c.get("how")) for name in kept)]
             study.run(recorder, out, starts, compare)
             latest = {command["command"]: command for command in recorder.commands}
             recorder.commands = list(latest.values())
