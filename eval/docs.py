@@ -1035,15 +1035,21 @@ def headline_comparison(folder: Path) -> str:
 
 
 def headline_rl(folder: Path) -> str:
+    """Per stored compare folder: each algorithm's success by seed, from its ``compare.json``."""
     stored = sorted(p.parent for p in folder.glob("*/compare.json"))
     parts = []
     for results in stored:
         with reading(results / "compare.json"):
             rows = stored_json(results / "compare.json")["results"]
-            runs = ", ".join(
-                f"{row['algo']} seed {row['seed']} ({row['actions']}) {row['success']:.3f}" for row in rows
-            )
-            parts.append(f"{results.name}: success {runs}")
+            groups: dict[str, list[str]] = {}
+            for row in rows:
+                name = " ".join(
+                    [*([str(row["backend"])] if row.get("backend") else []), str(row["algo"])]
+                    + (["sampled"] if row.get("actions") == "sampled" else [])
+                )
+                groups.setdefault(name, []).append(f"{row['success']:.3f}")
+            runs = ", ".join(f"{name} {' / '.join(values)}" for name, values in groups.items())
+        parts.append(f"{results.name}: success by seed {runs}")
     stored_text(folder / EARLIER_RL)
     parts.append("earlier 2 M / 300 k-step measurements copied from README (raw results not kept)")
     return "; ".join(parts)
