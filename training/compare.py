@@ -175,9 +175,9 @@ def per_algorithm(
         named[name] = value
     chosen = {}
     for name in names:
-        value = named.get(name, named.get(base_algorithm(name), default))
-        if value is not None:
-            chosen[name] = value
+        found = named.get(name, named.get(base_algorithm(name), default))
+        if found is not None:
+            chosen[name] = found
     return chosen
 
 
