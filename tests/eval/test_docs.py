@@ -215,7 +215,7 @@ def test_the_site_builds_with_warnings_as_errors(tmp_path: Path):
 
 def test_a_compare_folder_with_backends_is_stored_and_paged_per_backend(copy: Path, tmp_path: Path):
     """``run rl --compare DIR`` of a ``compare --backends`` folder: one summary per backend, one section each."""
-    stored = copy / "results" / "rl" / "compare-ppo-50k-kinematic"
+    stored = copy / "results" / "rl" / "compare-ppo-kinematic"
     log = json.loads((stored / "compare.json").read_text())
     folder = tmp_path / "compare-backends"
     rows, targets = [], []
