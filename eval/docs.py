@@ -864,12 +864,9 @@ EARLIER_RL = "earlier-measurements.md"
 COMPARE_KEYS = ("command", "runs", "results", "targets")
 
 
-def _compare_summaries(folder: Path, log: dict[str, Any]) -> dict[str, Path]:
-    """A compare folder's evaluation summaries: ``{"": eval/summary.json}``, with ``--backends`` one per backend."""
-    backends = list(log.get("eval_commands") or {}) if isinstance(log, dict) else []
-    if backends:
-        return {backend: folder / "eval" / backend / "summary.json" for backend in backends}
-    return {"": folder / "eval" / "summary.json"}
+def _compare_backends(log: dict[str, Any]) -> list[str]:
+    """The backends of a compare log's rows, in order (``[""]`` for a grid run without ``--backends``)."""
+    return list(dict.fromkeys(str(row.get("backend") or "") for row in log["results"])) or [""]
 
 
 def _summary_name(backend: str) -> str:
@@ -891,7 +888,9 @@ def run_rl(recorder: Recorder, out: Path, starts: int | None, sources: Sequence[
         log = stored_json(folder / "compare.json")
         if not isinstance(log, dict) or any(key not in log for key in COMPARE_KEYS):
             raise ValueError(f"{folder / 'compare.json'} holds no results: the compare run has not finished")
-        summaries = _compare_summaries(folder, log)
+        from mobman.training.compare import eval_folder
+
+        summaries = {b: eval_folder(folder, b or None) / "summary.json" for b in _compare_backends(log)}
         for path in summaries.values():
             if not path.is_file():
                 raise ValueError(f"{path} is missing: {source} is not a finished compare results folder")
@@ -925,7 +924,7 @@ def _compare_section(results: Path) -> list[str]:
     with reading(log_path):
         table = format_results(log["results"], log["targets"])
         command = str(log["command"])
-        backends = sorted({str(row["backend"]) for row in log["results"] if row.get("backend")})
+        backends = _compare_backends(log)
     lines = [
         f"### {results.name}",
         "",
@@ -941,7 +940,7 @@ def _compare_section(results: Path) -> list[str]:
         "```",
         "",
     ]
-    for backend in backends or [""]:
+    for backend in backends:
         summary_path = results / _summary_name(backend)
         summary = stored_json(summary_path)
         if backend:

@@ -9,7 +9,8 @@ model-based controllers on the same seeded suite, into ``OUT/eval``.
 Usage::
 
     python -m mobman.training.compare [--algos ppo sac td3 tqc crossq ppo-penalty ppo-lagrangian] [--seeds 3]
-                                      [--framework jax ppo=torch] [--conf-file ppo=FILE] [--timesteps N]
+                                      [--framework jax ppo=torch] [--conf-file ppo=FILE]
+                                      [--timesteps 300000 ppo=2000000]
                                       [--env mobman/Reach3R-v0] [--env-kwargs KEY=VALUE ...]
                                       [--backends kinematic pymunk]
                                       [--vec-env dummy] [--controllers hybrid pinv] [--episodes 100]
@@ -21,14 +22,13 @@ Usage::
 ``--algos`` also takes the :data:`VARIANTS`, PPO with the constraint-aware
 options (``ppo-penalty``: the env's penalty weights; ``ppo-lagrangian``: a
 Lagrangian multiplier on the cost), trained into ``<variant>_seed<seed>``
-and tabulated under their own names.  ``--framework`` and ``--conf-file``
-take one value for every run or ``ALGO=VALUE`` items (``--framework jax
-ppo=torch``: SBX for all but PPO).  ``--backends kinematic pymunk`` trains
-and scores the whole grid once per backend (``backend=<b>`` added to the env
-keywords), into ``OUT/runs/<backend>/`` and ``OUT/eval/<backend>/``, in one
-table with a backend column.
-
-``--timesteps`` too takes one value or ``ALGO=N`` items.
+and tabulated under their own names.  ``--framework``, ``--conf-file`` and
+``--timesteps`` take one value for every run or ``ALGO=VALUE`` items
+(``--framework jax ppo=torch``: SBX for all but PPO).  ``--backends
+kinematic pymunk`` trains and scores the whole grid once per backend
+(``backend=<b>`` added to the env keywords), into ``OUT/runs/<backend>/``
+and ``OUT/eval/<backend>/`` (:func:`runs_folder`, :func:`eval_folder`), in
+one table with a backend column.
 
 The full comparison (default budgets: 2M PPO steps, 300k for the others, per
 seed) takes hours on a few cores; ``--timesteps 500 --seeds 1`` checks the
@@ -181,6 +181,21 @@ def per_algorithm(
     return chosen
 
 
+def runs_folder(root: Path, backend: str | None = None) -> Path:
+    """Where a grid's run directories live: ``ROOT/runs``, with ``--backends`` ``ROOT/runs/<backend>``."""
+    return root / "runs" / backend if backend else root / "runs"
+
+
+def eval_folder(out: Path, backend: str | None = None) -> Path:
+    """Where a grid's evaluation goes: ``OUT/eval``, with ``--backends`` ``OUT/eval/<backend>``."""
+    return out / "eval" / backend if backend else out / "eval"
+
+
+def grid_env_kwargs(args: argparse.Namespace, backend: str | None, extra: Sequence[str] = ()) -> list[str]:
+    """The ``--env-kwargs`` items of a run's training or evaluation: the grid's, ``extra``, then the backend."""
+    return [*(args.env_kwargs or ()), *extra, *([f"backend={backend}"] if backend else [])]
+
+
 def eval_command() -> list[str]:
     """How to call the evaluation harness: the ``mobman-eval`` script, else its module."""
     script = shutil.which("mobman-eval")
@@ -214,7 +229,7 @@ def train_command(
         command += ["--conf-file", conf_file]
     if timesteps:
         command += ["--timesteps", timesteps]
-    env_kwargs = [*(args.env_kwargs or ()), *variant.env_kwargs, *([f"backend={backend}"] if backend else [])]
+    env_kwargs = grid_env_kwargs(args, backend, variant.env_kwargs)
     if env_kwargs:
         command += ["--env-kwargs", *env_kwargs]
     if args.n_envs:
@@ -242,7 +257,7 @@ def evaluation_command(
         command += ["--policy", str(run_dir), *(["--stochastic", str(run_dir)] if run_dir in sampled else [])]
     for name in args.controllers:
         command += ["--policy", name]
-    env_kwargs = [*(args.env_kwargs or ()), *([f"backend={backend}"] if backend else [])]
+    env_kwargs = grid_env_kwargs(args, backend)
     if env_kwargs:
         command += ["--env-kwargs", *env_kwargs]
     command += ["--episodes", str(args.episodes), "--seed", str(args.eval_seed), "--out", str(eval_dir)]
@@ -735,7 +750,7 @@ def _main(argv: list[str] | None) -> int:
     out = Path(args.out)
     log: dict = {"command": shlex.join([PROG, *(argv if argv is not None else sys.argv[1:])]), "runs": []}
     if args.ray is None:
-        (root / "runs").mkdir(parents=True, exist_ok=True)
+        runs_folder(root).mkdir(parents=True, exist_ok=True)
         jobs = grid_jobs(algorithms, root, args)
         with ChildProcesses() as children:
             status = train_all(jobs, args.parallel, root / "logs", log, children=children)
@@ -750,7 +765,7 @@ def _main(argv: list[str] | None) -> int:
         with ray_connection(args.ray) as ray, sigterm_as_interrupt():
             # everything is checked before the first run starts: the address (ray_connection), storage, CPUs
             check_cluster(ray, root, cpus, args.ray)
-            (root / "runs").mkdir(parents=True, exist_ok=True)
+            runs_folder(root).mkdir(parents=True, exist_ok=True)
             jobs = grid_jobs(algorithms, root, args)
             status = RayTrainer(ray, args, cpus, retries=args.retries)(jobs, root / "logs", log)
     except (ValueError, RuntimeError) as error:
@@ -793,8 +808,6 @@ def check_grid(args: argparse.Namespace) -> list[str]:
     overrides = parse_assignments(args.hyperparams, "--hyperparams")
     for name in names:  # each run's algorithm and hyper-parameter file, named before any run starts
         algorithm = get_algorithm(base_algorithm(name), frameworks.get(name, DEFAULT_FRAMEWORK))
-        if conf_files.get(name) and not Path(conf_files[name]).is_file():
-            raise ValueError(f"--conf-file: {conf_files[name]!r} (for {name}) is not a file")
         load_hyperparams(algorithm, args.env, overrides, path=conf_files.get(name))
     return names
 
@@ -803,10 +816,9 @@ def grid_jobs(algorithms: list[str], root: Path, args: argparse.Namespace) -> li
     """The (grid name, seed) runs in ``root/runs`` (per backend in ``root/runs/<backend>``), each with its command."""
     jobs: list[Job] = []
     for backend in args.backends or [None]:
-        folder = root / "runs" / backend if backend else root / "runs"
         for algo in algorithms:
             for seed in range(args.seeds):
-                run_dir = folder / f"{algo}_seed{seed}"
+                run_dir = runs_folder(root, backend) / f"{algo}_seed{seed}"
                 command = train_command(algo, seed, run_dir, args, backend)
                 job = Job(algo, seed, run_dir, command, backend)
                 if args.no_train and command:
@@ -821,8 +833,7 @@ def _evaluate_all(jobs: list[Job], out: Path, log: dict, args: argparse.Namespac
     rows: list[dict] = []
     for backend in args.backends or [None]:
         own = [job for job in jobs if job.backend == backend]
-        eval_dir = out / "eval" / backend if backend else out / "eval"
-        code = _evaluate(own, eval_dir, out, log, args, children, rows)
+        code = _evaluate(own, backend, out, log, args, children, rows)
         if code != 0:
             return code
     verdicts = target_verdicts(rows)
@@ -834,7 +845,7 @@ def _evaluate_all(jobs: list[Job], out: Path, log: dict, args: argparse.Namespac
 
 def _evaluate(
     jobs: list[Job],
-    eval_dir: Path,
+    backend: str | None,
     out: Path,
     log: dict,
     args: argparse.Namespace,
@@ -843,7 +854,7 @@ def _evaluate(
 ) -> int:
     """Score one backend's runs and the controllers with one ``mobman-eval`` child; their rows go to ``rows``."""
     run_dirs = [job.run_dir for job in jobs]
-    backend = jobs[0].backend if jobs else None
+    eval_dir = eval_folder(out, backend)
     sampled = [run_dir for run_dir in run_dirs if wants_sampled(run_dir, args)]
     command = evaluation_command(run_dirs, sampled, eval_dir, args, backend)
     print(f"evaluating: {shlex.join(command)}", flush=True)

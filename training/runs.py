@@ -701,15 +701,16 @@ class TrainedPolicy:
         else:
             stream, deterministic = self._own_torch_stream(observation, episode_start), False
         observation = self.normalize_obs(observation)
-        rows = len(observation) if self.predicts_batches and np.ndim(observation) == 2 else 0
-        if rows and self.framework == "jax":
+        rows = None  # a JAX batch's own rows, before padding
+        if self.predicts_batches and self.framework == "jax" and np.ndim(observation) == 2:
+            rows = len(observation)
             padded = max(PAD_ROWS, 1 << (rows - 1).bit_length())
             observation = np.concatenate([observation, np.repeat(observation[-1:], padded - rows, axis=0)])
         with stream:
             action, state = self.model.predict(
                 observation, state=state, episode_start=episode_start, deterministic=deterministic
             )
-        return (action[:rows], state) if rows else (action, state)
+        return (action, state) if rows is None else (action[:rows], state)
 
     @contextlib.contextmanager
     def _own_torch_stream(self, observation, episode_start):

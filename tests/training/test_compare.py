@@ -181,7 +181,7 @@ def test_backends_give_each_run_its_own_folder_and_log(tmp_path):
         (["--backends", "mujoco"], "--backends: unknown backend 'mujoco'; the envs have kinematic, pymunk"),
         (["--backends", "pymunk", "--env-kwargs", "backend=kinematic"], "both choose the backend"),
         (["--algos", "ppo", "PPO"], "--algos names an algorithm twice"),
-        (["--algos", "ppo", "--conf-file", "ppo=missing.yml"], "--conf-file: 'missing.yml' (for ppo) is not a file"),
+        (["--algos", "ppo", "--conf-file", "ppo=missing.yml"], "cannot read hyper-parameter file 'missing.yml'"),
         (
             ["--algos", "crossq", "--framework", "jax", "--hyperparams", "tau=0.1"],
             "unknown hyper-parameter 'tau' for crossq",
@@ -244,3 +244,15 @@ def test_timesteps_per_algorithm_reach_new_and_resumed_runs(tmp_path):
 def test_a_bad_step_count_is_refused_naming_the_algorithm(tmp_path, capsys):
     assert compare.main(["--algos", "ppo", "sac", "--timesteps", "sac=-5", "--out", str(tmp_path / "o")]) == 2
     assert "--timesteps (sac): must be a positive integer, got '-5'" in capsys.readouterr().err
+
+
+def test_a_backend_without_finished_runs_still_scores_its_controllers_on_that_backend(tmp_path, capsys):
+    argv = ["--algos", "ppo", "--seeds", "1", "--backends", "pymunk", "--env-kwargs", "max_episode_steps=20"]
+    argv += ["--controllers", "hybrid", "--episodes", "1", "--out", str(tmp_path), "--no-train", "--no-progress-bar"]
+    assert compare.main([*argv, "--no-report"]) == 0
+    capsys.readouterr()
+    log = json.loads((tmp_path / "compare.json").read_text())
+    command = log["eval_commands"]["pymunk"]
+    assert "backend=pymunk" in command and command[command.index("--out") + 1] == str(tmp_path / "eval" / "pymunk")
+    summary = json.loads((tmp_path / "eval" / "pymunk" / "summary.json").read_text())
+    assert summary["env_kwargs"]["backend"] == "pymunk" and log["results"] == []
