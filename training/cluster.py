@@ -80,14 +80,16 @@ def storage_root(text: str, absolute: bool = True) -> Path:
     return path.resolve() if absolute else path
 
 
-def run_cpus(algo: str, args: argparse.Namespace) -> int:
+def run_cpus(algo: str, args: argparse.Namespace, framework: str | None = None, conf_file: str | None = None) -> int:
     """CPUs the Ray task of one run asks for: ``--cpus-per-run``, else what the run keeps busy.
 
     A run trains with one torch thread and steps its envs in its own process
     (``dummy`` and ``native`` vector envs): one CPU.  With ``--vec-env
     subproc`` each env has a process of its own: ``n_envs`` CPUs (from
-    ``--n-envs`` or the algorithm's YAML entry), the learner running while
-    they wait.
+    ``--n-envs``, else ``--hyperparams n_envs=...``, else the entry of the
+    run's own hyper-parameter file: ``conf_file`` in ``framework``, the
+    packaged file of the default framework when both are ``None``), the
+    learner running while they wait.
     """
     if args.cpus_per_run is not None:
         return int(args.cpus_per_run)
@@ -95,10 +97,13 @@ def run_cpus(algo: str, args: argparse.Namespace) -> int:
         return 1
     if args.n_envs:
         return int(args.n_envs)
-    from mobman.training.algorithms import get_algorithm
+    from mobman.envs.arguments import parse_assignments
+    from mobman.training.algorithms import DEFAULT_FRAMEWORK, get_algorithm
     from mobman.training.hyperparams import load_hyperparams
 
-    return max(1, int(load_hyperparams(get_algorithm(algo), args.env).get("n_envs", 1)))
+    algorithm = get_algorithm(algo, framework or DEFAULT_FRAMEWORK)
+    overrides = parse_assignments(args.hyperparams, "--hyperparams")
+    return max(1, int(load_hyperparams(algorithm, args.env, overrides, path=conf_file).get("n_envs", 1)))
 
 
 # ---------------------------------------------------------------- checks before anything starts

@@ -743,12 +743,17 @@ def _main(argv: list[str] | None) -> int:
         # the same path on every node: absolute for a cluster
         root = storage_root(args.storage or args.out, absolute=args.ray is not None)
         if args.ray is not None:
-            cpus = {algo: run_cpus(base_algorithm(algo), args) for algo in algorithms}
+            frameworks = per_algorithm(args.framework, "--framework", algorithms)
+            conf_files = per_algorithm(args.conf_file, "--conf-file", algorithms)
+            cpus = {
+                algo: run_cpus(base_algorithm(algo), args, frameworks.get(algo), conf_files.get(algo))
+                for algo in algorithms
+            }
     except ValueError as error:
         print(f"{PROG}: error: {error}", file=sys.stderr)
         return 2
     out = Path(args.out)
-    log: dict = {"command": shlex.join([PROG, *(argv if argv is not None else sys.argv[1:])]), "runs": []}
+    log: dict = {"command": command_line(argv if argv is not None else sys.argv[1:]), "runs": []}
     if args.ray is None:
         runs_folder(root).mkdir(parents=True, exist_ok=True)
         jobs = grid_jobs(algorithms, root, args)
@@ -775,6 +780,11 @@ def _main(argv: list[str] | None) -> int:
         return status
     with ChildProcesses() as children:
         return _evaluate_all(jobs, out, log, args, children)
+
+
+def command_line(argv: Sequence[str]) -> str:
+    """The shell line of this command with ``argv``, as ``compare.json`` stores it (``PROG`` left as words)."""
+    return " ".join([PROG, shlex.join(argv)]) if argv else PROG
 
 
 def check_grid(args: argparse.Namespace) -> list[str]:

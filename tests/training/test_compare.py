@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 
 import pytest
 
@@ -83,6 +84,7 @@ def test_no_train_scores_finished_runs_only_and_stores_the_table(tmp_path, capsy
     assert "ppo seed 0: not trained or not finished, left out" in out
     assert not (tmp_path / "runs" / "ppo_seed0").exists()
     log = json.loads((tmp_path / "compare.json").read_text())
+    assert shlex.split(log["command"]) == [*compare.PROG.split(), *argv]  # a line the shell runs again
     row, sampled, td3 = log["results"]  # a TD3 policy is deterministic: scored once
     assert (td3["algo"], td3["actions"]) == ("td3", "mode")
     summary = json.loads((tmp_path / "eval" / "summary.json").read_text())
@@ -256,3 +258,18 @@ def test_a_backend_without_finished_runs_still_scores_its_controllers_on_that_ba
     assert "backend=pymunk" in command and command[command.index("--out") + 1] == str(tmp_path / "eval" / "pymunk")
     summary = json.loads((tmp_path / "eval" / "pymunk" / "summary.json").read_text())
     assert summary["env_kwargs"]["backend"] == "pymunk" and log["results"] == []
+
+
+def test_ray_cpus_of_a_subproc_run_come_from_its_own_framework_and_file(tmp_path):
+    from mobman.training.cluster import run_cpus
+
+    conf = tmp_path / "ppo.yml"
+    conf.write_text("mobman/Reach3R-v0:\n  policy: MlpPolicy\n  n_envs: 3\n")
+    parser = compare.build_parser()
+    args = parser.parse_args(["--algos", "ppo", "--vec-env", "subproc"])
+    assert run_cpus("ppo", args) == 8  # the packaged ppo.yml
+    assert run_cpus("ppo", args, "torch", str(conf)) == 3
+    assert run_cpus("ppo", args, "jax", "training/hyperparams/ppo_many_envs.yml") == 256
+    overridden = parser.parse_args(["--algos", "ppo", "--vec-env", "subproc", "--hyperparams", "n_envs=5"])
+    assert run_cpus("ppo", overridden, "torch", str(conf)) == 5
+    assert run_cpus("ppo", parser.parse_args(["--algos", "ppo"]), "torch", str(conf)) == 1  # one process
