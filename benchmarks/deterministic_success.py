@@ -23,7 +23,9 @@ of ``benchmarks/ppo_many_envs.py`` (:class:`HarnessSuccess`: the episodes of
 :func:`mobman.eval.batched.run_batch` scored by
 :func:`mobman.eval.metrics.episode_metrics`, with the training
 ``VecNormalize``'s observation statistics).  The suite's envs have the
-default reward: success does not depend on it.
+default reward: success does not depend on it.  They have the goal features
+when the case trains with them (``--env-kwargs goal_features=True``): the
+model reads them.
 
 Resumable: every case keeps its run directory under ``--work-dir``
 (checkpoints every ``--save-freq`` steps, replay buffer included); the JSON
@@ -143,7 +145,7 @@ def run_case(algo: str, bonus: float, seed: int, args: argparse.Namespace, case:
     framework, hyperparams_file, vec_env = ALGOS[algo]
     extra = parse_assignments(args.env_kwargs, "--env-kwargs")
     run_dir = Path(args.work_dir) / f"{algo}_{case_label(bonus, extra).replace('=', '').replace(',', '_')}_seed{seed}"
-    evaluate = HarnessSuccess(args.eval_episodes, args.suite_seed)
+    evaluate = HarnessSuccess(args.eval_episodes, args.suite_seed, goal_features=bool(extra.get("goal_features")))
     callback = Milestones(evaluate, args.milestones, case.setdefault("evaluations", []), record)
     options = Options(progress_bar=False, verbose=0, torch_threads=1, callbacks=[callback])
     timesteps = args.timesteps or max(args.milestones)

@@ -144,20 +144,22 @@ class _TrainingPolicy:
 class HarnessSuccess:
     """The deterministic success rate of a model on the harness's seeded suite, its episodes stepped as one batch."""
 
-    def __init__(self, episodes: int, suite_seed: int, max_rows: int = 256) -> None:
+    def __init__(self, episodes: int, suite_seed: int, max_rows: int = 256, goal_features: bool = False) -> None:
         import gymnasium as gym
 
         from mobman.eval.batched import make_vector_env
         from mobman.eval.metrics import MetricContext
         from mobman.eval.suite import generate_suite
 
-        self.suite = generate_suite(ENV_ID, episodes, suite_seed, ENV_KWARGS)
-        env = gym.make(ENV_ID, **ENV_KWARGS)
+        # the model's observation: with the goal features if it trained with them (the same starts either way)
+        env_kwargs = {**ENV_KWARGS, **({"goal_features": True} if goal_features else {})}
+        self.suite = generate_suite(ENV_ID, episodes, suite_seed, env_kwargs)
+        env = gym.make(ENV_ID, **env_kwargs)
         try:
             self.context = MetricContext.from_env(env)
         finally:
             env.close()
-        self.vector_env = make_vector_env(ENV_ID, ENV_KWARGS, min(episodes, max_rows))
+        self.vector_env = make_vector_env(ENV_ID, env_kwargs, min(episodes, max_rows))
 
     def __call__(self, model) -> float:
         from mobman.eval.batched import run_batch

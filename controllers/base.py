@@ -273,11 +273,9 @@ class ScriptedPolicy:
                     f"{layout.goal_conditioned_size(n)}) and 'desired_goal' of shape (n_envs, 2) for n={n} joints, "
                     f"got {rows.shape} and {goals.shape}"
                 )
-        elif rows.shape[1] not in (layout.flat_size(n), layout.flat_size(n, path=True)):
-            raise ValueError(
-                f"observation must have shape (n_envs, {layout.flat_size(n)}) or (n_envs, "
-                f"{layout.flat_size(n, path=True)}) for n={n} joints, got {rows.shape}"
-            )
+        elif rows.shape[1] not in layout.flat_layouts(n):
+            shapes = layout.flat_shapes(n).replace("(", "(n_envs, ").replace(",)", ")")
+            raise ValueError(f"observation must have shape {shapes} for n={n} joints, got {rows.shape}")
         if len(rows) < BATCH_THRESHOLD or not (np.isfinite(rows).all() and np.isfinite(goals).all()):
             return None  # the row-by-row path, which names a row that is not finite
         return np.ascontiguousarray(rows), np.ascontiguousarray(goals), goal_conditioned

@@ -37,7 +37,7 @@ from numba.extending import overload, register_jitable
 from mobman.controllers import base, baselines, hybrid, laws, parameters
 from mobman.envs import batched as envs_batched
 from mobman.envs.feasible_set import box_margin
-from mobman.envs.observation import flat_size
+from mobman.envs.observation import flat_layouts
 
 #: Every controller kernel compiled code may call (each stays a plain Python function).
 KERNELS = (
@@ -233,7 +233,7 @@ def predict_rows(policy, observations, goals, goal_conditioned: bool, state, fre
         return None
     rows, extra = arguments
     n = policy.n
-    path = not goal_conditioned and observations.shape[1] == flat_size(n, path=True)
+    path = not goal_conditioned and flat_layouts(n)[observations.shape[1]].path
     feedforward = policy.path_following and path
     if not goal_conditioned:
         goals = observations

@@ -40,7 +40,7 @@ from mobman.envs.kinematics import (
     tree_jacobian_into,
     tree_measure,
 )
-from mobman.envs.observation import write_observation, write_path_entries
+from mobman.envs.observation import write_goal_features, write_observation, write_path_entries
 from mobman.envs.robot import clip_scale, wrap_angle_scalar
 from mobman.envs.tasks import goal_distance, is_success, path_task_reward, reach_task_reward, step_outcome
 
@@ -63,6 +63,7 @@ KERNELS = (
     tree_measure,
     measure,
     write_observation,
+    write_goal_features,
     write_path_entries,
     reach_task_reward,
     path_task_reward,
@@ -214,6 +215,13 @@ def observe_rows(out, pose, q, ee, goal, jpinv, margin):
 
 
 @_jit
+def goal_features_rows(out, at, pose, ee, goal):
+    """The goal features (:func:`~mobman.envs.observation.write_goal_features`) of every row, from index ``at``."""
+    for i in range(out.shape[0]):
+        write_goal_features(out[i], at, pose[i, 2], ee[i, 0], ee[i, 1], goal[i, 0], goal[i, 1])
+
+
+@_jit
 def path_entries_rows(out, n, tangent_x, tangent_y, path_speed, progress):
     """The path-following entries of every row."""
     for i in range(out.shape[0]):
@@ -279,6 +287,7 @@ def compile_time() -> float:
     out = np.zeros((1, 17 + n), dtype=np.float32)
     observe_rows(out, pose, q, ee, goal, jpinv, margin)
     path_entries_rows(out, n, jpinv, jpinv, 1.0, jpinv)
+    goal_features_rows(np.zeros((1, 22 + n), dtype=np.float32), 17 + n, pose, ee, goal)
     from mobman.envs.tasks import StepRule
 
     rule = StepRule(False, 0, 0.05, 1.0, 5.0, 0.1, 0.0, 0.0, True, False)

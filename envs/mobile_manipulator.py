@@ -96,6 +96,9 @@ class MobileManipulatorEnv(gym.Env):
     ``goal_conditioned=True`` a ``Dict`` with ``observation`` (length
     ``8 + n``), ``achieved_goal = p_e`` and ``desired_goal = p*`` (for HER;
     :class:`GoalConditionedMobileManipulatorEnv`, which adds ``compute_reward``).
+    With ``goal_features=True`` five entries follow the others: the unit
+    vector toward the set-point in both frames and
+    ``ln(||p* - p_e|| + 1 mm)`` (``observation.GOAL_FEATURE_FIELDS``).
 
     Every observation lies in ``observation_space``: positions stay in the
     square workspace ``|x|, |y| <= 1000`` m (``observation.WORKSPACE_BOUND``)
@@ -197,6 +200,10 @@ class MobileManipulatorEnv(gym.Env):
     - ``dt``: control period [s], in ``[1e-4, 0.5]`` (``MIN_DT``, ``MAX_DT``),
       default 0.05 (same for every backend).
     - ``goal_conditioned``: Dict observations for HER.
+    - ``goal_features``: append the set-point's direction and log-distance to
+      the flat observation (off by default; not with ``goal_conditioned``).
+      The error entries shrink with the distance, so a learned policy sees
+      the way to the goal fade as it nears it; these keep it at full scale.
     - ``reward_type``, ``success_tolerance``, ``success_bonus``, ``goal_distance``: see
       :class:`~mobman.envs.tasks.ReachTask` (``goal_distance``'s ``r_max`` at
       most 100 m); ``goal_clearance``: how far beyond the arm's reach (from the first joint) a
@@ -231,6 +238,7 @@ class MobileManipulatorEnv(gym.Env):
         backend_options: Mapping[str, Any] | None = None,
         dt: float = 0.05,
         goal_conditioned: bool = False,
+        goal_features: bool = False,
         reward_type: str = "dense",
         success_tolerance: float = 0.05,
         success_bonus: float = 0.0,
@@ -267,6 +275,8 @@ class MobileManipulatorEnv(gym.Env):
         if goal_clearance is not None:
             goal_clearance = check_number("goal_clearance", goal_clearance, positive=False)
         goal_conditioned = check_flag("goal_conditioned", goal_conditioned)
+        goal_features = check_flag("goal_features", goal_features)
+        observation_layout(self.robot.n, False, goal_conditioned, goal_features)  # refuses the two together
         terminate_on_success = check_flag("terminate_on_success", terminate_on_success)
         terminate_on_violation = check_flag("terminate_on_violation", terminate_on_violation)
         if goal_conditioned and not isinstance(self, GoalConditionedMobileManipulatorEnv):
@@ -303,6 +313,7 @@ class MobileManipulatorEnv(gym.Env):
         self.simulator = make_simulator(backend, self.robot, stop_margin, backend_options)
         self.dt = float(dt)
         self.goal_conditioned = goal_conditioned
+        self.goal_features = goal_features
         self.init_margin = float(init_margin)
         self.terminate_on_success = terminate_on_success
         self.terminate_on_violation = terminate_on_violation
@@ -325,11 +336,11 @@ class MobileManipulatorEnv(gym.Env):
         self._axle_offset = float(self.robot.axle_offset)
         self._action_size = len(self._action_bounds)
         self.action_space = spaces.Box(-1.0, 1.0, (self._action_size,), dtype=np.float32)
-        low, high = layout.bounds(self.robot, stop_margin, self.path_following)
-        flat_layout = observation_layout(n, self.path_following)
+        low, high = layout.bounds(self.robot, stop_margin, self.path_following, goal_features)
+        flat_layout = observation_layout(n, self.path_following, goal_features=goal_features)
         self._flat_layout = flat_layout
         #: Names to slices of the observation vector (of the ``Dict``'s ``observation`` when goal-conditioned).
-        self.observation_layout = observation_layout(n, self.path_following, self.goal_conditioned)
+        self.observation_layout = observation_layout(n, self.path_following, self.goal_conditioned, goal_features)
         flat = spaces.Box(low, high, dtype=np.float32)
         if self.goal_conditioned:
             keep = self.observation_layout.flat_indices
@@ -575,6 +586,8 @@ class MobileManipulatorEnv(gym.Env):
         out = [0.0] * flat.size
         layout.write_observation(out, x, y, theta, q, ex, ey, gx, gy, jpinv, margin)
         self._episode.write_tail(out, self._n)
+        if self.goal_features:
+            layout.write_goal_features(out, flat["goal_direction"].start, theta, ex, ey, gx, gy)
         if not self.goal_conditioned:
             return np.array(out, dtype=np.float32)
         return {

@@ -27,6 +27,17 @@ Path following (``task="path"``) appends, after index ``13+n``::
 
 and the set-point entries hold the reference point ``r(s)``.
 
+With ``goal_features=True`` (an env keyword, off by default) the direction and
+the log-distance to the set-point follow, after every other field::
+
+    +0, +1       goal_direction            (p* - p_e) / ||p* - p_e||, inertial frame     -
+    +2, +3       goal_direction_platform   the same in the platform frame                -
+    +4           goal_log_distance         ln(||p* - p_e|| + GOAL_DISTANCE_FLOOR)         ln m
+
+(the unit vectors are 0 where ``p_e = p*``).  The error fields shrink with
+the distance, so a network reading them sees the way to the goal fade near
+it; these keep it at full scale down to a millimetre.
+
 The goal-conditioned ``Dict`` observation has ``achieved_goal = p_e``,
 ``desired_goal = p*`` and ``observation`` = the flat vector without the
 set-point fields :data:`GOAL_FIELDS` (indices ``6+n .. 11+n``), length ``8 + n``
@@ -60,6 +71,9 @@ EXTENT_BOUND = 100.0
 #: Largest path speed accepted (the reference velocity entries hold up to it) [m/s].
 MAX_PATH_SPEED = 100.0
 
+#: Added to ``||p* - p_e||`` before the logarithm of ``goal_log_distance`` [m] (``ln`` of it at the goal).
+GOAL_DISTANCE_FLOOR = 1.0e-3
+
 #: d(q, F^c) is reported within +-MARGIN_CLIP (an arm without limits has d = inf) [rad or m].
 MARGIN_CLIP = POSITION_BOUND
 
@@ -85,14 +99,20 @@ FIELDS: tuple[tuple[str, int | None], ...] = (
 )
 #: The fields a path-following task appends.
 PATH_FIELDS: tuple[tuple[str, int | None], ...] = (("reference_velocity", 2), ("progress", 1))
+#: The fields ``goal_features=True`` appends, after the path fields of a path-following task.
+GOAL_FEATURE_FIELDS: tuple[tuple[str, int | None], ...] = (
+    ("goal_direction", 2),
+    ("goal_direction_platform", 2),
+    ("goal_log_distance", 1),
+)
 #: The fields the goal-conditioned ``observation`` entry leaves out (``desired_goal`` holds the set-point).
 GOAL_FIELDS = ("goal", "error", "error_platform")
 
 
-def _flat_slices(n: int, path: bool) -> dict[str, slice]:
-    """Each field's slice of the flat observation for ``n`` joints (``path``: with the path fields)."""
+def _flat_slices(n: int, path: bool, goal_features: bool = False) -> dict[str, slice]:
+    """Each field's slice of the flat observation for ``n`` joints (with the path fields, the goal features)."""
     slices, at = {}, 0
-    for name, width in FIELDS + (PATH_FIELDS if path else ()):
+    for name, width in FIELDS + (PATH_FIELDS if path else ()) + (GOAL_FEATURE_FIELDS if goal_features else ()):
         width = n if width is None else width
         slices[name] = slice(at, at + width)
         at += width
@@ -122,17 +142,25 @@ class ObservationLayout(Mapping):
     goal_conditioned:
         The layout of the goal-conditioned ``Dict``'s ``observation`` entry
         (the flat fields without :data:`GOAL_FIELDS`).
+    goal_features:
+        With the goal's direction and log-distance (:data:`GOAL_FEATURE_FIELDS`).
 
     ``layout.size`` is the vector's length; ``layout.flat_indices`` the
     indices of the flat observation each entry comes from.  Every env and
     vector env has one (``env.unwrapped.observation_layout``).
     """
 
-    def __init__(self, n: int, path: bool = False, goal_conditioned: bool = False) -> None:
+    def __init__(self, n: int, path: bool = False, goal_conditioned: bool = False, goal_features: bool = False) -> None:
         if goal_conditioned and path:
             raise ValueError("path following has no goal-conditioned observation")
+        if goal_conditioned and goal_features:
+            raise ValueError(
+                "goal_features=True cannot be used with goal_conditioned=True: the goal-conditioned observation "
+                "leaves everything that depends on the set-point out (HER relabels it)"
+            )
         self.n, self.path, self.goal_conditioned = int(n), bool(path), bool(goal_conditioned)
-        flat = _flat_slices(self.n, self.path)
+        self.goal_features = bool(goal_features)
+        flat = _flat_slices(self.n, self.path, self.goal_features)
         kept = [name for name in flat if not (goal_conditioned and name in GOAL_FIELDS)]
         self.flat_indices = np.concatenate([np.arange(flat[name].start, flat[name].stop) for name in kept])
         self._slices: dict[str, slice] = {}
@@ -160,15 +188,37 @@ class ObservationLayout(Mapping):
         return f"ObservationLayout(n={self.n}, size={self.size}: {fields})"
 
 
-@functools.lru_cache(maxsize=256)
-def observation_layout(n: int, path: bool = False, goal_conditioned: bool = False) -> ObservationLayout:
+def observation_layout(
+    n: int, path: bool = False, goal_conditioned: bool = False, goal_features: bool = False
+) -> ObservationLayout:
     """The :class:`ObservationLayout` of ``n`` joints (one shared, read-only instance per combination)."""
-    return ObservationLayout(n, path, goal_conditioned)
+    return _shared_layout(int(n), bool(path), bool(goal_conditioned), bool(goal_features))
 
 
-def flat_size(n: int, path: bool = False) -> int:
-    """Length of the flat observation for ``n`` joints (``path``: with the path-following entries)."""
-    return observation_layout(n, path).size
+@functools.lru_cache(maxsize=256)
+def _shared_layout(n: int, path: bool, goal_conditioned: bool, goal_features: bool) -> ObservationLayout:
+    return ObservationLayout(n, path, goal_conditioned, goal_features)
+
+
+def flat_size(n: int, path: bool = False, goal_features: bool = False) -> int:
+    """Length of the flat observation for ``n`` joints (with the path-following entries, the goal features)."""
+    return observation_layout(n, path, goal_features=goal_features).size
+
+
+def flat_layouts(n: int) -> dict[int, ObservationLayout]:
+    """Every flat layout of ``n`` joints by its length: a flat observation's length says which it is.
+
+    Plain ``14 + n``, path following ``17 + n``, with the goal features
+    ``19 + n`` and ``22 + n`` (all different for every ``n``).
+    """
+    layouts = [observation_layout(n, path, goal_features=extra) for extra in (False, True) for path in (False, True)]
+    return {layout.size: layout for layout in layouts}
+
+
+def flat_shapes(n: int) -> str:
+    """The flat observation shapes of ``n`` joints, for error messages: ``(17,), (20,), (22,) or (25,)``."""
+    shapes = [f"({size},)" for size in flat_layouts(n)]
+    return ", ".join(shapes[:-1]) + " or " + shapes[-1]
 
 
 def goal_conditioned_size(n: int) -> int:
@@ -181,9 +231,9 @@ def goal_conditioned_indices(n: int) -> np.ndarray:
     return observation_layout(n, goal_conditioned=True).flat_indices.copy()
 
 
-def bounds(robot, stop_margin: float, path: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def bounds(robot, stop_margin: float, path: bool = False, goal_features: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Finite ``(low, high)`` of the flat observation for a robot whose stops sit ``stop_margin`` outside ``F``."""
-    layout = observation_layout(robot.n, path)
+    layout = observation_layout(robot.n, path, goal_features=goal_features)
     low = np.full(layout.size, -POSITION_BOUND)
     high = np.full(layout.size, POSITION_BOUND)
     if path:
@@ -196,6 +246,12 @@ def bounds(robot, stop_margin: float, path: bool = False) -> tuple[np.ndarray, n
         else:
             low[q + i], high[q + i] = joint.lower - stop_margin, joint.upper + stop_margin
     low[layout["jpinv_norm"]], high[layout["jpinv_norm"]] = 0.0, JPINV_NORM_CLIP
+    if goal_features:
+        for name in ("goal_direction", "goal_direction_platform"):
+            low[layout[name]], high[layout[name]] = -1.0, 1.0
+        # the error stays within POSITION_BOUND (see the module's bounds above)
+        distance = layout["goal_log_distance"]
+        low[distance], high[distance] = math.log(GOAL_DISTANCE_FLOOR), math.log(POSITION_BOUND)
     return low.astype(np.float32), high.astype(np.float32)
 
 
@@ -219,6 +275,21 @@ def write_observation(out, x, y, theta, q, ex, ey, gx, gy, jpinv, margin) -> Non
     if not -MARGIN_CLIP <= margin <= MARGIN_CLIP:  # inf for an arm without limits
         margin = MARGIN_CLIP if margin > 0.0 else -MARGIN_CLIP
     out[MARGIN_AT + n] = margin
+
+
+def write_goal_features(out, at, theta, ex, ey, gx, gy) -> None:
+    """Write the goal features (:data:`GOAL_FEATURE_FIELDS`) into ``out`` from index ``at`` on.
+
+    A kernel, as :func:`write_observation` (the vector env compiles it): from
+    the same numbers that function reads, so the single and the vector env
+    write the same entries.
+    """
+    dx, dy = gx - ex, gy - ey
+    distance = math.sqrt(dx * dx + dy * dy)
+    ux, uy = (dx / distance, dy / distance) if distance > 0.0 else (0.0, 0.0)
+    c, s = math.cos(theta), math.sin(theta)
+    out[at], out[at + 1], out[at + 2], out[at + 3] = ux, uy, c * ux + s * uy, -s * ux + c * uy
+    out[at + 4] = math.log(distance + GOAL_DISTANCE_FLOOR)
 
 
 def write_path_entries(out, n: int, tangent_x, tangent_y, path_speed, progress) -> None:
@@ -250,7 +321,8 @@ def decode(observation, n: int) -> DecodedObservation:
     ----------
     observation:
         A flat observation of shape ``(14 + n,)`` (``(17 + n,)`` when following
-        a path) or a goal-conditioned dict.
+        a path, 5 more with the goal features: :func:`flat_layouts`) or a
+        goal-conditioned dict.
     n:
         Number of joints.
 
@@ -266,15 +338,12 @@ def decode(observation, n: int) -> DecodedObservation:
             layout = observation_layout(n, goal_conditioned=True)
         else:
             vector = np.asarray(observation, dtype=float).tolist()
-            layout = observation_layout(n, path=len(vector) == flat_size(n, path=True))
+            layout = flat_layouts(n).get(len(vector), observation_layout(n))
             goal = tuple(vector[layout["goal"]]) if len(vector) == layout.size else ()
     except (TypeError, ValueError, KeyError):
         raise not_numbers(observation) from None
     if len(vector) != layout.size or len(goal) != 2 or not isinstance(vector[0], float):
-        raise ValueError(
-            f"observation must have shape ({flat_size(n)},) or ({flat_size(n, True)},) for n={n} joints, "
-            f"got {np.shape(observation)}"
-        )
+        raise ValueError(f"observation must have shape {flat_shapes(n)} for n={n} joints, got {np.shape(observation)}")
     if not (all(map(math.isfinite, vector)) and all(map(math.isfinite, goal))):
         raise ValueError(f"observation must be finite, got {vector}")
     cos_theta, sin_theta = vector[layout["heading"]]

@@ -175,6 +175,7 @@ class MobileManipulatorVectorEnv(VectorEnv):
         self._time = np.zeros(N)
         self._elapsed = np.zeros(N, dtype=np.int64)
         self._flat_size = template._flat_layout.size
+        self._goal_features_at = template._flat_layout["goal_direction"].start if template.goal_features else None
         self._generators: list[np.random.Generator | None] = [None] * N
         self._seeds: list[int | None] = [None] * N
         self._autoreset = np.zeros(N, dtype=np.bool_)
@@ -652,6 +653,10 @@ class MobileManipulatorVectorEnv(VectorEnv):
             self._jpinv[index], self._margin[index],
         )  # fmt: skip
         self._tasks.write_tail(flat, index, self._n)
+        if self._goal_features_at is not None:
+            self._batched.goal_features_rows(
+                flat, self._goal_features_at, self._measured_pose[index], self._ee[index], self._goal[index]
+            )
         observation: np.ndarray | dict[str, np.ndarray] = flat
         if self.goal_conditioned:
             fields = self._template._flat_layout

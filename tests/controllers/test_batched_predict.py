@@ -33,6 +33,8 @@ CASES = {
     "reach-rpr": ("mobman/ReachRPR-v0", {}),
     "path": ("mobman/PathFollow3R-v0", {}),
     "goal-conditioned": ("mobman/Reach3RGoal-v0", {}),
+    "goal-features": ("mobman/Reach3R-v0", {"goal_features": True}),
+    "path-goal-features": ("mobman/PathFollow3R-v0", {"goal_features": True}),
     **{
         f"random-{seed}": ("mobman/Reach3R-v0", {"robot": robot, "goal_distance": (1.0, robot.reach + 4.0)})
         for seed in RANDOM_ROBOT_SEEDS
@@ -90,6 +92,25 @@ def test_batched_predict_equals_one_predict_per_row_over_whole_episodes(name, ca
     modes = drive(name, env_id, kwargs)
     if name.startswith("hybrid") and case == "reach":
         assert set(modes) - {E}, "no row left mode e: the switching is not compared"
+
+
+@pytest.mark.parametrize("env_id", ["mobman/Reach3R-v0", "mobman/PathFollow3R-v0"])
+@pytest.mark.parametrize("name", ["hybrid", "dls"])
+def test_a_controller_ignores_the_goal_features(name, env_id):
+    """The same actions, one row and a batch, in an env with the goal features as in one without."""
+    envs = [gym.make_vec(env_id, num_envs=ROWS, backend="kinematic", goal_features=f) for f in (False, True)]
+    policy = controllers.make(name, gym.make(env_id, backend="kinematic"))
+    (plain, _), (featured, _) = (env.reset(seed=5) for env in envs)
+    assert featured.shape[1] == plain.shape[1] + 5
+    state = featured_state = None
+    for _ in range(30):
+        actions, state = policy.predict(plain, state)
+        featured_actions, featured_state = policy.predict(featured, featured_state)
+        np.testing.assert_array_equal(featured_actions, actions)
+        np.testing.assert_array_equal(policy.predict(featured[0])[0], policy.predict(plain[0])[0])
+        (plain, *_), (featured, *_) = (env.step(actions) for env in envs)
+    for env in envs:
+        env.close()
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -10,7 +10,15 @@ import pytest
 
 import mobman.envs  # noqa: F401
 from mobman.envs import observation
-from mobman.envs.observation import FIELDS, GOAL_FIELDS, PATH_FIELDS, ObservationLayout, decode, observation_layout
+from mobman.envs.observation import (
+    FIELDS,
+    GOAL_FEATURE_FIELDS,
+    GOAL_FIELDS,
+    PATH_FIELDS,
+    ObservationLayout,
+    decode,
+    observation_layout,
+)
 
 IDS = sorted(env_id for env_id in gym.registry if env_id.startswith("mobman/"))
 
@@ -82,3 +90,50 @@ def test_the_vector_env_has_the_single_envs_layout(env_id):
     vector = obs["observation"] if isinstance(obs, dict) else obs
     np.testing.assert_allclose(vector[:, envs.unwrapped.observation_layout["q"]], info["q"], atol=1e-5)
     envs.close()
+
+
+@pytest.mark.parametrize("n", [1, 3, 6])
+def test_every_flat_layout_has_its_own_length_so_a_length_names_it(n):
+    layouts = observation.flat_layouts(n)
+    assert sorted(layouts) == [14 + n, 17 + n, 19 + n, 22 + n]
+    for size, layout in layouts.items():
+        names = [name for name, _ in FIELDS + (PATH_FIELDS if layout.path else ())]
+        names += [name for name, _ in GOAL_FEATURE_FIELDS] if layout.goal_features else []
+        assert list(layout) == names and layout.size == size
+
+
+@pytest.mark.parametrize("env_id", ["mobman/Reach3R-v0", "mobman/PathFollow3R-v0", "mobman/ReachDualArm-v0"])
+def test_goal_features_are_the_unit_error_in_both_frames_and_its_log_distance(env_id):
+    plain = gym.make(env_id, backend="kinematic")
+    env = gym.make(env_id, backend="kinematic", goal_features=True)
+    layout = env.unwrapped.observation_layout
+    assert layout.size == plain.unwrapped.observation_layout.size + 5
+    obs, _ = env.reset(seed=7)
+    reference, _ = plain.reset(seed=7)
+    for _ in range(20):
+        action = env.action_space.sample()
+        np.testing.assert_array_equal(obs[: reference.size], reference)  # the other fields are unchanged
+        for name, slice_ in zip(("error", "error_platform"), ("goal_direction", "goal_direction_platform")):
+            error = obs[layout[name]].astype(float)
+            np.testing.assert_allclose(obs[layout[slice_]], error / np.linalg.norm(error), atol=1e-5)
+            assert np.linalg.norm(obs[layout[slice_]]) == pytest.approx(1.0, abs=1e-6)
+        distance = np.linalg.norm(obs[layout["error"]].astype(float))
+        assert obs[layout["goal_log_distance"]][0] == pytest.approx(math.log(distance + 1e-3), abs=1e-5)
+        assert env.observation_space.contains(obs)
+        obs, *_ = env.step(action)
+        reference, *_ = plain.step(action)
+    decoded, same = decode(obs, env.unwrapped.robot.n), decode(reference, env.unwrapped.robot.n)
+    assert decoded == same  # what a controller reads from it
+
+
+def test_goal_features_at_the_goal_give_no_direction_and_the_floor():
+    out = [9.0] * 5
+    observation.write_goal_features(out, 0, 0.3, 1.0, 2.0, 1.0, 2.0)
+    assert out == [0.0, 0.0, 0.0, 0.0, math.log(observation.GOAL_DISTANCE_FLOOR)]
+
+
+def test_goal_features_are_refused_for_goal_conditioned_observations_and_as_non_flags():
+    with pytest.raises(ValueError, match="goal_features=True cannot be used with goal_conditioned=True"):
+        gym.make("mobman/Reach3RGoal-v0", goal_features=True)
+    with pytest.raises(ValueError, match="goal_features must be True or False, got 'yes'"):
+        gym.make("mobman/Reach3R-v0", goal_features="yes")

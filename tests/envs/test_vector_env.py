@@ -95,6 +95,17 @@ def test_every_id_equals_single_envs_over_whole_episodes(env_id, mode):
 
 
 @pytest.mark.parametrize("env_id", ["mobman/Reach3R-v0", "mobman/PathFollow3R-v0"])
+def test_goal_features_equal_single_envs_over_whole_episodes(env_id):
+    native, singles = make_pair(env_id, 3, **kwargs_for(env_id, backend="kinematic", goal_features=True))
+    assert native.single_observation_space == singles.single_observation_space
+    assert "goal_log_distance" in native.unwrapped.observation_layout
+    ended = run_both(native, singles, seed=4, steps=60, rng=np.random.default_rng(2))
+    assert ended["truncated"] > 0
+    native.close()
+    singles.close()
+
+
+@pytest.mark.parametrize("env_id", ["mobman/Reach3R-v0", "mobman/PathFollow3R-v0"])
 def test_distances_and_rewards_equal_single_envs_bit_for_bit(env_id):
     """The harness's records (final error, returns) come from these: they must be the same numbers, not close."""
     native, singles = make_pair(env_id, 64, **kwargs_for(env_id, backend="kinematic"))
