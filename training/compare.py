@@ -21,7 +21,8 @@ Usage::
 
 ``--algos`` also takes the :data:`VARIANTS`, PPO with the constraint-aware
 options (``ppo-penalty``: the env's penalty weights; ``ppo-lagrangian``: a
-Lagrangian multiplier on the cost), trained into ``<variant>_seed<seed>``
+Lagrangian multiplier on the cost; ``ppo-joint-penalty``: 10 per step within
+epsilon of a joint limit, no singularity price), trained into ``<variant>_seed<seed>``
 and tabulated under their own names.  ``--framework``, ``--conf-file`` and
 ``--timesteps`` take one value for every run or ``ALGO=VALUE`` items
 (``--framework jax ppo=torch``: SBX for all but PPO).  ``--backends
@@ -134,10 +135,12 @@ class Variant:
 
 
 #: Variants ``--algos`` takes beside the algorithms: the constraint-aware PPO options of the training guide
-#: (the env's penalties; a Lagrangian multiplier on ``info["cost"]`` with a budget of 5 % of steps).
+#: (the env's penalties; a Lagrangian multiplier on ``info["cost"]`` with a budget of 5 % of steps; a
+#: ten times heavier price on a step within epsilon of a joint limit alone, which keeps every step inside F).
 VARIANTS = {
     "ppo-penalty": Variant("ppo", env_kwargs=("singularity_penalty=1.0", "constraint_penalty=1.0")),
     "ppo-lagrangian": Variant("ppo", train_args=("--lagrangian-budget", "0.05")),
+    "ppo-joint-penalty": Variant("ppo", env_kwargs=("constraint_penalty=10.0",)),
 }
 
 
