@@ -99,7 +99,7 @@ class ReportPaths(TypedDict):
 HEADLINE_GROUPS = (
     ("Outcome", ("time_to_goal", "final_error", "path_ratio")),
     ("Singularity", ("max_jpinv", "max_jpinv_task_space", "share_jpinv_above_rho")),
-    ("Constraints", ("min_margin", "share_margin_below_epsilon", "cost")),
+    ("Constraints", ("min_margin", "share_margin_negative", "share_margin_below_epsilon", "cost")),
     ("Effort and smoothness", ("max_u_ratio", "lipschitz", "total_variation", "max_action_change")),
     ("Modes and compute time", ("switches", "illegal_switches", "max_hold_drift_m", "us_per_action")),
 )

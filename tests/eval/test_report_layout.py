@@ -117,7 +117,8 @@ def test_comparison_is_grouped_tables_of_readable_columns(report):
     for title in ("Outcome", "Singularity", "Constraints", "Effort and smoothness", "Modes and compute time"):
         assert f"**{title}**" in markdown
     headers = [cell for table in tables for cell in table[0]]
-    for label in ("time to goal [s]", "min d(q, F^c) [rad]", r"max \|\|J†\|\| [1/m]", "predict time [µs]"):
+    labels = ("time to goal [s]", "min d(q, F^c) [rad]", r"max \|\|J†\|\| [1/m]", "predict time [µs]")
+    for label in (*labels, "share of steps with d(q, F^c) < 0"):
         assert label in headers, label
     for table in tables:
         assert len(table[0]) <= 6
