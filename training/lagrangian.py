@@ -36,6 +36,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from mobman.envs.arguments import parse_assignments, parse_value
+from mobman.eval.storage import decode_float
 
 #: The ``info`` key that a budget given as one number constrains.
 COST_KEY = "cost"
@@ -286,12 +287,13 @@ class LagrangianPenalty(VecEnvWrapper):
                 f"the checkpoint holds Lagrangian multipliers for {sorted(state['multipliers'])}, "
                 f"but this run budgets {sorted(wanted)}"
             )
-        columns = [[float(cost) for cost in state["finished"][key]] for key in self.keys]
+        columns = [[decode_float(cost) for cost in state["finished"][key]] for key in self.keys]
         if len({len(column) for column in columns}) != 1:
             raise ValueError(f"the checkpoint's finished episodes do not hold one cost per key of {list(self.keys)}")
         finished = [list(row) for row in zip(*columns)]
-        self.multipliers = {key: float(state["multipliers"][key]) for key in self.keys}
-        self.last_episode_costs = {key: float(state["last_episode_costs"][key]) for key in self.keys}
+        self.multipliers = {key: decode_float(state["multipliers"][key]) for key in self.keys}
+        # NaN (no episode finished before the first update) is stored as null by the checkpoint's strict JSON
+        self.last_episode_costs = {key: decode_float(state["last_episode_costs"][key]) for key in self.keys}
         self._finished = finished
         self._steps_since_update = int(state["steps_since_update"])
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from mobman.eval.storage import read_json, write_json
 from mobman.training import runs
 from mobman.training.experiment import LagrangianSettings, Options, open_run
 from mobman.training.lagrangian import LagrangianPenalty, budgets_of, find_lagrangian, parse_budget
@@ -99,6 +100,19 @@ def test_multipliers_per_key_survive_a_state_round_trip():
     np.testing.assert_allclose(steps(restored, 4), steps(wrapper, 4))
     assert restored.multipliers == wrapper.multipliers
     assert wrapper.multipliers == pytest.approx({"cost_singularity": 0.3 + 0.5, "cost_joint_limit": 0.3 - 0.25})
+
+
+def test_a_state_saved_before_any_episode_finished_is_read_back_from_the_checkpoint_json(tmp_path):
+    # no episode has ended, so the last episode costs are NaN: the checkpoint's strict JSON stores them as null
+    wrapper = penalty({"cost_singularity": 0.0, "cost_joint_limit": 0.5}, update_interval=24)
+    steps(wrapper, 2)
+    assert all(math.isnan(cost) for cost in wrapper.last_episode_costs.values())
+    write_json(tmp_path / "state.json", wrapper.state_dict())
+    restored = penalty({"cost_singularity": 0.0, "cost_joint_limit": 0.5}, update_interval=24)
+    restored.load_state_dict(read_json(tmp_path / "state.json"))
+    assert json.dumps(restored.state_dict()) == json.dumps(wrapper.state_dict())
+    np.testing.assert_allclose(steps(restored, 4), steps(wrapper, 4))
+    assert restored.multipliers == wrapper.multipliers
 
 
 def test_a_one_multiplier_checkpoint_still_loads_and_mismatched_keys_are_refused():
