@@ -133,7 +133,9 @@ def test_a_checkpoint_keeps_the_jax_keys_and_a_resume_continues_their_streams(sa
             current = getattr(restored if owner == "model" else restored.policy, attribute)
             np.testing.assert_array_equal(np.asarray(current), value)
         steps = runs.read_json(folder / runs.STATE_FILE)["num_timesteps"]
-        assert restored.replay_buffer.pos == steps and restored.num_timesteps == steps
+        # the packaged jax/sac.yml steps 8 native envs: the buffer holds one row per vector step
+        assert restored.n_envs == 8 and restored.replay_buffer.pos * restored.n_envs == steps
+        assert restored.num_timesteps == steps
         # SB3's load seeds the envs again with the run's seed: the restored generators must survive the first
         # reset, which would otherwise replay the run's first start.
         restored.get_env().reset()
@@ -200,6 +202,7 @@ def test_each_sbx_algorithm_trains_into_a_run_directory(capsys, tmp_path, algo):
     run_dir = tmp_path / algo
     settings = jax_settings(algo, run_dir, 60)  # rollouts of 32 (ppo) or 8 steps end at 64
     shorter = {"n_steps": 32, "batch_size": 32} if algo == "ppo" else {"learning_starts": 48, "batch_size": 16}
+    shorter.update({} if algo == "ppo" else {"train_freq": 8})
     settings.hyperparams.update(shorter)
     model = prepare_run(settings, QUIET).train()
     assert type(model).__module__.startswith("sbx.")

@@ -1,23 +1,26 @@
 # CrossQ (SBX, --framework jax) hyper-parameters, keyed by env id, in rl-zoo3's format (as ../crossq.yml).
 # CrossQ has no target networks (no tau): batch normalisation in the critic, one update per
-# step on average, the policy updated every third critic update.  Untuned here: SAC's
-# reach settings with CrossQ's own learning rate and networks (actor [256, 256], critic [1024, 1024]).
+# step on average, the policy updated every third critic update.  SAC's reach settings
+# with CrossQ's own learning rate, an actor of [128, 128] and a critic of [256, 256] (CrossQ's own
+# [1024, 1024] critic with one env trained at 17 steps/s on 2 cores).
+# Eight envs of the native vector env stepped at once and 8 updates per vector step: one update per
+# transition, as with one env (the training guide's "Off-policy settings" has the measurements).
 
 mobman/Reach3R-v0: &reach
   n_timesteps: !!float 3e5
   policy: MlpPolicy
-  n_envs: 1
+  n_envs: 8
   normalize: "dict(norm_obs=True, norm_reward=False)"
   learning_rate: !!float 1e-3
   buffer_size: 300000
   batch_size: 256
   learning_starts: 5000
   gamma: 0.98
-  train_freq: 8
+  train_freq: 1
   gradient_steps: 8
   policy_delay: 3
   ent_coef: auto
-  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[1024, 1024]))"
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], qf=[256, 256]))"
 
 mobman/ReachRPR-v0:
   <<: *reach

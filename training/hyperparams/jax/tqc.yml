@@ -1,10 +1,13 @@
-# TQC (SBX, --framework jax) hyper-parameters, keyed by env id, in rl-zoo3's format (as ../tqc.yml:
-# 10 quantiles per critic, the top one of each dropped).
+# TQC (SBX, --framework jax) hyper-parameters, keyed by env id, in rl-zoo3's format (as ../tqc.yml
+# but for the vectorisation and the networks: 10 quantiles per critic, the top one of each dropped).
+# Eight envs of the native vector env stepped at once and 8 updates per vector step: one update per
+# transition, as with one env, with [128, 128] networks (the training guide's "Off-policy settings" has
+# the measurements).
 
 mobman/Reach3R-v0: &reach
   n_timesteps: !!float 3e5
   policy: MlpPolicy
-  n_envs: 1
+  n_envs: 8
   normalize: "dict(norm_obs=True, norm_reward=False)"
   learning_rate: !!float 7.3e-4
   buffer_size: 300000
@@ -12,11 +15,11 @@ mobman/Reach3R-v0: &reach
   learning_starts: 5000
   gamma: 0.98
   tau: 0.02
-  train_freq: 8
+  train_freq: 1
   gradient_steps: 8
   ent_coef: auto
   top_quantiles_to_drop_per_net: 1
-  policy_kwargs: "dict(net_arch=[256, 256], n_critics=2, n_quantiles=10)"
+  policy_kwargs: "dict(net_arch=[128, 128], n_critics=2, n_quantiles=10)"
 
 mobman/ReachRPR-v0:
   <<: *reach
