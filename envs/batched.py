@@ -221,6 +221,45 @@ def goal_features_rows(out, at, pose, ee, goal):
         write_goal_features(out[i], at, pose[i, 2], ee[i, 0], ee[i, 1], goal[i, 0], goal[i, 1])
 
 
+def append_goal_features(observations, n: int, path: bool = False) -> np.ndarray:
+    """Flat observations written without the goal features, with them appended (``float32``).
+
+    ``observations`` is one observation or a batch (rows) of the flat
+    layout of ``n`` joints (``path``: with the path fields) that an env with
+    ``goal_features=False`` writes.  The five entries are those of
+    :func:`goal_features_rows`, computed from the observation's own heading,
+    end effector and set-point: an env with ``goal_features=True`` writes the
+    same numbers from its state, up to the ``float32`` rounding of the
+    entries read here (about 1e-7 of a position, so 1e-6 of the direction to
+    a set-point 0.1 m away).  This lets a model trained with the features act
+    on the observations of an env without them.
+
+    Raises
+    ------
+    ValueError
+        If an observation is not of that layout's length.
+    """
+    from mobman.envs.observation import observation_layout
+
+    layout = observation_layout(n, path)
+    rows = np.asarray(observations, dtype=np.float32)
+    if rows.ndim not in (1, 2) or rows.shape[-1] != layout.size:
+        raise ValueError(
+            f"observations of {n} joints{' with a path' if path else ''} without the goal features have "
+            f"{layout.size} entries, got shape {rows.shape}"
+        )
+    batch = rows.reshape(-1, layout.size)
+    out = np.zeros((len(batch), observation_layout(n, path, goal_features=True).size), dtype=np.float32)
+    out[:, : layout.size] = batch
+    heading = batch[:, layout["heading"]].astype(np.float64)
+    pose = np.zeros((len(batch), 3))
+    pose[:, 2] = np.arctan2(heading[:, 1], heading[:, 0])
+    ee = batch[:, layout["ee_pos"]].astype(np.float64)
+    goal = batch[:, layout["goal"]].astype(np.float64)
+    goal_features_rows(out, layout.size, pose, ee, goal)
+    return out if rows.ndim == 2 else out[0]
+
+
 @_jit
 def path_entries_rows(out, n, tangent_x, tangent_y, path_speed, progress):
     """The path-following entries of every row."""

@@ -654,12 +654,26 @@ class TrainedPolicy:
         The ``VecNormalize`` whose statistics are applied (``None`` if the run used none).
     sample_actions:
         Whether actions are sampled (seeded per episode) instead of the distribution's mode.
+    appends_goal_features:
+        ``(n, path)`` when the run trained with ``goal_features=True`` and acts
+        on an env without them: ``predict`` appends the five entries to each
+        observation (:func:`mobman.envs.batched.append_goal_features`), so it
+        takes the env's own observations; ``None`` otherwise.
+    observation_space:
+        The space of the observations ``predict`` takes (the env's).
     algo, env_id, env_kwargs, run_dir, framework:
         From the run's ``run.json``.
     """
 
     def __init__(
-        self, model, obs_normalizer, info: dict[str, Any], run_dir: Path, sample_actions: bool = False
+        self,
+        model,
+        obs_normalizer,
+        info: dict[str, Any],
+        run_dir: Path,
+        sample_actions: bool = False,
+        appends_goal_features: tuple[int, bool] | None = None,
+        observation_space: Any = None,
     ) -> None:
         self.model = model
         self.obs_normalizer = obs_normalizer
@@ -669,7 +683,8 @@ class TrainedPolicy:
         self.env_kwargs = dict(info.get("env_kwargs") or {})
         self.framework = str(info.get("framework") or "torch")
         self.run_dir = run_dir
-        self.observation_space = model.observation_space
+        self.appends_goal_features = appends_goal_features
+        self.observation_space = model.observation_space if observation_space is None else observation_space
         self.action_space = model.action_space
         self._rng_state: Any = None  # torch CPU generator state (jax: the policy's key) of the sampled draws
         self.predicts_batches = False
@@ -686,7 +701,11 @@ class TrainedPolicy:
         self.predicts_batches = True
 
     def normalize_obs(self, observation):
-        """``observation`` as the model saw it in training."""
+        """``observation`` as the model saw it in training (the goal features appended, where it read them)."""
+        if self.appends_goal_features is not None:
+            from mobman.envs.batched import append_goal_features
+
+            observation = append_goal_features(observation, *self.appends_goal_features)
         if self.obs_normalizer is None or not self.obs_normalizer.norm_obs:
             return observation
         return self.obs_normalizer.normalize_obs(observation)
@@ -837,6 +856,9 @@ def load_policy(
         The env the policy will act in (anything with ``observation_space`` and
         ``action_space``); its spaces must be the run's.  Runs written before
         spaces were stored in ``run.json`` are checked after loading instead.
+        A run trained with ``goal_features=True`` also acts on the same env
+        without them: the policy then appends them to each observation
+        (:func:`goal_features_to_append`).
 
     Returns
     -------
@@ -860,11 +882,57 @@ def load_policy(
     folder = model_folder(run_dir, which)
     algorithm = get_algorithm(info["algo"], str(info.get("framework") or "torch"))
     _check_sample_actions(algorithm, f"run {run_dir}", sample_actions)
-    check_spaces(f"run {run_dir}", info, *_env_spaces(env), env_id)
+    appends = goal_features_to_append(info, env)
+    spaces = _env_spaces(env) if appends is None else (_with_goal_features(env.observation_space), env.action_space)
+    check_spaces(f"run {run_dir}", info, *spaces, env_id)
     model, normalizer = _load_model_and_normalizer(
-        algorithm, folder / MODEL_FILE, folder / VECNORMALIZE_FILE, f"run {run_dir}", env, env_id
+        algorithm, folder / MODEL_FILE, folder / VECNORMALIZE_FILE, f"run {run_dir}", _Spaces(*spaces), env_id
     )
-    return TrainedPolicy(model, normalizer, info, run_dir, sample_actions=sample_actions)
+    return TrainedPolicy(
+        model,
+        normalizer,
+        info,
+        run_dir,
+        sample_actions=sample_actions,
+        appends_goal_features=appends,
+        observation_space=None if appends is None else env.observation_space,
+    )
+
+
+def goal_features_to_append(info: Mapping[str, Any], env: Any) -> tuple[int, bool] | None:
+    """``(n, path)`` when a run trained with ``goal_features=True`` is to act on ``env``, which writes none.
+
+    The goal features are a function of the rest of the observation
+    (:func:`mobman.envs.batched.append_goal_features`), so such a run acts on
+    the flat observations of the same env without them: the evaluation
+    harness scores it on the suite beside the policies that read none.
+    ``None`` for every other case (the spaces are then checked as they are).
+    """
+    if env is None or (info.get("env_kwargs") or {}).get("goal_features") is not True:
+        return None
+    unwrapped = getattr(env, "unwrapped", env)
+    robot = getattr(unwrapped, "robot", None)
+    if robot is None or getattr(unwrapped, "goal_features", True) or getattr(unwrapped, "goal_conditioned", True):
+        return None
+    return int(robot.n), bool(getattr(unwrapped, "path_following", False))
+
+
+def _with_goal_features(space: Any) -> Any:
+    """A Box of ``space``'s dtype five entries longer (only its type and shape are compared)."""
+    from gymnasium import spaces
+
+    from mobman.envs.observation import GOAL_FEATURE_FIELDS
+
+    extra = sum(width for _, width in GOAL_FEATURE_FIELDS if width is not None)
+    return spaces.Box(-np.inf, np.inf, (space.shape[0] + extra,), space.dtype)
+
+
+@dataclass(frozen=True)
+class _Spaces:
+    """The two spaces a model's are checked against."""
+
+    observation_space: Any
+    action_space: Any
 
 
 def load_zip_policy(

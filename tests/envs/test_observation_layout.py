@@ -126,6 +126,32 @@ def test_goal_features_are_the_unit_error_in_both_frames_and_its_log_distance(en
     assert decoded == same  # what a controller reads from it
 
 
+@pytest.mark.parametrize("env_id", ["mobman/Reach3R-v0", "mobman/PathFollow3R-v0", "mobman/ReachDualArm-v0"])
+def test_goal_features_appended_to_an_observation_without_them_are_those_an_env_with_them_writes(env_id):
+    from mobman.envs.batched import append_goal_features
+
+    plain = gym.make(env_id, backend="kinematic")
+    env = gym.make(env_id, backend="kinematic", goal_features=True)
+    n, path = plain.unwrapped.robot.n, plain.unwrapped.path_following
+    obs, _ = env.reset(seed=11)
+    reference, _ = plain.reset(seed=11)
+    written, appended = [obs], [append_goal_features(reference, n, path)]
+    for _ in range(40):
+        action = env.action_space.sample()
+        obs, *_ = env.step(action)
+        reference, *_ = plain.step(action)
+        written.append(obs)
+        appended.append(append_goal_features(reference, n, path))
+    written, appended = np.array(written), np.array(appended)
+    assert appended.dtype == np.float32 and appended.shape == written.shape
+    np.testing.assert_array_equal(appended[:, : reference.size], written[:, : reference.size])
+    np.testing.assert_allclose(appended, written, atol=1e-5)  # float32 rounding of the entries read
+    rows = np.array([reference] * 3)
+    np.testing.assert_array_equal(append_goal_features(rows, n, path), np.array([appended[-1]] * 3))
+    with pytest.raises(ValueError, match=rf"without the goal features have {reference.size} entries, got shape"):
+        append_goal_features(written, n, path)  # already with them
+
+
 def test_goal_features_at_the_goal_give_no_direction_and_the_floor():
     out = [9.0] * 5
     observation.write_goal_features(out, 0, 0.3, 1.0, 2.0, 1.0, 2.0)

@@ -304,3 +304,55 @@ def test_batch_models_steps_a_saved_run_as_a_batch_close_to_one_at_a_time(capsys
     with pytest.raises(ValueError, match="sampled actions are seeded per episode and cannot be stepped as a batch"):
         load_policy(run_dir, ENV, sample_actions=True, env=env).take_batches()
     env.close()
+
+
+@pytest.fixture(scope="module")
+def goal_features_run(tmp_path_factory):
+    """A normalised PPO run trained with goal_features=True."""
+    from tests.training.conftest import FAST_ENV_KWARGS, FAST_HYPERPARAMS
+    from tests.training.helpers import fast_settings, train_fast
+
+    run = tmp_path_factory.mktemp("goal-features") / "run"
+    hyperparams = {**FAST_HYPERPARAMS["ppo"], "normalize": True}
+    env_kwargs = {**FAST_ENV_KWARGS, "goal_features": True}
+    train_fast(fast_settings("ppo", ENV, run, timesteps=64, hyperparams=hyperparams, env_kwargs=env_kwargs))
+    return run
+
+
+def test_a_run_trained_with_goal_features_acts_on_an_env_without_them_as_on_one_with_them(goal_features_run):
+    from mobman.envs.ids import make_env
+    from mobman.training.runs import load_policy
+
+    plain = make_env(ENV, {"backend": "kinematic"})
+    featured = make_env(ENV, {"backend": "kinematic", "goal_features": True})
+    on_plain = load_policy(goal_features_run, ENV, env=plain)
+    on_featured = load_policy(goal_features_run, ENV, env=featured)
+    assert on_plain.appends_goal_features == (3, False) and on_featured.appends_goal_features is None
+    assert on_plain.observation_space == plain.observation_space
+    assert on_featured.observation_space.shape == featured.observation_space.shape
+    obs, _ = plain.reset(seed=4)
+    reference, _ = featured.reset(seed=4)
+    batch = []
+    for _ in range(20):
+        action, _ = on_plain.predict(obs)
+        expected, _ = on_featured.predict(reference)
+        np.testing.assert_allclose(action, expected, atol=1e-4)  # the features' float32 rounding
+        batch.append(obs)
+        obs, *_ = plain.step(action)
+        reference, *_ = featured.step(action)
+    rows, _ = on_plain.predict(np.array(batch))
+    np.testing.assert_allclose(rows, [on_plain.predict(row)[0] for row in batch], atol=1e-6)
+    # only the goal features are made up: another robot is still refused, naming both shapes
+    with pytest.raises(ValueError, match=r"was trained with observations Box\(22,\), but .* has Box\(24,\)"):
+        load_policy(goal_features_run, ENV, env=make_env(ENV, {"backend": "kinematic", "robot": "dual_arm"}))
+
+
+def test_a_goal_features_run_is_scored_on_the_suite_beside_a_controller(capsys, tmp_path, goal_features_run):
+    argv = ["--policy", "pinv", "--policy", str(goal_features_run), *KINEMATIC, *FAST_EVAL[2:], "--episodes", "3"]
+    assert main([*argv, "--out", str(tmp_path / "single")]) == 0, capsys.readouterr().err
+    assert main([*argv, "--out", str(tmp_path / "batched"), "--batch-models"]) == 0, capsys.readouterr().err
+    for name in ("single", "batched"):
+        lines = JsonLines(tmp_path / name / "episodes.jsonl").read()
+        agent = [line for line in lines if line["policy"].startswith("sb3:")]
+        assert [line["seed"] for line in agent] == [line["seed"] for line in lines if line["policy"] == "pinv"]
+        assert len(agent) == 3
