@@ -12,6 +12,7 @@ Usage::
                                       [--framework jax ppo=torch] [--conf-file ppo=FILE]
                                       [--timesteps 300000 ppo=2000000]
                                       [--env mobman/Reach3R-v0] [--env-kwargs KEY=VALUE ...]
+                                      [--train-env-kwargs [ALGO:]KEY=VALUE ...]
                                       [--backends kinematic pymunk]
                                       [--vec-env dummy] [--controllers hybrid pinv] [--episodes 100]
                                       [--out results/compare] [--no-train] [--stochastic] [--batch-models]
@@ -25,7 +26,12 @@ Lagrangian multiplier on the cost; ``ppo-joint-penalty``: 10 per step within
 epsilon of a joint limit, no singularity price), trained into ``<variant>_seed<seed>``
 and tabulated under their own names.  ``--framework``, ``--conf-file`` and
 ``--timesteps`` take one value for every run or ``ALGO=VALUE`` items
-(``--framework jax ppo=torch``: SBX for all but PPO).  ``--backends
+(``--framework jax ppo=torch``: SBX for all but PPO).  ``--train-env-kwargs`` adds the
+reward's and the observation's env keywords (:data:`TRAIN_ONLY_KEYS`) to the
+training of every run or, as ``ALGO:KEY=VALUE``, of one algorithm's runs
+(``ppo:success_bonus=50 sac:goal_features=True``); the evaluation keeps
+``--env-kwargs``, so every run is scored on the same suite (a run trained
+with the goal features appends them itself).  ``--backends
 kinematic pymunk`` trains and scores the whole grid once per backend
 (``backend=<b>`` added to the env keywords), into ``OUT/runs/<backend>/``
 and ``OUT/eval/<backend>/`` (:func:`runs_folder`, :func:`eval_folder`), in
@@ -184,6 +190,54 @@ def per_algorithm(
     return chosen
 
 
+#: Env keywords ``--train-env-kwargs`` takes: the reward's and the observation's, which leave the suite's
+#: starts and dynamics as they are (a run trained with ``goal_features=True`` is scored on envs without them).
+TRAIN_ONLY_KEYS = ("reward_type", "success_bonus", "singularity_penalty", "constraint_penalty", "goal_features")
+
+
+def training_env_kwargs(values: Sequence[str] | None, name: str) -> list[str]:
+    """The ``--train-env-kwargs`` items (``KEY=VALUE``, ``ALGO:KEY=VALUE``) that reach the grid name ``name``.
+
+    As for :func:`per_algorithm`, an item scoped to the grid name wins over
+    one scoped to its algorithm, which wins over an unscoped one.  Checked
+    by :func:`check_training_env_kwargs`.
+    """
+    ranked: dict[str, tuple[int, str]] = {}
+    for item in values or ():
+        scope, key, value = _scoped_item(item)
+        rank = 0 if scope is None else 2 if scope == name else 1 if scope == base_algorithm(name) else -1
+        if rank >= 0 and rank >= ranked.get(key, (-1, ""))[0]:
+            ranked[key] = (rank, value)
+    return [f"{key}={value}" for key, (_, value) in ranked.items()]
+
+
+def _scoped_item(item: str) -> tuple[str | None, str, str]:
+    """``[ALGO:]KEY=VALUE`` as (scope or ``None``, key, value text)."""
+    assignment, scope = item, None
+    head, colon, tail = item.partition(":")
+    if colon and "=" not in head:
+        scope, assignment = head, tail
+    key, sep, value = assignment.partition("=")
+    if not sep or not key.strip().isidentifier():
+        raise ValueError(f"--train-env-kwargs: expected KEY=VALUE or ALGO:KEY=VALUE, got {item!r}")
+    return scope, key.strip(), value
+
+
+def check_training_env_kwargs(values: Sequence[str] | None, names: Sequence[str]) -> None:
+    """Refuse a ``--train-env-kwargs`` item of another shape, scope, key or value, naming it."""
+    for item in values or ():
+        scope, key, value = _scoped_item(item)
+        if scope is not None and scope not in names and scope not in {base_algorithm(n) for n in names}:
+            grid = " ".join(names)
+            raise ValueError(f"--train-env-kwargs: {item!r} names {scope!r}, which is not in --algos ({grid})")
+        if key not in TRAIN_ONLY_KEYS:
+            raise ValueError(
+                f"--train-env-kwargs: {item!r} sets {key!r}; it takes the reward's and the observation's keywords "
+                f"({', '.join(TRAIN_ONLY_KEYS)}), the others go in --env-kwargs (training and evaluation)"
+            )
+        parse_assignments([f"{key}={value}"], "--train-env-kwargs")
+
+
 def runs_folder(root: Path, backend: str | None = None) -> Path:
     """Where a grid's run directories live: ``ROOT/runs``, with ``--backends`` ``ROOT/runs/<backend>``."""
     return root / "runs" / backend if backend else root / "runs"
@@ -232,7 +286,8 @@ def train_command(
         command += ["--conf-file", conf_file]
     if timesteps:
         command += ["--timesteps", timesteps]
-    env_kwargs = grid_env_kwargs(args, backend, variant.env_kwargs)
+    extra = [*variant.env_kwargs, *training_env_kwargs(args.train_env_kwargs, algo)]
+    env_kwargs = grid_env_kwargs(args, backend, extra)
     if env_kwargs:
         command += ["--env-kwargs", *env_kwargs]
     if args.n_envs:
@@ -673,6 +728,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--env", default="mobman/Reach3R-v0")
     parser.add_argument("--env-kwargs", nargs="+", metavar="KEY=VALUE", help="for training and evaluation")
+    parser.add_argument(
+        "--train-env-kwargs",
+        nargs="+",
+        metavar="[ALGO:]KEY=VALUE",
+        help="env keywords for training only, for every run or per algorithm (ppo:success_bonus=50 "
+        f"sac:goal_features=True): {', '.join(TRAIN_ONLY_KEYS)}; the evaluation keeps --env-kwargs",
+    )
     parser.add_argument("--n-envs", type=positive_int, help="override n_envs of the YAML")
     parser.add_argument(
         "--parallel", type=positive_int, default=1, help="runs trained at once, each with one torch thread (1)"
@@ -813,6 +875,7 @@ def check_grid(args: argparse.Namespace) -> list[str]:
     conf_files = per_algorithm(args.conf_file, "--conf-file", names)
     resolve_env_id(args.env)
     env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")
+    check_training_env_kwargs(args.train_env_kwargs, names)
     for backend in args.backends or ():
         if backend not in BACKENDS:
             raise ValueError(f"--backends: unknown backend {backend!r}; the envs have {', '.join(BACKENDS)}")

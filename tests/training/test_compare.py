@@ -159,6 +159,34 @@ def test_variant_backend_and_framework_reach_the_training_command(tmp_path):
     assert evaluation[evaluation.index("--env-kwargs") + 1 :][:2] == ["success_bonus=10", "backend=pymunk"]
 
 
+def test_training_env_kwargs_reach_each_algorithm_s_runs_and_not_the_evaluation(tmp_path):
+    argv = ["--algos", "ppo", "ppo-joint-penalty", "sac", "tqc", "--env-kwargs", "backend=kinematic"]
+    argv += ["--train-env-kwargs", "success_bonus=10", "goal_features=True", "ppo:success_bonus=50"]
+    argv += ["ppo:goal_features=False", "ppo-joint-penalty:constraint_penalty=5", "tqc:success_bonus=20"]
+    args = compare.build_parser().parse_args(argv)
+    assert compare.check_grid(args) == ["ppo", "ppo-joint-penalty", "sac", "tqc"]
+
+    def kwargs(algo):
+        command = compare.train_command(algo, 0, tmp_path / algo, args)
+        items = command[command.index("--env-kwargs") + 1 :]
+        return items[: next((i for i, item in enumerate(items) if item.startswith("--")), len(items))]
+
+    assert compare.parse_assignments(kwargs("ppo"), "") == {
+        "backend": "kinematic", "success_bonus": 50, "goal_features": False,
+    }  # fmt: skip
+    # a variant's own keywords come first and an item naming it wins over one naming its algorithm
+    assert compare.parse_assignments(kwargs("ppo-joint-penalty"), "") == {
+        "backend": "kinematic", "constraint_penalty": 5, "success_bonus": 50, "goal_features": False,
+    }  # fmt: skip
+    assert compare.parse_assignments(kwargs("sac"), "") == {
+        "backend": "kinematic", "success_bonus": 10, "goal_features": True,
+    }  # fmt: skip
+    assert compare.parse_assignments(kwargs("tqc"), "")["success_bonus"] == 20
+    evaluation = compare.evaluation_command([tmp_path / "sac"], [], tmp_path / "eval", args)
+    assert evaluation[evaluation.index("--env-kwargs") + 1] == "backend=kinematic"
+    assert not any("goal_features" in item or "success_bonus" in item for item in evaluation)
+
+
 def test_backends_give_each_run_its_own_folder_and_log(tmp_path):
     args = compare.build_parser().parse_args(
         ["--algos", "ppo", "ppo-penalty", "--seeds", "2", "--backends", "kinematic", "pymunk"]
@@ -189,6 +217,9 @@ def test_backends_give_each_run_its_own_folder_and_log(tmp_path):
             "unknown hyper-parameter 'tau' for crossq",
         ),
         (["--algos", "ppo-penalty", "--framework", "tf"], "unknown framework 'tf'"),
+        (["--algos", "ppo", "--train-env-kwargs", "sac:goal_features=True"], "names 'sac', which is not in --algos"),
+        (["--train-env-kwargs", "backend=pymunk"], "sets 'backend'; it takes the reward's and the observation's"),
+        (["--train-env-kwargs", "goal_features"], "expected KEY=VALUE or ALGO:KEY=VALUE, got 'goal_features'"),
     ],
 )
 def test_bad_grid_options_are_refused_before_anything_runs(tmp_path, capsys, argv, message):
