@@ -179,8 +179,8 @@ def per_algorithm(
                 raise ValueError(f"{option}: two values for every algorithm ({default!r}, {item!r})")
             default = item
             continue
-        if strict and name not in names and name not in {base_algorithm(n) for n in names}:
-            raise ValueError(f"{option}: {item!r} names {name!r}, which is not in --algos ({' '.join(names)})")
+        if strict:
+            check_in_grid(option, item, name, names)
         named[name] = value
     chosen = {}
     for name in names:
@@ -227,15 +227,20 @@ def check_training_env_kwargs(values: Sequence[str] | None, names: Sequence[str]
     """Refuse a ``--train-env-kwargs`` item of another shape, scope, key or value, naming it."""
     for item in values or ():
         scope, key, value = _scoped_item(item)
-        if scope is not None and scope not in names and scope not in {base_algorithm(n) for n in names}:
-            grid = " ".join(names)
-            raise ValueError(f"--train-env-kwargs: {item!r} names {scope!r}, which is not in --algos ({grid})")
+        if scope is not None:
+            check_in_grid("--train-env-kwargs", item, scope, names)
         if key not in TRAIN_ONLY_KEYS:
             raise ValueError(
                 f"--train-env-kwargs: {item!r} sets {key!r}; it takes the reward's and the observation's keywords "
                 f"({', '.join(TRAIN_ONLY_KEYS)}), the others go in --env-kwargs (training and evaluation)"
             )
         parse_assignments([f"{key}={value}"], "--train-env-kwargs")
+
+
+def check_in_grid(option: str, item: str, name: str, names: Sequence[str]) -> None:
+    """Refuse an ``option`` item naming ``name`` when it is neither a grid name nor one's algorithm."""
+    if name not in names and name not in {base_algorithm(n) for n in names}:
+        raise ValueError(f"{option}: {item!r} names {name!r}, which is not in --algos ({' '.join(names)})")
 
 
 def runs_folder(root: Path, backend: str | None = None) -> Path:
