@@ -93,8 +93,8 @@ def _run_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--batch-models",
         action="store_true",
-        help="step saved models' deterministic actions as batches too (for thousands of starts: each action within "
-        "about one float32 ulp of one episode at a time; sampled actions stay one at a time)",
+        help="step saved models as batches too, their modes and their sampled actions (for thousands of starts: "
+        "each action within about one float32 ulp of one episode at a time)",
     )
     parser.add_argument(
         "--ray",

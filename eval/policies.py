@@ -9,7 +9,7 @@ policy from it next to their own env.  Five kinds:
   ``mobman.training.runs.load_policy(run_dir, env_id, **params)``
   (``params={"sample_actions": True}`` scores actions drawn from the
   policy's distribution, seeded per episode, instead of its mode;
-  ``params={"batched": True}`` steps its mode as a batch, see
+  ``params={"batched": True}`` steps it as a batch, see
   :func:`predicts_batches`);
 * ``"sb3-zip"``: a bare SB3 model file (``model.save("agent")`` ->
   ``agent.zip``), loaded by ``mobman.training.runs.load_zip_policy``;
@@ -221,13 +221,10 @@ def spec_predicts_batches(spec: PolicySpec) -> bool | None:
 
 
 def batch_models(specs: Sequence[PolicySpec]) -> list[PolicySpec]:
-    """``specs`` with every saved policy that scores its mode asked to take batches (``mobman-eval --batch-models``).
-
-    Sampled actions stay one episode at a time (see :func:`predicts_batches`).
-    """
+    """``specs`` with every saved policy asked to take batches (``mobman-eval --batch-models``), sampled ones too."""
     return [
         PolicySpec(spec.label, spec.kind, spec.source, {**spec.params, "batched": True})
-        if spec.kind in SAVED_KINDS and not spec.params.get("sample_actions")
+        if spec.kind in SAVED_KINDS
         else spec
         for spec in specs
     ]
@@ -248,9 +245,10 @@ def predicts_batches(policy: Any) -> bool:
     batches (``mobman-eval --batch-models``, for thousands of starts) gets
     them: its records are then those of the batched forward passes, the same
     for the same command, within about one float32 ulp per action of one
-    episode at a time.  Sampled actions are never batched: one random stream
-    per policy, reseeded at every episode start, would draw other actions in
-    a batch.
+    episode at a time.  Sampled actions batch the same way: each row draws
+    its noise from its own episode's generator
+    (:mod:`mobman.training.sampling`), so a row's draws are those of its
+    episode alone and only the forward pass's rounding differs.
     """
     declared = getattr(policy, "predicts_batches", None)
     if isinstance(declared, bool):

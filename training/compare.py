@@ -757,7 +757,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--batch-models",
         action="store_true",
-        help="mobman-eval --batch-models: the runs' deterministic actions stepped as batches (for thousands of starts)",
+        help="mobman-eval --batch-models: the runs stepped as batches, mode and sampled (for thousands of starts)",
     )
     parser.add_argument("--no-report", action="store_true", help="mobman-eval --no-report: the results only")
     parser.add_argument("--no-animation", action="store_true", help="mobman-eval --no-animation")

@@ -20,12 +20,10 @@ and why, in favour of the newest complete one.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import re
 import zipfile
-import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +34,7 @@ import yaml
 
 from mobman.envs.robot import check_flag
 from mobman.eval.storage import LOCK_FILE, read_json, write_json
+from mobman.training.sampling import EpisodeNoise, check_samplable, pad_batch, padded_rows, sampled_actions
 
 RUN_FORMAT = "mobman-run"
 #: 1: no manifests, no spaces in run.json; 2: both.
@@ -617,10 +616,6 @@ def saved_policy_kind(path: str | Path) -> str | None:
     return None
 
 
-#: Fewest rows a JAX policy's batch is padded to (:meth:`TrainedPolicy.take_batches`).
-PAD_ROWS = 8
-
-
 class TrainedPolicy:
     """A trained SB3 model that takes raw env observations.
 
@@ -633,14 +628,14 @@ class TrainedPolicy:
        ``False``): this object exists to score finished runs.
 
     With ``sample_actions=True`` every action is drawn from the policy's
-    distribution whatever ``deterministic`` says, and the draws are
-    reproducible: at each episode start (``episode_start`` true) the policy's
-    own torch generator state is seeded from the episode's first observation,
-    so an episode replays identically in any worker and in any order.  The
-    draws run under :func:`torch.random.fork_rng`, so the caller's torch
-    random stream is left as it was, and two such policies stepped in turn
-    draw as they would alone.  A ``jax`` run's policy draws from its JAX key
-    instead, which is seeded and kept per policy in the same way.
+    Gaussian whatever ``deterministic`` says, with noise from one generator
+    per episode seeded from the episode's first observation
+    (:mod:`mobman.training.sampling`): an episode replays identically in any
+    worker and in any order, a batch draws row by row what each episode
+    draws alone, and neither the caller's torch stream nor the model's JAX
+    key is touched.  The returned ``state`` holds each row's episode id;
+    pass it back (as SB3's ``predict`` loop does) so that a batch may be cut
+    to its running rows.
 
     :meth:`take_batches` lets the evaluation harness step its mode as a
     batch of envs (``predicts_batches``; see
@@ -678,6 +673,8 @@ class TrainedPolicy:
         self.model = model
         self.obs_normalizer = obs_normalizer
         self.sample_actions = check_flag("sample_actions", sample_actions)
+        if self.sample_actions:
+            check_samplable(model, str(run_dir))
         self.algo = str(info["algo"])
         self.env_id = str(info["env_id"])
         self.env_kwargs = dict(info.get("env_kwargs") or {})
@@ -686,18 +683,16 @@ class TrainedPolicy:
         self.appends_goal_features = appends_goal_features
         self.observation_space = model.observation_space if observation_space is None else observation_space
         self.action_space = model.action_space
-        self._rng_state: Any = None  # torch CPU generator state (jax: the policy's key) of the sampled draws
+        self._noise = EpisodeNoise()
         self.predicts_batches = False
 
     def take_batches(self) -> None:
-        """Let the harness step this policy's mode as a batch (``predicts_batches``); refused for sampled actions.
+        """Let the harness step this policy as a batch (``predicts_batches``).
 
         A JAX policy then pads each batch to the next power of two rows
-        (at least :data:`PAD_ROWS`), so that a batch whose running rows
+        (at least :data:`mobman.training.sampling.PAD_ROWS`), so that a batch whose running rows
         shrink compiles its forward pass a few times instead of once per size.
         """
-        if self.sample_actions:
-            raise ValueError("sampled actions are seeded per episode and cannot be stepped as a batch")
         self.predicts_batches = True
 
     def normalize_obs(self, observation):
@@ -712,67 +707,47 @@ class TrainedPolicy:
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """Actions for one observation or a batch, as :meth:`BaseAlgorithm.predict`."""
-        stream: contextlib.AbstractContextManager[None]
-        if not self.sample_actions:
-            stream = contextlib.nullcontext()
-        elif self.framework == "jax":
-            stream, deterministic = self._own_jax_stream(observation, episode_start), False
-        else:
-            stream, deterministic = self._own_torch_stream(observation, episode_start), False
+        if self.sample_actions:
+            return self._sampled(observation, state, episode_start)
         observation = self.normalize_obs(observation)
         rows = None  # a JAX batch's own rows, before padding
         if self.predicts_batches and self.framework == "jax" and np.ndim(observation) == 2:
             rows = len(observation)
-            padded = max(PAD_ROWS, 1 << (rows - 1).bit_length())
-            observation = np.concatenate([observation, np.repeat(observation[-1:], padded - rows, axis=0)])
-        with stream:
-            action, state = self.model.predict(
-                observation, state=state, episode_start=episode_start, deterministic=deterministic
-            )
+            observation = pad_batch(observation, padded_rows(rows))
+        action, state = self.model.predict(
+            observation, state=state, episode_start=episode_start, deterministic=deterministic
+        )
         return (action, state) if rows is None else (action[:rows], state)
 
-    @contextlib.contextmanager
-    def _own_torch_stream(self, observation, episode_start):
-        """Run the draws on this policy's generator state, reseeded at an episode start."""
-        import torch
-
-        with torch.random.fork_rng(devices=[]):
-            if episode_start is None or np.any(episode_start) or self._rng_state is None:
-                torch.manual_seed(observation_seed(observation))
-            else:
-                torch.set_rng_state(self._rng_state)
-            yield
-            self._rng_state = torch.get_rng_state()
-
-    @contextlib.contextmanager
-    def _own_jax_stream(self, observation, episode_start):
-        """Draw from this policy's own JAX key (SBX policies split ``policy.key`` per sampled action)."""
-        import jax
-
-        policy = self.model.policy
-        previous = policy.key
-        if episode_start is None or np.any(episode_start) or self._rng_state is None:
-            policy.key = jax.random.PRNGKey(observation_seed(observation))
-        else:
-            policy.key = self._rng_state
-        try:
-            yield
-            self._rng_state = policy.key
-        finally:
-            policy.key = previous
+    def _sampled(self, observation, state, episode_start):
+        """Draws of the policy's Gaussian, one generator per episode (:mod:`mobman.training.sampling`)."""
+        single = not is_batch(observation, self.observation_space)
+        batch = _as_batch(observation) if single else observation
+        rows = len(next(iter(batch.values()))) if isinstance(batch, Mapping) else len(batch)
+        noise, ids = self._noise.draw(batch, rows, int(np.prod(self.action_space.shape)), state, episode_start)
+        actions = sampled_actions(self.model, self.normalize_obs(batch), noise, self.framework)
+        return (actions[0] if single else actions), ids
 
     def __repr__(self) -> str:
         sampled = ", sample_actions=True" if self.sample_actions else ""
         return f"TrainedPolicy(algo={self.algo!r}, env_id={self.env_id!r}, run_dir={str(self.run_dir)!r}{sampled})"
 
 
-def observation_seed(observation) -> int:
-    """A 32-bit seed from an observation's float32 bytes (a dict's entries in key order)."""
+def is_batch(observation, space) -> bool:
+    """Whether ``observation`` is a batch of ``space``'s observations (one more leading axis)."""
+    from gymnasium import spaces
+
+    if isinstance(observation, Mapping) and isinstance(space, spaces.Dict):
+        key = next(iter(space.spaces))
+        return np.ndim(observation[key]) == len(space.spaces[key].shape) + 1
+    return np.ndim(observation) == len(getattr(space, "shape", ()) or ()) + 1
+
+
+def _as_batch(observation):
+    """One observation as a batch of one row (a dict's entries each)."""
     if isinstance(observation, Mapping):
-        parts = [np.asarray(observation[key], dtype=np.float32).tobytes() for key in sorted(observation)]
-    else:
-        parts = [np.asarray(observation, dtype=np.float32).tobytes()]
-    return zlib.crc32(b"".join(parts))
+        return {key: np.asarray(value)[None] for key, value in observation.items()}
+    return np.asarray(observation)[None]
 
 
 def _check_sample_actions(algorithm, source: str, sample_actions: bool) -> None:

@@ -273,8 +273,11 @@ def test_a_zip_whose_schedules_need_an_absent_package_loads_for_prediction(tmp_p
 
 
 def test_batch_models_steps_a_saved_run_as_a_batch_close_to_one_at_a_time(capsys, tmp_path, run_dir):
-    """--batch-models: the same episodes, one predict call per step for the rows, actions within float32 rounding."""
-    from mobman.eval.policies import batch_models, parse_policy, spec_predicts_batches
+    """--batch-models: the same episodes, one predict call per step for the rows, actions within float32 rounding.
+
+    Sampled actions too: each row draws from its own episode's generator, so a batch's draws are its episodes'.
+    """
+    from mobman.eval.policies import spec_predicts_batches
     from mobman.eval.results import ResultsFolder
 
     argv = ["--policy", str(run_dir), "--stochastic", str(run_dir), "--episodes", "6", "--workers", "1"]
@@ -284,7 +287,8 @@ def test_batch_models_steps_a_saved_run_as_a_batch_close_to_one_at_a_time(capsys
     capsys.readouterr()
     specs = ResultsFolder(tmp_path / "batched").load().policies
     assert specs["sb3:ppo-run0"].params == {"batched": True} and spec_predicts_batches(specs["sb3:ppo-run0"])
-    assert not spec_predicts_batches(specs["sb3:ppo-run0:sampled"])  # sampled actions stay one at a time
+    sampled = specs["sb3:ppo-run0:sampled"]
+    assert sampled.params == {"sample_actions": True, "batched": True} and spec_predicts_batches(sampled)
     single, batched = (JsonLines(tmp_path / name / "episodes.jsonl").read() for name in ("single", "batched"))
     key = lambda line: (line["policy"], line["episode"])  # noqa: E731
     single, batched = sorted(single, key=key), sorted(batched, key=key)
@@ -292,17 +296,36 @@ def test_batch_models_steps_a_saved_run_as_a_batch_close_to_one_at_a_time(capsys
     for one, many in zip(single, batched):
         assert (one["seed"], one["success"], one["steps"]) == (many["seed"], many["success"], many["steps"])
         np.testing.assert_allclose(many["final_error"], one["final_error"], rtol=1e-4)
-        if one["policy"].endswith(":sampled"):
-            assert one["final_error"] == many["final_error"]
-    # the bad combination is refused where it enters
-    (sampled,) = batch_models([parse_policy(str(run_dir), sample_actions=True)])
-    assert "batched" not in sampled.params
+    errors = {line["episode"]: line["final_error"] for line in single if line["policy"].endswith(":sampled")}
+    modes = {line["episode"]: line["final_error"] for line in single if not line["policy"].endswith(":sampled")}
+    assert errors != modes  # the sampled episodes are draws, not the mode
+
+
+def test_sampled_actions_of_a_batch_are_those_of_each_episode_alone_whatever_its_rows(run_dir):
+    """Rows keep their episodes' generators through the state they return, when a batch is cut to some rows."""
     from mobman.envs.ids import make_env
     from mobman.training.runs import load_policy
 
     env = make_env(ENV, {"backend": "kinematic"})
-    with pytest.raises(ValueError, match="sampled actions are seeded per episode and cannot be stepped as a batch"):
-        load_policy(run_dir, ENV, sample_actions=True, env=env).take_batches()
+    observations = np.stack([env.reset(seed=seed)[0] for seed in range(5)])
+    alone = []
+    for row in range(5):
+        policy = load_policy(run_dir, ENV, sample_actions=True, env=env)
+        first, state = policy.predict(observations[row], episode_start=np.array([True]))
+        second, _ = policy.predict(observations[row], state=state, episode_start=np.array([False]))
+        alone.append((first, second))
+    policy = load_policy(run_dir, ENV, sample_actions=True, env=env)
+    policy.take_batches()
+    first, state = policy.predict(observations, episode_start=np.ones(5, dtype=bool))
+    live = np.array([0, 2, 3])  # rows 1 and 4 have ended: the batch goes on with the others
+    second, _ = policy.predict(observations[live], state=state[live], episode_start=np.zeros(3, dtype=bool))
+    for row in range(5):
+        np.testing.assert_allclose(first[row], alone[row][0], atol=1e-6)
+    for index, row in enumerate(live):
+        np.testing.assert_allclose(second[index], alone[row][1], atol=1e-6)
+    assert not np.allclose(first[live], second)  # a second draw, not the first again
+    with pytest.raises(ValueError, match=r"one integer episode id per row, 3 rows; got float64 of shape \(2,\)"):
+        policy.predict(observations[live], state=np.zeros(2), episode_start=np.zeros(3, dtype=bool))
     env.close()
 
 

@@ -179,6 +179,23 @@ def test_mobman_eval_scores_a_jax_run_with_sampled_actions_reproducible_per_epis
     np.testing.assert_array_equal(np.array(first), np.array(again))
     assert not np.array_equal(first[0], first[1])  # draws, not the mode
     np.testing.assert_array_equal(np.asarray(sampled.model.policy.key), key_before)  # the model's own key untouched
+    # a batch draws, row by row, what each episode draws alone
+    observations = np.stack([env.reset(seed=seed)[0] for seed in range(3)])
+    batch, _ = sampled.predict(observations, episode_start=np.ones(3, dtype=bool))
+    for row in range(3):
+        alone, _ = load_policy(run_dir, ENV_ID, sample_actions=True, env=env).predict(observations[row])
+        np.testing.assert_allclose(batch[row], alone, atol=1e-6)
+    # and the draws follow SBX's own sampling
+    draws, ours, state = 2000, [], None
+    for step in range(draws):
+        action, state = sampled.predict(observation, state=state, episode_start=np.array([step == 0]))
+        ours.append(action)
+    batch = sampled.normalize_obs(np.repeat(observation[None], draws, axis=0))
+    theirs, _ = sampled.model.predict(batch, deterministic=False)
+    ours, spread = np.array(ours), theirs.std(axis=0)
+    assert spread.min() > 1e-3
+    np.testing.assert_allclose(ours.mean(axis=0), theirs.mean(axis=0), atol=float(6 * spread.max() / np.sqrt(draws)))
+    np.testing.assert_allclose(ours.std(axis=0), spread, rtol=0.12)
     env.close()
 
 
@@ -219,7 +236,8 @@ def test_a_jax_policy_pads_its_batches_to_powers_of_two_and_keeps_each_rows_acti
     """take_batches: a batch of any size compiles for a few padded sizes, and each row's mode is its own."""
     import gymnasium as gym
 
-    from mobman.training.runs import PAD_ROWS, load_policy
+    from mobman.training.runs import load_policy
+    from mobman.training.sampling import PAD_ROWS
 
     run_dir, _, _ = sac_run
     env = gym.make(ENV_ID, **FAST_ENV_KWARGS)

@@ -111,3 +111,37 @@ def test_two_sampled_policies_stepped_in_turn_draw_as_they_would_alone(run_dir):
             observations[i] = envs[i].step(action)[0]
     for i in range(2):
         np.testing.assert_array_equal(np.array(actions[i]), alone[i])
+
+
+@pytest.fixture(scope="module")
+def ppo_run_dir(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sampled") / "ppo"
+    train_fast(fast_settings("ppo", ENV, folder, timesteps=64))
+    return folder
+
+
+@pytest.mark.parametrize("run", ["run_dir", "ppo_run_dir"])
+def test_sampled_actions_follow_the_policys_own_distribution(request, run):
+    """Draws through the per-episode generators have the mean and spread of the model's own sampled predict.
+
+    SAC's squashed Gaussian and PPO's clipped one.
+    """
+    import torch
+
+    policy = load_policy(request.getfixturevalue(run), ENV, sample_actions=True)
+    env = gym.make(ENV, **FAST_ENV_KWARGS)
+    observation, _ = env.reset(seed=3)
+    draws = 4000
+    ours, state = [], None
+    for step in range(draws):  # one long episode at a fixed observation
+        action, state = policy.predict(observation, state=state, episode_start=np.array([step == 0]))
+        ours.append(action)
+    torch.manual_seed(0)
+    batch = policy.normalize_obs(np.repeat(observation[None], draws, axis=0))
+    theirs, _ = policy.model.predict(batch, deterministic=False)
+    ours = np.array(ours)
+    spread = theirs.std(axis=0)
+    assert spread.min() > 1e-3  # a distribution, not a point
+    np.testing.assert_allclose(ours.mean(axis=0), theirs.mean(axis=0), atol=float(6 * spread.max() / np.sqrt(draws)))
+    np.testing.assert_allclose(ours.std(axis=0), spread, rtol=0.1)
+    env.close()
