@@ -3,7 +3,8 @@
 Each (algorithm, seed) run trains in its own ``mobman-train`` process, one
 after another, into ``OUT/runs/<algo>_seed<seed>``; a finished run is kept,
 an unfinished one is resumed, so the script can be interrupted and started
-again.  Then one ``mobman-eval`` call scores every run directory beside the
+again.  An existing run of other settings than the grid's is refused, naming
+the differences (:func:`kept_run_problem`).  Then one ``mobman-eval`` call scores every run directory beside the
 model-based controllers on the same seeded suite, into ``OUT/eval``.
 
 Usage::
@@ -99,7 +100,7 @@ from mobman.envs.arguments import non_negative_int, parse_assignments, positive_
 from mobman.envs.ids import resolve_env_id
 from mobman.training.algorithms import DEFAULT_FRAMEWORK, get_algorithm
 from mobman.training.environment import VEC_ENVS
-from mobman.training.runs import atomic_write_json, is_run_dir, read_run_info
+from mobman.training.runs import atomic_write_json, is_run_dir, read_run_info, read_zoo_yaml
 
 PROG = "python -m mobman.training.compare"
 
@@ -265,17 +266,25 @@ def eval_command() -> list[str]:
 
 
 def train_command(
-    algo: str, seed: int, run_dir: Path, args: argparse.Namespace, backend: str | None = None
+    algo: str, seed: int, run_dir: Path, args: argparse.Namespace, backend: str | None = None, check: bool = True
 ) -> list[str]:
     """The ``mobman-train`` command that creates, resumes or skips one run (``[]``: already finished).
 
     ``algo`` is a grid name (an algorithm or a :data:`VARIANTS` name);
     ``backend`` adds ``backend=<backend>`` to the env keywords (``--backends``).
+    With ``check``, an existing run of other settings (:func:`kept_run_problem`)
+    raises ``ValueError`` naming the differences, instead of being kept or resumed.
     """
     base = [sys.executable, "-m", "mobman.training", *(["--no-progress-bar"] if args.no_progress_bar else [])]
     timesteps = per_algorithm(args.timesteps, "--timesteps", [algo], strict=False).get(algo)
     if is_run_dir(run_dir):
         info = read_run_info(run_dir)
+        problem = kept_run_problem(run_dir, info, algo, seed, args, backend) if check else None
+        if problem is not None:
+            raise ValueError(
+                f"{run_dir} holds a run of other settings than this grid's {algo} seed {seed}: {problem}; "
+                "give another --out, or move the run away"
+            )
         target = positive_int(timesteps) if timesteps else info["n_timesteps"]
         if info.get("status") == "finished" and info["num_timesteps"] >= target:
             return []
@@ -306,6 +315,47 @@ def train_command(
     if args.vec_env:
         command += ["--vec-env", args.vec_env]
     return [*command, *variant.train_args]
+
+
+def kept_run_problem(
+    run_dir: Path, info: dict[str, Any], algo: str, seed: int, args: argparse.Namespace, backend: str | None
+) -> str | None:
+    """How the existing run in ``run_dir`` differs from the grid's ``algo`` seed ``seed``; ``None`` if it does not.
+
+    A kept or resumed run must be the one the command would train: its
+    algorithm, framework, env id, seed, hyper-parameter file, Lagrangian
+    option and every env keyword the grid sets, and no env keyword beyond
+    those and its YAML entry's own.  The steps may differ (a run is resumed
+    up to ``--timesteps``).
+    """
+    variant = VARIANTS.get(algo, Variant(algo))
+    framework = per_algorithm(args.framework, "--framework", [algo], strict=False).get(algo) or DEFAULT_FRAMEWORK
+    conf_file = per_algorithm(args.conf_file, "--conf-file", [algo], strict=False).get(algo)
+    problems = []
+    expected = {"algo": variant.algo, "framework": framework, "seed": seed}
+    expected["hyperparams_file"] = Path(conf_file).name if conf_file else None
+    for key, value in expected.items():
+        stored = info.get(key) if key != "framework" else info.get(key) or DEFAULT_FRAMEWORK
+        if stored != value:
+            problems.append(f"{key} {stored!r}, not {value!r}")
+    if info.get("env_id") not in {args.env, resolve_env_id(args.env).id}:
+        problems.append(f"env {info.get('env_id')!r}, not {args.env!r}")
+    lagrangian = "--lagrangian-budget" in variant.train_args
+    if bool(info.get("lagrangian")) != lagrangian:
+        problems.append("a Lagrangian multiplier" if not lagrangian else "no Lagrangian multiplier")
+    extra = [*variant.env_kwargs, *training_env_kwargs(args.train_env_kwargs, algo)]
+    wanted = parse_assignments(grid_env_kwargs(args, backend, extra), "--env-kwargs")
+    stored_kwargs = dict(info.get("env_kwargs") or {})
+    for key, value in wanted.items():
+        if key not in stored_kwargs:
+            problems.append(f"no {key}, not {key}={value!r}")
+        elif stored_kwargs[key] != value:
+            problems.append(f"{key}={stored_kwargs[key]!r}, not {value!r}")
+    entry = (read_zoo_yaml(run_dir / "config.yml") or {}).get("env_kwargs")
+    own = set(entry) if isinstance(entry, dict) else set()
+    for key in sorted(set(stored_kwargs) - set(wanted) - own):
+        problems.append(f"{key}={stored_kwargs[key]!r}, which the grid does not set")
+    return "; ".join(problems) or None
 
 
 def evaluation_command(
@@ -826,7 +876,11 @@ def _main(argv: list[str] | None) -> int:
     log: dict = {"command": command_line(argv if argv is not None else sys.argv[1:]), "runs": []}
     if args.ray is None:
         runs_folder(root).mkdir(parents=True, exist_ok=True)
-        jobs = grid_jobs(algorithms, root, args)
+        try:
+            jobs = grid_jobs(algorithms, root, args)
+        except ValueError as error:
+            print(f"{PROG}: error: {error}", file=sys.stderr)
+            return 2
         with ChildProcesses() as children:
             status = train_all(jobs, args.parallel, root / "logs", log, children=children)
             if status != 0:
@@ -900,7 +954,8 @@ def grid_jobs(algorithms: list[str], root: Path, args: argparse.Namespace) -> li
         for algo in algorithms:
             for seed in range(args.seeds):
                 run_dir = runs_folder(root, backend) / f"{algo}_seed{seed}"
-                command = train_command(algo, seed, run_dir, args, backend)
+                # --no-train scores finished runs as they are, on the grid's env
+                command = train_command(algo, seed, run_dir, args, backend, check=not args.no_train)
                 job = Job(algo, seed, run_dir, command, backend)
                 if args.no_train and command:
                     print(f"{job.name}: not trained or not finished, left out ({run_dir})")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shlex
 
 import pytest
@@ -11,14 +12,17 @@ from mobman.training import compare, runs
 from tests.training.conftest import FAST_ENV_KWARGS
 from tests.training.helpers import fast_settings, train_fast
 
+#: The env keywords of the fast runs, as a grid gives them.
+FAST = [f"{key}={value}" for key, value in FAST_ENV_KWARGS.items()]
+
 
 def test_train_command_creates_resumes_or_keeps_a_run(tmp_path):
-    args = compare.build_parser().parse_args(["--timesteps", "64", "--env-kwargs", "backend=kinematic"])
+    args = compare.build_parser().parse_args(["--timesteps", "64", "--env-kwargs", *FAST])
     run_dir = tmp_path / "ppo_seed0"
     command = compare.train_command("ppo", 0, run_dir, args)
     assert command[1:3] == ["-m", "mobman.training"]
     assert command[command.index("--algo") + 1] == "ppo" and command[command.index("--timesteps") + 1] == "64"
-    assert command[command.index("--env-kwargs") + 1] == "backend=kinematic"
+    assert command[command.index("--env-kwargs") + 1 :][:2] == FAST
 
     train_fast(fast_settings("ppo", "mobman/Reach3R-v0", run_dir, timesteps=64))
     assert compare.train_command("ppo", 0, run_dir, args) == []
@@ -266,11 +270,10 @@ def test_timesteps_per_algorithm_reach_new_and_resumed_runs(tmp_path):
     assert ppo[ppo.index("--timesteps") + 1] == "2e6" and sac[sac.index("--timesteps") + 1] == "300000"
     run_dir = tmp_path / "ppo_seed0"
     train_fast(fast_settings("ppo", "mobman/Reach3R-v0", run_dir, timesteps=64))
-    assert (
-        compare.train_command("ppo", 0, run_dir, compare.build_parser().parse_args(["--timesteps", "sac=9", "ppo=64"]))
-        == []
-    )
-    longer = compare.train_command("ppo", 0, run_dir, compare.build_parser().parse_args(["--timesteps", "ppo=128"]))
+    kept = compare.build_parser().parse_args(["--timesteps", "sac=9", "ppo=64", "--env-kwargs", *FAST])
+    assert compare.train_command("ppo", 0, run_dir, kept) == []
+    longer = compare.build_parser().parse_args(["--timesteps", "ppo=128", "--env-kwargs", *FAST])
+    longer = compare.train_command("ppo", 0, run_dir, longer)
     assert longer[-4:] == ["--resume", str(run_dir), "--timesteps", "128"]
 
 
@@ -304,3 +307,33 @@ def test_ray_cpus_of_a_subproc_run_come_from_its_own_framework_and_file(tmp_path
     overridden = parser.parse_args(["--algos", "ppo", "--vec-env", "subproc", "--hyperparams", "n_envs=5"])
     assert run_cpus("ppo", overridden, "torch", str(conf)) == 5
     assert run_cpus("ppo", parser.parse_args(["--algos", "ppo"]), "torch", str(conf)) == 1  # one process
+
+
+def test_an_existing_run_of_other_settings_is_refused_naming_each_difference(tmp_path, capsys):
+    """A kept or resumed run must be the grid's: otherwise the comparison would score a run it did not ask for."""
+    run_dir = tmp_path / "runs" / "ppo_seed0"
+    env_kwargs = {**FAST_ENV_KWARGS, "goal_features": True}
+    train_fast(fast_settings("ppo", "mobman/Reach3R-v0", run_dir, timesteps=64, env_kwargs=env_kwargs))
+    parse = compare.build_parser().parse_args
+    same = parse(["--env-kwargs", *FAST, "--train-env-kwargs", "goal_features=True", "--timesteps", "64"])
+    assert compare.train_command("ppo", 0, run_dir, same) == []
+    cases = {
+        ("--env-kwargs", *FAST): "goal_features=True, which the grid does not set",
+        ("--env-kwargs", *FAST, "goal_features=True", "success_bonus=10"): "no success_bonus, not success_bonus=10",
+        ("--env-kwargs", *FAST, "goal_features=False"): "goal_features=True, not False",
+        ("--env-kwargs", *FAST, "goal_features=True", "--framework", "jax"): "framework 'torch', not 'jax'",
+    }
+    for argv, problem in cases.items():
+        with pytest.raises(ValueError, match=re.escape(problem)):
+            compare.train_command("ppo", 0, run_dir, parse(list(argv)))
+    with pytest.raises(ValueError, match="no Lagrangian multiplier"):
+        compare.train_command("ppo-lagrangian", 0, run_dir, parse(["--env-kwargs", *FAST, "goal_features=True"]))
+    with pytest.raises(ValueError, match="seed 0, not 1"):
+        compare.train_command("ppo", 1, run_dir, parse(["--env-kwargs", *FAST, "goal_features=True"]))
+    before = (run_dir / runs.RUN_FILE).read_bytes()
+    argv = ["--algos", "ppo", "--seeds", "1", "--env-kwargs", *FAST, "success_bonus=5", "--out", str(tmp_path)]
+    assert compare.main([*argv, "--no-progress-bar"]) == 2
+    err = capsys.readouterr().err
+    assert f"{run_dir} holds a run of other settings than this grid's ppo seed 0" in err
+    assert "no success_bonus, not success_bonus=5" in err and "give another --out" in err
+    assert (run_dir / runs.RUN_FILE).read_bytes() == before and not (tmp_path / "eval").exists()
