@@ -11,13 +11,16 @@ Usage::
     python benchmarks/training_speed.py [--timesteps 3000] [--algos ppo sac td3 tqc]
                                         [--frameworks torch jax]
                                         [--env mobman/Reach3R-v0] [--env-kwargs backend=kinematic]
-                                        [--hyperparams KEY=VALUE ...]
+                                        [--hyperparams KEY=VALUE ...] [--json PATH]
 
 ``--frameworks torch jax`` measures each algorithm with SB3 and with SBX in
 the same process, one after the other, so the two rates are comparable
 (rows ``sac`` and ``sac-jax``); a
 JAX rate includes compiling the update (once per run), which longer runs
 amortise.
+
+``--json PATH`` also writes the rows (and the run's settings) as JSON,
+atomically, for the documentation's training-speed page.
 
 ``--hyperparams`` overrides the YAML for every algorithm measured, as in
 ``mobman-train``, so that the cost of a setting can be measured before training with it,
@@ -37,6 +40,7 @@ import yaml
 
 from mobman.envs.arguments import non_negative_int, parse_assignments, positive_int
 from mobman.eval.machine import available_cores
+from mobman.eval.storage import write_json
 from mobman.training.algorithms import DEFAULT_FRAMEWORK, FRAMEWORKS, get_algorithm
 from mobman.training.experiment import Options, RunSettings, start_run
 from mobman.training.hyperparams import load_hyperparams
@@ -94,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         "--hyperparams", nargs="+", action="extend", metavar="KEY=VALUE", help="override YAML hyper-parameters"
     )
     parser.add_argument("--torch-threads", type=non_negative_int, default=1, help="torch threads, 0 = all cores (1)")
+    parser.add_argument("--json", type=Path, metavar="PATH", help="also write the rows as JSON to PATH")
     args = parser.parse_args(argv)
     try:
         env_kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")
@@ -106,10 +111,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.timesteps} steps per run, {available_cores()} cores, env kwargs {env_kwargs or 'default'}")
     if overrides:
         print(f"hyper-parameter overrides {overrides}")
+    settings = {"env_id": args.env, "env_kwargs": env_kwargs, "timesteps": args.timesteps}
+    settings.update({"learning_starts_cap": args.learning_starts, "torch_threads": args.torch_threads})
+    settings.update({"cores": available_cores(), "hyperparams": overrides})
     if "jax" in args.frameworks:
         from mobman.training.algorithms import jax_settings
 
-        print(f"jax settings {jax_settings()}")
+        settings["jax_settings"] = jax_settings()
+        print(f"jax settings {settings['jax_settings']}")
+    rows = []
     header = f"{'algo':<10} {'n_envs':>6} {args.env + ' [steps/s]':>32}"
     print(f"{header} {REFERENCE_ENV + ' [steps/s]':>24} {'ratio':>6}")
     with tempfile.TemporaryDirectory() as workdir:
@@ -141,6 +151,10 @@ def main(argv: list[str] | None = None) -> int:
                 label = f"{algorithm.name}-{algorithm.framework}"
             row = f"{label:<10} {n_envs:>6} {rates[0]:>32.0f}"
             print(f"{row} {rates[1]:>24.0f} {rates[0] / rates[1]:>6.2f}", flush=True)
+            rows.append({"algo": algorithm.name, "framework": algorithm.framework, "n_envs": n_envs})
+            rows[-1].update({"env_steps_per_s": rates[0], "reference_steps_per_s": rates[1]})
+    if args.json is not None:
+        write_json(args.json, {"settings": settings, "reference_env": REFERENCE_ENV, "rows": rows})
     return 0
 
 

@@ -672,6 +672,7 @@ def collect_results(
                 "steps": int(info["num_timesteps"]),
                 "requested_steps": int(info["n_timesteps"]),
                 "steps_per_second": info.get("last_session_steps_per_second"),
+                "training_seconds": info.get("training_seconds"),
                 "success": rate["value"],
                 "ci_low": rate["ci_low"],
                 "ci_high": rate["ci_high"],
@@ -745,6 +746,13 @@ def format_results(rows: list[dict], verdicts: list[dict]) -> str:
             else:
                 text += ", met by the mean"
         lines.append(text)
+    timed = {(row.get("backend"), row["algo"], row["seed"]): row.get("training_seconds") for row in rows}
+    if timed and all(seconds is not None for seconds in timed.values()):
+        total = sum(timed.values())
+        lines.append(
+            f"training wall time: {total:,.0f} s ({total / 3600:.2f} h) over {len(timed)} runs, every session of "
+            "each run, whichever command trained it"
+        )
     return "\n".join(lines)
 
 
@@ -999,6 +1007,7 @@ def _evaluate(
     else:
         log["eval_command"] = command
     atomic_write_json(out / "compare.json", log)
+    began = time.perf_counter()
     process = children.start(command)
     try:
         code = children.wait(process)
@@ -1009,6 +1018,11 @@ def _evaluate(
     if code != 0:
         print(f"{PROG}: error: mobman-eval failed (status {code})", file=sys.stderr)
         return code
+    seconds = time.perf_counter() - began
+    if backend:
+        log.setdefault("eval_seconds", {})[backend] = seconds
+    else:
+        log["eval_seconds"] = seconds
     names = {job.run_dir: job.algo for job in jobs}
     rows += collect_results(eval_dir, run_dirs, sampled=sampled, names=names, backend=backend)
     return 0

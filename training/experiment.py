@@ -344,7 +344,11 @@ class Experiment:
                     )
         except KeyboardInterrupt:
             # A second SIGINT mid-rollout: the model is ahead of any consistent state, so nothing is saved.
-            self._update_record(status="interrupted", num_timesteps=_checkpoint_steps(self.run_dir))
+            self._update_record(
+                status="interrupted",
+                num_timesteps=_checkpoint_steps(self.run_dir),
+                training_seconds=self._training_seconds(started),
+            )
             _close(model, callbacks)
             raise
         except BaseException:
@@ -352,7 +356,11 @@ class Experiment:
             raise
         if saver.stopped:
             self.stopped_at = runs.latest_checkpoint(self.run_dir)
-            self._update_record(status="interrupted", num_timesteps=_checkpoint_steps(self.run_dir))
+            self._update_record(
+                status="interrupted",
+                num_timesteps=_checkpoint_steps(self.run_dir),
+                training_seconds=self._training_seconds(started),
+            )
             _close(model, callbacks)
             raise KeyboardInterrupt
         elapsed = time.perf_counter() - started
@@ -362,6 +370,7 @@ class Experiment:
             status="finished",
             num_timesteps=int(model.num_timesteps),
             last_session_steps_per_second=(model.num_timesteps - steps_before) / elapsed if elapsed > 0 else None,
+            training_seconds=self._training_seconds(started),
         )
         _close(model, callbacks)
         return model
@@ -379,6 +388,17 @@ class Experiment:
             layout.root.rmdir()
         except OSError:
             pass
+
+    def _training_seconds(self, started: float) -> float:
+        """The run's training wall time so far: its earlier sessions' (``run.json``) and this one's since ``started``.
+
+        Every session counts whole, an interrupted one too (the steps it took
+        after its last checkpoint are trained again on resume, and that time
+        was spent), so it is what the run cost, not what it would cost alone.
+        """
+        earlier = self._record.get("training_seconds")
+        earlier = float(earlier) if isinstance(earlier, (int, float)) and not isinstance(earlier, bool) else 0.0
+        return earlier + (time.perf_counter() - started)
 
     def _update_record(self, **changes: Any) -> None:
         """Write ``changes`` to the run's status in ``run.json`` (the plan's part stays as it is)."""

@@ -49,7 +49,8 @@ class RunLayout:
     A run directory holds::
 
         run.json              identity and status: framework (torch or jax), algo, env id, env kwargs,
-                              seed, timesteps, the observation and action spaces (plain JSON)
+                              seed, timesteps, the observation and action spaces, the last session's
+                              steps/s and the training wall time of every session so far (plain JSON)
         config.yml            the resolved hyper-parameters (rl-zoo3 level, as in the YAML file)
         args.yml              the command-line arguments
         command.txt           every command that trained this run (the first, then each --resume)

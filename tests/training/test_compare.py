@@ -73,6 +73,14 @@ def test_target_verdicts_count_seeds_and_the_mean_shortfall():
     assert (tqc["met"], tqc["shortfall"]) == (0, None)
     text = compare.format_results([], [ppo, sac, td3, tqc])
     assert "met by 2, met by the mean" in text and "mean short by 5.0 points" in text and "not comparable" in text
+    assert "training wall time" not in text
+    timed = [{**row, "ci_low": 0.5, "ci_high": 0.9, "steps_per_second": 90.0} for row in rows[:4]]
+    for row, seconds in zip(timed, (1000.0, 2000.0, 3000.0, 1200.0)):
+        row["training_seconds"] = seconds
+    assert compare.format_results(timed, []).endswith("training wall time: 7,200 s (2.00 h) over 4 runs, every "
+                                                      "session of each run, whichever command trained it")  # fmt: skip
+    timed[0]["training_seconds"] = None  # a run trained before run.json kept its time: no total
+    assert "training wall time" not in compare.format_results(timed, [])
 
 
 def test_no_train_scores_finished_runs_only_and_stores_the_table(tmp_path, capsys):
@@ -118,6 +126,8 @@ def test_parallel_runs_train_at_once_each_with_its_own_log(tmp_path, capsys):
     assert [(r["algo"], r["seed"]) for r in log["runs"]] == [("sac", 0), ("td3", 0)]
     assert all(r["seconds"] > 0 for r in log["runs"]) and len(log["results"]) == 2
     assert "--no-report" in log["eval_command"] and not (tmp_path / "eval" / "report.md").exists()
+    assert all(0 < r["training_seconds"] <= s["seconds"] for r, s in zip(log["results"], log["runs"]))
+    assert log["eval_seconds"] > 0 and "training wall time:" in out
 
 
 def test_a_failed_run_stops_the_next_from_starting(tmp_path, capsys):

@@ -191,10 +191,16 @@ def test_sigint_checkpoints_at_a_rollout_start_and_the_resume_continues_from_the
     assert experiment.stopped_at == folder
     assert info["status"] == "interrupted" and info["num_timesteps"] == steps
     assert steps > 0 and steps % (128 * 2) == 0  # a rollout boundary, not mid-rollout
+    assert info["training_seconds"] >= 1.0  # the interrupted session's time counts: it was spent
 
+    began = time.perf_counter()
     model = open_run(run_dir, timesteps=steps + 256, options=options).train()
+    resumed = time.perf_counter() - began
     assert model.num_timesteps == steps + 256 and model._num_timesteps_at_start == steps
-    assert json.loads((run_dir / runs.RUN_FILE).read_text())["status"] == "finished"
+    final = json.loads((run_dir / runs.RUN_FILE).read_text())
+    assert final["status"] == "finished"
+    # every session's wall time adds up: the first one's, and the resumed one's within its own call
+    assert info["training_seconds"] < final["training_seconds"] <= info["training_seconds"] + resumed
 
 
 def test_a_second_trainer_of_the_same_run_is_refused_and_a_killed_holder_leaves_no_lock(tmp_path):

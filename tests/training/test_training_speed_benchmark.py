@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 from tests.benchmark_scripts import load_benchmark
 
 benchmark = load_benchmark("training_speed")
@@ -9,9 +11,10 @@ benchmark = load_benchmark("training_speed")
 SMALL = ["--algos", "sac", "--timesteps", "60", "--learning-starts", "20"]
 
 
-def test_prints_a_rate_for_the_env_and_pendulum(capsys):
+def test_prints_a_rate_for_the_env_and_pendulum(capsys, tmp_path):
     status = benchmark.main(
         [*SMALL, "--env-kwargs", "backend=kinematic", "--hyperparams", "policy_kwargs=dict(net_arch=[8])"]
+        + ["--json", str(tmp_path / "rates.json")]
     )
     out = capsys.readouterr().out
     assert status == 0
@@ -20,6 +23,13 @@ def test_prints_a_rate_for_the_env_and_pendulum(capsys):
     n_envs, env_rate, pendulum_rate, ratio = row.split()[1:]
     assert n_envs == "1" and float(env_rate) > 0 and float(pendulum_rate) > 0
     assert abs(float(ratio) - float(env_rate) / float(pendulum_rate)) < 0.05 * float(ratio) + 0.01
+    stored = json.loads((tmp_path / "rates.json").read_text())
+    assert stored["reference_env"] == "Pendulum-v1" and stored["settings"]["timesteps"] == 60
+    (entry,) = stored["rows"]
+    assert (entry["algo"], entry["framework"], entry["n_envs"]) == ("sac", "torch", 1)
+    assert round(entry["env_steps_per_s"]) == float(env_rate) and round(entry["reference_steps_per_s"]) == float(
+        pendulum_rate
+    )
 
 
 def test_unknown_hyperparameter_is_refused(capsys):
