@@ -746,12 +746,15 @@ def format_results(rows: list[dict], verdicts: list[dict]) -> str:
             else:
                 text += ", met by the mean"
         lines.append(text)
-    timed = {(row.get("backend"), row["algo"], row["seed"]): row.get("training_seconds") for row in rows}
-    if timed and all(seconds is not None for seconds in timed.values()):
-        total = sum(timed.values())
+    per_run = {(row.get("backend"), row["algo"], row["seed"]): row.get("training_seconds") for row in rows}
+    timed = [seconds for seconds in per_run.values() if seconds is not None]
+    if timed:
+        total = sum(timed)
+        untimed = len(per_run) - len(timed)
         lines.append(
             f"training wall time: {total:,.0f} s ({total / 3600:.2f} h) over {len(timed)} runs, every session of "
             "each run, whichever command trained it"
+            + (f" ({untimed} more trained before run.json kept its time)" if untimed else "")
         )
     return "\n".join(lines)
 

@@ -79,8 +79,11 @@ def test_target_verdicts_count_seeds_and_the_mean_shortfall():
         row["training_seconds"] = seconds
     assert compare.format_results(timed, []).endswith("training wall time: 7,200 s (2.00 h) over 4 runs, every "
                                                       "session of each run, whichever command trained it")  # fmt: skip
-    timed[0]["training_seconds"] = None  # a run trained before run.json kept its time: no total
-    assert "training wall time" not in compare.format_results(timed, [])
+    timed[0]["training_seconds"] = None  # a run trained before run.json kept its time: counted apart
+    assert compare.format_results(timed, []).endswith(
+        "training wall time: 6,200 s (1.72 h) over 3 runs, every session of each run, whichever command trained "
+        "it (1 more trained before run.json kept its time)"
+    )
 
 
 def test_no_train_scores_finished_runs_only_and_stores_the_table(tmp_path, capsys):
