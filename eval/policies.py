@@ -45,7 +45,7 @@ import importlib
 import os
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -83,6 +83,9 @@ class PolicySpec:
     kind: str
     source: str
     params: Mapping[str, Any] = field(default_factory=dict)
+    #: Saved kinds: a digest of the model files (:func:`saved_fingerprint`) when the spec was made; ``None`` if
+    #: unknown (a results folder written before specs carried it, or a model that could not be read).
+    fingerprint: str | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -92,11 +95,19 @@ class PolicySpec:
         object.__setattr__(self, "params", dict(self.params))
 
     def to_json(self) -> dict[str, Any]:
-        return {"label": self.label, "kind": self.kind, "source": self.source, "params": dict(self.params)}
+        data = {"label": self.label, "kind": self.kind, "source": self.source, "params": dict(self.params)}
+        return data if self.fingerprint is None else {**data, "fingerprint": self.fingerprint}
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> PolicySpec:
-        return cls(str(data["label"]), str(data["kind"]), str(data["source"]), dict(data.get("params") or {}))
+        fingerprint = data.get("fingerprint")
+        return cls(
+            str(data["label"]),
+            str(data["kind"]),
+            str(data["source"]),
+            dict(data.get("params") or {}),
+            None if fingerprint is None else str(fingerprint),
+        )
 
     @property
     def slug(self) -> str:
@@ -111,6 +122,22 @@ def _saved_kind(path: Path) -> str | None:
     except ImportError:
         return "sb3" if path.is_dir() else None
     return runs.saved_policy_kind(path)
+
+
+def saved_fingerprint(kind: str, source: str | Path) -> str | None:
+    """The fingerprint of the model a saved policy loads (``mobman.training.runs.saved_model_fingerprint``).
+
+    ``None`` where it cannot be had (no model there yet, or no training
+    package): :func:`build_policy` then names what is missing.
+    """
+    try:
+        runs = importlib.import_module("mobman.training.runs")
+    except ImportError:
+        return None
+    try:
+        return runs.saved_model_fingerprint(kind, source)
+    except (ValueError, OSError):
+        return None
 
 
 def parse_policy(text: str, label: str | None = None, sample_actions: bool = False) -> PolicySpec:
@@ -144,9 +171,11 @@ def parse_policy(text: str, label: str | None = None, sample_actions: bool = Fal
             )
         resolved = path.resolve()
         name = f"{kind}:{resolved.stem if kind == 'sb3-zip' else resolved.name}"
+        fingerprint = saved_fingerprint(kind, resolved)
         if sample_actions:
-            return PolicySpec(label or f"{name}:sampled", kind, str(resolved), {"sample_actions": True})
-        return PolicySpec(label or name, kind, str(resolved))
+            params = {"sample_actions": True}
+            return PolicySpec(label or f"{name}:sampled", kind, str(resolved), params, fingerprint)
+        return PolicySpec(label or name, kind, str(resolved), fingerprint=fingerprint)
     if os.sep in text or text.startswith(".") or text.endswith(".zip"):
         raise PolicyError(f"policy {text!r}: no such run directory or model file")
     names = ", ".join(CONTROLLER_NAMES)
@@ -188,6 +217,14 @@ def build_policy(spec: PolicySpec, env: Any) -> Any:
             ) from None
         if spec.kind == "sb3" and not runs.is_run_dir(spec.source):
             raise PolicyError(f"policy {spec.source!r}: the directory holds no saved model")
+        if spec.fingerprint is not None:
+            now = saved_fingerprint(spec.kind, spec.source)
+            if now != spec.fingerprint:
+                raise PolicyError(
+                    f"policy {spec.source!r}: its model has changed since this evaluation began (fingerprint "
+                    f"{spec.fingerprint}, now {now}): a run still training, or retrained; score it again when it "
+                    "has finished"
+                )
         loader = {"sb3": runs.load_policy, "sb3-zip": runs.load_zip_policy, "rl-zoo3": runs.load_zoo_policy}
         params = dict(spec.params)
         batched = params.pop("batched", False)
@@ -223,10 +260,7 @@ def spec_predicts_batches(spec: PolicySpec) -> bool | None:
 def batch_models(specs: Sequence[PolicySpec]) -> list[PolicySpec]:
     """``specs`` with every saved policy asked to take batches (``mobman-eval --batch-models``), sampled ones too."""
     return [
-        PolicySpec(spec.label, spec.kind, spec.source, {**spec.params, "batched": True})
-        if spec.kind in SAVED_KINDS
-        else spec
-        for spec in specs
+        replace(spec, params={**spec.params, "batched": True}) if spec.kind in SAVED_KINDS else spec for spec in specs
     ]
 
 

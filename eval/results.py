@@ -35,7 +35,7 @@ import contextlib
 import os
 import shlex
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -247,7 +247,15 @@ class ResultsFolder:
                 state.suite = suite
         for spec in specs:
             known = state.policies.get(spec.label)
+            if known is not None and known.fingerprint is None:
+                known = replace(known, fingerprint=spec.fingerprint)  # stored before specs carried it: not known
             if known is not None and known != spec:
+                if replace(known, fingerprint=spec.fingerprint) == spec:
+                    raise ResultsConflictError(
+                        f"{out} holds results of {spec.label!r} from another model at {spec.source} (fingerprint "
+                        f"{known.fingerprint}, now {spec.fingerprint}): it has been retrained or resumed since they "
+                        "were scored; choose another --out for the new model"
+                    )
                 raise ResultsConflictError(
                     f"{out} holds results of another policy labelled {spec.label!r} ({known.kind} {known.source}); "
                     "choose another --out"

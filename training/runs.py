@@ -605,6 +605,49 @@ def read_zoo_yaml(path: str | Path) -> dict[str, Any] | None:
     return content if isinstance(content, dict) else None
 
 
+def saved_model_files(kind: str, path: str | Path) -> list[Path]:
+    """The files a saved policy of ``kind`` (:func:`saved_policy_kind`) at ``path`` loads by default.
+
+    A run directory's model folder of ``which="last"`` (its ``model.zip`` and
+    ``vecnormalize.pkl``), an rl-zoo3 run's final zip and statistics, or the
+    zip itself.  Nothing is unpickled.
+
+    Raises
+    ------
+    ValueError
+        If ``path`` holds no such model.
+    """
+    path = Path(path)
+    if kind == "sb3":
+        folder = model_folder(path, "last")
+        candidates = [folder / MODEL_FILE, folder / VECNORMALIZE_FILE]
+    elif kind == "rl-zoo3":
+        params = zoo_env_folder(path)
+        if params is None:
+            raise ValueError(f"{str(path)!r} is not an rl-zoo3 run directory")
+        candidates = [path / f"{params.name}.zip", params / VECNORMALIZE_FILE]
+    elif kind == "sb3-zip":
+        candidates = [path]
+    else:
+        raise ValueError(f"kind must be 'sb3', 'rl-zoo3' or 'sb3-zip', got {kind!r}")
+    if not candidates[0].is_file():
+        raise ValueError(f"{str(path)!r} has no {candidates[0].name}")
+    return [file for file in candidates if file.is_file()]
+
+
+def saved_model_fingerprint(kind: str, path: str | Path) -> str:
+    """A digest of the files :func:`saved_model_files` names (their names and SHA-256): it changes when the model does.
+
+    Results of a saved policy carry it (:class:`mobman.eval.policies.PolicySpec`),
+    so scores of a run that has since been retrained or resumed are not taken
+    for the new model's.
+    """
+    digest = hashlib.sha256()
+    for file in saved_model_files(kind, path):
+        digest.update(f"{file.name}:{_sha256(file)};".encode())
+    return digest.hexdigest()[:16]
+
+
 def saved_policy_kind(path: str | Path) -> str | None:
     """What ``path`` holds: ``"sb3"`` (a mobman-train run), ``"rl-zoo3"``, ``"sb3-zip"`` or ``None``."""
     path = Path(path)

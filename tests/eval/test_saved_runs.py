@@ -193,8 +193,11 @@ def test_a_bare_sb3_zip_is_scored_and_recorded_as_such(capsys, tmp_path, trained
     out = tmp_path / "out"
     status = main(["--policy", str(model), *KINEMATIC, "--out", str(out), *FAST_EVAL])
     assert status == 0, capsys.readouterr().err
+    from mobman.training.runs import saved_model_fingerprint
+
     assert _recorded_policies(out)["sb3-zip:agent"] == {
         "label": "sb3-zip:agent", "kind": "sb3-zip", "source": str(model.resolve()), "params": {},
+        "fingerprint": saved_model_fingerprint("sb3-zip", model),
     }  # fmt: skip
 
 
@@ -379,3 +382,41 @@ def test_a_goal_features_run_is_scored_on_the_suite_beside_a_controller(capsys, 
         agent = [line for line in lines if line["policy"].startswith("sb3:")]
         assert [line["seed"] for line in agent] == [line["seed"] for line in lines if line["policy"] == "pinv"]
         assert len(agent) == 3
+
+
+def test_results_of_a_run_that_has_changed_since_are_not_taken_for_the_new_models(capsys, tmp_path):
+    """A run resumed past the model that was scored: the same command into the same folder is refused, naming it."""
+    from mobman.envs.ids import make_env
+    from mobman.eval.policies import PolicyError, build_policy, parse_policy
+    from mobman.training.experiment import Options, open_run
+    from tests.training.helpers import fast_settings, train_fast
+
+    run_dir = tmp_path / "ppo"
+    train_fast(fast_settings("ppo", ENV, run_dir, timesteps=64))
+    argv = ["--policy", str(run_dir), "--episodes", "2", "--workers", "1", "--no-report", "--no-progress"]
+    argv += ["--env-kwargs", "backend=kinematic", "max_episode_steps=20", "--out", str(tmp_path / "out")]
+    assert main(argv) == 0
+    capsys.readouterr()
+    log = (tmp_path / "out" / "episodes.jsonl").read_bytes()
+    before = parse_policy(str(run_dir))
+    assert before.fingerprint is not None and parse_policy(str(run_dir)) == before  # the same model, the same spec
+    open_run(run_dir, timesteps=128, options=Options(progress_bar=False, verbose=0, torch_threads=1)).train()
+    after = parse_policy(str(run_dir))
+    assert after.fingerprint != before.fingerprint
+    assert main([*argv, "--episodes", "3"]) == 2
+    err = capsys.readouterr().err
+    assert f"holds results of 'sb3:ppo' from another model at {run_dir.resolve()}" in err
+    assert f"fingerprint {before.fingerprint}, now {after.fingerprint}" in err and "retrained or resumed" in err
+    assert (tmp_path / "out" / "episodes.jsonl").read_bytes() == log  # nothing scored, nothing lost
+    # a folder written before specs carried the fingerprint takes the model as it is now
+    stored = json.loads((tmp_path / "out" / "run.json").read_text())
+    del stored["policies"]["sb3:ppo"]["fingerprint"]
+    (tmp_path / "out" / "run.json").write_text(json.dumps(stored))
+    assert main([*argv, "--episodes", "3"]) == 0
+    capsys.readouterr()
+    assert _recorded_policies(tmp_path / "out")["sb3:ppo"]["fingerprint"] == after.fingerprint
+    # and a worker refuses a model that changed between the spec and its loading
+    env = make_env(ENV, {"backend": "kinematic"})
+    with pytest.raises(PolicyError, match=f"its model has changed since this evaluation began .*{before.fingerprint}"):
+        build_policy(before, env)
+    env.close()
