@@ -27,6 +27,7 @@ Worker processes end with the process that started them, however it ends.
 
 from __future__ import annotations
 
+import atexit
 import math
 import os
 import signal
@@ -126,6 +127,10 @@ def _init_worker(
 ) -> None:
     if parent is not None:
         _end_with_parent(parent)
+        # A pool worker's envs live until the process ends.  A spawned one ends through the interpreter's
+        # shutdown, which frees what is left after the modules are gone (pymunk's Spaces then report
+        # "Exception ignored ... spacefree" by the hundred): close them first, as the in-process path does.
+        atexit.register(_close_worker)
     if ignore_interrupt:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.environ.setdefault("OMP_NUM_THREADS", "1")

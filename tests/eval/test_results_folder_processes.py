@@ -123,3 +123,15 @@ def test_workers_and_the_resource_tracker_end_when_mobman_eval_is_killed(tmp_pat
         for pid in spawned:
             if alive(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+def test_spawned_workers_close_their_pymunk_envs_before_the_interpreter_ends(tmp_path):
+    """Batches on the pymunk vector env in spawned workers: no Space is left for the interpreter's shutdown to free
+    (pymunk then prints "Exception ignored ... spacefree" once per Space)."""
+    command = [sys.executable, "-m", "mobman.eval", "--policy", "pinv", "--episodes", "8", "--workers", "2"]
+    command += ["--batch-size", "4", "--env-kwargs", "backend=pymunk", "max_episode_steps=10", "--out", str(tmp_path)]
+    command += ["--no-report", "--no-progress"]
+    environment = {**os.environ, START_METHOD_VARIABLE: "spawn", "PYTHONPATH": str(ROOT)}
+    done = subprocess.run(command, cwd=ROOT, env=environment, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "Exception ignored" not in done.stderr and "pinv: success" in done.stdout
