@@ -69,6 +69,7 @@ nav:
       - The evaluation harness: results/harness.md
       - Reinforcement learning: results/rl.md
       - PPO on many envs: results/ppo-many-envs.md
+      - Training speed: results/training-speed.md
   - API reference:
       - mobman.envs: api/envs.md
       - mobman.controllers: api/controllers.md

@@ -806,6 +806,90 @@ def headline_ppo_many_envs(folder: Path) -> str:
     )
 
 
+#: The training-speed study's runs of ``benchmarks/training_speed.py``: each framework with a step count
+#: that amortises its start-up (a JAX run compiles its update once) within a few minutes per algorithm.
+TRAINING_SPEED_RUNS = (
+    ("torch", 2000),
+    ("jax", 8000),
+)
+TRAINING_SPEED_ALGOS = ("ppo", "sac", "td3", "tqc", "crossq")
+
+
+def run_training_speed(recorder: Recorder, out: Path, starts: int | None) -> None:
+    for framework, steps in TRAINING_SPEED_RUNS:
+        result = os.path.relpath(out / f"{framework}.json", recorder.root)
+        arguments = ("--frameworks", framework, "--algos", *TRAINING_SPEED_ALGOS, "--timesteps", str(steps))
+        arguments += ("--env-kwargs", "backend=kinematic", "--json", result)
+        _script(recorder, "benchmarks/training_speed.py", arguments, out, f"{framework}.txt")
+
+
+def _training_speed_rows(folder: Path) -> list[dict[str, Any]]:
+    rows = []
+    for framework, _ in TRAINING_SPEED_RUNS:
+        path = folder / f"{framework}.json"
+        with reading(path):
+            data = stored_json(path)
+            for row in data["rows"]:
+                row["algo"], row["n_envs"], row["env_steps_per_s"], row["reference_steps_per_s"]  # noqa: B018
+                rows.append({**row, "timesteps": data["settings"]["timesteps"], "env_id": data["settings"]["env_id"]})
+    return rows
+
+
+#: How each framework's rows are named on the page.
+FRAMEWORK_LIBRARIES = {"torch": "SB3 (torch)", "jax": "SBX (JAX)"}
+
+
+def page_training_speed(folder: Path) -> list[str]:
+    rows = _training_speed_rows(folder)
+    table = [_row(["algorithm", "framework", "n_envs", "steps asked per run", f"{rows[0]['env_id']} [steps/s]",
+                   "Pendulum-v1 [steps/s]", "ratio"]), _row(["---"] * 7)]  # fmt: skip
+    for algo in TRAINING_SPEED_ALGOS:
+        for row in (r for r in rows if r["algo"] == algo):
+            ratio = row["env_steps_per_s"] / row["reference_steps_per_s"]
+            table.append(
+                _row(
+                    [
+                        algo.upper() if algo != "crossq" else "CrossQ",
+                        FRAMEWORK_LIBRARIES.get(row["framework"], row["framework"]),
+                        str(row["n_envs"]),
+                        f"{row['timesteps']:,}",
+                        f"{row['env_steps_per_s']:,.0f}",
+                        f"{row['reference_steps_per_s']:,.0f}",
+                        f"{ratio:.2f}",
+                    ]
+                )
+            )
+    sections = [
+        "Training steps per second of each algorithm with each framework's packaged hyper-parameters "
+        "(`training/hyperparams/*.yml` for SB3, `training/hyperparams/jax/*.yml` for SBX) on "
+        "`mobman/Reach3R-v0` (kinematic backend) and then, with the very same hyper-parameters, on "
+        "`Pendulum-v1` in the same run, so the ratio is the cost of the env. The rate counts the whole "
+        "`learn` call (env steps and gradient updates), warm-up capped at 500 steps; a JAX rate includes "
+        "compiling its update once, hence its longer runs. One torch thread. PPO steps 8 envs in both "
+        "frameworks; the off-policy JAX files step 8 envs with 8 updates per vector step, the torch ones one "
+        "env, so the two frameworks' rows compare the shipped configurations, not one update against another.",
+        "",
+        *table,
+    ]
+    for framework, _ in TRAINING_SPEED_RUNS:
+        sections += ["", f"{FRAMEWORK_LIBRARIES.get(framework, framework)}, the benchmark's output verbatim:", ""]
+        sections += _verbatim(folder / f"{framework}.txt")
+    return sections
+
+
+def headline_training_speed(folder: Path) -> str:
+    rows = _training_speed_rows(folder)
+    rates = {(row["algo"], row["framework"]): row["env_steps_per_s"] for row in rows}
+    parts = []
+    for algo in TRAINING_SPEED_ALGOS:
+        if (algo, "torch") in rates and (algo, "jax") in rates:
+            name = algo.upper() if algo != "crossq" else "CrossQ"
+            parts.append(f"{name} {rates[algo, 'torch']:,.0f} → {rates[algo, 'jax']:,.0f}")
+    return "training steps/s, SB3 → SBX with the shipped settings (beside Pendulum-v1 in the same run): " + (
+        ", ".join(parts)
+    )
+
+
 def _verbatim(path: Path) -> list[str]:
     text = stored_text(path).rstrip("\n")
     fence = "````" if "```" in text else "```"
@@ -1092,6 +1176,7 @@ HEADLINES: dict[str, Callable[[Path], str]] = {
     "harness": headline_harness,
     "rl": headline_rl,
     "ppo-many-envs": headline_ppo_many_envs,
+    "training-speed": headline_training_speed,
 }
 OVERVIEW = "index"
 
@@ -1152,6 +1237,7 @@ STUDIES: dict[str, Study] = {
         Study("harness", "The evaluation harness", run_harness, page_harness),
         Study("rl", "Reinforcement learning", run_rl, page_rl),
         Study("ppo-many-envs", "PPO on many envs", run_ppo_many_envs, page_ppo_many_envs),
+        Study("training-speed", "Training speed", run_training_speed, page_training_speed),
     )
 }
 
