@@ -25,7 +25,7 @@ GRID += ["--eval-freq", "0", "--env-kwargs", "backend=kinematic", "max_episode_s
 GRID += ["--controllers", "hybrid", "pinv", "--episodes", "10", "--no-report", "--no-progress-bar"]
 NAMES = ["sac_seed0", "td3_seed0"]
 #: Row fields that measure this machine's speed, not the run.
-TIMING_FIELDS = {"steps_per_second"}
+TIMING_FIELDS = {"steps_per_second", "training_seconds"}
 #: Evaluation summary fields that measure this machine's speed, not the episodes.
 EVAL_TIMING_FIELDS = {"us_per_action"}
 
