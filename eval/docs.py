@@ -818,8 +818,8 @@ TRAINING_SPEED_ALGOS = ("ppo", "sac", "td3", "tqc", "crossq")
 def run_training_speed(recorder: Recorder, out: Path, starts: int | None) -> None:
     for framework, steps in TRAINING_SPEED_RUNS:
         result = os.path.relpath(out / f"{framework}.json", recorder.root)
-        arguments = ("--frameworks", framework, "--algos", *TRAINING_SPEED_ALGOS, "--timesteps", str(steps))
-        arguments += ("--env-kwargs", "backend=kinematic", "--json", result)
+        arguments: tuple[str, ...] = ("--frameworks", framework, "--algos", *TRAINING_SPEED_ALGOS)
+        arguments += ("--timesteps", str(steps), "--env-kwargs", "backend=kinematic", "--json", result)
         _script(recorder, "benchmarks/training_speed.py", arguments, out, f"{framework}.txt")
 
 

@@ -783,8 +783,8 @@ def is_batch(observation, space) -> bool:
 
     if isinstance(observation, Mapping) and isinstance(space, spaces.Dict):
         key = next(iter(space.spaces))
-        return np.ndim(observation[key]) == len(space.spaces[key].shape) + 1
-    return np.ndim(observation) == len(getattr(space, "shape", ()) or ()) + 1
+        return np.ndim(observation[key]) == len(space.spaces[key].shape or ()) + 1
+    return np.ndim(observation) == len(getattr(space, "shape", None) or ()) + 1
 
 
 def _as_batch(observation):
