@@ -259,6 +259,13 @@ def grid_env_kwargs(args: argparse.Namespace, backend: str | None, extra: Sequen
     return [*(args.env_kwargs or ()), *extra, *([f"backend={backend}"] if backend else [])]
 
 
+def run_env_kwargs(args: argparse.Namespace, algo: str, backend: str | None) -> list[str]:
+    """The ``--env-kwargs`` items one run of the grid name ``algo`` trains with: the grid's, its variant's,
+    its ``--train-env-kwargs``, then the backend."""
+    extra = [*VARIANTS.get(algo, Variant(algo)).env_kwargs, *training_env_kwargs(args.train_env_kwargs, algo)]
+    return grid_env_kwargs(args, backend, extra)
+
+
 def eval_command() -> list[str]:
     """How to call the evaluation harness: the ``mobman-eval`` script, else its module."""
     script = shutil.which("mobman-eval")
@@ -300,8 +307,7 @@ def train_command(
         command += ["--conf-file", conf_file]
     if timesteps:
         command += ["--timesteps", timesteps]
-    extra = [*variant.env_kwargs, *training_env_kwargs(args.train_env_kwargs, algo)]
-    env_kwargs = grid_env_kwargs(args, backend, extra)
+    env_kwargs = run_env_kwargs(args, algo, backend)
     if env_kwargs:
         command += ["--env-kwargs", *env_kwargs]
     if args.n_envs:
@@ -343,8 +349,7 @@ def kept_run_problem(
     lagrangian = "--lagrangian-budget" in variant.train_args
     if bool(info.get("lagrangian")) != lagrangian:
         problems.append("a Lagrangian multiplier" if not lagrangian else "no Lagrangian multiplier")
-    extra = [*variant.env_kwargs, *training_env_kwargs(args.train_env_kwargs, algo)]
-    wanted = parse_assignments(grid_env_kwargs(args, backend, extra), "--env-kwargs")
+    wanted = parse_assignments(run_env_kwargs(args, algo, backend), "--env-kwargs")
     stored_kwargs = dict(info.get("env_kwargs") or {})
     for key, value in wanted.items():
         if key not in stored_kwargs:
