@@ -309,6 +309,16 @@ class DecodedObservation(NamedTuple):
     progress: float | None = None  # path following: s / L
 
 
+def batch_rows(observations, index, copy: bool = False):
+    """Rows ``index`` (one row, or an index array) of a batch of flat observations or of a dict of batched entries.
+
+    Each entry is a view for one row unless ``copy``; an index array always copies.
+    """
+    if isinstance(observations, Mapping):
+        return {key: value[index].copy() if copy else value[index] for key, value in observations.items()}
+    return observations[index].copy() if copy else observations[index]
+
+
 def not_numbers(observation) -> ValueError:
     """The error for an observation that cannot be read as numbers (raised by :func:`decode` and the policies)."""
     return ValueError(f"observation must be an array of numbers or a goal-conditioned dict, got {observation!r}")

@@ -15,7 +15,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from mobman.envs.mobile_manipulator import GoalConditionedMobileManipulatorEnv, MobileManipulatorEnv, make_simulator
-from mobman.envs.observation import WORKSPACE_BOUND
+from mobman.envs.observation import WORKSPACE_BOUND, batch_rows
 from mobman.envs.robot import format_value
 from mobman.envs.tasks import goal_distance, is_success
 
@@ -264,7 +264,8 @@ class MobileManipulatorVectorEnv(VectorEnv):
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
             rows = np.flatnonzero(ended).tolist()
             for row in rows:
-                final = {"final_obs": self._row_of(observations, row), "final_info": self._row_info(infos, row)}
+                final_obs = batch_rows(observations, row, copy=True)
+                final = {"final_obs": final_obs, "final_info": self._row_info(infos, row)}
                 infos = self._add_info(infos, final, row)
             request = self._template._reset_request({})
             infos = self._reset_rows(rows, [None] * N, dict.fromkeys(rows, request))(infos)
@@ -728,12 +729,6 @@ class MobileManipulatorVectorEnv(VectorEnv):
             else:
                 single[key] = item
         return single
-
-    @staticmethod
-    def _row_of(observations, row: int):
-        if isinstance(observations, dict):
-            return {key: value[row].copy() for key, value in observations.items()}
-        return observations[row].copy()
 
 
 class GoalConditionedMobileManipulatorVectorEnv(MobileManipulatorVectorEnv):

@@ -37,6 +37,7 @@ from typing import Any, cast
 import numpy as np
 
 from mobman.controllers.base import ModeCodes
+from mobman.envs.observation import batch_rows
 from mobman.eval.records import BatchRecorder, EpisodeRecord
 from mobman.eval.suite import InitialCondition
 
@@ -149,13 +150,6 @@ def in_order(
         raise RuntimeError(f"the batch ended {len(conditions) - position} episodes short")
 
 
-def _rows_of(observation: Any, index: np.ndarray) -> Any:
-    """Rows ``index`` of a batch of flat observations or of a dict of batched entries."""
-    if isinstance(observation, Mapping):
-        return {key: value[index] for key, value in observation.items()}
-    return observation[index]
-
-
 def _reports_of_rows(descriptions: Sequence | ModeCodes | None, index: np.ndarray) -> Sequence | ModeCodes | None:
     """The reports of rows ``index`` of a batch's mode reports."""
     if descriptions is None:
@@ -235,7 +229,7 @@ def run_batch(
             part = None if state is None else state[live]
             began = clock()
             action, part = predict(
-                _rows_of(observation, live), state=part, episode_start=episode_start[live], deterministic=True
+                batch_rows(observation, live), state=part, episode_start=episode_start[live], deterministic=True
             )
             elapsed = clock() - began
             served = len(live)

@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from mobman.envs.observation import batch_rows
+
 #: Fewest rows a JAX policy's batch is padded to, so a shrinking batch compiles a few sizes only.
 PAD_ROWS = 8
 
@@ -48,13 +50,6 @@ def observation_seed(observation) -> int:
     else:
         parts = [np.asarray(observation, dtype=np.float32).tobytes()]
     return zlib.crc32(b"".join(parts))
-
-
-def row_of(observation: Any, row: int) -> Any:
-    """Row ``row`` of a batch of flat observations or of a dict of batched entries."""
-    if isinstance(observation, Mapping):
-        return {key: value[row] for key, value in observation.items()}
-    return observation[row]
 
 
 class EpisodeNoise:
@@ -98,7 +93,7 @@ class EpisodeNoise:
                 self._generators.pop(int(ids[row]), None)
                 ids[row] = self._next_id
                 self._next_id += 1
-                generator = np.random.default_rng(observation_seed(row_of(observation, row)))
+                generator = np.random.default_rng(observation_seed(batch_rows(observation, row)))
                 self._generators[int(ids[row])] = generator
             noise[row] = generator.standard_normal(dim, dtype=np.float32)
         if state is None:

@@ -14,6 +14,7 @@ from mobman.controllers import batched
 from mobman.controllers.base import BATCH_THRESHOLD
 from mobman.controllers.convergence import random_robot
 from mobman.controllers.hybrid import E
+from mobman.envs.observation import batch_rows
 from mobman.envs.robot import Joint, RobotDescription
 
 #: Rows of every batch: enough for the compiled loops.
@@ -43,12 +44,6 @@ CASES = {
 }
 
 
-def row_of(observations, row: int):
-    if isinstance(observations, dict):
-        return {key: value[row] for key, value in observations.items()}
-    return observations[row]
-
-
 def drive(name: str, env_id: str, kwargs: dict) -> list[int]:
     """Whole episodes of the native vector env under the batched ``predict``, each row checked against its own.
 
@@ -72,7 +67,8 @@ def drive(name: str, env_id: str, kwargs: dict) -> list[int]:
     for _ in range(STEPS):
         actions, state = policy.predict(observations, state, start)
         for row in range(ROWS):
-            action, row_states[row] = policy.predict(row_of(observations, row), row_states[row], start[row : row + 1])
+            single = batch_rows(observations, row)
+            action, row_states[row] = policy.predict(single, row_states[row], start[row : row + 1])
             np.testing.assert_allclose(actions[row], action, rtol=0.0, atol=1e-12)
             np.testing.assert_array_equal(state[row, :-1], row_states[row][0, :-1])  # modes and steps
             np.testing.assert_allclose(state[row], row_states[row][0], rtol=0.0, atol=1e-12)

@@ -163,3 +163,22 @@ def test_goal_features_are_refused_for_goal_conditioned_observations_and_as_non_
         gym.make("mobman/Reach3RGoal-v0", goal_features=True)
     with pytest.raises(ValueError, match="goal_features must be True or False, got 'yes'"):
         gym.make("mobman/Reach3R-v0", goal_features="yes")
+
+
+@pytest.mark.parametrize("goal_conditioned", [False, True])
+def test_batch_rows_cuts_flat_and_dict_batches_and_copies_when_asked(goal_conditioned):
+    flat = np.arange(12.0).reshape(4, 3)
+    batch = {"observation": flat, "desired_goal": flat[:, :2] + 100.0} if goal_conditioned else flat
+
+    def entries(value):
+        return list(value.values()) if goal_conditioned else [value]
+
+    view = observation.batch_rows(batch, 2)
+    copied = observation.batch_rows(batch, 2, copy=True)
+    picked = observation.batch_rows(batch, np.array([3, 1]))
+    for whole, one, kept, two in zip(entries(batch), entries(view), entries(copied), entries(picked)):
+        np.testing.assert_array_equal(one, whole[2])
+        np.testing.assert_array_equal(kept, whole[2])
+        np.testing.assert_array_equal(two, whole[[3, 1]])
+        assert np.shares_memory(one, whole) and not np.shares_memory(kept, whole)
+        assert not np.shares_memory(two, whole)
