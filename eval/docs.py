@@ -1118,22 +1118,36 @@ def headline_comparison(folder: Path) -> str:
 
 
 def headline_rl(folder: Path) -> str:
-    """Per stored compare folder: each algorithm's success by seed, from its ``compare.json``."""
+    """The largest stored compare folder's lowest deterministic success of each algorithm's seeds, per backend.
+
+    The other stored folders are counted, not summarised: the page holds them whole.
+    """
     stored = sorted(p.parent for p in folder.glob("*/compare.json"))
-    parts = []
+    grids: list[tuple[int, str, dict[str, dict[str, float]]]] = []
     for results in stored:
         with reading(results / "compare.json"):
             rows = stored_json(results / "compare.json")["results"]
-            groups: dict[str, list[str]] = {}
+            lowest: dict[str, dict[str, float]] = {}
             for row in rows:
-                name = " ".join(
-                    [*([str(row["backend"])] if row.get("backend") else []), str(row["algo"])]
-                    + (["sampled"] if row.get("actions") == "sampled" else [])
-                )
-                groups.setdefault(name, []).append(f"{row['success']:.3f}")
-            runs = ", ".join(f"{name} {' / '.join(values)}" for name, values in groups.items())
-        parts.append(f"{results.name}: success by seed {runs}")
+                if row.get("actions") == "sampled":
+                    continue
+                by_backend = lowest.setdefault(str(row["algo"]), {})
+                backend = str(row.get("backend") or "")
+                by_backend[backend] = min(by_backend.get(backend, math.inf), float(row["success"]))
+        grids.append((len(rows), results.name, lowest))
     stored_text(folder / EARLIER_RL)
+    parts = []
+    if grids:
+        size, name, lowest = max(grids, key=lambda grid: grid[0])
+        backends = list(dict.fromkeys(b for by_backend in lowest.values() for b in by_backend))
+        algos = ", ".join(
+            f"{algo} " + " / ".join(f"{by_backend[b]:.3f}" if b in by_backend else "-" for b in backends)
+            for algo, by_backend in lowest.items()
+        )
+        where = f" ({' / '.join(backends)})" if any(backends) else ""
+        parts.append(f"{name}: lowest deterministic success of the seeds{where} {algos}")
+        if len(grids) > 1:
+            parts.append(f"{len(grids) - 1} earlier compare folders")
     parts.append("earlier 2 M / 300 k-step measurements copied from README (raw results not kept)")
     return "; ".join(parts)
 
