@@ -1138,7 +1138,7 @@ def headline_rl(folder: Path) -> str:
     stored_text(folder / EARLIER_RL)
     parts = []
     if grids:
-        size, name, lowest = max(grids, key=lambda grid: grid[0])
+        _, name, lowest = max(grids, key=lambda grid: grid[0])
         backends = list(dict.fromkeys(b for by_backend in lowest.values() for b in by_backend))
         algos = ", ".join(
             f"{algo} " + " / ".join(f"{by_backend[b]:.3f}" if b in by_backend else "-" for b in backends)

@@ -82,6 +82,35 @@ def test_the_batched_headline_states_the_sweeps_worst_figures(copy: Path):
         site.render_overview(copy)
 
 
+def test_the_rl_headline_gives_the_largest_folders_lowest_deterministic_seed_per_backend(copy: Path):
+    rl = copy / "results" / "rl"
+    for folder in rl.glob("*/compare.json"):
+        shutil.rmtree(folder.parent)
+
+    def row(backend, algo, seed, success, actions="mode"):
+        return {"backend": backend, "algo": algo, "seed": seed, "actions": actions, "success": success}
+
+    small = [row(None, "ppo", 0, 0.5)]
+    large = [
+        row("kinematic", "ppo", 0, 0.95),
+        row("kinematic", "ppo", 1, 0.91),
+        row("kinematic", "ppo", 1, 0.2, actions="sampled"),
+        row("pymunk", "ppo", 0, 0.97),
+        row("kinematic", "sac", 0, 0.99),
+    ]
+    for name, rows in [("a-small", small), ("b-large", large)]:
+        (rl / name).mkdir()
+        (rl / name / "compare.json").write_text(json.dumps({"results": rows}))
+    headline = site.headline_rl(rl)
+    assert headline.startswith(
+        "b-large: lowest deterministic success of the seeds (kinematic / pymunk) ppo 0.910 / 0.970, sac 0.990 / -; "
+        "1 earlier compare folders"
+    )
+    (rl / "b-large" / "compare.json").write_text(json.dumps({"results": [{"algo": "ppo"}]}))
+    with pytest.raises(site.StoredResultsError, match=r"b-large/compare\.json"):
+        site.headline_rl(rl)
+
+
 def test_section_v_without_its_equal_length_example_is_named_damaged(copy: Path):
     path = copy / "results" / "section-v" / "reproduce.json"
     data = json.loads(path.read_text(encoding="utf-8"))
