@@ -1147,7 +1147,8 @@ def headline_rl(folder: Path) -> str:
         where = f" ({' / '.join(backends)})" if any(backends) else ""
         parts.append(f"{name}: lowest deterministic success of the seeds{where} {algos}")
         if len(grids) > 1:
-            parts.append(f"{len(grids) - 1} earlier compare folders")
+            others = len(grids) - 1
+            parts.append(f"{others} more compare folder{'s' if others > 1 else ''} on the page")
     parts.append("earlier 2 M / 300 k-step measurements copied from README (raw results not kept)")
     return "; ".join(parts)
 

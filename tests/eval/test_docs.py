@@ -104,7 +104,7 @@ def test_the_rl_headline_gives_the_largest_folders_lowest_deterministic_seed_per
     headline = site.headline_rl(rl)
     assert headline.startswith(
         "b-large: lowest deterministic success of the seeds (kinematic / pymunk) ppo 0.910 / 0.970, sac 0.990 / -; "
-        "1 earlier compare folders"
+        "1 more compare folder on the page"
     )
     (rl / "b-large" / "compare.json").write_text(json.dumps({"results": [{"algo": "ppo"}]}))
     with pytest.raises(site.StoredResultsError, match=r"b-large/compare\.json"):
