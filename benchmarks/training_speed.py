@@ -11,13 +11,20 @@ Usage::
     python benchmarks/training_speed.py [--timesteps 3000] [--algos ppo sac td3 tqc]
                                         [--frameworks torch jax]
                                         [--env mobman/Reach3R-v0] [--env-kwargs backend=kinematic]
-                                        [--hyperparams KEY=VALUE ...] [--json PATH]
+                                        [--hyperparams KEY=VALUE ...] [--side-by-side N]
+                                        [--json PATH]
 
 ``--frameworks torch jax`` measures each algorithm with SB3 and with SBX in
 the same process, one after the other, so the two rates are comparable
 (rows ``sac`` and ``sac-jax``); a
 JAX rate includes compiling the update (once per run), which longer runs
 amortise.
+
+``--side-by-side N`` then trains each measurement on the mobman env as a
+``mobman-train`` process, as ``compare --parallel N`` starts its runs: once alone,
+then N copies at once, and prints their rates and their sum against the one alone:
+what ``compare --parallel N`` buys on this machine (each run takes one core: one
+torch thread, XLA's one-thread settings).
 
 ``--json PATH`` also writes the rows (and the run's settings) as JSON,
 atomically, for the documentation's training-speed page.
@@ -32,6 +39,7 @@ top_quantiles_to_drop_per_net=2``.
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -83,6 +91,40 @@ def measure(
     return int(info["num_timesteps"]), float(info["last_session_steps_per_second"])
 
 
+def train_command(
+    algo: str,
+    env_id: str,
+    entry: dict,
+    timesteps: int,
+    env_kwargs: dict,
+    workdir: Path,
+    n_envs: int | None,
+    torch_threads: int,
+    framework: str,
+) -> list[str]:
+    """The ``mobman-train`` command of one measurement, as ``compare`` starts a run (``--out`` to add)."""
+    workdir.mkdir(parents=True)
+    conf = workdir / "hyperparams.yml"
+    conf.write_text(yaml.safe_dump({env_id: entry}))
+    command = [sys.executable, "-m", "mobman.training", "--algo", algo, "--framework", framework, "--env", env_id]
+    command += ["--timesteps", str(timesteps), "--conf-file", str(conf), "--eval-freq", "0", "--save-freq", "0"]
+    command += ["--torch-threads", str(torch_threads), "--no-progress-bar", "-v", "0"]
+    if n_envs is not None:
+        command += ["--n-envs", str(n_envs)]
+    if env_kwargs:
+        command += ["--env-kwargs", *(f"{key}={value!r}" for key, value in env_kwargs.items())]
+    return command
+
+
+def train_at_once(command: list[str], runs: list[Path]) -> list[float]:
+    """Steps per second of each run of ``command`` into ``runs``, all started at once, one process each."""
+    children = [subprocess.Popen([*command, "--out", str(run)], stdout=subprocess.DEVNULL) for run in runs]
+    statuses = [child.wait() for child in children]
+    if any(statuses):
+        raise RuntimeError(f"a side-by-side run failed (exit statuses {statuses}): {' '.join(command)}")
+    return [float(read_run_info(run)["last_session_steps_per_second"]) for run in runs]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python benchmarks/training_speed.py", description=__doc__.split("\n\n")[0])
     parser.add_argument("--algos", nargs="+", default=["ppo", "sac", "td3", "tqc"])
@@ -98,6 +140,9 @@ def main(argv: list[str] | None = None) -> int:
         "--hyperparams", nargs="+", action="extend", metavar="KEY=VALUE", help="override YAML hyper-parameters"
     )
     parser.add_argument("--torch-threads", type=non_negative_int, default=1, help="torch threads, 0 = all cores (1)")
+    parser.add_argument(
+        "--side-by-side", type=positive_int, default=1, metavar="N", help="also train N copies at once (1: none)"
+    )
     parser.add_argument("--json", type=Path, metavar="PATH", help="also write the rows as JSON to PATH")
     args = parser.parse_args(argv)
     try:
@@ -121,7 +166,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"jax settings {settings['jax_settings']}")
     rows = []
     header = f"{'algo':<10} {'n_envs':>6} {args.env + ' [steps/s]':>32}"
-    print(f"{header} {REFERENCE_ENV + ' [steps/s]':>24} {'ratio':>6}")
+    header = f"{header} {REFERENCE_ENV + ' [steps/s]':>24} {'ratio':>6}"
+    if args.side_by_side > 1:
+        settings["side_by_side"] = args.side_by_side
+        header += f"  1 alone [steps/s]  {args.side_by_side} at once [steps/s each]  sum/alone"
+    print(header)
     with tempfile.TemporaryDirectory() as workdir:
         for algorithm in algorithms:
             entry = dict(entries[algorithm.name, algorithm.framework])
@@ -149,10 +198,29 @@ def main(argv: list[str] | None = None) -> int:
             label = algorithm.name
             if algorithm.framework != DEFAULT_FRAMEWORK:
                 label = f"{algorithm.name}-{algorithm.framework}"
-            row = f"{label:<10} {n_envs:>6} {rates[0]:>32.0f}"
-            print(f"{row} {rates[1]:>24.0f} {rates[0] / rates[1]:>6.2f}", flush=True)
+            row = f"{label:<10} {n_envs:>6} {rates[0]:>32.0f} {rates[1]:>24.0f} {rates[0] / rates[1]:>6.2f}"
             rows.append({"algo": algorithm.name, "framework": algorithm.framework, "n_envs": n_envs})
             rows[-1].update({"env_steps_per_s": rates[0], "reference_steps_per_s": rates[1]})
+            if args.side_by_side > 1:
+                folder = Path(workdir) / f"{label}-side-by-side"
+                command = train_command(
+                    algorithm.name,
+                    args.env,
+                    entry,
+                    args.timesteps,
+                    env_kwargs,
+                    folder,
+                    args.n_envs,
+                    args.torch_threads,
+                    algorithm.framework,
+                )
+                (alone,) = train_at_once(command, [folder / "alone"])
+                together = train_at_once(command, [folder / f"run-{i}" for i in range(args.side_by_side)])
+                each = " / ".join(f"{rate:.0f}" for rate in together)
+                row += f"  {alone:>16.0f}  {each:>{len(str(args.side_by_side)) + 26}}  {sum(together) / alone:>9.2f}"
+                rows[-1]["one_process_steps_per_s"] = alone
+                rows[-1]["side_by_side_steps_per_s"] = together
+            print(row, flush=True)
     if args.json is not None:
         write_json(args.json, {"settings": settings, "reference_env": REFERENCE_ENV, "rows": rows})
     return 0
