@@ -972,28 +972,38 @@ def run_rl(recorder: Recorder, out: Path, starts: int | None, sources: Sequence[
         log = stored_json(folder / "compare.json")
         if not isinstance(log, dict) or any(key not in log for key in COMPARE_KEYS):
             raise ValueError(f"{folder / 'compare.json'} holds no results: the compare run has not finished")
-        from mobman.training.compare import eval_folder
+        from mobman.training.compare import eval_folder, read_sessions
 
         summaries = {b: eval_folder(folder, b or None) / "summary.json" for b in _compare_backends(log)}
         for path in summaries.values():
             if not path.is_file():
                 raise ValueError(f"{path} is missing: {source} is not a finished compare results folder")
         target = out / folder.name
-        stored = {key: log[key] for key in COMPARE_KEYS}
         # the folder's own path, where the command or the runs name it absolutely, as results/<name>
         where, shown = str(folder.resolve()), f"results/{folder.name}"
+        stored = {key: log[key] for key in COMPARE_KEYS}
+        sessions = read_sessions(folder)
+        if sessions:
+            stored["sessions"] = [
+                {**entry, "command": str(entry.get("command", "")).replace(where, shown)} for entry in sessions
+            ]
         stored["command"] = str(stored["command"]).replace(where, shown)
         stored["runs"] = [{**run, "run_dir": str(run["run_dir"]).replace(where, shown)} for run in stored["runs"]]
         write_json(target / "compare.json", stored)
         # eval/run.json is left behind: it names the run directories by their absolute paths
         for backend, path in summaries.items():
             atomic_write_bytes(target / _summary_name(backend), path.read_bytes())
+        how = "the command's sessions', training and scoring" if sessions else "the training runs'"
+        if sessions:
+            wall = [float(entry["seconds"]) for entry in sessions]
+        else:
+            wall = [float(run.get("seconds") or 0.0) for run in log["runs"]]
         recorder.commands.append(
             {
                 "command": stored["command"],
                 "how": f"run before `run rl`, which stored its compare.json and evaluation summaries into "
-                f"{folder.name}/ (its path shown as {shown}); wall time: the training runs'",
-                "wall_s": round(sum(float(r.get("seconds") or 0.0) for r in log["runs"]), 1),
+                f"{folder.name}/ (its path shown as {shown}); wall time: {how}",
+                "wall_s": round(sum(wall), 1),
                 "load_before": None,
                 "load_after": load_average(),
             }
@@ -1006,7 +1016,7 @@ def _compare_section(results: Path) -> list[str]:
     log_path = results / "compare.json"
     log = stored_json(log_path)
     with reading(log_path):
-        table = format_results(log["results"], log["targets"])
+        table = format_results(log["results"], log["targets"], log.get("sessions", ()))
         command = str(log["command"])
         backends = _compare_backends(log)
     lines = [

@@ -75,7 +75,11 @@ resumable, and a script killed outright (SIGKILL) takes them with it (see
 At the end a table gives, per run, the steps trained, the training rate of its
 last session and the success rate with its 95 % interval, and per algorithm
 the mean over seeds against the success targets of :data:`TARGETS`; both are
-also stored in ``OUT/compare.json``.
+also stored in ``OUT/compare.json``.  Each command on a folder (a session) adds
+its start, wall time (training, then scoring) and end to the folder's
+``sessions`` there, interrupted ones included (:class:`Session`), and the
+table's last line adds them up: the whole comparison's wall time however often
+it was resumed.
 """
 
 from __future__ import annotations
@@ -723,8 +727,9 @@ def target_verdicts(rows: list[dict]) -> list[dict]:
     return verdicts
 
 
-def format_results(rows: list[dict], verdicts: list[dict]) -> str:
-    """The per-run and per-algorithm tables as text (a backend column with ``--backends``)."""
+def format_results(rows: list[dict], verdicts: list[dict], sessions: Sequence[dict] = ()) -> str:
+    """The per-run and per-algorithm tables as text (a backend column with ``--backends``), then the
+    sessions' wall time (:func:`format_sessions`) where there are any."""
     width = max([6, *(len(row["algo"]) for row in rows)])
     backends = any("backend" in row for row in rows)
     lead = f"{'backend':<10} " if backends else ""
@@ -761,6 +766,8 @@ def format_results(rows: list[dict], verdicts: list[dict]) -> str:
             "each run, whichever command trained it"
             + (f" ({untimed} more trained before run.json kept its time)" if untimed else "")
         )
+    if sessions:
+        lines.append(format_sessions(sessions))
     return "\n".join(lines)
 
 
@@ -890,6 +897,11 @@ def _main(argv: list[str] | None) -> int:
         return 2
     out = Path(args.out)
     log: dict = {"command": command_line(argv if argv is not None else sys.argv[1:]), "runs": []}
+    try:
+        previous = read_sessions(out)
+    except ValueError as error:
+        print(f"{PROG}: error: {error}", file=sys.stderr)
+        return 2
     if args.ray is None:
         runs_folder(root).mkdir(parents=True, exist_ok=True)
         try:
@@ -897,34 +909,177 @@ def _main(argv: list[str] | None) -> int:
         except ValueError as error:
             print(f"{PROG}: error: {error}", file=sys.stderr)
             return 2
-        with ChildProcesses() as children:
-            status = train_all(jobs, args.parallel, root / "logs", log, children=children)
-            if status != 0:
+        session, status = Session(log, previous), None
+        try:
+            session.start(out, log)
+            with ChildProcesses() as children:
+                status = train_all(jobs, args.parallel, root / "logs", log, children=children)
+                session.trained()
+                if status == 0:
+                    status = _evaluate_all(jobs, out, log, args, children, session)
                 return status
-            return _evaluate_all(jobs, out, log, args, children)
+        except BaseException as error:
+            status = exit_status(error)
+            raise
+        finally:
+            end_session(out, log, session, status)
     from mobman.eval.cluster import ray_connection
     from mobman.training.cluster import RayTrainer, check_cluster
 
+    session, status = None, None
     try:
-        # ray.init installs a SIGTERM handler that aborts the driver: ours goes back on top of it
-        with ray_connection(args.ray) as ray, sigterm_as_interrupt():
-            # everything is checked before the first run starts: the address (ray_connection), storage, CPUs
-            check_cluster(ray, root, cpus, args.ray)
-            runs_folder(root).mkdir(parents=True, exist_ok=True)
-            jobs = grid_jobs(algorithms, root, args)
-            status = RayTrainer(ray, args, cpus, retries=args.retries)(jobs, root / "logs", log)
-    except (ValueError, RuntimeError) as error:
-        print(f"{PROG}: error: {error}", file=sys.stderr)
-        return 2
-    if status != 0:
+        try:
+            # ray.init installs a SIGTERM handler that aborts the driver: ours goes back on top of it
+            with ray_connection(args.ray) as ray, sigterm_as_interrupt():
+                # everything is checked before the first run starts: the address (ray_connection), storage, CPUs
+                check_cluster(ray, root, cpus, args.ray)
+                runs_folder(root).mkdir(parents=True, exist_ok=True)
+                jobs = grid_jobs(algorithms, root, args)
+                session = Session(log, previous)
+                session.start(out, log)
+                status = RayTrainer(ray, args, cpus, retries=args.retries)(jobs, root / "logs", log)
+                session.trained()
+        except (ValueError, RuntimeError) as error:
+            print(f"{PROG}: error: {error}", file=sys.stderr)
+            status = 2
+            return status
+        if status == 0:
+            with ChildProcesses() as children:
+                status = _evaluate_all(jobs, out, log, args, children, session)
         return status
-    with ChildProcesses() as children:
-        return _evaluate_all(jobs, out, log, args, children)
+    except BaseException as error:
+        status = exit_status(error)
+        raise
+    finally:
+        if session is not None:
+            end_session(out, log, session, status)
 
 
 def command_line(argv: Sequence[str]) -> str:
     """The shell line of this command with ``argv``, as ``compare.json`` stores it (``PROG`` left as words)."""
     return " ".join([PROG, shlex.join(argv)]) if argv else PROG
+
+
+#: File of a comparison folder that holds its runs, results and sessions.
+COMPARE_FILE = "compare.json"
+
+
+def read_sessions(out: Path) -> list[dict]:
+    """The sessions that earlier commands recorded in ``OUT/compare.json`` (none without the file).
+
+    Raises
+    ------
+    ValueError
+        Naming the file, when it cannot be read or its ``sessions`` are not a list of records with their
+        wall time: the command then stops before it trains anything, and the file stays as it is.
+    """
+    import json
+
+    path = out / COMPARE_FILE
+    if not path.exists():
+        return []
+    try:
+        sessions = json.loads(path.read_text()).get("sessions", [])
+        if not isinstance(sessions, list):
+            raise ValueError("'sessions' is not a list")
+        for entry in sessions:
+            float(entry["seconds"])
+    except (OSError, ValueError, TypeError, KeyError, AttributeError) as error:
+        raise ValueError(f"{path} is damaged ({error}); move it away to start the folder's record afresh") from None
+    return sessions
+
+
+class Session:
+    """This command's entry in ``OUT/compare.json``'s ``sessions``: when it started, how long it ran, how it ended.
+
+    ``record`` is appended to the earlier sessions in ``log`` at once and
+    updated in place, so each write of ``compare.json`` holds it as it stands;
+    ``training_seconds`` is the wall time until the last run ended (or the
+    command was stopped), ``scoring_seconds`` the rest, and ``status`` the exit
+    status (``None`` while it runs; 130 after Ctrl-C, 143 after SIGTERM, 1 after
+    an error).
+    """
+
+    def __init__(self, log: dict, previous: list[dict]) -> None:
+        from datetime import datetime, timezone
+
+        self.began = time.perf_counter()
+        self.record: dict[str, Any] = {
+            "command": log["command"],
+            "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "seconds": 0.0,
+            "training_seconds": None,
+            "scoring_seconds": None,
+            "status": None,
+        }
+        log["sessions"] = [*previous, self.record]
+
+    def start(self, out: Path, log: dict) -> None:
+        """Store the record as the session starts: a session killed outright (SIGKILL) keeps ``status`` ``None``."""
+        store_sessions(out, log)
+
+    def trained(self) -> None:
+        """The runs are done: what follows is scoring."""
+        self.record["training_seconds"] = round(time.perf_counter() - self.began, 1)
+
+    def update(self, status: int | None = None) -> None:
+        """The wall time so far, split into training and scoring, and the exit status when given."""
+        seconds = round(time.perf_counter() - self.began, 1)
+        training = self.record["training_seconds"]
+        self.record.update(seconds=seconds, status=status)
+        self.record.update(
+            training_seconds=seconds if training is None else training,
+            scoring_seconds=None if training is None else round(seconds - training, 1),
+        )
+
+
+def exit_status(error: BaseException) -> int:
+    """The status a session stopped by ``error`` is recorded with: 143 after SIGTERM, 130 after Ctrl-C, else 1."""
+    if isinstance(error, Terminated):
+        return TERMINATED_STATUS
+    return 130 if isinstance(error, KeyboardInterrupt) else 1
+
+
+def store_sessions(out: Path, log: dict, whole: bool = False) -> None:
+    """Write the sessions of ``log`` into ``OUT/compare.json``, atomically.
+
+    ``whole`` writes the whole log (a finished session); otherwise only the
+    sessions change in the file as it stands, so an earlier session's results
+    stay until a session that finishes replaces them (the log itself where
+    there is no readable file).
+    """
+    import json
+
+    path = out / COMPARE_FILE
+    stored = log
+    if not whole and path.exists():
+        with contextlib.suppress(OSError, ValueError):
+            stored = {**json.loads(path.read_text()), "sessions": log["sessions"]}
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(path, stored)
+
+
+def end_session(out: Path, log: dict, session: Session, status: int | None) -> None:
+    """Record how the session ended in ``OUT/compare.json``."""
+    session.update(status)
+    store_sessions(out, log, whole=status == 0)
+
+
+def format_sessions(sessions: Sequence[dict]) -> str:
+    """The line of the table that adds up a folder's sessions: the whole comparison's wall time."""
+    total = sum(float(entry["seconds"]) for entry in sessions)
+    training = sum(float(entry.get("training_seconds") or 0.0) for entry in sessions)
+    scoring = sum(float(entry.get("scoring_seconds") or 0.0) for entry in sessions)
+    stopped = sum(1 for entry in sessions if entry.get("status") not in (0, None))
+    killed = sum(1 for entry in sessions if entry.get("status") is None)
+    count = f"{len(sessions)} session{'s' if len(sessions) != 1 else ''}"
+    notes = [f"{stopped} stopped"] * bool(stopped) + [f"{killed} killed outright, its time unknown"] * bool(killed)
+    if notes:
+        count += f" ({', '.join(notes)})"
+    return (
+        f"command wall time: {total:,.0f} s ({total / 3600:.2f} h) over {count}: "
+        f"training {training:,.0f} s, scoring {scoring:,.0f} s"
+    )
 
 
 def check_grid(args: argparse.Namespace) -> list[str]:
@@ -980,7 +1135,9 @@ def grid_jobs(algorithms: list[str], root: Path, args: argparse.Namespace) -> li
     return jobs
 
 
-def _evaluate_all(jobs: list[Job], out: Path, log: dict, args: argparse.Namespace, children: ChildProcesses) -> int:
+def _evaluate_all(
+    jobs: list[Job], out: Path, log: dict, args: argparse.Namespace, children: ChildProcesses, session: Session
+) -> int:
     """Score each backend's runs (one ``mobman-eval`` each, into ``OUT/eval[/<backend>]``), then tabulate them all."""
     rows: list[dict] = []
     for backend in args.backends or [None]:
@@ -990,8 +1147,9 @@ def _evaluate_all(jobs: list[Job], out: Path, log: dict, args: argparse.Namespac
             return code
     verdicts = target_verdicts(rows)
     log.update(results=rows, targets=verdicts)
-    atomic_write_json(out / "compare.json", log)
-    print(format_results(rows, verdicts))
+    session.update(0)
+    atomic_write_json(out / COMPARE_FILE, log)
+    print(format_results(rows, verdicts, log["sessions"]))
     return 0
 
 
@@ -1014,7 +1172,7 @@ def _evaluate(
         log.setdefault("eval_commands", {})[backend] = command
     else:
         log["eval_command"] = command
-    atomic_write_json(out / "compare.json", log)
+    atomic_write_json(out / COMPARE_FILE, log)
     began = time.perf_counter()
     process = children.start(command)
     try:

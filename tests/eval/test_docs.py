@@ -266,3 +266,31 @@ def test_a_compare_folder_with_backends_is_stored_and_paged_per_backend(copy: Pa
     (folder / "eval" / "pymunk" / "summary.json").unlink()
     with pytest.raises(ValueError, match=r"pymunk/summary\.json is missing"):
         site.run_rl(site.Recorder(ROOT), copy / "results" / "rl", None, [str(folder)])
+
+
+def test_a_compare_folder_s_sessions_are_stored_and_give_the_page_its_whole_wall_time(copy: Path, tmp_path: Path):
+    stored = copy / "results" / "rl" / "compare-ppo-kinematic"
+    log = json.loads((stored / "compare.json").read_text())
+    folder = tmp_path / "compare-sessions"
+    (folder / "eval").mkdir(parents=True)
+    shutil.copy(stored / "summary.json", folder / "eval" / "summary.json")
+    command = f"python -m mobman.training.compare --out {folder.resolve()}"
+    sessions = [
+        {"command": command, "seconds": 600.0, "training_seconds": 600.0, "scoring_seconds": 0.0, "status": 130},
+        {"command": command, "seconds": 900.0, "training_seconds": 700.0, "scoring_seconds": 200.0, "status": 0},
+    ]
+    (folder / "compare.json").write_text(json.dumps({**log, "command": command, "sessions": sessions}))
+    recorder = site.Recorder(ROOT)
+    site.run_rl(recorder, copy / "results" / "rl", None, [str(folder)])
+    kept = json.loads((copy / "results" / "rl" / "compare-sessions" / "compare.json").read_text())
+    assert [entry["command"] for entry in kept["sessions"]] == [
+        "python -m mobman.training.compare --out results/compare-sessions"
+    ] * 2
+    (entry,) = recorder.commands
+    assert entry["wall_s"] == 1500.0 and "wall time: the command's sessions'" in entry["how"]
+    page = "\n".join(site.page_rl(copy / "results" / "rl"))
+    assert "command wall time: 1,500 s (0.42 h) over 2 sessions (1 stopped): training 1,300 s, scoring 200 s" in page
+    sessions[1]["seconds"] = "long"
+    (folder / "compare.json").write_text(json.dumps({**log, "command": command, "sessions": sessions}))
+    with pytest.raises(ValueError, match=r"compare-sessions/compare\.json is damaged"):
+        site.run_rl(site.Recorder(ROOT), copy / "results" / "rl", None, [str(folder)])

@@ -131,6 +131,14 @@ def test_parallel_runs_train_at_once_each_with_its_own_log(tmp_path, capsys):
     assert "--no-report" in log["eval_command"] and not (tmp_path / "eval" / "report.md").exists()
     assert all(0 < r["training_seconds"] <= s["seconds"] for r, s in zip(log["results"], log["runs"]))
     assert log["eval_seconds"] > 0 and "training wall time:" in out
+    # the session: its command, its wall time split into the runs (at once: as long as the longer) and the scoring
+    (session,) = log["sessions"]
+    assert session["command"] == log["command"] and session["status"] == 0
+    # (a record keeps tenths of a second)
+    assert max(r["seconds"] for r in log["runs"]) <= session["training_seconds"] + 0.05 < session["seconds"]
+    assert log["eval_seconds"] <= session["scoring_seconds"] + 0.1
+    assert session["seconds"] == pytest.approx(session["training_seconds"] + session["scoring_seconds"], abs=0.2)
+    assert compare.format_sessions(log["sessions"]) in out and "over 1 session: training" in out
 
 
 def test_a_failed_run_stops_the_next_from_starting(tmp_path, capsys):
@@ -142,6 +150,40 @@ def test_a_failed_run_stops_the_next_from_starting(tmp_path, capsys):
     assert compare.main(argv) == 2
     assert "training td3 seed 0 failed (2)" in capsys.readouterr().err
     assert not (tmp_path / "runs" / "sac_seed0").exists() and not (tmp_path / "eval").exists()
+    # each session is recorded, the failed ones too, with no results
+    assert compare.main(argv) == 2
+    log = json.loads((tmp_path / "compare.json").read_text())
+    assert [s["status"] for s in log["sessions"]] == [2, 2] and "results" not in log
+    assert all(s["scoring_seconds"] == pytest.approx(0.0, abs=0.2) for s in log["sessions"])
+    assert all(s["seconds"] >= s["training_seconds"] > 0 for s in log["sessions"])
+
+
+def test_sessions_add_up_to_the_whole_comparison_and_say_which_were_stopped_or_killed():
+    sessions = [
+        {"seconds": 3600.0, "training_seconds": 3000.0, "scoring_seconds": 600.0, "status": 130},
+        {"seconds": 0.0, "training_seconds": 0.0, "scoring_seconds": None, "status": None},
+        {"seconds": 1800.0, "training_seconds": 1200.0, "scoring_seconds": 600.0, "status": 0},
+    ]
+    assert compare.format_sessions(sessions) == (
+        "command wall time: 5,400 s (1.50 h) over 3 sessions (1 stopped, 1 killed outright, its time unknown): "
+        "training 4,200 s, scoring 1,200 s"
+    )
+    assert compare.format_sessions(sessions[2:]) == (
+        "command wall time: 1,800 s (0.50 h) over 1 session: training 1,200 s, scoring 600 s"
+    )
+
+
+@pytest.mark.parametrize(
+    "text, why",
+    [("{", "Expecting property name"), ('{"sessions": 3}', "'sessions' is not a list"), ('{"sessions": [{}]}', "")],
+)
+def test_a_damaged_compare_json_is_named_and_left_as_it_is(tmp_path, capsys, text, why):
+    (tmp_path / "compare.json").write_text(text)
+    argv = ["--algos", "sac", "--seeds", "1", "--timesteps", "64", "--env-kwargs", "backend=kinematic"]
+    assert compare.main([*argv, "--out", str(tmp_path), "--no-progress-bar"]) == 2
+    error = capsys.readouterr().err
+    assert f"{tmp_path / 'compare.json'} is damaged" in error and why in error and "move it away" in error
+    assert (tmp_path / "compare.json").read_text() == text and not (tmp_path / "runs" / "sac_seed0").exists()
 
 
 def test_per_algorithm_values_reach_variants_through_their_algorithm():
