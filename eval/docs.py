@@ -983,6 +983,11 @@ def run_rl(recorder: Recorder, out: Path, starts: int | None, sources: Sequence[
         where, shown = str(folder.resolve()), f"results/{folder.name}"
         stored = {key: log[key] for key in COMPARE_KEYS}
         sessions = read_sessions(folder)
+        if sessions and sessions[-1].get("status") != 0:
+            raise ValueError(
+                f"{folder / 'compare.json'}: its last session (started {sessions[-1].get('started')}) did not finish "
+                f"(status {sessions[-1].get('status')}): run its command again to finish the comparison"
+            )
         if sessions:
             stored["sessions"] = [
                 {**entry, "command": str(entry.get("command", "")).replace(where, shown)} for entry in sessions

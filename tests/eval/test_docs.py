@@ -290,6 +290,11 @@ def test_a_compare_folder_s_sessions_are_stored_and_give_the_page_its_whole_wall
     assert entry["wall_s"] == 1500.0 and "wall time: the command's sessions'" in entry["how"]
     page = "\n".join(site.page_rl(copy / "results" / "rl"))
     assert "command wall time: 1,500 s (0.42 h) over 2 sessions (1 stopped): training 1,300 s, scoring 200 s" in page
+    sessions.append({**sessions[0], "started": "2026-01-02T00:00:00+00:00"})
+    (folder / "compare.json").write_text(json.dumps({**log, "command": command, "sessions": sessions}))
+    with pytest.raises(ValueError, match=r"its last session \(started 2026-01-02T00:00:00\+00:00\) did not finish"):
+        site.run_rl(site.Recorder(ROOT), copy / "results" / "rl", None, [str(folder)])
+    sessions.pop()
     sessions[1]["seconds"] = "long"
     (folder / "compare.json").write_text(json.dumps({**log, "command": command, "sessions": sessions}))
     with pytest.raises(ValueError, match=r"compare-sessions/compare\.json is damaged"):
