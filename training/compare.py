@@ -909,7 +909,8 @@ def _main(argv: list[str] | None) -> int:
         except ValueError as error:
             print(f"{PROG}: error: {error}", file=sys.stderr)
             return 2
-        session, status = Session(log, previous), None
+        session = Session(log, previous)
+        status: int | None = None
         try:
             session.start(out, log)
             with ChildProcesses() as children:
@@ -926,7 +927,8 @@ def _main(argv: list[str] | None) -> int:
     from mobman.eval.cluster import ray_connection
     from mobman.training.cluster import RayTrainer, check_cluster
 
-    session, status = None, None
+    cluster_session: Session | None = None
+    status = None
     try:
         try:
             # ray.init installs a SIGTERM handler that aborts the driver: ours goes back on top of it
@@ -935,24 +937,24 @@ def _main(argv: list[str] | None) -> int:
                 check_cluster(ray, root, cpus, args.ray)
                 runs_folder(root).mkdir(parents=True, exist_ok=True)
                 jobs = grid_jobs(algorithms, root, args)
-                session = Session(log, previous)
-                session.start(out, log)
+                cluster_session = Session(log, previous)
+                cluster_session.start(out, log)
                 status = RayTrainer(ray, args, cpus, retries=args.retries)(jobs, root / "logs", log)
-                session.trained()
+                cluster_session.trained()
         except (ValueError, RuntimeError) as error:
             print(f"{PROG}: error: {error}", file=sys.stderr)
             status = 2
             return status
         if status == 0:
             with ChildProcesses() as children:
-                status = _evaluate_all(jobs, out, log, args, children, session)
+                status = _evaluate_all(jobs, out, log, args, children, cluster_session)
         return status
     except BaseException as error:
         status = exit_status(error)
         raise
     finally:
-        if session is not None:
-            end_session(out, log, session, status)
+        if cluster_session is not None:
+            end_session(out, log, cluster_session, status)
 
 
 def command_line(argv: Sequence[str]) -> str:
@@ -1073,7 +1075,8 @@ def format_sessions(sessions: Sequence[dict]) -> str:
     stopped = sum(1 for entry in sessions if entry.get("status") not in (0, None))
     killed = sum(1 for entry in sessions if entry.get("status") is None)
     count = f"{len(sessions)} session{'s' if len(sessions) != 1 else ''}"
-    notes = [f"{stopped} stopped"] * bool(stopped) + [f"{killed} killed outright, its time unknown"] * bool(killed)
+    unknown = "its time unknown" if killed == 1 else "their time unknown"
+    notes = [f"{stopped} stopped"] * bool(stopped) + [f"{killed} killed outright, {unknown}"] * bool(killed)
     if notes:
         count += f" ({', '.join(notes)})"
     return (
